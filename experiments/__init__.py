@@ -1,0 +1,1 @@
+"""Configuration, the reference simulator, the runner and the ``swarm`` command line."""

@@ -1,0 +1,1 @@
+"""The emulated network: topology, loss, delay, wire format and zenoh session settings."""

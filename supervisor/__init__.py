@@ -1,0 +1,1 @@
+"""The supervisor: ground truth, H_alpha over time, failure injection, run records."""
