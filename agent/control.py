@@ -1,0 +1,380 @@
+"""The deployment mathematics of Schwager, Slotine and Rus, as pure numpy functions.
+
+Sensing cost f(p, q) = |q - p|^2 / 2, mixing g_alpha = (sum_j f_j^alpha + w^alpha)^(1/alpha),
+cost H_alpha = int_Q g_alpha phi dq, and the gradient controller (4)
+
+    -dH/dp_i = int_Q (f_i / g_alpha)^(alpha - 1) (q - p_i) phi dq = F_i - M_i p_i,
+
+with the cell mass M_i = int w_i phi and first moment F_i = int w_i q phi of the weight
+w_i = (f_i / g)^(alpha - 1). The weight is computed in the log domain as
+w_i = s_i^((alpha - 1) / alpha), s_i = softmax_i(alpha log f), so zeros of f, large |alpha| and
+the limits come out exactly (w_i = 1 where f_i = 0 and 0 for the others, for alpha < 0).
+
+alpha = -inf (Voronoi, Cortes et al.) is computed on exact polygons: each cell is Q clipped by
+bisector half-planes; for uniform phi its mass, centroid and second moment are closed-form
+polygon moments, otherwise a Gauss rule on the polygon. The potential field (8)-(10) needs no
+integral at all.
+
+The same functions serve a robot process (``robot_control``: its own state and the neighbours it
+heard from), the supervisor and the reference simulator (``cost``, ``all_controls``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.density import Density, Grid, polygon_rule
+
+UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+
+# Tiles whose weight is provably below this everywhere are skipped by a robot (see _live_tiles).
+WEIGHT_EPS = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class Law:
+    """What a robot needs to know to compute its control."""
+
+    kind: str = "mixing"  # "mixing", "voronoi", "potential"
+    alpha: float = -1.0
+    gain: float = 1.0
+    step: str = "gradient"  # or "lloyd"
+    max_speed: float = math.inf
+    prior_w: float | None = None
+
+    @property
+    def voronoi(self) -> bool:
+        return self.kind == "voronoi" or (self.kind == "mixing" and self.alpha == -math.inf)
+
+
+def law_from_config(control) -> Law:
+    alpha = -math.inf if control.law == "voronoi" else control.alpha
+    return Law(control.law, alpha, control.gain, control.step, control.max_speed, control.prior_w)
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """One robot's control ``u`` and the cell it came from (mass, centroid; NaN for potential)."""
+
+    u: np.ndarray
+    mass: float
+    centroid: np.ndarray
+
+
+def tune_allocator() -> None:
+    """Keep numpy's temporaries on the heap instead of fresh mmap pages.
+
+    A control step allocates (n_neighbours + 1) x cells arrays of ~1 MB; glibc serves those with
+    mmap and every step then pays page faults: measured 1.08 ms -> 0.29 ms per step (10
+    neighbours, 100^2 cells) with the thresholds raised. Processes that loop call this once.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: nothing to tune
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    libc.mallopt(m_mmap_threshold, 64 << 20)
+    libc.mallopt(m_trim_threshold, 128 << 20)
+
+
+# ---- the mixing function ----------------------------------------------------------------
+
+
+def _log_terms(f: np.ndarray, alpha: float, prior_w: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """x = alpha log f (rows: robots, then the prior) with the f = 0 points resolved, and a mask
+    of the points where some f_j = 0 for alpha < 0 (there g = 0 and those robots share the point)."""
+    with np.errstate(divide="ignore"):
+        x = alpha * np.log(f)
+    if prior_w is not None:
+        x = np.vstack([x, np.full((1, x.shape[1]), alpha * math.log(prior_w))])
+    hot = np.isposinf(x).any(axis=0)
+    if hot.any():
+        x[:, hot] = np.where(np.isposinf(x[:, hot]), 0.0, -np.inf)
+    return x, hot
+
+
+def _logsumexp(x: np.ndarray) -> np.ndarray:
+    m = x.max(axis=0)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return m + np.log(np.exp(x - m).sum(axis=0))
+
+
+def mixing(f: np.ndarray, alpha: float, prior_w: float | None = None) -> np.ndarray:
+    """g_alpha of the columns of ``f`` (n, m): (sum_j f_j^alpha + w^alpha)^(1/alpha); min at -inf."""
+    f = np.asarray(f, dtype=float)
+    if f.ndim == 1:
+        f = f[:, None]
+    if alpha == -math.inf:
+        g = f.min(axis=0)
+        return g if prior_w is None else np.minimum(g, prior_w)
+    x, hot = _log_terms(f, alpha, prior_w)
+    with np.errstate(over="ignore"):
+        g = np.exp(_logsumexp(x) / alpha)
+    return np.where(hot, 0.0, g)
+
+
+def _weights_minus_one(f: np.ndarray, rows, prior_w: float | None) -> np.ndarray:
+    """alpha = -1 (minimum variance): w_i = s_i^2 with s_i = f_i^-1 / sum_j f_j^-1.
+
+    Reciprocals instead of logarithms and exponentials: three times faster, and exact in
+    floating point because f <= 1 on Q cannot overflow its reciprocal except at f = 0."""
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / f
+    total = inv.sum(axis=0)
+    if prior_w is not None:
+        total = total + 1.0 / prior_w
+    hot = np.isinf(total)
+    with np.errstate(invalid="ignore"):
+        s = inv[rows] / total
+    if hot.any():
+        zero = f[:, hot] == 0
+        s[..., hot] = zero[rows] / zero.sum(axis=0)
+    return s * s
+
+
+def mixing_weights(f: np.ndarray, alpha: float, rows, prior_w: float | None = None) -> np.ndarray:
+    """(f_i / g_alpha)^(alpha - 1) for the robots ``rows`` of ``f`` (n, m), in the log domain."""
+    if alpha == -1.0:
+        return _weights_minus_one(np.asarray(f, dtype=float), rows, prior_w)
+    x, hot = _log_terms(np.asarray(f, dtype=float), alpha, prior_w)
+    log_s = x[rows] - _logsumexp(x)
+    with np.errstate(over="ignore", invalid="ignore"):
+        w = np.exp((alpha - 1.0) / alpha * log_s)
+    if 0 < alpha < 1:
+        # exponent < 0: w_i is infinite where f_i = 0, but its integrand w_i (q - p_i) -> 0 there
+        w = np.where(np.asarray(f)[rows] == 0, 0.0, w)
+    return w
+
+
+def _sq_dist(x: np.ndarray, y: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """|q - p_j|^2 for every robot j (rows) and point q = (x, y) (columns).
+
+    Takes contiguous coordinate arrays: broadcasting over a strided (m, 2) view is 20x slower."""
+    dx = x[None, :] - P[:, 0, None]
+    dx *= dx
+    dy = y[None, :] - P[:, 1, None]
+    dy *= dy
+    dx += dy
+    return dx
+
+
+def mixing_moments(P, x, y, weights, alpha, rows, prior_w=None):
+    """Mass M_i and first moment F_i of the weight of robots ``rows`` over the quadrature
+    points (x, y) with the given weights."""
+    w = mixing_weights(0.5 * _sq_dist(x, y, P), alpha, rows, prior_w) * weights
+    return w.sum(axis=-1), np.stack([w @ x, w @ y], axis=-1)
+
+
+def mixing_cost(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None = None) -> float:
+    """H_alpha on the grid quadrature."""
+    f = 0.5 * _sq_dist(grid.x, grid.y, np.asarray(P, float))
+    return float(mixing(f, alpha, prior_w) @ grid.weights)
+
+
+def _live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -> np.ndarray:
+    """Tiles of the grid where robot 0's weight can exceed WEIGHT_EPS.
+
+    For alpha < 0, g <= f_j for every j (and <= w), so w_0 = (f_0/g)^(alpha-1) <= (f_j/f_0)^(1-alpha).
+    On a tile, f_j <= its largest value (at a corner) and f_0 >= its smallest (distance to the
+    box), which bounds w_0 from above; a tile whose bound is below WEIGHT_EPS is skipped, and the
+    skipped part of M_0 is below WEIGHT_EPS times its phi-mass.
+    """
+    all_tiles = np.arange(len(grid.lo))
+    if alpha >= 0:
+        return all_tiles  # the weight is not localised: alpha >= 1 is consensus
+    near = np.clip(P[0], grid.lo, grid.hi)
+    f0_min = 0.5 * ((near - P[0]) ** 2).sum(axis=1)
+    fj_max = 0.5 * ((grid.corners[None] - P[1:, None, None, :]) ** 2).sum(axis=3).max(axis=2)
+    ratio = fj_max.min(axis=0) if len(P) > 1 else np.full(len(all_tiles), np.inf)
+    if prior_w is not None:
+        ratio = np.minimum(ratio, prior_w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = (ratio / f0_min) ** (1.0 - alpha)
+    return all_tiles[~(bound < WEIGHT_EPS)]
+
+
+# ---- Voronoi cells on polygons -------------------------------------------------------------
+
+
+def clip_halfplane(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
+    """The part of convex polygon ``poly`` where a . q <= b (Sutherland-Hodgman, one edge)."""
+    s = poly @ a - b
+    inside = s <= 0
+    if inside.all() or len(poly) == 0:
+        return poly
+    if not inside.any():
+        return poly[:0]
+    out = []
+    n = len(poly)
+    for k in range(n):
+        sp, sq = s[k], s[(k + 1) % n]
+        if sp <= 0:
+            out.append(poly[k])
+        if (sp <= 0) != (sq <= 0):
+            out.append(poly[k] + sp / (sp - sq) * (poly[(k + 1) % n] - poly[k]))
+    return np.array(out)
+
+
+def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2).
+
+    A robot at exactly the same position as ``p`` is ignored (the bisector is undefined)."""
+    poly = UNIT_SQUARE
+    p = np.asarray(p, float)
+    for q in np.asarray(others, float).reshape(-1, 2):
+        a = q - p
+        if a @ a < 1e-24:
+            continue
+        poly = clip_halfplane(poly, a, 0.5 * (q @ q - p @ p))
+        if len(poly) == 0:
+            break
+    return poly
+
+
+def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:
+    P = np.asarray(P, float)
+    return [voronoi_cell(P[i], np.delete(P, i, axis=0)) for i in range(len(P))]
+
+
+def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Area, first moment (int q dq) and (int x^2, int y^2) of a polygon, in closed form."""
+    if len(poly) < 3:
+        return 0.0, np.zeros(2), np.zeros(2)
+    x, y = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    area = cross.sum() / 2
+    first = np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / 6
+    second = np.array([((x * x + x * x1 + x1 * x1) * cross).sum(),
+                       ((y * y + y * y1 + y1 * y1) * cross).sum()]) / 12
+    return float(area), first, second
+
+
+def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[float, np.ndarray, float]:
+    """Mass int phi, first moment int q phi and cost int |q - p|^2 / 2 phi over a cell."""
+    if len(poly) < 3:
+        return 0.0, np.zeros(2), 0.0
+    if density.uniform:
+        area, first, second = polygon_moments(poly)
+        cost = 0.5 * (second.sum() - 2 * p @ first + area * (p @ p))
+        return area, first, float(cost)
+    pts, w = polygon_rule(poly, density.polygon_order)
+    w = w * density(pts)
+    d = pts - p
+    return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
+
+
+def voronoi_cost(P: np.ndarray, density: Density) -> float:
+    """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells."""
+    P = np.asarray(P, float)
+    return sum(cell_integrals(c, P[i], density)[2] for i, c in enumerate(voronoi_cells(P)))
+
+
+# ---- potential field herding (8)-(10) -----------------------------------------------------
+
+
+def potential_cost(P: np.ndarray) -> float:
+    """H_pot = sum_i sum_{j != i} (1/6) r_ij^-2 - r_ij^-1 (coincident pairs are left out)."""
+    P = np.asarray(P, float)
+    r = np.sqrt(((P[:, None] - P[None]) ** 2).sum(axis=2))
+    r = r[~np.eye(len(P), dtype=bool) & (r > 0)]
+    return float((r ** -2 / 6 - 1 / r).sum())
+
+
+def potential_velocity(p: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """sum_j (r^-2 - r^-3 / 3) (p_j - p)/r, which is -1/2 dH_pot/dp (the 1/2 goes into the gain)."""
+    d = np.asarray(others, float).reshape(-1, 2) - p
+    r = np.sqrt((d * d).sum(axis=1))
+    keep = r > 0
+    d, r = d[keep], r[keep]
+    return ((r ** -2 - r ** -3 / 3) / r) @ d
+
+
+# ---- one robot's control, and everyone's ----------------------------------------------------
+
+
+def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
+    centroid = first / mass if mass > 0 else p.copy()
+    if law.step == "lloyd":
+        u = law.gain * (centroid - p)
+    else:
+        u = law.gain * (first - mass * p)
+    return Control(u, float(mass), centroid)
+
+
+def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid) -> Control:
+    """The control of one robot from its own position and the positions it knows of others.
+
+    This is what each robot process calls: with all other robots as ``neighbours`` it is the
+    paper's controller (4); with fewer it is Remark 3's first approximation.
+    """
+    own = np.asarray(own, float)
+    neighbours = np.asarray(neighbours, float).reshape(-1, 2)
+    if law.kind == "potential":
+        nan = np.full(2, np.nan)
+        return Control(law.gain * potential_velocity(own, neighbours), math.nan, nan)
+    if law.voronoi:
+        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours), own, grid.density)
+        return _finish(law, own, mass, first)
+    P = np.vstack([own, neighbours])
+    cells = grid.cells(_live_tiles(P, grid, law.alpha, law.prior_w))
+    mass, first = mixing_moments(P, grid.x[cells], grid.y[cells], grid.weights[cells],
+                                 law.alpha, 0, law.prior_w)
+    return _finish(law, own, mass, first)
+
+
+def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
+    """Every robot's control with full knowledge (n, 2); the mixing law shares one pass."""
+    P = np.asarray(P, float)
+    n = len(P)
+    if law.kind == "potential" or law.voronoi:
+        return np.array([robot_control(P[i], np.delete(P, i, axis=0), law, grid).u for i in range(n)])
+    mass, first = mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
+    return np.array([_finish(law, P[i], mass[i], first[i]).u for i in range(n)])
+
+
+def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
+    """The cost the law descends: H_pot, H_V on polygons, or H_alpha on the grid."""
+    if law.kind == "potential":
+        return potential_cost(P)
+    if law.voronoi:
+        return voronoi_cost(P, grid.density)
+    return mixing_cost(P, grid, law.alpha, law.prior_w)
+
+
+def gradient(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
+    """dH/dP (n, 2) of :func:`cost` (for potential: of H_pot, i.e. twice eq. (10))."""
+    P = np.asarray(P, float)
+    if law.kind == "potential":
+        return np.array([-2 * potential_velocity(P[i], np.delete(P, i, axis=0)) for i in range(len(P))])
+    if law.voronoi:
+        out = []
+        for i, c in enumerate(voronoi_cells(P)):
+            m, first, _ = cell_integrals(c, P[i], grid.density)
+            out.append(m * P[i] - first)
+        return np.array(out)
+    mass, first = mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
+    return mass[:, None] * P - first
+
+
+def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float) -> np.ndarray:
+    """One Euler step of p' = u with |u| <= max_speed, kept inside Q. Works on (2,) or (n, 2)."""
+    u = np.asarray(u, float)
+    speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(speed > max_speed, max_speed / speed, 1.0)
+    return np.clip(p + u * scale * dt, 0.0, 1.0)
+
+
+def initial_positions(n: int, seed: int, initial) -> np.ndarray:
+    """Start positions (n, 2): "random" in Q, "corner" in [0, 0.25]^2 (both seeded) or a list."""
+    if not isinstance(initial, str):
+        return np.array(initial, float).reshape(n, 2)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0,)))
+    side = 1.0 if initial == "random" else 0.25
+    return rng.uniform(0.0, side, size=(n, 2))
