@@ -1,0 +1,345 @@
+"""Network model: statistics of loss and delay, topology decisions, the receiver's queue."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from experiments.config import NetworkConfig
+from netmodel.delay import Constant, Exponential, Normal, Uniform, delay_from_config
+from netmodel.link import Receiver, delay_mean_std, merge_counters
+from netmodel.loss import Bernoulli, Distance, GilbertElliott, loss_from_config
+from netmodel.topology import Disk, Full, Graph, KNearest, topology_from_config
+
+Z = 3.3  # two-sided 99.9 % normal quantile is 3.29
+
+
+def binomial_bound(p: float, n: int) -> float:
+    return Z * math.sqrt(p * (1 - p) / n)
+
+
+def drop_fraction(model, n: int, distance: float = 0.0, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.array([model.drops(rng, distance) for _ in range(n)])
+
+
+# ---------------------------------------------------------------- loss
+
+
+def test_bernoulli_rate():
+    n = 20_000
+    drops = drop_fraction(Bernoulli(0.3), n)
+    assert abs(drops.mean() - 0.3) < binomial_bound(0.3, n)
+
+
+def test_gilbert_elliott_rate_and_burst_length():
+    p, b, n = 0.3, 5.0, 200_000
+    drops = drop_fraction(GilbertElliott(p, b), n)
+    # The indicator is a two-state Markov chain with eigenvalue lam = 1 - q - r; the variance of
+    # its mean is p (1 - p) (1 + lam) / (1 - lam) / n.
+    r = 1 / b
+    q = p * r / (1 - p)
+    lam = 1 - q - r
+    sigma = math.sqrt(p * (1 - p) * (1 + lam) / (1 - lam) / n)
+    assert abs(drops.mean() - p) < Z * sigma
+    edges = np.diff(np.concatenate([[0], drops.astype(int), [0]]))
+    bursts = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+    assert len(bursts) > 5000
+    assert abs(bursts.mean() - b) < 0.1 * b
+
+
+def test_gilbert_elliott_starts_stationary():
+    # First-message state over many fresh links: bad with probability p.
+    n, p = 20_000, 0.3
+    rng = np.random.default_rng(2)
+    first = np.array([GilbertElliott(p, 5.0).drops(rng, 0.0) for _ in range(n)])
+    assert abs(first.mean() - p) < binomial_bound(p, n)
+
+
+def test_gilbert_elliott_rejects_impossible_pair():
+    with pytest.raises(ValueError, match="burst_length"):
+        GilbertElliott(0.9, 4.0)  # would need P(good -> bad) = 2.25
+    with pytest.raises(ValueError):
+        loss_from_config(NetworkConfig(loss=0.9, loss_model="gilbert_elliott", burst_length=4.0))
+
+
+def test_distance_loss_matches_formula():
+    model, n = Distance(0.1, 0.5), 20_000
+    for d in (0.0, 0.5):
+        expected = 1 - 0.9 * math.exp(-d / 0.5)
+        assert model.probability(d) == pytest.approx(expected)
+        frac = drop_fraction(model, n, distance=d).mean()
+        assert abs(frac - expected) < binomial_bound(expected, n)
+
+
+def test_loss_factory_gives_fresh_instances():
+    make = loss_from_config(NetworkConfig(loss=0.3, loss_model="gilbert_elliott", burst_length=5))
+    a, b = make(), make()
+    a.drops(np.random.default_rng(0), 0.0)
+    assert a is not b and b.bad is None
+
+
+# ---------------------------------------------------------------- delay
+
+
+def test_normal_delay_moments():
+    n, mu, sd = 20_000, 0.05, 0.01
+    rng = np.random.default_rng(3)
+    x = np.array([Normal(mu, sd).sample(rng) for _ in range(n)])
+    assert abs(x.mean() - mu) < Z * sd / math.sqrt(n)
+    assert abs(x.std() - sd) < Z * sd / math.sqrt(2 * n)
+
+
+def test_truncated_normal_mean_is_documented_mean():
+    n, sd = 20_000, 0.01
+    model = Normal(0.0, sd)  # half-normal: mean sd * sqrt(2 / pi)
+    assert model.mean == pytest.approx(sd * math.sqrt(2 / math.pi))
+    rng = np.random.default_rng(4)
+    x = np.array([model.sample(rng) for _ in range(n)])
+    assert x.min() >= 0
+    assert abs(x.mean() - model.mean) < Z * sd / math.sqrt(n)
+
+
+def test_exponential_mean():
+    n, lat, jit = 20_000, 0.02, 0.01
+    rng = np.random.default_rng(5)
+    x = np.array([Exponential(lat, jit).sample(rng) for _ in range(n)])
+    assert Exponential(lat, jit).mean == pytest.approx(lat + jit)
+    assert abs(x.mean() - (lat + jit)) < Z * jit / math.sqrt(n)
+    assert x.min() >= lat
+
+
+def test_uniform_bounds():
+    rng = np.random.default_rng(6)
+    x = np.array([Uniform(0.05, 0.01).sample(rng) for _ in range(2000)])
+    assert 0.04 <= x.min() and x.max() <= 0.06
+    low = Uniform(0.005, 0.01)
+    y = np.array([low.sample(rng) for _ in range(2000)])
+    assert low.low == 0.0 and y.min() >= 0 and y.max() <= 0.015
+    assert low.mean == pytest.approx(0.0075)
+
+
+@settings(max_examples=60, deadline=None)
+@given(latency=st.floats(0, 1), jitter=st.floats(0, 1), seed=st.integers(0, 2**32 - 1))
+def test_delays_never_negative(latency, jitter, seed):
+    rng = np.random.default_rng(seed)
+    for model in (Constant(latency), Normal(latency, jitter), Uniform(latency, jitter),
+                  Exponential(latency, jitter)):
+        assert all(model.sample(rng) >= 0 for _ in range(30))
+
+
+def test_delay_factory_units_and_choice():
+    assert delay_from_config(NetworkConfig(latency_ms=50)) == Constant(0.05)
+    assert delay_from_config(NetworkConfig(latency_ms=50, jitter_ms=10, jitter="uniform")) == \
+        Uniform(0.05, 0.01)
+    assert isinstance(delay_from_config(NetworkConfig(jitter_ms=1)), Normal)
+    assert isinstance(delay_from_config(NetworkConfig(jitter_ms=1, jitter="exponential")),
+                      Exponential)
+
+
+# ---------------------------------------------------------------- topology
+
+
+O = np.zeros(2)
+
+
+def test_disk_inclusive_and_unlimited():
+    assert Disk(0.3).admits(0, 1, O, np.array([0.3, 0.0]), {})
+    assert not Disk(0.3).admits(0, 1, O, np.array([0.3, 1e-6]), {})
+    assert Disk(None).admits(0, 1, O, np.array([100.0, 100.0]), {})
+    assert Full().admits(0, 1, O, np.array([100.0, 100.0]), {})
+
+
+def test_knearest_ranks_known_and_breaks_ties_by_id():
+    known = {0: O, 1: (0.1, 0.0), 2: (0.0, 0.2), 3: (0.2, 0.0), 4: (0.5, 0.0)}
+    top = KNearest(2)
+    admitted = [j for j in (1, 2, 3, 4) if top.admits(0, j, O, known[j], known)]
+    assert admitted == [1, 2]  # 2 and 3 tie at 0.2, the lower id wins
+    assert KNearest(3).admits(0, 3, O, known[3], known)
+    # The message's own position overrides the known one: robot 4 moved next to us.
+    assert top.admits(0, 4, O, (0.01, 0.0), known)
+
+
+def test_graph_is_undirected():
+    g = Graph([(0, 1), (2, 1)])
+    assert g.admits(1, 0, O, O, {}) and g.admits(0, 1, O, O, {})
+    assert g.admits(1, 2, O, O, {}) and g.admits(2, 1, O, O, {})
+    assert not g.admits(0, 2, O, O, {})
+
+
+def test_topology_factory():
+    assert topology_from_config(NetworkConfig()) == Disk(None)
+    assert topology_from_config(NetworkConfig(range=0.3)) == Disk(0.3)
+    assert topology_from_config(NetworkConfig(topology="full")) == Full()
+    assert topology_from_config(NetworkConfig(topology="knn", k=4)) == KNearest(4)
+    assert topology_from_config(NetworkConfig(topology="graph", edges=((1, 0),))) == Graph([(0, 1)])
+
+
+# ---------------------------------------------------------------- receiver
+
+
+def net(**kw) -> NetworkConfig:
+    return dataclasses.replace(NetworkConfig(topology="full"), **kw)
+
+
+def balanced(c: dict) -> bool:
+    return c["received"] == c["delivered"] + c["dropped_loss"] + c["dropped_range"] + c["queued"]
+
+
+def test_latency_holds_message_until_due():
+    rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
+    t = 10.0
+    assert rx.offer(0, 0, t, O, O, now=t) == "self"
+    assert rx.offer(1, 0, t, (0.5, 0.5), O, now=t) == "queued"
+    assert rx.next_release() == t + 0.05
+    assert rx.release(t + 0.0499) == []
+    (msg,) = rx.release(t + 0.05)
+    assert (msg.sender, msg.seq, msg.sent_at, msg.position) == (1, 0, t, (0.5, 0.5))
+    assert msg.release_time == t + 0.05
+    assert rx.release(t + 1) == []
+    c = rx.counters()
+    assert c["received"] == 1 and c["delivered"] == 1 and c["queued"] == 0
+    assert c["delay_n"] == 1 and c["delay_min"] == c["delay_max"] == pytest.approx(0.05)
+
+
+def test_measured_delay_includes_poll_granularity():
+    rx = Receiver(0, 2, seed=0, net=net(latency_ms=50))
+    for k in range(10):
+        rx.offer(1, k, k * 0.1, O, O, now=k * 0.1)
+    for k in range(10):
+        rx.release(k * 0.1 + 0.08)  # polled 30 ms late every time
+    mean, std = delay_mean_std(rx.counters())
+    assert mean == pytest.approx(0.08) and std == pytest.approx(0.0, abs=1e-9)
+
+
+@settings(max_examples=50, deadline=None)
+@given(gaps=st.lists(st.floats(0, 0.05), min_size=2, max_size=60),
+       polls=st.lists(st.floats(0, 0.2), min_size=1, max_size=20),
+       seed=st.integers(0, 2**32 - 1))
+def test_no_reorder_keeps_each_link_in_order(gaps, polls, seed):
+    rx = Receiver(0, 3, seed=seed, net=net(latency_ms=20, jitter_ms=30, jitter="exponential",
+                                          reorder=False))
+    t, out, poll_times = 0.0, [], iter(np.cumsum(polls))
+    next_poll = next(poll_times, math.inf)
+    for seq, gap in enumerate(gaps):
+        t += gap
+        while next_poll <= t:
+            out += rx.release(next_poll)
+            next_poll = next(poll_times, math.inf)
+        for sender in (1, 2):
+            rx.offer(sender, seq, t, O, O, now=t)
+    out += rx.release(math.inf)
+    for sender in (1, 2):
+        mine = [m for m in out if m.sender == sender]
+        assert [m.seq for m in mine] == list(range(len(gaps)))
+        assert all(a.release_time <= b.release_time for a, b in zip(mine, mine[1:]))
+    assert rx.counters()["reordered"] == 0
+
+
+def test_reorder_true_does_reorder_with_jitter():
+    rx = Receiver(0, 2, seed=0, net=net(latency_ms=20, jitter_ms=30, jitter="exponential"))
+    for seq in range(200):
+        rx.offer(1, seq, seq * 0.01, O, O, now=seq * 0.01)
+    out = rx.release(math.inf)
+    assert len(out) == 200
+    assert [m.release_time for m in out] == sorted(m.release_time for m in out)
+    assert rx.counters()["reordered"] > 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(x=st.floats(-1, 1), y=st.floats(-1, 1))
+def test_disk_range_drops_exactly_outside(x, y):
+    rx = Receiver(0, 2, seed=0, net=net(topology="disk", range=0.3, loss=0.5))
+    own = np.array([0.5, 0.5])
+    sender = own + (x, y)
+    decision = rx.offer(1, 0, 0.0, sender, own, now=0.0)
+    outside = math.hypot(sender[0] - own[0], sender[1] - own[1]) > 0.3
+    assert (decision == "range") == outside
+    c = rx.counters()
+    assert c["dropped_range"] == int(outside)
+    assert c["dropped_loss"] + c["queued"] == int(not outside)
+
+
+def test_knearest_receiver_uses_heard_positions_and_forgets_silent_robots():
+    rx = Receiver(0, 5, seed=0, net=net(topology="knn", k=2, staleness_s=1.0))
+    own = O
+    assert rx.offer(1, 0, 0.0, (0.1, 0), own, now=0.0) == "queued"
+    assert rx.offer(2, 0, 0.0, (0.2, 0), own, now=0.0) == "queued"
+    assert rx.offer(3, 0, 0.0, (0.3, 0), own, now=0.0) == "range"  # 1 and 2 are nearer
+    assert rx.offer(4, 0, 0.0, (0.05, 0), own, now=0.0) == "queued"
+    assert rx.offer(2, 1, 0.1, (0.2, 0), own, now=0.1) == "range"  # now 4 and 1 are nearer
+    # Robots 1 and 4 fall silent; after staleness they no longer hold the k slots.
+    assert rx.offer(3, 1, 0.5, (0.3, 0), own, now=0.5) == "range"
+    assert rx.offer(3, 2, 2.0, (0.3, 0), own, now=2.0) == "queued"
+    assert balanced(rx.counters())
+
+
+def test_graph_receiver():
+    rx = Receiver(1, 4, seed=0, net=net(topology="graph", edges=((0, 1), (1, 2))))
+    far = (10.0, 10.0)
+    assert [rx.offer(j, 0, 0.0, far, O, now=0.0) for j in range(4)] == \
+        ["queued", "self", "queued", "range"]
+
+
+def run_trace(seed: int, senders_order: list[int]) -> dict[int, list]:
+    """Per-link (decision, release time) trace of 200 messages per sender."""
+    rx = Receiver(0, 4, seed=seed, net=net(loss=0.3, loss_model="gilbert_elliott",
+                                           latency_ms=20, jitter_ms=10))
+    trace: dict[int, list] = {j: [] for j in senders_order}
+    for seq in range(200):
+        t = seq * 0.1
+        for j in senders_order:
+            decision = rx.offer(j, seq, t, (0.5, 0.5), O, now=t)
+            trace[j].append([decision, None])
+        for m in rx.release(t + 0.09):
+            trace[m.sender][m.seq][1] = m.release_time
+    return trace
+
+
+def test_same_seed_same_trace_whatever_the_interleaving():
+    a = run_trace(7, [1, 2, 3])
+    assert a == run_trace(7, [1, 2, 3])
+    assert a == run_trace(7, [3, 1, 2])  # per-link streams: sender order does not matter
+    b = run_trace(8, [1, 2, 3])
+    assert a != b
+    assert all(a[j] != b[j] for j in (1, 2, 3))
+    assert a[1] != a[2]  # links are independent streams, not copies
+
+
+@settings(max_examples=40, deadline=None)
+@given(ops=st.lists(st.tuples(st.integers(0, 4), st.floats(0, 1), st.floats(0, 1),
+                              st.booleans()), max_size=80),
+       seed=st.integers(0, 1000))
+def test_counters_add_up(ops, seed):
+    rx = Receiver(0, 5, seed=seed, net=net(topology="disk", range=0.5, loss=0.2,
+                                           latency_ms=30, jitter_ms=20))
+    t = 0.0
+    for seq, (sender, x, y, poll) in enumerate(ops):
+        t += 0.01
+        rx.offer(sender, seq, t, (x, y), (0.5, 0.5), now=t)
+        if poll:
+            rx.release(t)
+        assert balanced(rx.counters())
+    rx.release(math.inf)
+    c = rx.counters()
+    assert balanced(c) and c["queued"] == 0
+    assert c["received"] == sum(1 for s, *_ in ops if s != 0)
+
+
+def test_merge_counters():
+    a = Receiver(0, 2, seed=0, net=net(latency_ms=10))
+    b = Receiver(1, 2, seed=0, net=net(latency_ms=30))
+    a.offer(1, 0, 0.0, O, O, now=0.0)
+    b.offer(0, 0, 0.0, O, O, now=0.0)
+    a.release(1.0)
+    b.release(1.0)
+    idle = Receiver(0, 2, seed=0, net=net()).counters()
+    m = merge_counters([a.counters(), b.counters(), idle])
+    assert m["delivered"] == 2 and m["delay_n"] == 2
+    assert m["delay_min"] == m["delay_max"] == 1.0  # the idle receiver's 0.0 is not a minimum
+    assert all(math.isnan(v) for v in delay_mean_std(idle))
