@@ -45,7 +45,7 @@ class SwarmConfig:
 class ControlConfig:
     law: str = "mixing"  # "mixing" (H_alpha), "voronoi" (alpha = -inf), "potential" (eq. 10)
     alpha: float = -1.0  # -inf is allowed; law = "voronoi" forces it
-    gain: float = 3.0
+    gain: float = 40.0  # the raw gradient is slow on the flat figure-5 density: M_i ~ 0.03
     rate_hz: float = 10.0
     # "gradient": u = -k dH/dp_i (the paper's controller, used for its figures);
     # "lloyd": u = k (C_i - p_i), the gradient divided by the cell mass M_i.
@@ -302,6 +302,12 @@ def validate(cfg: Config) -> None:
     if e.density == "grid":
         _check(e.grid_file is not None, "environment.grid_file",
                "is required when environment.density = \"grid\"")
+        from agent.density import load_grid
+
+        try:
+            load_grid(e.grid_file)
+        except ValueError as exc:
+            raise ConfigError(f"environment.grid_file: {exc}") from None
     _check(4 <= e.resolution <= 2000, "environment.resolution",
            f"must be in [4, 2000], got {e.resolution}")
 
@@ -318,6 +324,10 @@ def validate(cfg: Config) -> None:
     _check(n.burst_length >= 1, "network.burst_length", f"must be >= 1, got {n.burst_length}")
     _check(not (n.loss_model == "gilbert_elliott" and n.loss >= 1), "network.loss",
            "must be < 1 for the gilbert_elliott model")
+    _check(not (n.loss_model == "gilbert_elliott" and n.loss < 1
+                and n.burst_length < n.loss / (1 - n.loss)), "network.burst_length",
+           f"must be >= loss / (1 - loss) = {n.loss / (1 - min(n.loss, 0.999)):.3g} for a mean loss "
+           f"of {n.loss} (the good state cannot leave faster than every step)")
     _check(n.loss_scale > 0, "network.loss_scale", f"must be > 0, got {n.loss_scale}")
     _check(0 <= n.latency_ms < 60_000, "network.latency_ms", f"must be in [0, 60000), got {n.latency_ms}")
     _check(0 <= n.jitter_ms < 60_000, "network.jitter_ms", f"must be in [0, 60000), got {n.jitter_ms}")
@@ -384,7 +394,13 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
             raise ConfigError(f"{p}: config file not found") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML ({exc})") from None
-    return from_dict(apply_overrides(raw, overrides or []))
+    raw = apply_overrides(raw, overrides or [])
+    env = raw.get("environment")
+    if isinstance(env, dict) and isinstance(env.get("grid_file"), str):
+        # relative to the config file, and absolute in the resolved config.toml every process reads
+        base = Path(path).parent if path is not None else Path.cwd()
+        env["grid_file"] = str((base / env["grid_file"]).resolve())
+    return from_dict(raw)
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

@@ -1,0 +1,154 @@
+"""The files of a run directory, written the same way by the emulator and the reference simulator.
+
+``metrics.csv`` and ``trajectories.csv`` are flushed row by row and ``events.jsonl`` line by
+line, so a run that is killed keeps everything it measured up to that moment; ``summary.json``
+is written once, atomically. The rerun recording holds the same data for viewing.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+METRICS_COLUMNS = (
+    "t", "H_alpha", "n_alive", "max_speed",
+    "sent", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms", "delay_std_ms",
+)
+COUNTERS = ("sent", "delivered", "dropped_loss", "dropped_range")
+
+
+class CsvLog:
+    """A CSV file with a fixed header, flushed after every row."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]):
+        self.columns = columns
+        self._file = open(path, "w", newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(columns)
+        self._file.flush()
+
+    def row(self, **values) -> None:
+        self._writer.writerow([_fmt(values.get(c, "")) for c in self.columns])
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ""
+    return v
+
+
+class EventLog:
+    """events.jsonl: one JSON object per line (failures injected and detected, run milestones)."""
+
+    def __init__(self, path: Path):
+        self._file = open(path, "a")
+
+    def write(self, event: str, t: float, **fields) -> None:
+        self._file.write(json.dumps({"event": event, "t": round(t, 6), **fields}) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """metrics.csv as columns of floats (empty cells are NaN)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {c: np.array([]) for c in METRICS_COLUMNS}
+    return {c: np.array([float(r[c]) if r.get(c) not in ("", None) else math.nan for r in rows])
+            for c in rows[0]}
+
+
+def read_events(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+class Convergence:
+    """Converged at t when every tracked robot moved slower than ``tolerance`` (units/s) on
+    average over the last ``settle_s`` seconds. The same rule serves ``swarm sim`` and
+    ``swarm run``, so their t_converged can be compared."""
+
+    def __init__(self, tolerance: float, settle_s: float):
+        self.tolerance, self.settle_s = tolerance, settle_s
+        self._history: deque[tuple[float, dict[int, np.ndarray]]] = deque()
+        self.t_converged: float | None = None
+
+    def update(self, t: float, positions: dict[int, np.ndarray]) -> bool:
+        self._history.append((t, {i: np.asarray(p, float) for i, p in positions.items()}))
+        while len(self._history) > 2 and self._history[1][0] <= t - self.settle_s:
+            self._history.popleft()
+        t0, old = self._history[0]
+        span = t - t0
+        common = positions.keys() & old.keys()
+        if span < self.settle_s - 1e-9 or not common:
+            return False
+        speed = max(float(np.linalg.norm(self._history[-1][1][i] - old[i])) for i in common) / span
+        if speed < self.tolerance:
+            if self.t_converged is None:
+                self.t_converged = t
+            return True
+        return False
+
+
+class Recording:
+    """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
+
+    def __init__(self, path: Path, recording_id: str, trail: int = 600):
+        import rerun as rr  # imported here: a process that records nothing need not load it
+
+        self._rr = rr
+        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id)
+        self._rec.save(str(path))
+        self._trails: dict[int, deque] = {}
+        self._trail = trail
+
+    def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
+                  H: float | None = None) -> None:
+        rr, rec = self._rr, self._rec
+        rec.set_time("t", duration=t)
+        ids = sorted(positions)
+        pts = np.array([positions[i] for i in ids]).reshape(-1, 2)
+        rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
+                                            class_ids=ids))
+        for i in ids:
+            self._trails.setdefault(i, deque(maxlen=self._trail)).append(positions[i])
+        rec.log("world/trails", rr.LineStrips2D([np.array(self._trails[i]) for i in ids],
+                                                radii=0.003, class_ids=ids))
+        if cells is not None:
+            rec.log("world/voronoi", rr.LineStrips2D(
+                [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,
+                colors=[(120, 120, 120)]))
+        if edges is not None:
+            rec.log("world/links", rr.LineStrips2D(
+                [[positions[a], positions[b]] for a, b in edges if a in positions and b in positions],
+                radii=0.0015, colors=[(60, 140, 220)]))
+        if H is not None and math.isfinite(H):
+            rec.log("metrics/H_alpha", rr.Scalars(H))
+
+    def log_event(self, t: float, text: str) -> None:
+        self._rec.set_time("t", duration=t)
+        self._rec.log("events", self._rr.TextLog(text))
+
+    def close(self) -> None:
+        self._rec.flush()
+        self._rec.disconnect()
