@@ -237,8 +237,16 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
 
 
 def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:
+    """All cells of a configuration. Of robots at the same position, the lowest index takes
+    the cell and the others get an empty one, so the cells still tile Q."""
     P = np.asarray(P, float)
-    return [voronoi_cell(P[i], np.delete(P, i, axis=0)) for i in range(len(P))]
+    cells = []
+    for i in range(len(P)):
+        if (np.abs(P[:i] - P[i]).max(axis=1) == 0).any():
+            cells.append(UNIT_SQUARE[:0])
+        else:
+            cells.append(voronoi_cell(P[i], np.delete(P, i, axis=0)))
+    return cells
 
 
 def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
