@@ -49,6 +49,77 @@ def _sim(args) -> int:
     return 0
 
 
+def _run(args) -> int:
+    from experiments import figures, runner
+
+    cfg = config_mod.load(args.config, args.overrides)
+    if args.connect:
+        _endpoint(args.connect)
+    run_dir = new_run_dir(args.out, "run")
+    print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
+          f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
+          file=sys.stderr)
+    try:
+        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress())
+    except runner.RunError as exc:
+        print(f"swarm run: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
+        return runner.EXIT_INTERRUPTED
+    figures.draw(run_dir)
+    state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
+        f"not converged by t = {summary['t_end']:.1f} s"
+    delay = "" if summary["delay_mean_ms"] is None else \
+        f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
+    print(f"{run_dir}: {state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}; "
+          f"{len(summary['alive'])}/{summary['n_robots']} alive; messages sent {summary['sent']}, "
+          f"delivered {summary['delivered']}, lost {summary['dropped_loss']}, "
+          f"out of range {summary['dropped_range']}{delay}")
+    return 0
+
+
+def _endpoint(text: str) -> str:
+    from netmodel import session
+
+    try:
+        return session.check_endpoint(text)
+    except ValueError as exc:
+        raise config_mod.ConfigError(str(exc)) from None
+
+
+def _router(args) -> int:
+    from netmodel import router
+
+    return router.main(_endpoint(args.listen))
+
+
+def _agent(args) -> int:
+    from agent import robot
+
+    cfg = config_mod.load(args.config)
+    return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect])
+
+
+def _supervisor(args) -> int:
+    from supervisor import supervisor
+
+    cfg = config_mod.load(args.config)
+    run_dir = new_run_dir(args.out, "run") if args.out is None or not Path(args.out).exists() else Path(args.out)
+    config_mod.save(cfg, run_dir / "config.toml")
+    return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir)
+
+
+def _run_id(text: str) -> str:
+    from netmodel import session
+
+    try:
+        session.Keys(text)
+    except ValueError as exc:
+        raise config_mod.ConfigError(f"--run: {exc}") from None
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm",
@@ -57,6 +128,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="reference simulation: all robots in one process, no messaging")
     _add_config_args(p)
     p.set_defaults(func=_sim)
+
+    p = sub.add_parser("run", help="the emulator: a router, a supervisor and one process per robot")
+    _add_config_args(p)
+    p.add_argument("--connect", metavar="ENDPOINT",
+                   help="use this running router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                   help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
+    p.set_defaults(func=_router)
+
+    for name, help_text in (("agent", "one robot process"), ("supervisor", "the supervisor process")):
+        p = sub.add_parser(name, help=help_text)
+        if name == "agent":
+            p.add_argument("--id", type=int, required=True, help="robot id, 0 .. swarm.n_robots - 1")
+        p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
+        p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                       help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+        p.add_argument("--config", required=True, help="the run's resolved config.toml")
+        if name == "supervisor":
+            p.add_argument("--out", help="run directory (created if missing)")
+        p.set_defaults(func=_agent if name == "agent" else _supervisor)
     return parser
 
 

@@ -77,6 +77,7 @@ class NetworkConfig:
     jitter: str = "normal"  # "normal", "uniform", "exponential"
     reorder: bool = True  # False: each link delivers in send order
     staleness_s: float = 1.0  # a robot forgets a neighbour not heard from for this long
+    poll_ms: float = 5.0  # a robot takes messages in this often between control ticks
 
 
 @dataclass(frozen=True, slots=True)
@@ -334,6 +335,7 @@ def validate(cfg: Config) -> None:
     _check(n.jitter in ("normal", "uniform", "exponential"), "network.jitter",
            f"expected \"normal\", \"uniform\" or \"exponential\", got {n.jitter!r}")
     _check(n.staleness_s > 0, "network.staleness_s", f"must be > 0, got {n.staleness_s}")
+    _check(0.1 <= n.poll_ms <= 1000, "network.poll_ms", f"must be in [0.1, 1000], got {n.poll_ms}")
 
     _check(0 < r.duration_s < math.inf, "run.duration_s", f"must be > 0, got {r.duration_s}")
     _check(r.tolerance > 0, "run.tolerance", f"must be > 0, got {r.tolerance}")

@@ -1,0 +1,219 @@
+"""``swarm run``: start a router, the supervisor and one process per robot; watch; tear down.
+
+Every child is started with ``subprocess`` (fork + exec, never a bare fork of a process that
+has loaded zenoh) in its own session, so it can be ended by its process group, and only the
+processes this runner started are ever signalled. The runner itself opens no zenoh session: it
+follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
+
+The run fails (non-zero exit, a one-line reason naming the process) when the router, the
+supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it cleanly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from experiments import config as config_mod
+from netmodel import session
+from supervisor.records import read_events
+
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+class RunError(RuntimeError):
+    """The run failed; the message names the process and says why in one line."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log: Path
+    expected_exit: set[int] = field(default_factory=lambda: {0})
+
+
+def _swarm(*args: str) -> list[str]:
+    return [sys.executable, "-m", "experiments.cli", *args]
+
+
+def _spawn(name: str, argv: list[str], log: Path) -> Child:
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    return Child(name, proc, log)
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()]
+    except FileNotFoundError:
+        return ""
+    return lines[-1].strip() if lines else ""
+
+
+def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
+    """Start ``swarm router`` and wait for the "listening" line in its log (the event that it
+    accepts connections; a log file rather than a pipe, which could fill and block it)."""
+    log = run_dir / "logs" / "router.log"
+    child = _spawn("router", _swarm("router", "--listen", endpoint), log)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if b"router listening on" in log.read_bytes():
+            return child
+        if child.proc.poll() is not None:
+            raise RunError(f"router exited with status {child.proc.returncode}: {_last_line(log)}")
+        time.sleep(0.01)
+    stop_all([child])
+    raise RunError(f"router did not start listening on {endpoint} within {timeout:g} s")
+
+
+def stop_all(children: list[Child], grace: float = 5.0) -> None:
+    """SIGTERM each child's process group, wait up to ``grace`` seconds, then SIGKILL."""
+    for c in children:
+        if c.proc.poll() is None:
+            _signal_group(c.proc, signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            _signal_group(c.proc, signal.SIGKILL)
+            c.proc.wait()
+    for c in children:
+        _signal_group(c.proc, signal.SIGKILL)  # anything the child itself may have started
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)  # the child's own session: pgid == its pid
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class Progress:
+    """One status line: elapsed, H_alpha, robots alive, messages (redrawn in place on a tty)."""
+
+    def __init__(self, stream=sys.stderr, every: float = 5.0):
+        self.stream, self.every = stream, every
+        self.tty = stream.isatty()
+        self._last = -math.inf
+
+    def show(self, run_dir: Path, started: float) -> None:
+        now = time.monotonic()
+        if not self.tty and now - self._last < self.every:
+            return
+        self._last = now
+        row = _last_metrics_row(run_dir / "metrics.csv")
+        if row is None:
+            text = f"[{now - started:5.1f} s] starting robots ..."
+        else:
+            text = (f"[{now - started:5.1f} s] t = {float(row['t']):5.1f} s  H = {float(row['H_alpha']):.6g}"
+                    f"  alive {row['n_alive']}  sent {row['sent']}  delivered {row['delivered']}"
+                    f"  lost {row['dropped_loss']}  out of range {row['dropped_range']}")
+        self.stream.write(("\r\x1b[2K" + text) if self.tty else text + "\n")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+def _last_metrics_row(path: Path) -> dict | None:
+    try:
+        with open(path, "rb") as fh:
+            lines = fh.read().decode(errors="replace").splitlines()
+    except FileNotFoundError:
+        return None
+    if len(lines) < 2:
+        return None
+    values = lines[-1].split(",")
+    header = lines[0].split(",")
+    return dict(zip(header, values)) if len(values) == len(header) else None
+
+
+def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None, progress: Progress | None = None) -> dict:
+    """Run the scenario with one process per robot; returns summary.json's content.
+
+    Raises :class:`RunError` when a part of the run fails and KeyboardInterrupt on Ctrl-C; in
+    every case all processes started here are ended before it returns or raises."""
+    run_dir = Path(run_dir)
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    config_mod.save(cfg, run_dir / "config.toml")
+    run_id = f"{run_dir.name}-{uuid.uuid4().hex[:8]}".replace(".", "_")
+    children: list[Child] = []
+    started = time.monotonic()
+    try:
+        if connect is None:
+            endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+            children.append(start_router(run_dir, endpoint))
+        else:
+            endpoint = session.check_endpoint(connect)
+        conf = str(run_dir / "config.toml")
+        supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
+                                                 "--config", conf, "--out", str(run_dir)),
+                            run_dir / "logs" / "supervisor.log")
+        children.append(supervisor)
+        robots = [_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
+                                              "--connect", endpoint, "--config", conf),
+                         run_dir / "logs" / f"robot-{i}.log")
+                  for i in range(cfg.swarm.n_robots)]
+        children += robots
+        limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
+        while supervisor.proc.poll() is None:
+            if time.monotonic() - started > limit:
+                raise RunError(f"supervisor did not finish within {limit:g} s")
+            _check_children(children, run_dir)
+            if progress:
+                progress.show(run_dir, started)
+            time.sleep(0.1)
+        if progress:
+            progress.show(run_dir, started)
+            progress.done()
+        if supervisor.proc.returncode != 0:
+            raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
+                           f"{_last_line(supervisor.log)}")
+        _wait_robots(robots, run_dir)
+        return json.loads((run_dir / "summary.json").read_text())
+    finally:
+        stop_all(children)
+
+
+def _check_children(children: list[Child], run_dir: Path) -> None:
+    """Raise if any child ended in a way the config's failures do not explain."""
+    events = None
+    for c in children:
+        rc = c.proc.poll()
+        if rc is None:
+            continue
+        if c.name.startswith("robot"):
+            events = read_events(run_dir / "events.jsonl") if events is None else events
+            mode = {e["robot"]: e["mode"] for e in events if e["event"] == "failure_injected"}.get(
+                int(c.name.split()[1]))
+            ended = any(e["event"] == "run_end" for e in events)  # the supervisor said stop
+            if (mode == "crash" and rc == -signal.SIGKILL) or (rc == 0 and (mode == "stop" or ended)):
+                continue
+        elif c.name == "supervisor":
+            continue  # handled by the caller
+        raise RunError(f"{c.name} (pid {c.proc.pid}) exited unexpectedly with status {rc}: "
+                       f"{_last_line(c.log) or 'no output'} (log: {c.log})")
+
+
+def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0) -> None:
+    """After the supervisor's stop command every robot should exit by itself, cleanly."""
+    deadline = time.monotonic() + timeout
+    for c in robots:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            raise RunError(f"{c.name} (pid {c.proc.pid}) did not exit after the stop command") from None
+    _check_children(robots, run_dir)

@@ -1,0 +1,80 @@
+"""Zenoh session settings and the key space of a run.
+
+Settings measured on these machines (DESIGN.md section 5): multicast scouting and gossip off
+(otherwise peers find each other over the machine's real interface), shared memory off (it leaves
+files in /dev/shm), loopback unless asked otherwise, and a connect timeout so that a client
+started a moment before its router waits for it instead of failing at once.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import zenoh
+
+CONNECT_TIMEOUT_MS = 15_000
+
+
+def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
+    """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if mode != "router":
+        conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+    return conf
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now (each run picks its own, so runs can coexist)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Reject an endpoint zenoh would misread, with a message that names it."""
+    proto, sep, rest = endpoint.partition("/")
+    host, colon, port = rest.rpartition(":")
+    if not sep or proto not in ("tcp", "udp", "quic", "tls", "ws") or not colon or not host \
+            or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"endpoint {endpoint!r}: expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
+    return endpoint
+
+
+class Keys:
+    """The key expressions of one run; the run id keeps two runs on one router apart."""
+
+    def __init__(self, run: str):
+        if not run or any(c in run for c in "/*$?#"):
+            raise ValueError(f"run id {run!r}: must be non-empty without '/', '*', '$', '?', '#'")
+        base = f"swarm/{run}"
+        self.pose_all = f"{base}/pose/*"
+        self.truth_all = f"{base}/truth/*"
+        self.cmd_all = f"{base}/cmd/all"
+        self.robot_alive_all = f"{base}/alive/robot/*"
+        self.supervisor_alive = f"{base}/alive/supervisor"
+        self._base = base
+
+    def pose(self, i: int) -> str:
+        return f"{self._base}/pose/{i}"
+
+    def truth(self, i: int) -> str:
+        return f"{self._base}/truth/{i}"
+
+    def cmd(self, i: int) -> str:
+        return f"{self._base}/cmd/{i}"
+
+    def robot_alive(self, i: int) -> str:
+        return f"{self._base}/alive/robot/{i}"
+
+
+def key_id(key: str) -> int | None:
+    """The robot id at the end of a key (``.../pose/3`` -> 3), None if it is not one."""
+    tail = str(key).rpartition("/")[2]
+    return int(tail) if tail.isdigit() and len(tail) < 7 else None

@@ -1,0 +1,247 @@
+"""The supervisor process: ``swarm supervisor --run RUN --connect EP --config FILE --out DIR``.
+
+It sees ground truth (each robot's true state on ``truth/<id>``, which bypasses the network
+model) and liveliness, and
+
+* waits until every robot is up, then starts them all at one instant t0 (its "start" command,
+  repeated every tick, is also the heartbeat the robots' watchdogs listen for);
+* samples H_alpha of the alive robots at ``run.metrics_hz`` with the same code as the robots;
+* injects the config's failures at their times and records when each was detected: crash
+  (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
+  liveliness DELETE, freeze and silent by the robot's telemetry (its reported mode);
+* decides convergence with the rule ``swarm sim`` uses, stops the robots and writes the run
+  directory (metrics.csv, trajectories.csv, events.jsonl, recording.rrd, summary.json).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agent import control
+from agent.density import Grid, density_from_config
+from experiments.config import Config
+from netmodel import session, wire
+from netmodel.link import delay_mean_std, merge_counters
+from supervisor.records import (COUNTERS, METRICS_COLUMNS, Convergence, CsvLog, EventLog,
+                                Recording, write_json)
+
+EXIT_FAILED = 1
+
+
+class RunFailed(RuntimeError):
+    """The run could not go on; the message says why in one line."""
+
+
+def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
+    stopping = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.append(True))
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    control.tune_allocator()
+    try:
+        with zenoh.open(session.config("client", connect=connect)) as z:
+            return Supervisor(cfg, run, z, run_dir, stopping).run()
+    except RunFailed as exc:
+        print(f"supervisor: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+class Supervisor:
+    def __init__(self, cfg: Config, run: str, z: zenoh.Session, run_dir: Path, stopping: list):
+        self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
+        self.n = cfg.swarm.n_robots
+        self.keys = session.Keys(run)
+        self.law = control.law_from_config(cfg.control)
+        self.grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+        self.alive: set[int] = set()
+        self.truth: dict[int, wire.Truth] = {}
+        self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
+        self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
+        self.failures: list[dict] = []
+        self.malformed_truth = 0
+        self.last_truth = time.time()
+        self.t0: float | None = None
+
+    # ---- the run --------------------------------------------------------------------------
+
+    def run(self) -> int:
+        cfg, keys, z = self.cfg, self.keys, self.z
+        token = z.liveliness().declare_token(keys.supervisor_alive)
+        self.live_sub = z.liveliness().declare_subscriber(
+            keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)
+        self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(16 * self.n + 64))
+        self.cmd_pub = z.declare_publisher(keys.cmd_all)
+        self.events = EventLog(self.run_dir / "events.jsonl")
+        try:
+            self._wait_for_robots()
+            return self._supervise()
+        finally:
+            self.cmd_pub.put(wire.encode_command("stop", time.time()))
+            self.events.close()
+            for entity in (self.cmd_pub, self.truth_sub, self.live_sub, token):
+                entity.undeclare()
+
+    def _wait_for_robots(self) -> None:
+        deadline = time.time() + self.cfg.run.startup_timeout_s
+        while not (len(self.alive) == self.n and len(self.truth) == self.n):
+            if self.stopping:
+                raise RunFailed("interrupted while waiting for the robots")
+            if time.time() > deadline:
+                missing = sorted(set(range(self.n)) - (self.alive & set(self.truth)))
+                raise RunFailed(f"robots {missing} did not come up within "
+                                f"run.startup_timeout_s = {self.cfg.run.startup_timeout_s:g} s")
+            self._drain(time.time())
+            time.sleep(0.02)
+
+    def _supervise(self) -> int:
+        cfg, run_dir = self.cfg, self.run_dir
+        self.t0 = time.time()
+        self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
+        pending = sorted(cfg.failures, key=lambda f: f.at_s)
+        conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
+        metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
+        traj = CsvLog(run_dir / "trajectories.csv", ("t", "id", "x", "y"))
+        rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
+        period = 1.0 / cfg.run.metrics_hz
+        H_initial = H = math.nan
+        prev: dict[int, np.ndarray] = {}
+        converged = False
+        tick = 0
+        try:
+            while True:
+                now = time.time()
+                t = now - self.t0
+                self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))
+                self._drain(now)
+                while pending and pending[0].at_s <= t:
+                    self._inject(pending.pop(0), t, rec)
+                    conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
+                if now - self.last_truth > cfg.run.watchdog_s and self.alive:
+                    raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
+                                    "(is the router still up?)")
+
+                pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
+                P = np.array(list(pos.values())).reshape(-1, 2)
+                H = control.cost(P, self.law, self.grid) if len(P) else math.nan
+                if tick == 0:
+                    H_initial = H
+                speed = max((float(np.linalg.norm(p - prev[i])) / period for i, p in pos.items()
+                             if i in prev), default=0.0)
+                prev = pos
+                totals = merge_counters(self.counters.values())
+                mean, std = delay_mean_std(totals)
+                metrics.row(t=t, H_alpha=H, n_alive=len(pos), max_speed=speed,
+                            delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
+                            **{k: int(totals.get(k, 0)) for k in COUNTERS})
+                for i, p in pos.items():
+                    traj.row(t=t, id=i, x=float(p[0]), y=float(p[1]))
+                edges = [(i, j) for i in pos for j in self.truth[i].neighbors]
+                cells = control.voronoi_cells(P) if len(P) else []
+                rec.log_state(t, pos, cells=cells, edges=edges, H=H)
+
+                if conv.update(t, pos) and not pending and not self.injected:
+                    converged = True
+                    break
+                if t >= cfg.run.duration_s or not self.alive or self.stopping:
+                    break
+                tick += 1
+                self._wait_until(self.t0 + tick * period)
+        finally:
+            metrics.close()
+            traj.close()
+            rec.close()
+
+        t_end = time.time() - self.t0
+        self.events.write("run_end", t_end, converged=converged,
+                          interrupted=bool(self.stopping))
+        totals = merge_counters(self.counters.values())
+        mean, std = delay_mean_std(totals)
+        summary = {
+            "kind": "emulator",
+            "n_robots": self.n,
+            "law": cfg.control.law,
+            "alpha": str(cfg.alpha) if math.isinf(cfg.alpha) else cfg.alpha,
+            "H_initial": H_initial,
+            "H_final": H,
+            "converged": converged,
+            "t_converged": conv.t_converged if converged else None,
+            "t_end": t_end,
+            "final_positions": {str(i): list(self.truth[i].p) for i in sorted(self.alive)},
+            "alive": sorted(self.alive),
+            **{k: int(totals.get(k, 0)) for k in COUNTERS},
+            "received": int(totals.get("received", 0)),
+            "malformed": int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            "malformed_truth": self.malformed_truth,
+            "late_ticks": int(totals.get("late_ticks", 0)),
+            "delay_mean_ms": None if math.isnan(mean) else 1e3 * mean,
+            "delay_std_ms": None if math.isnan(std) else 1e3 * std,
+            "failures": self.failures,
+            "undetected": sorted(self.injected),
+            "interrupted": bool(self.stopping),
+        }
+        write_json(self.run_dir / "summary.json", summary)
+        return 0
+
+    # ---- inputs ---------------------------------------------------------------------------
+
+    def _t(self, now: float) -> float:
+        return 0.0 if self.t0 is None else now - self.t0
+
+    def _drain(self, now: float) -> None:
+        while (s := self.live_sub.try_recv()) is not None:
+            i = session.key_id(s.key_expr)
+            if i is None or i >= self.n:
+                continue
+            if s.kind == zenoh.SampleKind.PUT:
+                self.alive.add(i)
+            else:
+                self.alive.discard(i)
+                self._detected(i, now, "liveliness", expected=("crash", "stop"))
+        while (s := self.truth_sub.try_recv()) is not None:
+            m = wire.decode_truth(s.payload.to_bytes(), self.n)
+            if m is None or m.id != session.key_id(s.key_expr):
+                self.malformed_truth += 1
+                continue
+            old = self.truth.get(m.id)
+            if old is None or m.seq > old.seq:
+                self.truth[m.id] = m
+                self.counters[m.id] = m.counters
+                self.last_truth = now
+            if m.mode in ("frozen", "silent"):
+                self._detected(m.id, now, "telemetry", expected=(m.mode.replace("frozen", "freeze"),))
+
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
+        to the metrics period."""
+        while (now := time.time()) < deadline and not self.stopping:
+            self._drain(now)
+            time.sleep(min(0.005, max(0.0, deadline - now)))
+
+    def _inject(self, failure, t: float, rec: Recording) -> None:
+        for r in failure.robots:
+            if r not in self.alive:
+                self.events.write("failure_skipped", t, robot=r, mode=failure.mode, reason="not alive")
+                continue
+            self.events.write("failure_injected", t, robot=r, mode=failure.mode)
+            rec.log_event(t, f"robot {r}: {failure.mode} injected")
+            self.injected[r] = (failure.mode, t)
+            self.z.put(self.keys.cmd(r), wire.encode_command(failure.mode, time.time()))
+
+    def _detected(self, i: int, now: float, by: str, expected: tuple[str, ...]) -> None:
+        t = self._t(now)
+        if i in self.injected and self.injected[i][0] in expected:
+            mode, t_injected = self.injected.pop(i)
+            latency = t - t_injected
+            self.events.write("failure_detected", t, robot=i, mode=mode, by=by, latency_s=round(latency, 6))
+            self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
+                                  "detected_at": t, "latency_s": latency, "by": by})
+        elif by == "liveliness" and self.t0 is not None:
+            self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
