@@ -65,6 +65,7 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
     """Start ``swarm router`` and wait for the "listening" line in its log (the event that it
     accepts connections; a log file rather than a pipe, which could fill and block it)."""
     log = run_dir / "logs" / "router.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
     child = _spawn("router", _swarm("router", "--listen", endpoint), log)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -89,15 +90,20 @@ def stop_all(children: list[Child], grace: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             _signal_group(c.proc, signal.SIGKILL)
             c.proc.wait()
-    for c in children:
-        _signal_group(c.proc, signal.SIGKILL)  # anything the child itself may have started
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    """Signal the child's process group if it leads one (our children do), else the child.
+    Never after it was reaped: its pid could then belong to someone else."""
+    if proc.poll() is not None:
+        return
     try:
-        os.killpg(proc.pid, sig)  # the child's own session: pgid == its pid
+        if os.getpgid(proc.pid) == proc.pid:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
     except (ProcessLookupError, PermissionError):
-        pass
+        pass  # already gone (a zombie's group may be gone too)
 
 
 class Progress:
@@ -141,7 +147,8 @@ def _last_metrics_row(path: Path) -> dict | None:
     return dict(zip(header, values)) if len(values) == len(header) else None
 
 
-def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None, progress: Progress | None = None) -> dict:
+def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
+        progress: Progress | None = None, run_id: str | None = None) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
     Raises :class:`RunError` when a part of the run fails and KeyboardInterrupt on Ctrl-C; in
@@ -149,7 +156,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None, progr
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
-    run_id = f"{run_dir.name}-{uuid.uuid4().hex[:8]}".replace(".", "_")
+    run_id = run_id or f"{run_dir.name}-{uuid.uuid4().hex[:8]}".replace(".", "_")
     children: list[Child] = []
     started = time.monotonic()
     try:

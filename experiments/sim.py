@@ -16,8 +16,8 @@ import numpy as np
 from agent import control
 from agent.density import Grid, density_from_config
 from experiments import config as config_mod
-from supervisor.records import (METRICS_COLUMNS, Convergence, CsvLog, EventLog, Recording,
-                                write_json)
+from supervisor.records import (METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence, CsvLog,
+                                EventLog, Recording, write_json)
 
 
 def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
@@ -37,7 +37,7 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
 
     config_mod.save(cfg, run_dir / "config.toml")
     metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
-    traj = CsvLog(run_dir / "trajectories.csv", ("t", "id", "x", "y"))
+    traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
     events = EventLog(run_dir / "events.jsonl")
     rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
 
@@ -47,7 +47,8 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
         metrics.row(t=t, H_alpha=H, n_alive=len(ids), max_speed=speed,
                     sent=0, delivered=0, dropped_loss=0, dropped_range=0)
         for i in ids:
-            traj.row(t=t, id=int(i), x=float(P[i, 0]), y=float(P[i, 1]))
+            seen = " ".join(str(j) for j in ids if j != i and not silent[j])
+            traj.row(t=t, id=int(i), x=float(P[i, 0]), y=float(P[i, 1]), neighbors=seen)
         cells = control.voronoi_cells(P[ids]) if law.voronoi else None
         rec.log_state(t, {int(i): P[i] for i in ids}, cells=cells, H=H)
         return H

@@ -20,6 +20,8 @@ METRICS_COLUMNS = (
     "t", "H_alpha", "n_alive", "max_speed",
     "sent", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms", "delay_std_ms",
 )
+# neighbors: the ids a robot used in its last control step (space separated; sim: everyone)
+TRAJECTORY_COLUMNS = ("t", "id", "x", "y", "neighbors")
 COUNTERS = ("sent", "delivered", "dropped_loss", "dropped_range")
 
 

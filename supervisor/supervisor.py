@@ -29,8 +29,8 @@ from agent.density import Grid, density_from_config
 from experiments.config import Config
 from netmodel import session, wire
 from netmodel.link import delay_mean_std, merge_counters
-from supervisor.records import (COUNTERS, METRICS_COLUMNS, Convergence, CsvLog, EventLog,
-                                Recording, write_json)
+from supervisor.records import (COUNTERS, METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence,
+                                CsvLog, EventLog, Recording, write_json)
 
 EXIT_FAILED = 1
 
@@ -108,7 +108,7 @@ class Supervisor:
         pending = sorted(cfg.failures, key=lambda f: f.at_s)
         conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
-        traj = CsvLog(run_dir / "trajectories.csv", ("t", "id", "x", "y"))
+        traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
         period = 1.0 / cfg.run.metrics_hz
         H_initial = H = math.nan
@@ -142,7 +142,8 @@ class Supervisor:
                             delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
                             **{k: int(totals.get(k, 0)) for k in COUNTERS})
                 for i, p in pos.items():
-                    traj.row(t=t, id=i, x=float(p[0]), y=float(p[1]))
+                    traj.row(t=t, id=i, x=float(p[0]), y=float(p[1]),
+                             neighbors=" ".join(map(str, self.truth[i].neighbors)))
                 edges = [(i, j) for i in pos for j in self.truth[i].neighbors]
                 cells = control.voronoi_cells(P) if len(P) else []
                 rec.log_state(t, pos, cells=cells, edges=edges, H=H)
