@@ -105,7 +105,9 @@ def _supervisor(args) -> int:
     from supervisor import supervisor
 
     cfg = config_mod.load(args.config)
-    run_dir = new_run_dir(args.out, "run") if args.out is None or not Path(args.out).exists() else Path(args.out)
+    # may exist: the runner creates it and puts config.toml there before starting us
+    run_dir = Path(args.out) if args.out else new_run_dir(None, "run")
+    run_dir.mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
     return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir)
 

@@ -33,6 +33,7 @@ from supervisor.records import (COUNTERS, METRICS_COLUMNS, TRAJECTORY_COLUMNS, C
                                 CsvLog, EventLog, Recording, write_json)
 
 EXIT_FAILED = 1
+FAILED_MODES = {"frozen": "freeze", "silent": "silent"}  # reported mode -> failure that causes it
 
 
 class RunFailed(RuntimeError):
@@ -216,8 +217,8 @@ class Supervisor:
                 self.truth[m.id] = m
                 self.counters[m.id] = m.counters
                 self.last_truth = now
-            if m.mode in ("frozen", "silent"):
-                self._detected(m.id, now, "telemetry", expected=(m.mode.replace("frozen", "freeze"),))
+            if m.mode in FAILED_MODES:
+                self._detected(m.id, now, "telemetry", expected=(FAILED_MODES[m.mode],))
 
     def _wait_until(self, deadline: float) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
