@@ -105,10 +105,13 @@ class Robot:
                     self.counts["late_ticks"] += 1
                     deadline = time.monotonic()  # do not catch up with a burst of ticks
                 # Between ticks, take messages in every network.poll_ms: a pose is then
-                # delivered (and its delay measured) to within poll_ms, not to a whole period.
-                while (left := deadline - time.monotonic()) > 0:
+                # delivered (and its delay measured), and a command obeyed, to within poll_ms
+                # rather than a whole period.
+                while (left := deadline - time.monotonic()) > 0 and not self.stop.requested:
                     time.sleep(min(left, poll))
-                    self._receive(time.time())
+                    now = time.time()
+                    self._commands(now)
+                    self._receive(now)
         finally:
             for entity in (self.pose_pub, self.truth_pub, self.poses, *self.cmds, token):
                 entity.undeclare()

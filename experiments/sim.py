@@ -17,7 +17,7 @@ from agent import control
 from agent.density import Grid, density_from_config
 from experiments import config as config_mod
 from supervisor.records import (METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence, CsvLog,
-                                EventLog, Recording, write_json)
+                                EventLog, Recording, run_summary, write_json)
 
 
 def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
@@ -95,22 +95,11 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
         events.close()
         rec.close()
 
-    summary = {
-        "kind": "sim",
-        "n_robots": n,
-        "law": cfg.control.law,
-        "alpha": str(cfg.alpha) if np.isinf(cfg.alpha) else cfg.alpha,
-        "H_initial": H_initial,
-        "H_final": H_final,
-        "converged": converged,
-        "t_converged": conv.t_converged if converged else None,
-        "t_end": t,
-        "steps": step,
-        "final_positions": {str(i): P[i].tolist() for i in np.flatnonzero(alive)},
-        "alive": [int(i) for i in np.flatnonzero(alive)],
-        "sent": 0, "delivered": 0, "dropped_loss": 0, "dropped_range": 0,
-        "wall_time_s": time.perf_counter() - wall0,
-    }
+    summary = run_summary(
+        "sim", cfg, H_initial, H_final, conv.t_converged if converged else None, t,
+        {int(i): P[i] for i in np.flatnonzero(alive)}, steps=step,
+        sent=0, delivered=0, dropped_loss=0, dropped_range=0,
+        wall_time_s=time.perf_counter() - wall0)
     write_json(run_dir / "summary.json", summary)
     return summary
 

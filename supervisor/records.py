@@ -69,6 +69,26 @@ def write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def run_summary(kind: str, cfg, H_initial: float, H_final: float, t_converged: float | None,
+                t_end: float, final_positions: dict[int, list[float]], **extra) -> dict:
+    """The fields of summary.json that ``swarm sim`` and ``swarm run`` share."""
+    alpha = cfg.alpha
+    return {
+        "kind": kind,
+        "n_robots": cfg.swarm.n_robots,
+        "law": cfg.control.law,
+        "alpha": str(alpha) if math.isinf(alpha) else alpha,
+        "H_initial": H_initial,
+        "H_final": H_final,
+        "converged": t_converged is not None,
+        "t_converged": t_converged,
+        "t_end": t_end,
+        "final_positions": {str(i): list(map(float, p)) for i, p in sorted(final_positions.items())},
+        "alive": sorted(final_positions),
+        **extra,
+    }
+
+
 def read_metrics(path: Path) -> dict[str, np.ndarray]:
     """metrics.csv as columns of floats (empty cells are NaN)."""
     with open(path, newline="") as fh:
@@ -115,7 +135,7 @@ class Convergence:
 class Recording:
     """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
 
-    def __init__(self, path: Path, recording_id: str, trail: int = 600):
+    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 0.5):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
         self._rr = rr
@@ -123,6 +143,10 @@ class Recording:
         self._rec.save(str(path))
         self._trails: dict[int, deque] = {}
         self._trail = trail
+        # Re-logging every trail at every sample was half of a reference run's time; the
+        # viewer gets the trails at this period and the positions at every sample.
+        self._trail_every_s = trail_every_s
+        self._next_trail = -math.inf
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
                   H: float | None = None) -> None:
@@ -133,9 +157,11 @@ class Recording:
         rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
                                             class_ids=ids))
         for i in ids:
-            self._trails.setdefault(i, deque(maxlen=self._trail)).append(positions[i])
-        rec.log("world/trails", rr.LineStrips2D([np.array(self._trails[i]) for i in ids],
-                                                radii=0.003, class_ids=ids))
+            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(positions[i]))
+        if t >= self._next_trail:
+            self._next_trail = t + self._trail_every_s
+            rec.log("world/trails", rr.LineStrips2D([list(self._trails[i]) for i in ids],
+                                                    radii=0.003, class_ids=ids))
         if cells is not None:
             rec.log("world/voronoi", rr.LineStrips2D(
                 [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,

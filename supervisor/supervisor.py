@@ -30,7 +30,7 @@ from experiments.config import Config
 from netmodel import session, wire
 from netmodel.link import delay_mean_std, merge_counters
 from supervisor.records import (COUNTERS, METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence,
-                                CsvLog, EventLog, Recording, write_json)
+                                CsvLog, EventLog, Recording, run_summary, write_json)
 
 EXIT_FAILED = 1
 FAILED_MODES = {"frozen": "freeze", "silent": "silent"}  # reported mode -> failure that causes it
@@ -166,29 +166,19 @@ class Supervisor:
                           interrupted=bool(self.stopping))
         totals = merge_counters(self.counters.values())
         mean, std = delay_mean_std(totals)
-        summary = {
-            "kind": "emulator",
-            "n_robots": self.n,
-            "law": cfg.control.law,
-            "alpha": str(cfg.alpha) if math.isinf(cfg.alpha) else cfg.alpha,
-            "H_initial": H_initial,
-            "H_final": H,
-            "converged": converged,
-            "t_converged": conv.t_converged if converged else None,
-            "t_end": t_end,
-            "final_positions": {str(i): list(self.truth[i].p) for i in sorted(self.alive)},
-            "alive": sorted(self.alive),
+        summary = run_summary(
+            "emulator", cfg, H_initial, H, conv.t_converged if converged else None, t_end,
+            {i: self.truth[i].p for i in self.alive},
             **{k: int(totals.get(k, 0)) for k in COUNTERS},
-            "received": int(totals.get("received", 0)),
-            "malformed": int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
-            "malformed_truth": self.malformed_truth,
-            "late_ticks": int(totals.get("late_ticks", 0)),
-            "delay_mean_ms": None if math.isnan(mean) else 1e3 * mean,
-            "delay_std_ms": None if math.isnan(std) else 1e3 * std,
-            "failures": self.failures,
-            "undetected": sorted(self.injected),
-            "interrupted": bool(self.stopping),
-        }
+            received=int(totals.get("received", 0)),
+            malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            malformed_truth=self.malformed_truth,
+            late_ticks=int(totals.get("late_ticks", 0)),
+            delay_mean_ms=None if math.isnan(mean) else 1e3 * mean,
+            delay_std_ms=None if math.isnan(std) else 1e3 * std,
+            failures=self.failures,
+            undetected=sorted(self.injected),
+            interrupted=bool(self.stopping))
         write_json(self.run_dir / "summary.json", summary)
         return 0
 
