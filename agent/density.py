@@ -136,6 +136,7 @@ class Grid:
         self.y = np.ascontiguousarray(self.points[:, 1])
         self.weights = density(self.points) * h * h
         self.lo, self.hi = np.array(lo), np.array(hi)
+        self.min_half_diagonal = float(np.hypot(*(self.hi - self.lo).T).min() / 2)
         self.starts = np.array(starts)
         self.corners = np.stack(
             [self.lo, self.hi, np.column_stack([self.lo[:, 0], self.hi[:, 1]]),

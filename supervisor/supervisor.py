@@ -67,6 +67,7 @@ class Supervisor:
         self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
         self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
         self.failures: list[dict] = []
+        self.lost: set[int] = set()  # robots whose token vanished without an injected failure
         self.malformed_truth = 0
         self.last_truth = time.time()
         self.t0: float | None = None
@@ -115,6 +116,7 @@ class Supervisor:
         H_initial = H = math.nan
         prev: dict[int, np.ndarray] = {}
         converged = False
+        failed = None
         tick = 0
         try:
             while True:
@@ -152,10 +154,15 @@ class Supervisor:
                 if conv.update(t, pos) and not pending and not self.injected:
                     converged = True
                     break
+                if not self.alive and self.lost:
+                    raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
+                                    "failure (is the router still up?)")
                 if t >= cfg.run.duration_s or not self.alive or self.stopping:
                     break
                 tick += 1
                 self._wait_until(self.t0 + tick * period)
+        except RunFailed as exc:
+            failed = str(exc)  # still write what was measured, and say why it ended
         finally:
             metrics.close()
             traj.close()
@@ -163,7 +170,7 @@ class Supervisor:
 
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
-                          interrupted=bool(self.stopping))
+                          interrupted=bool(self.stopping), failed=failed)
         totals = merge_counters(self.counters.values())
         mean, std = delay_mean_std(totals)
         summary = run_summary(
@@ -178,8 +185,12 @@ class Supervisor:
             delay_std_ms=None if math.isnan(std) else 1e3 * std,
             failures=self.failures,
             undetected=sorted(self.injected),
-            interrupted=bool(self.stopping))
+            lost=sorted(self.lost),
+            interrupted=bool(self.stopping),
+            failed=failed)
         write_json(self.run_dir / "summary.json", summary)
+        if failed:
+            raise RunFailed(failed)
         return 0
 
     # ---- inputs ---------------------------------------------------------------------------
@@ -236,4 +247,5 @@ class Supervisor:
             self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
                                   "detected_at": t, "latency_s": latency, "by": by})
         elif by == "liveliness" and self.t0 is not None:
+            self.lost.add(i)
             self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected

@@ -43,7 +43,7 @@ distinct_positions = positions.filter(_separated)
 
 
 @given(st.lists(st.floats(1e-6, 10.0), min_size=1, max_size=6),
-       st.floats(-30.0, 0.99).filter(lambda a: abs(a) > 1e-3))
+       st.floats(-30.0, 0.99).filter(lambda a: abs(a) > 0.05))  # naive formula overflows nearer 0
 def test_mixing_matches_definition(fs, alpha):
     f = np.array(fs)
     expected = (f ** alpha).sum() ** (1 / alpha)

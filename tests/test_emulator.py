@@ -281,6 +281,10 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
         runner.stop_all([router])
     assert "e" in error and ("supervisor" in error["e"] or "robot" in error["e"]), error
     assert "\n" not in error["e"]
+    # what was measured is kept, and the summary says the run did not end normally
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["failed"] or s["interrupted"]) and not s["converged"]
+    assert len(read_metrics(out / "metrics.csv")["t"]) > 3
 
 
 def test_ctrl_c_stops_the_run_cleanly(tmp_path):
