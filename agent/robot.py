@@ -56,7 +56,10 @@ def main(cfg: Config, robot_id: int, run: str, connect: list[str]) -> int:
         return 2
     stop = _Stop()
     control.tune_allocator()
-    with zenoh.open(session.config("client", connect=connect)) as z:
+    z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}")
+    if z is None:
+        return 1
+    with z:
         return Robot(cfg, robot_id, session.Keys(run), z, stop).loop()
 
 

@@ -88,6 +88,7 @@ class RunConfig:
     metrics_hz: float = 10.0  # supervisor's sampling rate of H_alpha
     watchdog_s: float = 5.0  # a robot exits when its supervisor was silent this long
     startup_timeout_s: float = 60.0
+    connect_timeout_s: float = 15.0  # a client waits this long for its router
 
 
 FAILURE_MODES = ("crash", "stop", "freeze", "silent")
@@ -343,6 +344,8 @@ def validate(cfg: Config) -> None:
     _check(0 < r.metrics_hz <= 1000, "run.metrics_hz", f"must be in (0, 1000], got {r.metrics_hz}")
     _check(r.watchdog_s > 0, "run.watchdog_s", f"must be > 0, got {r.watchdog_s}")
     _check(r.startup_timeout_s > 0, "run.startup_timeout_s", f"must be > 0, got {r.startup_timeout_s}")
+    _check(0 < r.connect_timeout_s <= 3600, "run.connect_timeout_s",
+           f"must be in (0, 3600], got {r.connect_timeout_s}")
 
     for i, f in enumerate(cfg.failures):
         _check(f.at_s >= 0, f"failures[{i}].at_s", f"must be >= 0, got {f.at_s}")

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import json
 import socket
+import sys
 
 import zenoh
 
-CONNECT_TIMEOUT_MS = 15_000
-
-
-def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = ()) -> zenoh.Config:
-    """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints."""
+def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
+           connect_timeout_s: float = 15.0) -> zenoh.Config:
+    """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints; a
+    client waits up to ``connect_timeout_s`` for its router."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -26,7 +26,7 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if mode != "router":
-        conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
+        conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
     return conf
 
 
@@ -78,3 +78,13 @@ def key_id(key: str) -> int | None:
     """The robot id at the end of a key (``.../pose/3`` -> 3), None if it is not one."""
     tail = str(key).rpartition("/")[2]
     return int(tail) if tail.isdigit() and len(tail) < 7 else None
+
+
+def open_client(connect: list[str], timeout_s: float, who: str) -> zenoh.Session | None:
+    """A client session, or None after printing one line that names ``who`` and the endpoints."""
+    try:
+        return zenoh.open(config("client", connect=connect, connect_timeout_s=timeout_s))
+    except zenoh.ZError as exc:
+        print(f"{who}: cannot reach a router at {', '.join(connect)} within {timeout_s:g} s ({exc})",
+              file=sys.stderr)
+        return None

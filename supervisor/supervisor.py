@@ -47,8 +47,11 @@ def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     control.tune_allocator()
+    z = session.open_client(connect, cfg.run.connect_timeout_s, "supervisor")
+    if z is None:
+        return EXIT_FAILED
     try:
-        with zenoh.open(session.config("client", connect=connect)) as z:
+        with z:
             return Supervisor(cfg, run, z, run_dir, stopping).run()
     except RunFailed as exc:
         print(f"supervisor: {exc}", file=sys.stderr)
@@ -75,7 +78,7 @@ class Supervisor:
     # ---- the run --------------------------------------------------------------------------
 
     def run(self) -> int:
-        cfg, keys, z = self.cfg, self.keys, self.z
+        keys, z = self.keys, self.z
         token = z.liveliness().declare_token(keys.supervisor_alive)
         self.live_sub = z.liveliness().declare_subscriber(
             keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)

@@ -11,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -317,3 +316,18 @@ def test_default_swarm_run_finishes_within_a_minute(tmp_path):
     assert s["converged"] and len(s["alive"]) == 10 and s["H_final"] < s["H_initial"]
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
     print(f"default swarm run: {wall:.1f} s wall, converged at t = {s['t_converged']:.1f} s")
+
+
+def test_a_robot_without_a_router_says_so_in_one_line(tmp_path):
+    cfg = C.load(None, ["swarm.n_robots=2", "run.connect_timeout_s=1"])
+    C.save(cfg, tmp_path / "c.toml")
+    nowhere = f"tcp/127.0.0.1:{session.free_port()}"
+    for args in (["agent", "--id", "1"], ["supervisor", "--out", str(tmp_path / "run")]):
+        r = subprocess.run(swarm_cli(*args, "--run", "x", "--connect", nowhere, "--config",
+                                     str(tmp_path / "c.toml")), capture_output=True, text=True, timeout=60)
+        assert r.returncode == 1
+        line = r.stderr.strip()
+        assert "\n" not in line and nowhere in line and ("robot 1" in line or "supervisor" in line)
+    r = subprocess.run(swarm_cli("agent", "--id", "7", "--run", "x", "--connect", nowhere, "--config",
+                                 str(tmp_path / "c.toml")), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--id" in r.stderr

@@ -1,7 +1,6 @@
 """Scenario tests of the reference simulator, through its Python API and through the CLI."""
 
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
