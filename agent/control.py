@@ -188,9 +188,12 @@ def _live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) 
     if alpha >= 0:
         return all_tiles  # the weight is not localised: alpha >= 1 is consensus
     # Some corner of a tile is at least half its diagonal from any p_j, and f_0 <= 1 on Q, so the
-    # ratio below is at least f(half diagonal); if even that cannot push the bound under
+    # ratio below is at least f(half diagonal) (or w); if even that cannot push the bound under
     # WEIGHT_EPS (alpha = -1 at 10 x 10-cell tiles of 100^2), no tile can be culled.
-    if (0.5 * grid.min_half_diagonal ** 2) ** (1.0 - alpha) >= WEIGHT_EPS:
+    lowest = 0.5 * grid.min_half_diagonal ** 2
+    if prior_w is not None:
+        lowest = min(lowest, prior_w)
+    if lowest ** (1.0 - alpha) >= WEIGHT_EPS:
         return all_tiles
     near = np.clip(P[0], grid.lo, grid.hi)
     f0_min = 0.5 * ((near - P[0]) ** 2).sum(axis=1)

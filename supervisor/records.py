@@ -147,6 +147,7 @@ class Recording:
         # viewer gets the trails at this period and the positions at every sample.
         self._trail_every_s = trail_every_s
         self._next_trail = -math.inf
+        self._last: tuple[float, list[int]] | None = None
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
                   H: float | None = None) -> None:
@@ -158,10 +159,10 @@ class Recording:
                                             class_ids=ids))
         for i in ids:
             self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(positions[i]))
+        self._last = (t, ids)
         if t >= self._next_trail:
             self._next_trail = t + self._trail_every_s
-            rec.log("world/trails", rr.LineStrips2D([list(self._trails[i]) for i in ids],
-                                                    radii=0.003, class_ids=ids))
+            self._log_trails(t, ids)
         if cells is not None:
             rec.log("world/voronoi", rr.LineStrips2D(
                 [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,
@@ -173,10 +174,17 @@ class Recording:
         if H is not None and math.isfinite(H):
             rec.log("metrics/H_alpha", rr.Scalars(H))
 
+    def _log_trails(self, t: float, ids: list[int]) -> None:
+        self._rec.set_time("t", duration=t)
+        self._rec.log("world/trails", self._rr.LineStrips2D([list(self._trails[i]) for i in ids],
+                                                            radii=0.003, class_ids=ids))
+
     def log_event(self, t: float, text: str) -> None:
         self._rec.set_time("t", duration=t)
         self._rec.log("events", self._rr.TextLog(text))
 
     def close(self) -> None:
+        if self._last is not None:  # the trails up to the last sample, not up to 0.5 s before
+            self._log_trails(*self._last)
         self._rec.flush()
         self._rec.disconnect()
