@@ -139,15 +139,19 @@ def _weights_minus_one(f: np.ndarray, rows, prior_w: float | None) -> np.ndarray
 
 def mixing_weights(f: np.ndarray, alpha: float, rows, prior_w: float | None = None) -> np.ndarray:
     """(f_i / g_alpha)^(alpha - 1) for the robots ``rows`` of ``f`` (n, m), in the log domain."""
+    f = np.asarray(f, dtype=float)
     if alpha == -1.0:
-        return _weights_minus_one(np.asarray(f, dtype=float), rows, prior_w)
-    x, hot = _log_terms(np.asarray(f, dtype=float), alpha, prior_w)
-    log_s = x[rows] - _logsumexp(x)
+        return _weights_minus_one(f, rows, prior_w)
+    if alpha == 1.0:  # g is the sum of the f_j: every weight is exactly 1
+        return np.ones_like(f[rows])
+    x, hot = _log_terms(f, alpha, prior_w)
+    log_s = x[: len(f)][rows] - _logsumexp(x)  # the prior's row is not a robot's
     with np.errstate(over="ignore", invalid="ignore"):
         w = np.exp((alpha - 1.0) / alpha * log_s)
-    if 0 < alpha < 1:
-        # exponent < 0: w_i is infinite where f_i = 0, but its integrand w_i (q - p_i) -> 0 there
-        w = np.where(np.asarray(f)[rows] == 0, 0.0, w)
+    if alpha > 0:
+        # where f_i = 0: for alpha > 1 the weight tends to 0; for 0 < alpha < 1 it is infinite,
+        # but its integrand w_i (q - p_i) tends to 0, which is what the integrals need
+        w = np.where(f[rows] == 0, 0.0, w)
     return w
 
 
@@ -355,7 +359,10 @@ def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
 
 
 def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
-    """The cost the law descends: H_pot, H_V on polygons, or H_alpha on the grid."""
+    """The cost the law descends: H_pot, H_V on polygons, or H_alpha on the grid (NaN for no
+    robots at all)."""
+    if len(P) == 0:
+        return math.nan
     if law.kind == "potential":
         return potential_cost(P)
     if law.voronoi:

@@ -59,6 +59,8 @@ class Gaussians(Density):
             w * _mass_1d(c[0], s) * _mass_1d(c[1], s)
             for c, s, w in zip(self.centers, sig, weights)
         )
+        if z < 1e-12:
+            raise ValueError("the Gaussians have (almost) no mass inside the unit square")
         self.weights = np.asarray(weights, dtype=float) / z
 
     def __call__(self, q: np.ndarray) -> np.ndarray:

@@ -35,6 +35,7 @@ from netmodel import session, wire
 from netmodel.link import Receiver
 
 EXIT_WATCHDOG = 3
+MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
 
 
 class _Stop:
@@ -74,19 +75,20 @@ class Robot:
         self.u = np.zeros(2)
         self.mode = "idle"  # until the supervisor's start; then run / frozen / silent
         self.neighbours: dict[int, tuple[int, float, np.ndarray]] = {}  # id -> seq, heard at, pos
-        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0}
+        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
+                       "nonfinite_control": 0}
         self.started_at = time.time()
         self.last_supervisor: float | None = None
 
     def loop(self) -> int:
         keys, z, period = self.keys, self.z, 1.0 / self.cfg.control.rate_hz
         poll = self.cfg.network.poll_ms / 1e3
-        token = z.liveliness().declare_token(keys.robot_alive(self.id))
         self.poses = z.declare_subscriber(keys.pose_all, zenoh.handlers.RingChannel(max(256, 8 * self.n)))
         self.cmds = [z.declare_subscriber(k, zenoh.handlers.RingChannel(64))
                      for k in (keys.cmd(self.id), keys.cmd_all)]
         self.pose_pub = z.declare_publisher(keys.pose(self.id))
         self.truth_pub = z.declare_publisher(keys.truth(self.id))
+        token = z.liveliness().declare_token(keys.robot_alive(self.id))  # last: alive means listening
         try:
             last_tick = deadline = time.monotonic()
             seq = 0
@@ -115,8 +117,10 @@ class Robot:
                     now = time.time()
                     self._commands(now)
                     self._receive(now)
+            self.mode = "stopped"
+            self._publish(seq + 1)  # the supervisor sees the clean exit in the telemetry too
         finally:
-            for entity in (self.pose_pub, self.truth_pub, self.poses, *self.cmds, token):
+            for entity in (token, self.pose_pub, self.truth_pub, self.poses, *self.cmds):
                 entity.undeclare()
         return 0
 
@@ -153,8 +157,10 @@ class Robot:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
         while (sample := self.poses.try_recv()) is not None:
             pose = wire.decode_pose(sample.payload.to_bytes(), self.n)
-            if pose is None or pose.id != session.key_id(sample.key_expr):
-                self.counts["malformed_pose"] += 1  # garbage, or an id its key does not carry
+            if pose is None or pose.id != session.key_id(sample.key_expr) \
+                    or abs(now - pose.t) > MAX_CLOCK_GAP_S:
+                # garbage, an id its key does not carry, or a send time no clock could have given
+                self.counts["malformed_pose"] += 1
                 continue
             self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
         for d in self.receiver.release(now):
@@ -170,10 +176,15 @@ class Robot:
             del self.neighbours[j]
         if self.mode == "idle":
             return
+        if self.mode == "frozen":
+            return  # stopped moving; keeps talking, and reports its last control
         others = np.array([p for _, _, p in self.neighbours.values()]).reshape(-1, 2)
-        self.u = control.robot_control(self.pos, others, self.law, self.grid).u
-        if self.mode != "frozen":
-            self.pos = control.integrate(self.pos, self.u, dt, self.law.max_speed)
+        u = control.robot_control(self.pos, others, self.law, self.grid).u
+        if not np.isfinite(u).all():
+            self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever
+            return
+        self.u = u
+        self.pos = control.integrate(self.pos, u, dt, self.law.max_speed)
 
     def _publish(self, seq: int) -> None:
         sent_at = time.time()

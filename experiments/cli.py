@@ -5,6 +5,7 @@ and a non-zero exit status."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 import uuid
@@ -59,6 +60,11 @@ def _run(args) -> int:
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
           file=sys.stderr)
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt  # a kill or a closed terminal ends the run like Ctrl-C
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, interrupt)
     try:
         summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress())
     except runner.RunError as exc:
@@ -91,7 +97,7 @@ def _endpoint(text: str) -> str:
 def _router(args) -> int:
     from netmodel import router
 
-    return router.main(_endpoint(args.listen))
+    return router.main(_endpoint(args.listen), until_stdin_closes=args.until_stdin_closes)
 
 
 def _agent(args) -> int:
@@ -105,10 +111,11 @@ def _supervisor(args) -> int:
     from supervisor import supervisor
 
     cfg = config_mod.load(args.config)
-    # may exist: the runner creates it and puts config.toml there before starting us
+    # may exist: the runner creates it and puts config.toml there, which the robots are reading
     run_dir = Path(args.out) if args.out else new_run_dir(None, "run")
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_mod.save(cfg, run_dir / "config.toml")
+    if not (run_dir / "config.toml").exists():
+        config_mod.save(cfg, run_dir / "config.toml")
     return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir)
 
 
@@ -140,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                    help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
+    p.add_argument("--until-stdin-closes", action="store_true",
+                   help="also exit when stdin reaches its end (the runner holds it as a pipe)")
     p.set_defaults(func=_router)
 
     for name, help_text in (("agent", "one robot process"), ("supervisor", "the supervisor process")):

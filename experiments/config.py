@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -274,11 +275,14 @@ def validate(cfg: Config) -> None:
         for i, (x, y) in enumerate(s.initial):
             _check(0 <= x <= 1 and 0 <= y <= 1, f"swarm.initial[{i}]",
                    f"({x}, {y}) lies outside the unit square")
+            _check((x, y) not in s.initial[:i], f"swarm.initial[{i}]",
+                   f"({x}, {y}) is taken by an earlier robot (coincident robots never part)")
 
     _check(c.law in ("mixing", "voronoi", "potential"), "control.law",
            f"expected \"mixing\", \"voronoi\" or \"potential\", got {c.law!r}")
-    _check(c.alpha != 0 and c.alpha != math.inf, "control.alpha",
-           f"must be a non-zero number or \"-inf\" (g_alpha has no limit there), got {c.alpha}")
+    _check(abs(c.alpha) >= 0.05 and c.alpha != math.inf, "control.alpha",
+           f"must be a number with |alpha| >= 0.05, or \"-inf\" (g_alpha degenerates as alpha "
+           f"-> 0), got {c.alpha}")
     _check(c.gain > 0 and math.isfinite(c.gain), "control.gain", f"must be > 0, got {c.gain}")
     _check(0 < c.rate_hz <= 1000, "control.rate_hz", f"must be in (0, 1000], got {c.rate_hz}")
     _check(c.step in ("gradient", "lloyd"), "control.step",
@@ -289,11 +293,14 @@ def validate(cfg: Config) -> None:
            f"must be > 0, got {c.max_speed}")
     _check(c.prior_w is None or (c.prior_w > 0 and math.isfinite(c.prior_w)), "control.prior_w",
            f"must be > 0, got {c.prior_w}")
+    _check(c.prior_w is None or (c.law == "mixing" and math.isfinite(c.alpha)), "control.prior_w",
+           "is a term of the mixing function: only control.law = \"mixing\" with a finite alpha uses it")
 
     _check(e.density in ("uniform", "gaussians", "grid"), "environment.density",
            f"expected \"uniform\", \"gaussians\" or \"grid\", got {e.density!r}")
     if e.density == "gaussians":
         _check(len(e.gaussians) > 0, "environment.gaussians", "needs at least one Gaussian")
+        from agent.density import density_from_config
         for i, g in enumerate(e.gaussians):
             _check(g.variance > 0 and math.isfinite(g.variance),
                    f"environment.gaussians[{i}].variance", f"must be > 0, got {g.variance}")
@@ -301,6 +308,10 @@ def validate(cfg: Config) -> None:
                    f"environment.gaussians[{i}].weight", f"must be > 0, got {g.weight}")
             _check(all(math.isfinite(v) for v in g.center),
                    f"environment.gaussians[{i}].center", "must be finite")
+        try:
+            density_from_config(e)
+        except ValueError as exc:
+            raise ConfigError(f"environment.gaussians: {exc}") from None
     if e.density == "grid":
         _check(e.grid_file is not None, "environment.grid_file",
                "is required when environment.density = \"grid\"")
@@ -310,8 +321,9 @@ def validate(cfg: Config) -> None:
             load_grid(e.grid_file)
         except ValueError as exc:
             raise ConfigError(f"environment.grid_file: {exc}") from None
-    _check(4 <= e.resolution <= 2000, "environment.resolution",
-           f"must be in [4, 2000], got {e.resolution}")
+    # a control step holds a few (neighbours + 1) x resolution^2 arrays: 500^2 is ~2 MB each
+    _check(4 <= e.resolution <= 500, "environment.resolution",
+           f"must be in [4, 500], got {e.resolution}")
 
     _check(n.topology in ("disk", "knn", "graph", "full"), "network.topology",
            f"expected \"disk\", \"knn\", \"graph\" or \"full\", got {n.topology!r}")
@@ -343,12 +355,16 @@ def validate(cfg: Config) -> None:
     _check(r.settle_s > 0, "run.settle_s", f"must be > 0, got {r.settle_s}")
     _check(0 < r.metrics_hz <= 1000, "run.metrics_hz", f"must be in (0, 1000], got {r.metrics_hz}")
     _check(r.watchdog_s > 0, "run.watchdog_s", f"must be > 0, got {r.watchdog_s}")
+    # the supervisor's heartbeat goes out once per metrics period: robots must hear several
+    _check(r.watchdog_s >= 3 / r.metrics_hz, "run.watchdog_s",
+           f"must be >= 3 / run.metrics_hz = {3 / r.metrics_hz:g} s, got {r.watchdog_s}")
     _check(r.startup_timeout_s > 0, "run.startup_timeout_s", f"must be > 0, got {r.startup_timeout_s}")
     _check(0 < r.connect_timeout_s <= 3600, "run.connect_timeout_s",
            f"must be in (0, 3600], got {r.connect_timeout_s}")
 
     for i, f in enumerate(cfg.failures):
-        _check(f.at_s >= 0, f"failures[{i}].at_s", f"must be >= 0, got {f.at_s}")
+        _check(0 <= f.at_s < r.duration_s, f"failures[{i}].at_s",
+               f"must be in [0, run.duration_s = {r.duration_s:g}), got {f.at_s}")
         _check(f.mode in FAILURE_MODES, f"failures[{i}].mode",
                f"expected one of {', '.join(FAILURE_MODES)}, got {f.mode!r}")
         for rid in f.robots:
@@ -399,11 +415,13 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
             raise ConfigError(f"{p}: config file not found") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    from_file = raw.get("environment", {}).get("grid_file") if isinstance(raw.get("environment"), dict) else None
     raw = apply_overrides(raw, overrides or [])
     env = raw.get("environment")
     if isinstance(env, dict) and isinstance(env.get("grid_file"), str):
-        # relative to the config file, and absolute in the resolved config.toml every process reads
-        base = Path(path).parent if path is not None else Path.cwd()
+        # relative to the config file if it came from there, else to the working directory;
+        # absolute in the resolved config.toml that every process reads
+        base = Path(path).parent if path is not None and env["grid_file"] == from_file else Path.cwd()
         env["grid_file"] = str((base / env["grid_file"]).resolve())
     return from_dict(raw)
 
@@ -432,4 +450,8 @@ def dumps(cfg: Config) -> str:
 
 
 def save(cfg: Config, path: str | Path) -> None:
-    Path(path).write_text(dumps(cfg))
+    """Write atomically: another process may be reading the file (never a half-written one)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(dumps(cfg))
+    os.replace(tmp, path)

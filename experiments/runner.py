@@ -14,19 +14,19 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from experiments import config as config_mod
 from netmodel import session
 from supervisor.records import read_events
 
-EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
 
 
@@ -39,17 +39,16 @@ class Child:
     name: str
     proc: subprocess.Popen
     log: Path
-    expected_exit: set[int] = field(default_factory=lambda: {0})
+    endpoint: str | None = None  # a router's
 
 
 def _swarm(*args: str) -> list[str]:
     return [sys.executable, "-m", "experiments.cli", *args]
 
 
-def _spawn(name: str, argv: list[str], log: Path) -> Child:
+def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> Child:
     with open(log, "wb") as fh:
-        proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=stdin, start_new_session=True)
     return Child(name, proc, log)
 
 
@@ -66,23 +65,40 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
     accepts connections; a log file rather than a pipe, which could fill and block it)."""
     log = run_dir / "logs" / "router.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    child = _spawn("router", _swarm("router", "--listen", endpoint), log)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if b"router listening on" in log.read_bytes():
-            return child
-        if child.proc.poll() is not None:
-            raise RunError(f"router exited with status {child.proc.returncode}: {_last_line(log)}")
-        time.sleep(0.01)
-    stop_all([child])
-    raise RunError(f"router did not start listening on {endpoint} within {timeout:g} s")
+    # stdin is a pipe only we hold: if this process dies, even by SIGKILL, the router sees EOF
+    child = _spawn("router", _swarm("router", "--listen", endpoint, "--until-stdin-closes"), log,
+                   stdin=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if b"router listening on" in log.read_bytes():
+                child.endpoint = endpoint
+                return child
+            if child.proc.poll() is not None:
+                raise RunError(f"router exited with status {child.proc.returncode}: {_last_line(log)}")
+            time.sleep(0.01)
+        raise RunError(f"router did not start listening on {endpoint} within {timeout:g} s")
+    except BaseException:  # Ctrl-C while waiting included
+        stop_all([child])
+        raise
+
+
+def start_local_router(run_dir: Path, attempts: int = 3) -> Child:
+    """A router on a free loopback port; another run may take the port between our choice and
+    the router's bind, so a port found busy is replaced by another."""
+    for attempt in range(attempts):
+        try:
+            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}")
+        except RunError as exc:
+            if "in use" not in str(exc) or attempt == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 def stop_all(children: list[Child], grace: float = 5.0) -> None:
     """SIGTERM each child's process group, wait up to ``grace`` seconds, then SIGKILL."""
     for c in children:
-        if c.proc.poll() is None:
-            _signal_group(c.proc, signal.SIGTERM)
+        _signal_group(c.proc, signal.SIGTERM)
     deadline = time.monotonic() + grace
     for c in children:
         try:
@@ -90,6 +106,8 @@ def stop_all(children: list[Child], grace: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             _signal_group(c.proc, signal.SIGKILL)
             c.proc.wait()
+        if c.proc.stdin:
+            c.proc.stdin.close()
 
 
 def _signal_group(proc: subprocess.Popen, sig: int) -> None:
@@ -144,7 +162,10 @@ def _last_metrics_row(path: Path) -> dict | None:
         return None
     values = lines[-1].split(",")
     header = lines[0].split(",")
-    return dict(zip(header, values)) if len(values) == len(header) else None
+    if len(values) != len(header):
+        return None
+    row = dict(zip(header, values))
+    return row if row["H_alpha"] else {**row, "H_alpha": "nan"}
 
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
@@ -156,13 +177,14 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
-    run_id = run_id or f"{run_dir.name}-{uuid.uuid4().hex[:8]}".replace(".", "_")
+    # the key space refuses '/', '*', '$', '?', '#': keep the directory's name readable but safe
+    run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
     children: list[Child] = []
     started = time.monotonic()
     try:
         if connect is None:
-            endpoint = f"tcp/127.0.0.1:{session.free_port()}"
-            children.append(start_router(run_dir, endpoint))
+            children.append(start_local_router(run_dir))
+            endpoint = children[0].endpoint
         else:
             endpoint = session.check_endpoint(connect)
         conf = str(run_dir / "config.toml")
@@ -170,11 +192,12 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                                                  "--config", conf, "--out", str(run_dir)),
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
-        robots = [_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
-                                              "--connect", endpoint, "--config", conf),
-                         run_dir / "logs" / f"robot-{i}.log")
-                  for i in range(cfg.swarm.n_robots)]
-        children += robots
+        robots = []
+        for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
+            robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
+                                                      "--connect", endpoint, "--config", conf),
+                                 run_dir / "logs" / f"robot-{i}.log"))
+            children.append(robots[-1])
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
         while supervisor.proc.poll() is None:
             if time.monotonic() - started > limit:
@@ -189,10 +212,12 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         if supervisor.proc.returncode != 0:
             raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
                            f"{_last_line(supervisor.log)}")
-        _wait_robots(robots, run_dir)
+        _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
         return json.loads((run_dir / "summary.json").read_text())
     finally:
-        stop_all(children)
+        # the router last, so the others can still say goodbye through it
+        stop_all([c for c in children if c.name != "router"])
+        stop_all([c for c in children if c.name == "router"])
 
 
 def _check_children(children: list[Child], run_dir: Path) -> None:
@@ -206,8 +231,9 @@ def _check_children(children: list[Child], run_dir: Path) -> None:
             events = read_events(run_dir / "events.jsonl") if events is None else events
             mode = {e["robot"]: e["mode"] for e in events if e["event"] == "failure_injected"}.get(
                 int(c.name.split()[1]))
-            ended = any(e["event"] == "run_end" for e in events)  # the supervisor said stop
-            if (mode == "crash" and rc == -signal.SIGKILL) or (rc == 0 and (mode == "stop" or ended)):
+            # status 0 is a robot that was told to stop (or signalled): the supervisor records a
+            # loss it did not cause; the caller reports a supervisor that gave up first
+            if rc == 0 or (mode == "crash" and rc == -signal.SIGKILL):
                 continue
         elif c.name == "supervisor":
             continue  # handled by the caller

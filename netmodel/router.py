@@ -16,11 +16,15 @@ import zenoh
 from netmodel import session
 
 
-def main(listen: str) -> int:
+def main(listen: str, until_stdin_closes: bool = False) -> int:
+    """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
+    stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router."""
     session.check_endpoint(listen)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
+    if until_stdin_closes:
+        threading.Thread(target=lambda: (sys.stdin.buffer.read(), done.set()), daemon=True).start()
     try:
         z = zenoh.open(session.config("router", listen=[listen]))
     except zenoh.ZError as exc:

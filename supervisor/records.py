@@ -53,7 +53,7 @@ class EventLog:
     """events.jsonl: one JSON object per line (failures injected and detected, run milestones)."""
 
     def __init__(self, path: Path):
-        self._file = open(path, "a")
+        self._file = open(path, "w")
 
     def write(self, event: str, t: float, **fields) -> None:
         self._file.write(json.dumps({"event": event, "t": round(t, 6), **fields}) + "\n")
@@ -100,9 +100,12 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
 
 
 def read_events(path: Path) -> list[dict]:
+    """events.jsonl, possibly while it is written: a last line without its newline is skipped."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    text = path.read_text()
+    complete = text if text.endswith("\n") else text[: text.rfind("\n") + 1]
+    return [json.loads(line) for line in complete.splitlines() if line.strip()]
 
 
 class Convergence:

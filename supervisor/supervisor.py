@@ -79,20 +79,30 @@ class Supervisor:
 
     def run(self) -> int:
         keys, z = self.keys, self.z
-        token = z.liveliness().declare_token(keys.supervisor_alive)
         self.live_sub = z.liveliness().declare_subscriber(
             keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)
         self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(16 * self.n + 64))
         self.cmd_pub = z.declare_publisher(keys.cmd_all)
+        token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
         try:
             self._wait_for_robots()
             return self._supervise()
         finally:
-            self.cmd_pub.put(wire.encode_command("stop", time.time()))
+            self._stop_robots()
             self.events.close()
-            for entity in (self.cmd_pub, self.truth_sub, self.live_sub, token):
+            for entity in (token, self.cmd_pub, self.truth_sub, self.live_sub):
                 entity.undeclare()
+
+    def _stop_robots(self, timeout: float = 3.0) -> None:
+        """Tell every robot to stop, again every 0.2 s until their tokens are gone (or the
+        timeout: a robot that missed it all exits by its watchdog)."""
+        deadline = time.time() + timeout
+        while True:
+            self.cmd_pub.put(wire.encode_command("stop", time.time()))
+            self._wait_until(min(deadline, time.time() + 0.2), stop_early=False)
+            if not self.alive or time.time() >= deadline:
+                return
 
     def _wait_for_robots(self) -> None:
         deadline = time.time() + self.cfg.run.startup_timeout_s
@@ -224,10 +234,10 @@ class Supervisor:
             if m.mode in FAILED_MODES:
                 self._detected(m.id, now, "telemetry", expected=(FAILED_MODES[m.mode],))
 
-    def _wait_until(self, deadline: float) -> None:
+    def _wait_until(self, deadline: float, stop_early: bool = True) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
         to the metrics period."""
-        while (now := time.time()) < deadline and not self.stopping:
+        while (now := time.time()) < deadline and not (stop_early and self.stopping):
             self._drain(now)
             time.sleep(min(0.005, max(0.0, deadline - now)))
 

@@ -60,6 +60,21 @@ def test_bad_values_name_their_key(override, key):
     assert message.startswith(key) and "\n" not in message
 
 
+@pytest.mark.parametrize("overrides, key", [
+    (["swarm.n_robots=2", "swarm.initial=[[0.5, 0.5], [0.5, 0.5]]"], "swarm.initial[1]"),
+    (['control.law="voronoi"', "control.prior_w=0.1"], "control.prior_w"),
+    (["run.metrics_hz=0.1"], "run.watchdog_s"),
+    (["run.duration_s=5", "failures=[{at_s = 5, robots = [0]}]"], "failures[0].at_s"),
+    (["environment.gaussians=[{center = [30.0, 30.0], variance = 0.01}]"], "environment.gaussians"),
+    (["environment.resolution=2000"], "environment.resolution"),
+    (["control.alpha=0.001"], "control.alpha"),
+])
+def test_values_that_would_break_a_run_later_are_refused_now(overrides, key):
+    with pytest.raises(C.ConfigError) as err:
+        C.load(None, overrides)
+    assert str(err.value).startswith(key)
+
+
 def test_lloyd_step_is_refused_for_the_potential_law():
     with pytest.raises(C.ConfigError, match="^control.step"):
         C.load(None, ['control.law="potential"', 'control.step="lloyd"'])

@@ -87,7 +87,9 @@ def test_weights_limits():
         assert w[:, 0].tolist() == [1.0, 0.0, 0.0]  # f_0 = 0: weight 1 for robot 0, 0 for others
     w = C.mixing_weights(f, -1e4, slice(None))
     assert w[0, 2] < 1e-12 and w[1, 2] == pytest.approx(1.0, abs=1e-3)  # Voronoi indicator
-    assert np.allclose(C.mixing_weights(f + 0.1, 1.0, slice(None)), 1.0)  # alpha = 1: weight 1
+    assert (C.mixing_weights(f, 1.0, slice(None)) == 1.0).all()  # alpha = 1: weight 1, f = 0 too
+    w = C.mixing_weights(f, 3.0, slice(None))
+    assert np.isfinite(w).all() and w[0, 0] == 0.0  # alpha > 1: weight 0 where f_i = 0
 
 
 @given(st.lists(st.floats(1e-8, 1.0), min_size=2, max_size=6), st.booleans())
@@ -133,6 +135,15 @@ def test_gradient_matches_finite_differences(alpha, P, gauss60):
     assert np.allclose(G, fd, rtol=1e-5, atol=1e-8 * max(1.0, np.abs(fd).max()))
 
 
+@pytest.mark.parametrize("alpha", [-2.0, 0.5, 2.0])
+@settings(max_examples=5, deadline=None)
+@given(P=distinct_positions)
+def test_gradient_with_a_prior_matches_finite_differences(alpha, P, gauss60):
+    law = C.Law("mixing", alpha, prior_w=0.02)
+    fd = _finite_difference(P, law, gauss60)
+    assert np.allclose(C.gradient(P, law, gauss60), fd, rtol=1e-5, atol=1e-8 * max(1.0, np.abs(fd).max()))
+
+
 @settings(max_examples=10, deadline=None)
 @given(P=distinct_positions, uniform=st.booleans())
 def test_voronoi_gradient_matches_finite_differences(P, uniform, grid60, gauss60):
@@ -158,16 +169,28 @@ def test_voronoi_grid_cost_is_one_over_108():
     assert C.mixing_cost(GRID3, Grid(120, UNIFORM), -200.0) == pytest.approx(1 / 108, rel=2e-2)
 
 
-def test_robot_control_equals_full_knowledge_control(gauss60):
+def test_robot_control_is_the_negative_gradient(gauss60):
     rng = np.random.default_rng(3)
     P = rng.uniform(0, 1, (8, 2))
     for law in (C.Law("mixing", -1.0, 2.0), C.Law("mixing", -8.0, 2.0), C.Law("voronoi", -math.inf, 2.0),
-                C.Law("potential", gain=0.1), C.Law("mixing", -1.0, 2.0, step="lloyd")):
+                C.Law("potential", gain=0.1), C.Law("mixing", 2.0, 2.0, prior_w=0.05)):
+        # eq. (10) is -1/2 dH_pot/dp: the factor 2 of the double sum goes into the gain
+        scale = 0.5 if law.kind == "potential" else 1.0
+        expected = -scale * law.gain * C.gradient(P, law, gauss60)
         U = C.all_controls(P, law, gauss60)
         for i in range(len(P)):
             u = C.robot_control(P[i], np.delete(P, i, axis=0), law, gauss60).u
             # culled tiles (alpha = -8) may differ by the bound of _live_tiles
-            assert np.allclose(u, U[i], rtol=1e-9, atol=law.gain * C.WEIGHT_EPS * math.sqrt(2))
+            tol = law.gain * C.WEIGHT_EPS * math.sqrt(2)
+            assert np.allclose(u, expected[i], rtol=1e-9, atol=tol)
+            assert np.allclose(U[i], expected[i], rtol=1e-9, atol=tol)
+
+
+def test_lloyd_step_is_the_gradient_divided_by_the_mass(gauss60):
+    P = np.random.default_rng(5).uniform(0, 1, (6, 2))
+    raw = C.robot_control(P[0], P[1:], C.Law("mixing", -1.0, 3.0), gauss60)
+    lloyd = C.robot_control(P[0], P[1:], C.Law("mixing", -1.0, 3.0, step="lloyd"), gauss60)
+    assert np.allclose(lloyd.u * raw.mass, raw.u) and np.allclose(lloyd.u, 3.0 * (raw.centroid - P[0]))
 
 
 def test_culled_tiles_change_the_control_by_less_than_the_bound():

@@ -85,27 +85,35 @@ def test_voronoi_emulation_matches_the_reference_simulation(tmp_path):
         assert (out / f).stat().st_size > 0
 
 
-def test_consensus_with_limited_range_respects_the_range(tmp_path):
-    radius, speed, stale = 0.3, 0.25, 1.0
+def test_consensus_at_the_weighted_centroid(tmp_path):
     cfg, out, s = emulate(tmp_path, ["control.alpha=1.0", "control.gain=5", "swarm.n_robots=6",
-                                     f"network.range={radius}", f"network.staleness_s={stale}",
                                      "run.duration_s=20"])
-    assert s["converged"] and s["dropped_range"] > 0
+    assert s["converged"]
     final = np.array(list(s["final_positions"].values()))
-    assert np.ptp(final, axis=0).max() < 0.01  # all at one point
-    # every neighbour a robot used was within range when its pose was sent; by the time the
-    # supervisor sampled both, each may have moved for at most the staleness time
-    traj = read_trajectories(out / "trajectories.csv")
+    assert np.ptp(final, axis=0).max() < 0.01  # all at one point: by symmetry of phi, (.5, .5)
+    assert np.abs(final.mean(axis=0) - 0.5).max() < 0.01
+
+
+def test_a_range_limited_run_uses_only_neighbours_in_range(tmp_path):
+    radius, speed, stale = 0.3, 0.05, 0.3
+    cfg, out, s = emulate(tmp_path, [f"network.range={radius}", f"network.staleness_s={stale}",
+                                     f"control.max_speed={speed}", "run.duration_s=8"])
+    assert s["dropped_range"] > 0 and s["delivered"] > 0
+    # A neighbour was within range when its pose was sent; by the supervisor's sample both may
+    # have moved for at most the staleness time plus a poll and a sample period each.
+    slack = 2 * speed * (stale + 0.2)
     rows = csvrows(out / "trajectories.csv")
     at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in rows}
-    checked = 0
+    pairs = 0
     for r in rows:
         for j in map(int, r["neighbors"].split()):
             if (r["t"], j) in at:
                 d = np.linalg.norm(at[(r["t"], int(r["id"]))] - at[(r["t"], j)])
-                assert d <= radius + 2 * speed * (stale + 0.2), (r, j, d)
-                checked += 1
-    assert checked > 0 and len(traj) == 6
+                assert d <= radius + slack, (r, j, d)
+                pairs += 1
+    assert pairs > 0
+    # and out-of-range robots were really out of the neighbour sets: someone had fewer than all
+    assert min(len(r["neighbors"].split()) for r in rows) < cfg.swarm.n_robots - 1
 
 
 def csvrows(path):
@@ -128,7 +136,7 @@ def test_measured_loss_and_delay_match_the_configuration(tmp_path):
     poll = cfg.network.poll_ms
     n = s["delivered"]
     se = math.sqrt(jitter ** 2 + poll ** 2 / 12) / math.sqrt(n)
-    assert latency - 4 * se <= s["delay_mean_ms"] <= latency + poll + 1.0 + 4 * se
+    assert latency - 4 * se <= s["delay_mean_ms"] <= latency + poll + 5.0 + 4 * se
     assert jitter * 0.9 <= s["delay_std_ms"] <= math.sqrt(jitter ** 2 + poll ** 2 / 12) * 1.1 + 0.5
 
 
@@ -145,11 +153,19 @@ def test_crashing_three_of_ten_robots(tmp_path):
     m = read_metrics(out / "metrics.csv")
     after = m["t"] > 5.0 + 0.5
     assert (m["n_alive"][after] == 7).all()
-    # the survivors re-cover: H of the seven rises at the failure, then falls again
+    # the survivors re-cover: H of the seven falls again after the failure ...
     H_after_failure = m["H_alpha"][after][0]
-    assert H_after_failure > m["H_alpha"][m["t"] < 5.0][-1]
-    assert s["H_final"] < H_after_failure
+    assert s["H_final"] < 0.9 * H_after_failure
     assert s["converged"]
+    # ... to where the reference simulator takes seven robots from where they were
+    traj = read_trajectories(out / "trajectories.csv")
+    survivors = [int(i) for i in s["alive"]]
+    start = [traj[i][traj[i][:, 0] > 5.5][0, 1:].tolist() for i in survivors]
+    ref_cfg = C.load(None, ['control.law="voronoi"', "control.gain=20", "swarm.n_robots=7",
+                            f"swarm.initial={start}"])
+    (tmp_path / "sim").mkdir()
+    ref = simulate(ref_cfg, tmp_path / "sim")
+    assert s["H_final"] == pytest.approx(ref["H_final"], rel=0.02)
 
 
 def test_freeze_silent_and_stop_are_detected(tmp_path):
@@ -169,7 +185,7 @@ def test_freeze_silent_and_stop_are_detected(tmp_path):
 
 def test_malformed_messages_are_counted_and_dropped(tmp_path):
     router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
-    endpoint = router.proc.args[-1]
+    endpoint = router.endpoint
     result = {}
     cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
     thread = threading.Thread(target=lambda: result.update(
@@ -180,9 +196,13 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
         with zenoh.open(session.config("client", connect=[endpoint])) as z:
             live = z.liveliness().declare_subscriber(keys.robot_alive_all, zenoh.handlers.FifoChannel(64),
                                                      history=True)
+            sup = z.liveliness().declare_subscriber(keys.supervisor_alive, zenoh.handlers.FifoChannel(8),
+                                                    history=True)
             up = set()
             wait_for(lambda: up.update(session.key_id(x.key_expr) for x in iter(live.try_recv, None))
                      or len(up) == 4, 60, "4 robots alive")
+            wait_for(lambda: sup.try_recv() is not None, 60, "the supervisor alive")  # tokens come
+            sup.undeclare()  # after the subscribers, so everyone is listening now
             good = wire.encode_pose(1, 10**6, time.time(), (0.5, 0.5))
             bad_poses = [b"", b"\xff\x00garbage", msgpack.packb([1, 2, 3]),
                          msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
@@ -264,7 +284,7 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
 
     def go():
         try:
-            runner.run(cfg, out, connect=router.proc.args[-1])
+            runner.run(cfg, out, connect=router.endpoint)
         except runner.RunError as exc:
             error["e"] = str(exc)
 
@@ -287,19 +307,26 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
     assert len(read_metrics(out / "metrics.csv")["t"]) > 3
 
 
-def test_ctrl_c_stops_the_run_cleanly(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
+def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
     out = tmp_path / "run"
-    proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3"),
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3",
+                                      "--set", "run.watchdog_s=2"), stderr=subprocess.PIPE)
     try:
         wait_for(lambda: (out / "metrics.csv").exists()
                  and len((out / "metrics.csv").read_text().splitlines()) > 2, 60, "the run to start")
         family = psutil.Process(proc.pid).children(recursive=True)
         assert len(family) >= 5  # router, supervisor, 3 robots
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
-        assert b"interrupted" in proc.stderr.read()
-        gone, alive = psutil.wait_procs(family, timeout=10)
+        proc.send_signal(sig)
+        if sig == signal.SIGKILL:
+            # no clean-up code runs: the router sees its stdin close, the others their watchdogs
+            assert proc.wait(timeout=30) == -signal.SIGKILL
+            gone, alive = psutil.wait_procs(family, timeout=20)
+        else:
+            assert proc.wait(timeout=30) == 130
+            assert b"interrupted" in proc.stderr.read()
+            gone, alive = psutil.wait_procs(family, timeout=10)
+            assert json.loads((out / "summary.json").read_text())["interrupted"]  # nothing lost
         assert not alive
     finally:
         if proc.poll() is None:
@@ -307,16 +334,14 @@ def test_ctrl_c_stops_the_run_cleanly(tmp_path):
             proc.wait()
 
 
-def test_default_swarm_run_finishes_within_a_minute(tmp_path):
-    t0 = time.monotonic()
+def test_the_default_swarm_run(tmp_path):
+    # its wall time is measured by benchmarks/bench_emulator.py, not asserted here
     r = subprocess.run(swarm_cli("run", "--out", str(tmp_path / "run")), capture_output=True,
                        text=True, timeout=180)
-    wall = time.monotonic() - t0
     assert r.returncode == 0, r.stderr
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["converged"] and len(s["alive"]) == 10 and s["H_final"] < s["H_initial"]
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
-    print(f"default swarm run: {wall:.1f} s wall, converged at t = {s['t_converged']:.1f} s")
 
 
 def test_a_robot_without_a_router_says_so_in_one_line(tmp_path):

@@ -36,8 +36,10 @@ def test_voronoi_reaches_the_exact_3x3_grid(tmp_path):
                            "run.tolerance=1e-5", "run.duration_s=200"])
     assert s["converged"]
     final = np.array([s["final_positions"][str(i)] for i in range(9)])
+    # The bound is 0.005; what is left here (~1e-3) is not a quadrature floor but the
+    # stopping rule meeting a soft collective mode of the grid, which H hardly feels:
     assert np.abs(final - GRID3).max() < 0.005
-    assert s["H_final"] == pytest.approx(1 / 108, rel=0.005)
+    assert s["H_final"] == pytest.approx(1 / 108, rel=1e-5)
 
 
 def test_alpha_one_is_consensus_at_the_weighted_centroid(tmp_path):
