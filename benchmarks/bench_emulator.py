@@ -60,7 +60,7 @@ def main() -> None:
     ref = simulate(C.load(), out / "default-sim")
     drift = max(math.dist(s["final_positions"][k], ref["final_positions"][k]) for k in ref["final_positions"])
     rows += [
-        f"| default run: wall time of `swarm run` (12 processes) | under 60 s | {wall:.1f} s |",
+        f"| default run: wall time of `runner.run` (12 processes; `swarm run` adds ~1 s of start-up and figures) | under 60 s | {wall:.1f} s |",
         f"| default run: converged at (sim: {ref['t_converged']:.1f} s) | - | t = {s['t_converged']:.1f} s |",
         f"| default run: H_final (sim: {ref['H_final']:.6g}) | - | {s['H_final']:.6g} |",
         f"| default run: largest distance to the sim's final positions | - | {drift:.4f} |",

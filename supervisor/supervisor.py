@@ -161,8 +161,10 @@ class Supervisor:
                     traj.row(t=t, id=i, x=float(p[0]), y=float(p[1]),
                              neighbors=" ".join(map(str, self.truth[i].neighbors)))
                 edges = [(i, j) for i in pos for j in self.truth[i].neighbors]
-                cells = control.voronoi_cells(P) if len(P) else []
-                rec.log_state(t, pos, cells=cells, edges=edges, H=H)
+                # the tessellation is for the viewer: n^2 clips, so twice a second is plenty
+                draw = len(P) and tick % max(1, round(cfg.run.metrics_hz / 2)) == 0
+                rec.log_state(t, pos, cells=control.voronoi_cells(P) if draw else None,
+                              edges=edges, H=H)
 
                 if conv.update(t, pos) and not pending and not self.injected:
                     converged = True
