@@ -40,6 +40,9 @@ def _sim(args) -> int:
     from experiments import figures, sim
 
     cfg = config_mod.load(args.config, args.overrides)
+    if cfg.network != config_mod.NetworkConfig():
+        print("swarm sim: the reference simulator has no network: the [network] settings only "
+              "apply to swarm run", file=sys.stderr)
     run_dir = new_run_dir(args.out, "sim")
     summary = sim.simulate(cfg, run_dir)
     figures.draw(run_dir)

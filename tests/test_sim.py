@@ -112,6 +112,13 @@ def test_every_shipped_config_runs_end_to_end(path, tmp_path):
         assert np.ptp(final, axis=0).max() < 1e-2
 
 
+def test_sim_says_that_it_ignores_the_network(tmp_path):
+    r = swarm("sim", "--set", "network.range=0.3", "--set", "run.duration_s=1", "--out", str(tmp_path / "a"))
+    assert r.returncode == 0 and "only apply to swarm run" in r.stderr
+    r = swarm("sim", "--set", "run.duration_s=1", "--out", str(tmp_path / "b"))
+    assert r.returncode == 0 and r.stderr == ""
+
+
 def test_cli_errors_are_one_line_and_name_the_key(tmp_path):
     r = swarm("sim", "--set", "network.loss=-1")
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "network.loss" in r.stderr
