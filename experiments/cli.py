@@ -29,6 +29,12 @@ def new_run_dir(out: str | None, kind: str) -> Path:
     return path
 
 
+def _outcome(summary: dict) -> str:
+    state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
+        f"not converged by t = {summary['t_end']:.1f} s"
+    return f"{state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}"
+
+
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", help="scenario TOML (default: the built-in figure-5 scenario)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -46,10 +52,7 @@ def _sim(args) -> int:
     run_dir = new_run_dir(args.out, "sim")
     summary = sim.simulate(cfg, run_dir)
     figures.draw(run_dir)
-    state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
-        f"not converged by t = {summary['t_end']:.1f} s"
-    print(f"{run_dir}: {state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}; "
-          f"{summary['steps']} steps in {summary['wall_time_s']:.2f} s")
+    print(f"{run_dir}: {_outcome(summary)}; {summary['steps']} steps in {summary['wall_time_s']:.2f} s")
     return 0
 
 
@@ -63,6 +66,7 @@ def _run(args) -> int:
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
           file=sys.stderr)
+
     def interrupt(signum, frame):
         raise KeyboardInterrupt  # a kill or a closed terminal ends the run like Ctrl-C
 
@@ -77,13 +81,10 @@ def _run(args) -> int:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
         return runner.EXIT_INTERRUPTED
     figures.draw(run_dir)
-    state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
-        f"not converged by t = {summary['t_end']:.1f} s"
     delay = "" if summary["delay_mean_ms"] is None else \
         f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
-    print(f"{run_dir}: {state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}; "
-          f"{len(summary['alive'])}/{summary['n_robots']} alive; messages sent {summary['sent']}, "
-          f"delivered {summary['delivered']}, lost {summary['dropped_loss']}, "
+    print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
+          f"messages sent {summary['sent']}, delivered {summary['delivered']}, lost {summary['dropped_loss']}, "
           f"out of range {summary['dropped_range']}{delay}")
     return 0
 
