@@ -118,13 +118,13 @@ class Supervisor:
 
     def _supervise(self) -> int:
         cfg, run_dir = self.cfg, self.run_dir
+        metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
+        traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
+        rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)  # ~0.3 s: before t0
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
         pending = sorted(cfg.failures, key=lambda f: f.at_s)
         conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
-        traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
-        rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
         period = 1.0 / cfg.run.metrics_hz
         H_initial = H = math.nan
         prev: dict[int, np.ndarray] = {}
@@ -174,7 +174,9 @@ class Supervisor:
                                     "failure (is the router still up?)")
                 if t >= cfg.run.duration_s or not self.alive or self.stopping:
                     break
-                tick += 1
+                # the next tick on the schedule; one that is already past is skipped, not
+                # caught up with a burst of samples at one instant
+                tick = max(tick + 1, math.floor((time.time() - self.t0) / period) + 1)
                 self._wait_until(self.t0 + tick * period)
         except RunFailed as exc:
             failed = str(exc)  # still write what was measured, and say why it ended

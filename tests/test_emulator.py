@@ -80,6 +80,8 @@ def test_voronoi_emulation_matches_the_reference_simulation(tmp_path):
     assert emu["alive"] == list(range(9)) and emu["dropped_loss"] == emu["dropped_range"] == 0
     assert emu["delivered"] > 0 and emu["malformed"] == 0
     assert (out / "recording.rrd").read_bytes()[:4] == b"RRF2"  # a rerun recording
+    t = read_metrics(out / "metrics.csv")["t"]
+    assert t[0] < 0.05 and np.diff(t).min() > 0.5 / cfg.run.metrics_hz  # on schedule, no bursts
     for f in ("config.toml", "summary.json", "metrics.csv", "events.jsonl", "recording.rrd",
               "trajectories.csv"):
         assert (out / f).stat().st_size > 0
