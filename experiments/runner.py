@@ -153,15 +153,21 @@ class Progress:
 
 
 def _last_metrics_row(path: Path) -> dict | None:
+    """The last complete row of metrics.csv, reading only its header and its tail."""
     try:
         with open(path, "rb") as fh:
-            lines = fh.read().decode(errors="replace").splitlines()
+            header = fh.readline().decode().strip().split(",")
+            body = fh.tell()
+            end = fh.seek(0, os.SEEK_END)
+            fh.seek(max(body, end - 4096))
+            lines = fh.read().decode(errors="replace").split("\n")
     except FileNotFoundError:
         return None
-    if len(lines) < 2:
+    # the text after the last newline may be a torn row; csv writes \r\n
+    complete = [x.strip() for x in lines[:-1] if x.strip()]
+    if not complete:
         return None
-    values = lines[-1].split(",")
-    header = lines[0].split(",")
+    values = complete[-1].split(",")
     if len(values) != len(header):
         return None
     row = dict(zip(header, values))
