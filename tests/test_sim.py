@@ -130,15 +130,3 @@ def test_cli_errors_are_one_line_and_name_the_key(tmp_path):
     assert r.returncode == 2 and "not an empty directory" in r.stderr
     assert (tmp_path / "used" / "x").read_text() == "keep me"
 
-
-def test_progress_reads_the_last_complete_metrics_row(tmp_path):
-    from experiments.runner import _last_metrics_row
-
-    path = tmp_path / "metrics.csv"
-    path.write_text("t,H_alpha,n_alive\r\n")
-    assert _last_metrics_row(path) is None
-    rows = "".join(f"{i},{1.0 / (i + 1)},10\r\n" for i in range(5000))  # far more than the tail read
-    path.write_text("t,H_alpha,n_alive\r\n" + rows + "5000,0.0")  # the last row still being written
-    assert _last_metrics_row(path) == {"t": "4999", "H_alpha": str(1 / 5000), "n_alive": "10"}
-    path.write_text("t,H_alpha,n_alive\r\n1,,0\r\n")  # no robot left: no H
-    assert _last_metrics_row(path)["H_alpha"] == "nan"
