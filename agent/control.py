@@ -33,6 +33,8 @@ UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
 # Tiles whose weight is provably below this everywhere are skipped by a robot (see _live_tiles).
 WEIGHT_EPS = 1e-6
+# Robots closer than this (squared distance) have no usable bisector: they count as one point.
+COINCIDENT = 1e-24
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,12 +237,12 @@ def clip_halfplane(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
 def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
     """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2).
 
-    A robot at exactly the same position as ``p`` is ignored (the bisector is undefined)."""
+    A robot at the same position as ``p`` (within COINCIDENT) is ignored: no bisector."""
     poly = UNIT_SQUARE
     p = np.asarray(p, float)
     for q in np.asarray(others, float).reshape(-1, 2):
         a = q - p
-        if a @ a < 1e-24:
+        if a @ a < COINCIDENT:
             continue
         poly = clip_halfplane(poly, a, 0.5 * (q @ q - p @ p))
         if len(poly) == 0:
@@ -254,7 +256,7 @@ def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:
     P = np.asarray(P, float)
     cells = []
     for i in range(len(P)):
-        if (np.abs(P[:i] - P[i]).max(axis=1) == 0).any():
+        if (((P[:i] - P[i]) ** 2).sum(axis=1) < COINCIDENT).any():
             cells.append(UNIT_SQUARE[:0])
         else:
             cells.append(voronoi_cell(P[i], np.delete(P, i, axis=0)))

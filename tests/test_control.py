@@ -229,6 +229,12 @@ def test_voronoi_cells_tile_the_square_and_contain_their_centroid(P):
         assert np.allclose(d[:, i], d.min(axis=1), atol=1e-9)
 
 
+def test_coincident_and_nearly_coincident_robots_still_tile():
+    for gap in (0.0, 3.5e-18):
+        P = np.array([[0.02, 0.02], [0.02, 0.02 + gap], [0.7, 0.4]])
+        assert sum(C.polygon_moments(c)[0] for c in C.voronoi_cells(P)) == pytest.approx(1.0)
+
+
 def test_polygon_moments_of_unit_square_and_triangle():
     area, first, second = C.polygon_moments(C.UNIT_SQUARE)
     assert (area, *first, *second) == pytest.approx((1.0, 0.5, 0.5, 1 / 3, 1 / 3))
