@@ -350,14 +350,26 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid)
     return _finish(law, own, mass, first)
 
 
+def _moments(P: np.ndarray, law: Law, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Every robot's cell mass (n,) and first moment (n, 2) with full knowledge: exact cells for
+    Voronoi, one shared pass over the grid for the mixing law."""
+    if law.voronoi:
+        parts = [cell_integrals(c, P[i], grid.density) for i, c in enumerate(voronoi_cells(P))]
+        return np.array([m for m, _, _ in parts]), np.array([f for _, f, _ in parts]).reshape(-1, 2)
+    return mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
+
+
+def _potential_velocities(P: np.ndarray) -> np.ndarray:
+    return np.array([potential_velocity(P[i], np.delete(P, i, axis=0)) for i in range(len(P))])
+
+
 def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
-    """Every robot's control with full knowledge (n, 2); the mixing law shares one pass."""
+    """Every robot's control with full knowledge (n, 2)."""
     P = np.asarray(P, float)
-    n = len(P)
-    if law.kind == "potential" or law.voronoi:
-        return np.array([robot_control(P[i], np.delete(P, i, axis=0), law, grid).u for i in range(n)])
-    mass, first = mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
-    return np.array([_finish(law, P[i], mass[i], first[i]).u for i in range(n)])
+    if law.kind == "potential":
+        return law.gain * _potential_velocities(P)
+    mass, first = _moments(P, law, grid)
+    return np.array([_finish(law, P[i], mass[i], first[i]).u for i in range(len(P))])
 
 
 def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
@@ -376,14 +388,8 @@ def gradient(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
     """dH/dP (n, 2) of :func:`cost` (for potential: of H_pot, i.e. twice eq. (10))."""
     P = np.asarray(P, float)
     if law.kind == "potential":
-        return np.array([-2 * potential_velocity(P[i], np.delete(P, i, axis=0)) for i in range(len(P))])
-    if law.voronoi:
-        out = []
-        for i, c in enumerate(voronoi_cells(P)):
-            m, first, _ = cell_integrals(c, P[i], grid.density)
-            out.append(m * P[i] - first)
-        return np.array(out)
-    mass, first = mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
+        return -2 * _potential_velocities(P)
+    mass, first = _moments(P, law, grid)
     return mass[:, None] * P - first
 
 
