@@ -15,6 +15,7 @@ Two quadratures exist because the two controllers need different things:
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -145,12 +146,15 @@ class Grid:
              np.column_stack([self.hi[:, 0], self.lo[:, 1]])], axis=1)  # (tiles, 4, 2)
 
     def cells(self, tiles: np.ndarray) -> np.ndarray | slice:
-        """Indices of the cells of the given tiles (all tiles: a slice, so indexing is a view)."""
+        """A mask of the cells of the given tiles (all tiles: a slice, so indexing is a view)."""
         if len(tiles) == len(self.lo):
             return slice(None)
-        return np.concatenate([np.arange(self.starts[t], self.starts[t + 1]) for t in tiles])
+        keep = np.zeros(len(self.lo), bool)
+        keep[tiles] = True
+        return np.repeat(keep, np.diff(self.starts))
 
 
+@functools.cache
 def _collapsed_gauss(order: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss points on the reference triangle (0,0), (1,0), (0,1) by the Duffy collapse of a
     tensor Gauss-Legendre rule; exact for polynomials of degree 2 * order - 2. Weights sum to 1/2."""
@@ -163,14 +167,9 @@ def _collapsed_gauss(order: int) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack([xi, eta]), weight
 
 
-_RULES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
 def polygon_rule(poly: np.ndarray, order: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Quadrature points (k, 2) and area weights (k,) for a convex polygon (vertices in order)."""
-    if order not in _RULES:
-        _RULES[order] = _collapsed_gauss(order)
-    ref, rw = _RULES[order]
+    ref, rw = _collapsed_gauss(order)
     a = poly[0]
     b, c = poly[1:-1], poly[2:]  # fan triangles (a, b_t, c_t)
     e1, e2 = b - a, c - a
