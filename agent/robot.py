@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import time
 
 import numpy as np
@@ -38,24 +39,12 @@ EXIT_WATCHDOG = 3
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
 
 
-class _Stop:
-    """Set by SIGINT/SIGTERM; the loop checks it every tick."""
-
-    def __init__(self):
-        self.requested = False
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handle)
-
-    def _handle(self, signum, frame):
-        self.requested = True
-
-
 def main(cfg: Config, robot_id: int, run: str, connect: list[str]) -> int:
     """Run robot ``robot_id`` until stopped; returns the process exit status."""
     if not 0 <= robot_id < cfg.swarm.n_robots:
         print(f"robot {robot_id}: --id must be in [0, {cfg.swarm.n_robots})", file=sys.stderr)
         return 2
-    stop = _Stop()
+    stop = session.stop_on_signals()
     control.tune_allocator()
     z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}")
     if z is None:
@@ -65,7 +54,7 @@ def main(cfg: Config, robot_id: int, run: str, connect: list[str]) -> int:
 
 
 class Robot:
-    def __init__(self, cfg: Config, robot_id: int, keys: session.Keys, z: zenoh.Session, stop: _Stop):
+    def __init__(self, cfg: Config, robot_id: int, keys: session.Keys, z: zenoh.Session, stop: threading.Event):
         self.cfg, self.id, self.keys, self.z, self.stop = cfg, robot_id, keys, z, stop
         self.n = n = cfg.swarm.n_robots
         self.law = control.law_from_config(cfg.control)
@@ -92,16 +81,16 @@ class Robot:
         try:
             last_tick = deadline = time.monotonic()
             seq = 0
-            while not self.stop.requested:
+            while not self.stop.is_set():
                 now = time.time()
                 self._commands(now)
-                if self.stop.requested:
+                if self.stop.is_set():
                     break
                 if (status := self._watchdog(now)) is not None:
                     return status
                 self._receive(now)
                 tick = time.monotonic()
-                self._step(min(tick - last_tick, 3 * period))  # a stalled process must not jump
+                self._step(now, min(tick - last_tick, 3 * period))  # a stalled process must not jump
                 last_tick = tick
                 seq += 1
                 self._publish(seq)
@@ -112,7 +101,7 @@ class Robot:
                 # Between ticks, take messages in every network.poll_ms: a pose is then
                 # delivered (and its delay measured), and a command obeyed, to within poll_ms
                 # rather than a whole period.
-                while (left := deadline - time.monotonic()) > 0 and not self.stop.requested:
+                while (left := deadline - time.monotonic()) > 0 and not self.stop.is_set():
                     time.sleep(min(left, poll))
                     now = time.time()
                     self._commands(now)
@@ -136,7 +125,7 @@ class Robot:
                 if cmd == "crash":
                     os.kill(os.getpid(), signal.SIGKILL)  # an abrupt death, no clean-up at all
                 elif cmd == "stop":
-                    self.stop.requested = True
+                    self.stop.set()
                 elif (cmd == "start" and self.mode == "idle") or cmd == "resume":
                     self.mode = "run"
                 elif cmd == "freeze":
@@ -168,16 +157,13 @@ class Robot:
             if old is None or d.seq > old[0]:
                 self.neighbours[d.sender] = (d.seq, now, np.array(d.position))
 
-    def _step(self, dt: float) -> None:
-        now = time.time()
+    def _step(self, now: float, dt: float) -> None:
         stale = [j for j, (_, heard, _) in self.neighbours.items()
                  if now - heard > self.cfg.network.staleness_s]
         for j in stale:
             del self.neighbours[j]
-        if self.mode == "idle":
-            return
-        if self.mode == "frozen":
-            return  # stopped moving; keeps talking, and reports its last control
+        if self.mode in ("idle", "frozen"):
+            return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         others = np.array([p for _, _, p in self.neighbours.values()]).reshape(-1, 2)
         u = control.robot_control(self.pos, others, self.law, self.grid).u
         if not np.isfinite(u).all():

@@ -16,11 +16,10 @@ import numpy as np
 from agent import control
 from agent.density import Grid, density_from_config
 from experiments import config as config_mod
-from supervisor.records import (METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence, CsvLog,
-                                EventLog, Recording, run_summary, write_json)
+from supervisor.records import Convergence, EventLog, RunRecords, run_summary, write_json
 
 
-def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
+def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
     """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote."""
     wall0 = time.perf_counter()
     control.tune_allocator()
@@ -36,21 +35,15 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
     conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
 
     config_mod.save(cfg, run_dir / "config.toml")
-    metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
-    traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
+    records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
-    rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
 
     def sample(t: float, speed: float) -> float:
-        ids = np.flatnonzero(alive)
+        ids = [int(i) for i in np.flatnonzero(alive)]
         H = control.cost(P[ids], law, grid)
-        metrics.row(t=t, H_alpha=H, n_alive=len(ids), max_speed=speed,
-                    sent=0, delivered=0, dropped_loss=0, dropped_range=0)
-        for i in ids:
-            seen = " ".join(str(j) for j in ids if j != i and not silent[j])
-            traj.row(t=t, id=int(i), x=float(P[i, 0]), y=float(P[i, 1]), neighbors=seen)
+        seen = {i: [j for j in ids if j != i and not silent[j]] for i in ids}
         cells = control.voronoi_cells(P[ids]) if law.voronoi else None
-        rec.log_state(t, {int(i): P[i] for i in ids}, cells=cells, H=H)
+        records.sample(t, {i: P[i] for i in ids}, H, speed, seen, cells=cells)
         return H
 
     t, step, speed = 0.0, 0, 0.0
@@ -64,7 +57,7 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
                 f = pending.pop(0)
                 for r in f.robots:
                     events.write("failure_injected", t, robot=r, mode=f.mode)
-                    rec.log_event(t, f"robot {r}: {f.mode}")
+                    records.recording.log_event(t, f"robot {r}: {f.mode}")
                     if f.mode in ("crash", "stop"):
                         alive[r] = False
                     frozen[r] |= f.mode == "freeze"
@@ -75,25 +68,21 @@ def simulate(cfg: config_mod.Config, run_dir: Path, progress=None) -> dict:
             U = _controls(P, alive, silent, law, grid)
             U[frozen] = 0.0
             newP = control.integrate(P, U, dt, law.max_speed)
-            speed = float(np.abs(newP - P)[alive].max(initial=0.0)) / dt
+            speed = float(np.linalg.norm(newP - P, axis=1)[alive].max(initial=0.0)) / dt
             P = np.where(alive[:, None], newP, P)
             step += 1
             t = step * dt
             if t >= next_sample - 1e-9:
                 H, last_sample = sample(t, speed), t
                 next_sample += 1.0 / cfg.run.metrics_hz
-                if progress:
-                    progress(t, H, int(alive.sum()))
             if conv.update(t, {int(i): P[i] for i in np.flatnonzero(alive)}) and not pending:
                 converged = True
                 break
         H_final = sample(t, speed) if t > last_sample + 1e-9 else H
         events.write("run_end", t, converged=converged)
     finally:
-        metrics.close()
-        traj.close()
+        records.close()
         events.close()
-        rec.close()
 
     summary = run_summary(
         "sim", cfg, H_initial, H_final, conv.t_converged if converged else None, t,

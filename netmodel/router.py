@@ -7,7 +7,6 @@ that line), and closes its session on SIGINT/SIGTERM.
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 
@@ -20,9 +19,7 @@ def main(listen: str, until_stdin_closes: bool = False) -> int:
     """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
     stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router."""
     session.check_endpoint(listen)
-    done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+    done = session.stop_on_signals()
     if until_stdin_closes:
         threading.Thread(target=lambda: (sys.stdin.buffer.read(), done.set()), daemon=True).start()
     try:

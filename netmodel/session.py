@@ -9,8 +9,10 @@ started a moment before its router waits for it instead of failing at once.
 from __future__ import annotations
 
 import json
+import signal
 import socket
 import sys
+import threading
 
 import zenoh
 
@@ -28,6 +30,14 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     if mode != "router":
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
     return conf
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM: every process of a run polls one in its loop."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
 
 
 def free_port(host: str = "127.0.0.1") -> int:

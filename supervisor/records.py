@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from netmodel.link import delay_mean_std
+
 METRICS_COLUMNS = (
     "t", "H_alpha", "n_alive", "max_speed",
     "sent", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms", "delay_std_ms",
@@ -191,3 +193,33 @@ class Recording:
             self._log_trails(*self._last)
         self._rec.flush()
         self._rec.disconnect()
+
+
+class RunRecords:
+    """metrics.csv, trajectories.csv and recording.rrd of one run, written sample by sample;
+    the emulator's supervisor and the reference simulator fill them the same way."""
+
+    def __init__(self, run_dir: Path):
+        self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
+        self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
+        self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
+
+    def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
+               neighbors: dict[int, list[int]], counters: dict | None = None, cells=None,
+               edges=None) -> None:
+        """One row of metrics (message counts and delays from ``counters``, merged over the
+        robots), one trajectory row per robot, and the same state in the recording."""
+        counters = counters or {}
+        mean, std = delay_mean_std(counters)
+        self.metrics.row(t=t, H_alpha=H, n_alive=len(positions), max_speed=speed,
+                         delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
+                         **{k: int(counters.get(k, 0)) for k in COUNTERS})
+        for i, p in positions.items():
+            self.trajectories.row(t=t, id=i, x=float(p[0]), y=float(p[1]),
+                                  neighbors=" ".join(map(str, neighbors[i])))
+        self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
+
+    def close(self) -> None:
+        self.metrics.close()
+        self.trajectories.close()
+        self.recording.close()

@@ -16,8 +16,8 @@ model) and liveliness, and
 from __future__ import annotations
 
 import math
-import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,8 +29,8 @@ from agent.density import Grid, density_from_config
 from experiments.config import Config
 from netmodel import session, wire
 from netmodel.link import delay_mean_std, merge_counters
-from supervisor.records import (COUNTERS, METRICS_COLUMNS, TRAJECTORY_COLUMNS, Convergence,
-                                CsvLog, EventLog, Recording, run_summary, write_json)
+from supervisor.records import (COUNTERS, Convergence, EventLog, Recording, RunRecords,
+                                run_summary, write_json)
 
 EXIT_FAILED = 1
 FAILED_MODES = {"frozen": "freeze", "silent": "silent"}  # reported mode -> failure that causes it
@@ -41,9 +41,7 @@ class RunFailed(RuntimeError):
 
 
 def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
-    stopping = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stopping.append(True))
+    stopping = session.stop_on_signals()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     control.tune_allocator()
@@ -59,7 +57,7 @@ def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
 
 
 class Supervisor:
-    def __init__(self, cfg: Config, run: str, z: zenoh.Session, run_dir: Path, stopping: list):
+    def __init__(self, cfg: Config, run: str, z: zenoh.Session, run_dir: Path, stopping: threading.Event):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
@@ -107,20 +105,17 @@ class Supervisor:
     def _wait_for_robots(self) -> None:
         deadline = time.time() + self.cfg.run.startup_timeout_s
         while not (len(self.alive) == self.n and len(self.truth) == self.n):
-            if self.stopping:
+            if self.stopping.is_set():
                 raise RunFailed("interrupted while waiting for the robots")
             if time.time() > deadline:
                 missing = sorted(set(range(self.n)) - (self.alive & set(self.truth)))
                 raise RunFailed(f"robots {missing} did not come up within "
                                 f"run.startup_timeout_s = {self.cfg.run.startup_timeout_s:g} s")
-            self._drain(time.time())
-            time.sleep(0.02)
+            self._wait_until(time.time() + 0.02)
 
     def _supervise(self) -> int:
         cfg, run_dir = self.cfg, self.run_dir
-        metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
-        traj = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
-        rec = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)  # ~0.3 s: before t0
+        records = RunRecords(run_dir)  # opening the recording takes ~0.3 s: before t0
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
         pending = sorted(cfg.failures, key=lambda f: f.at_s)
@@ -128,6 +123,7 @@ class Supervisor:
         period = 1.0 / cfg.run.metrics_hz
         H_initial = H = math.nan
         prev: dict[int, np.ndarray] = {}
+        prev_t = 0.0
         converged = False
         failed = None
         tick = 0
@@ -138,7 +134,7 @@ class Supervisor:
                 self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))
                 self._drain(now)
                 while pending and pending[0].at_s <= t:
-                    self._inject(pending.pop(0), t, rec)
+                    self._inject(pending.pop(0), t, records.recording)
                     conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
                 if now - self.last_truth > cfg.run.watchdog_s and self.alive:
                     raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
@@ -146,25 +142,18 @@ class Supervisor:
 
                 pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
                 P = np.array(list(pos.values())).reshape(-1, 2)
-                H = control.cost(P, self.law, self.grid) if len(P) else math.nan
+                H = control.cost(P, self.law, self.grid)
                 if tick == 0:
                     H_initial = H
-                speed = max((float(np.linalg.norm(p - prev[i])) / period for i, p in pos.items()
+                speed = max((float(np.linalg.norm(p - prev[i])) / (t - prev_t) for i, p in pos.items()
                              if i in prev), default=0.0)
-                prev = pos
-                totals = merge_counters(self.counters.values())
-                mean, std = delay_mean_std(totals)
-                metrics.row(t=t, H_alpha=H, n_alive=len(pos), max_speed=speed,
-                            delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
-                            **{k: int(totals.get(k, 0)) for k in COUNTERS})
-                for i, p in pos.items():
-                    traj.row(t=t, id=i, x=float(p[0]), y=float(p[1]),
-                             neighbors=" ".join(map(str, self.truth[i].neighbors)))
-                edges = [(i, j) for i in pos for j in self.truth[i].neighbors]
+                prev, prev_t = pos, t
                 # the tessellation is for the viewer: n^2 clips, so twice a second is plenty
                 draw = len(P) and tick % max(1, round(cfg.run.metrics_hz / 2)) == 0
-                rec.log_state(t, pos, cells=control.voronoi_cells(P) if draw else None,
-                              edges=edges, H=H)
+                records.sample(t, pos, H, speed, {i: self.truth[i].neighbors for i in pos},
+                               counters=merge_counters(self.counters.values()),
+                               cells=control.voronoi_cells(P) if draw else None,
+                               edges=[(i, j) for i in pos for j in self.truth[i].neighbors])
 
                 if conv.update(t, pos) and not pending and not self.injected:
                     converged = True
@@ -172,7 +161,7 @@ class Supervisor:
                 if not self.alive and self.lost:
                     raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
                                     "failure (is the router still up?)")
-                if t >= cfg.run.duration_s or not self.alive or self.stopping:
+                if t >= cfg.run.duration_s or not self.alive or self.stopping.is_set():
                     break
                 # the next tick on the schedule; one that is already past is skipped, not
                 # caught up with a burst of samples at one instant
@@ -181,13 +170,11 @@ class Supervisor:
         except RunFailed as exc:
             failed = str(exc)  # still write what was measured, and say why it ended
         finally:
-            metrics.close()
-            traj.close()
-            rec.close()
+            records.close()
 
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
-                          interrupted=bool(self.stopping), failed=failed)
+                          interrupted=self.stopping.is_set(), failed=failed)
         totals = merge_counters(self.counters.values())
         mean, std = delay_mean_std(totals)
         summary = run_summary(
@@ -203,7 +190,7 @@ class Supervisor:
             failures=self.failures,
             undetected=sorted(self.injected),
             lost=sorted(self.lost),
-            interrupted=bool(self.stopping),
+            interrupted=self.stopping.is_set(),
             failed=failed)
         write_json(self.run_dir / "summary.json", summary)
         if failed:
@@ -241,7 +228,7 @@ class Supervisor:
     def _wait_until(self, deadline: float, stop_early: bool = True) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
         to the metrics period."""
-        while (now := time.time()) < deadline and not (stop_early and self.stopping):
+        while (now := time.time()) < deadline and not (stop_early and self.stopping.is_set()):
             self._drain(now)
             time.sleep(min(0.005, max(0.0, deadline - now)))
 
