@@ -36,6 +36,18 @@ class DelayModel(Protocol):
 
 
 @dataclass(frozen=True, slots=True)
+class _Jittered:
+    """The fields and checks every jittered delay shares: ``latency`` plus a jitter of scale
+    ``jitter`` (seconds); each subclass is one distribution of that jitter."""
+
+    latency: float
+    jitter: float
+
+    def __post_init__(self) -> None:
+        _check(self.latency, self.jitter)
+
+
+@dataclass(frozen=True, slots=True)
 class Constant:
     """Always ``latency``; mean = latency. Draws nothing."""
 
@@ -52,8 +64,7 @@ class Constant:
         return self.latency
 
 
-@dataclass(frozen=True, slots=True)
-class Normal:
+class Normal(_Jittered):
     """N(latency, jitter^2) truncated to [0, inf) by resampling.
 
     mean = latency + jitter * phi(a) / (1 - Phi(a)) with a = -latency / jitter, which is latency
@@ -61,11 +72,7 @@ class Normal:
     rejected (latency >= 0), so the loop is short.
     """
 
-    latency: float
-    jitter: float
-
-    def __post_init__(self) -> None:
-        _check(self.latency, self.jitter)
+    __slots__ = ()
 
     @property
     def mean(self) -> float:
@@ -83,19 +90,14 @@ class Normal:
                 return float(d)
 
 
-@dataclass(frozen=True, slots=True)
-class Uniform:
+class Uniform(_Jittered):
     """U(max(0, latency - jitter), latency + jitter); mean = (low + high) / 2.
 
     That is latency itself unless latency < jitter, where the lower bound is raised to 0 and the
     mean becomes (latency + jitter) / 2.
     """
 
-    latency: float
-    jitter: float
-
-    def __post_init__(self) -> None:
-        _check(self.latency, self.jitter)
+    __slots__ = ()
 
     @property
     def low(self) -> float:
@@ -113,15 +115,10 @@ class Uniform:
         return float(rng.uniform(self.low, self.high))
 
 
-@dataclass(frozen=True, slots=True)
-class Exponential:
+class Exponential(_Jittered):
     """latency + Exp(mean = jitter): a hard floor with a long tail; mean = latency + jitter."""
 
-    latency: float
-    jitter: float
-
-    def __post_init__(self) -> None:
-        _check(self.latency, self.jitter)
+    __slots__ = ()
 
     @property
     def mean(self) -> float:

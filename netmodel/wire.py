@@ -52,11 +52,9 @@ class Pose:
 
 
 @dataclass(frozen=True, slots=True)
-class Truth:
-    id: int
-    seq: int
-    t: float
-    p: tuple[float, float]
+class Truth(Pose):
+    """A pose plus what only the supervisor is told."""
+
     u: tuple[float, float]
     mode: str
     pid: int
