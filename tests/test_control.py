@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 
 from agent import control as C
 from agent.density import Gaussians, Grid, Uniform, load_grid, polygon_rule
+from helpers import GRID3
 
-GRID3 = np.array([(x, y) for x in (1 / 6, 0.5, 5 / 6) for y in (1 / 6, 0.5, 5 / 6)])
 UNIFORM = Uniform()
 PAPER = Gaussians([(0.2, 0.2), (0.8, 0.8)], [0.2, 0.2], [1.0, 1.0])
 

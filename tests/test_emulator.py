@@ -8,7 +8,6 @@ import json
 import math
 import signal
 import subprocess
-import sys
 import threading
 import time
 
@@ -24,10 +23,10 @@ from experiments.figures import read_trajectories
 from experiments.sim import simulate
 from netmodel import session, wire
 from supervisor.records import read_events, read_metrics
+from helpers import GRID3, swarm_cli
 
 pytestmark = pytest.mark.integration
 
-GRID3 = np.array([(x, y) for x in (1 / 6, 0.5, 5 / 6) for y in (1 / 6, 0.5, 5 / 6)])
 
 
 @pytest.fixture(autouse=True)
@@ -46,10 +45,6 @@ def emulate(tmp_path, overrides, **kw):
     cfg = C.load(None, overrides)
     out = tmp_path / "emu"
     return cfg, out, runner.run(cfg, out, **kw)
-
-
-def swarm_cli(*args):
-    return [sys.executable, "-m", "experiments.cli", *args]
 
 
 def spawn(*args, **kw):

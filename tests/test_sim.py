@@ -2,7 +2,6 @@
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,13 +11,13 @@ from agent.density import Gaussians, polygon_rule
 from agent.control import UNIT_SQUARE
 from experiments import config as C
 from experiments.sim import simulate
+from helpers import GRID3, swarm_cli
 
 CONFIGS = Path(__file__).parent.parent / "experiments" / "configs"
-GRID3 = np.array([(x, y) for x in (1 / 6, 0.5, 5 / 6) for y in (1 / 6, 0.5, 5 / 6)])
 
 
 def swarm(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *args], capture_output=True,
+    return subprocess.run(swarm_cli(*args), capture_output=True,
                           text=True, cwd=cwd, timeout=300)
 
 
