@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.density import Density, Grid, polygon_rule
+from swarm_emulator.agent.density import Density, Grid, polygon_rule
+from swarm_emulator.agent.settings import LawName, StepName
 
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
@@ -41,10 +42,10 @@ COINCIDENT = 1e-24
 class Law:
     """What a robot needs to know to compute its control."""
 
-    kind: str = "mixing"  # "mixing", "voronoi", "potential"
+    kind: LawName = "mixing"
     alpha: float = -1.0
     gain: float = 1.0
-    step: str = "gradient"  # or "lloyd"
+    step: StepName = "gradient"
     max_speed: float = math.inf
     prior_w: float | None = None
 
@@ -54,8 +55,9 @@ class Law:
 
 
 def law_from_config(control) -> Law:
-    alpha = -math.inf if control.law == "voronoi" else control.alpha
-    return Law(control.law, alpha, control.gain, control.step, control.max_speed, control.prior_w)
+    """The law of a ``[control]`` section (``agent.settings.ControlConfig``)."""
+    return Law(control.law, control.effective_alpha, control.gain, control.step, control.max_speed,
+               control.prior_w)
 
 
 @dataclass(frozen=True, slots=True)

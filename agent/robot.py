@@ -29,17 +29,17 @@ import time
 import numpy as np
 import zenoh
 
-from agent import control
-from agent.density import Grid, density_from_config
-from experiments.config import Config
-from netmodel import session, wire
-from netmodel.link import Receiver
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.agent.settings import RobotScenario
+from swarm_emulator.netmodel import session, wire
+from swarm_emulator.netmodel.link import Receiver
 
 EXIT_WATCHDOG = 3
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
 
 
-def main(cfg: Config, robot_id: int, run: str, connect: list[str]) -> int:
+def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str]) -> int:
     """Run robot ``robot_id`` until stopped; returns the process exit status."""
     if not 0 <= robot_id < cfg.swarm.n_robots:
         print(f"robot {robot_id}: --id must be in [0, {cfg.swarm.n_robots})", file=sys.stderr)
@@ -54,7 +54,7 @@ def main(cfg: Config, robot_id: int, run: str, connect: list[str]) -> int:
 
 
 class Robot:
-    def __init__(self, cfg: Config, robot_id: int, keys: session.Keys, z: zenoh.Session, stop: threading.Event):
+    def __init__(self, cfg: RobotScenario, robot_id: int, keys: session.Keys, z: zenoh.Session, stop: threading.Event):
         self.cfg, self.id, self.keys, self.z, self.stop = cfg, robot_id, keys, z, stop
         self.n = n = cfg.swarm.n_robots
         self.law = control.law_from_config(cfg.control)

@@ -18,14 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from agent import control  # noqa: E402
-from agent.control import Law  # noqa: E402
-from agent.density import Grid, density_from_config  # noqa: E402
-from experiments import sim  # noqa: E402
-from experiments.config import Config  # noqa: E402
-from supervisor.records import Convergence, CsvLog, Recording  # noqa: E402
+from swarm_emulator.agent import control
+from swarm_emulator.agent.control import Law
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.experiments import sim
+from swarm_emulator.experiments.config import Config
+from swarm_emulator.supervisor.records import Convergence, CsvLog, Recording
 
 NEIGHBOURS = (2, 5, 10, 30)
 RESOLUTIONS = (50, 100, 200)

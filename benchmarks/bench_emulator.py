@@ -22,9 +22,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from experiments import config as C
-from experiments import runner
-from experiments.sim import simulate
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.experiments.sim import simulate
 
 
 def _run(out: Path, name: str, overrides: list[str]) -> tuple[dict, float]:

@@ -11,7 +11,7 @@ import time
 import uuid
 from pathlib import Path
 
-from experiments import config as config_mod
+from swarm_emulator.experiments import config as config_mod
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
@@ -43,7 +43,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def _sim(args) -> int:
-    from experiments import figures, sim
+    from swarm_emulator.experiments import figures, sim
 
     cfg = config_mod.load(args.config, args.overrides)
     if cfg.network != config_mod.NetworkConfig():
@@ -57,7 +57,7 @@ def _sim(args) -> int:
 
 
 def _run(args) -> int:
-    from experiments import figures, runner
+    from swarm_emulator.experiments import figures, runner
 
     cfg = config_mod.load(args.config, args.overrides)
     if args.connect:
@@ -90,7 +90,7 @@ def _run(args) -> int:
 
 
 def _endpoint(text: str) -> str:
-    from netmodel import session
+    from swarm_emulator.netmodel import session
 
     try:
         return session.check_endpoint(text)
@@ -99,20 +99,20 @@ def _endpoint(text: str) -> str:
 
 
 def _router(args) -> int:
-    from netmodel import router
+    from swarm_emulator.netmodel import router
 
     return router.main(_endpoint(args.listen), until_stdin_closes=args.until_stdin_closes)
 
 
 def _agent(args) -> int:
-    from agent import robot
+    from swarm_emulator.agent import robot
 
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect])
 
 
 def _supervisor(args) -> int:
-    from supervisor import supervisor
+    from swarm_emulator.supervisor import supervisor
 
     cfg = config_mod.load(args.config)
     # may exist: the runner creates it and puts config.toml there, which the robots are reading
@@ -124,7 +124,7 @@ def _supervisor(args) -> int:
 
 
 def _run_id(text: str) -> str:
-    from netmodel import session
+    from swarm_emulator.netmodel import session
 
     try:
         session.Keys(text)

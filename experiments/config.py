@@ -1,10 +1,14 @@
-"""Run configuration: one frozen dataclass tree, loaded from TOML and ``--set`` overrides.
+"""A scenario file: the sections of the lower layers composed into one frozen tree, loaded
+from TOML and ``--set`` overrides.
 
-Every process of a run (supervisor, robots, the reference simulator) reads the same resolved
-``config.toml``, so the tree below is the single description of a scenario. Loading is strict:
-an unknown key, a value of the wrong type or an impossible value raises :class:`ConfigError`
-whose message names the dotted key, because a typo that silently falls back to a default would
-make a sweep cell measure something other than what its row says.
+Each section's dataclass and checks live beside the code that reads it
+(``netmodel.settings``, ``agent.settings``, ``supervisor.settings``); this module only turns
+TOML into those types, following the field annotations (``Literal`` names included), joins
+them, applies overrides and writes the resolved ``config.toml`` that every process of a run
+reads. Loading is strict: an unknown key, a value of the wrong type or an impossible value
+raises :class:`ConfigError` whose one-line message names the dotted key, because a typo that
+silently fell back to a default would make a sweep cell measure something other than what its
+row says.
 """
 
 from __future__ import annotations
@@ -14,10 +18,16 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field
+import types
+import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union
 
 import tomli_w
+
+from swarm_emulator.agent.settings import ControlConfig, EnvironmentConfig, SwarmConfig
+from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.supervisor.settings import Failure, RunConfig, validate_failures
 
 
 class ConfigError(ValueError):
@@ -25,85 +35,9 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class Gaussian:
-    center: tuple[float, float]
-    variance: float
-    weight: float = 1.0
-
-
-PAPER_GAUSSIANS = (Gaussian((0.2, 0.2), 0.2), Gaussian((0.8, 0.8), 0.2))
-
-
-@dataclass(frozen=True, slots=True)
-class SwarmConfig:
-    n_robots: int = 10
-    seed: int = 0
-    # "random" (uniform in Q, seeded), "corner" (seeded, in [0, 0.25]^2) or explicit positions.
-    initial: str | tuple[tuple[float, float], ...] = "random"
-
-
-@dataclass(frozen=True, slots=True)
-class ControlConfig:
-    law: str = "mixing"  # "mixing" (H_alpha), "voronoi" (alpha = -inf), "potential" (eq. 10)
-    alpha: float = -1.0  # -inf is allowed; law = "voronoi" forces it
-    gain: float = 40.0  # the raw gradient is slow on the flat figure-5 density: M_i ~ 0.03
-    rate_hz: float = 10.0
-    # "gradient": u = -k dH/dp_i (the paper's controller, used for its figures);
-    # "lloyd": u = k (C_i - p_i), the gradient divided by the cell mass M_i.
-    step: str = "gradient"
-    max_speed: float = 0.25  # units of Q per second
-    prior_w: float | None = None  # prior w of the mixing function (finite footprints)
-
-
-@dataclass(frozen=True, slots=True)
-class EnvironmentConfig:
-    density: str = "gaussians"  # "uniform", "gaussians", "grid"
-    gaussians: tuple[Gaussian, ...] = PAPER_GAUSSIANS
-    grid_file: str | None = None  # .npy array [iy, ix], row 0 at y = 0
-    resolution: int = 100  # quadrature cells per side of Q
-
-
-@dataclass(frozen=True, slots=True)
-class NetworkConfig:
-    topology: str = "disk"  # "disk" (range; no range = everyone), "knn", "graph", "full"
-    range: float | None = None
-    k: int = 3  # for topology = "knn"
-    edges: tuple[tuple[int, int], ...] = ()  # undirected, for topology = "graph"
-    loss: float = 0.0  # mean loss probability
-    loss_model: str = "bernoulli"  # "bernoulli", "gilbert_elliott", "distance"
-    burst_length: float = 4.0  # mean length of a loss burst, gilbert_elliott
-    loss_scale: float = 0.5  # distance model: p(d) = 1 - (1 - loss) exp(-d / loss_scale)
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0
-    jitter: str = "normal"  # "normal", "uniform", "exponential"
-    reorder: bool = True  # False: each link delivers in send order
-    staleness_s: float = 1.0  # a robot forgets a neighbour not heard from for this long
-    poll_ms: float = 5.0  # a robot takes messages in this often between control ticks
-
-
-@dataclass(frozen=True, slots=True)
-class RunConfig:
-    duration_s: float = 60.0
-    tolerance: float = 2e-3  # converged: every robot slower than this (units/s) ...
-    settle_s: float = 1.0  # ... on average over the last settle_s seconds
-    metrics_hz: float = 10.0  # supervisor's sampling rate of H_alpha
-    watchdog_s: float = 5.0  # a robot exits when its supervisor was silent this long
-    startup_timeout_s: float = 60.0
-    connect_timeout_s: float = 15.0  # a client waits this long for its router
-
-
-FAILURE_MODES = ("crash", "stop", "freeze", "silent")
-
-
-@dataclass(frozen=True, slots=True)
-class Failure:
-    at_s: float
-    robots: tuple[int, ...]
-    mode: str = "crash"
-
-
-@dataclass(frozen=True, slots=True)
 class Config:
+    """A scenario: every section, each owned by the layer that reads it."""
+
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
@@ -113,19 +47,27 @@ class Config:
 
     @property
     def alpha(self) -> float:
-        return -math.inf if self.control.law == "voronoi" else self.control.alpha
+        return self.control.effective_alpha
 
 
-SECTIONS = {
-    "swarm": SwarmConfig,
-    "control": ControlConfig,
-    "environment": EnvironmentConfig,
-    "network": NetworkConfig,
-    "run": RunConfig,
-}
+SECTIONS = {"swarm": SwarmConfig, "control": ControlConfig, "environment": EnvironmentConfig,
+            "network": NetworkConfig, "run": RunConfig}
 
 
-# ---- parsing -----------------------------------------------------------------------------
+def validate(cfg: Config) -> None:
+    """Each section's own checks, then the ones that join sections; one line naming the key."""
+    try:
+        cfg.swarm.validate()
+        cfg.control.validate()
+        cfg.environment.validate()
+        cfg.network.validate(cfg.swarm.n_robots)
+        cfg.run.validate()
+        validate_failures(cfg.failures, cfg.run, cfg.swarm.n_robots)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+# ---- parsing: TOML values to the field types the sections declare ---------------------------
 
 
 def _number(key: str, value: Any) -> float:
@@ -138,111 +80,73 @@ def _number(key: str, value: Any) -> float:
     return float(value)
 
 
-def _integer(key: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{key}: expected an integer, got {value!r}")
-    return value
+def _either(options: list[str]) -> str:
+    return options[0] if len(options) == 1 else f"{', '.join(options[:-1])} or {options[-1]}"
 
 
-def _point(key: str, value: Any) -> tuple[float, float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ConfigError(f"{key}: expected [x, y], got {value!r}")
-    return (_number(key, value[0]), _number(key, value[1]))
+def _describe(tp: Any) -> str:
+    """What a value of type ``tp`` looks like in TOML, for error messages."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is Literal:
+        return _either([f'"{a}"' for a in args])
+    if origin in (Union, types.UnionType):
+        return _either([_describe(a) for a in args if a is not type(None)])
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of {_describe(args[0])}"
+        return "[" + ", ".join(_describe(a) for a in args) + "]"
+    if dataclasses.is_dataclass(tp):
+        return "{" + ", ".join(f.name for f in dataclasses.fields(tp)) + "} tables"
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[tp]
+
+
+def _convert(key: str, value: Any, tp: Any) -> Any:
+    """``value`` (from TOML) as type ``tp``, or a ConfigError naming ``key``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is float:
+        return _number(key, value)
+    if tp is int or tp is bool or tp is str:
+        if type(value) is not tp:  # bool is not an int here, nor a float
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+        return value
+    if origin is Literal:
+        if not isinstance(value, str) or value not in args:
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+        return value
+    if origin in (Union, types.UnionType):  # X | None, or a name | a list
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:
+            return _convert(key, value, options[0])
+        for option in options:
+            literal = typing.get_origin(option) is Literal
+            if isinstance(value, str) == literal:
+                return _convert(key, value, option)
+        raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+    if origin is tuple:
+        repeated = len(args) == 2 and args[1] is Ellipsis
+        if not isinstance(value, list) or (not repeated and len(value) != len(args)):
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+        items = args[:1] * len(value) if repeated else args
+        return tuple(_convert(f"{key}[{i}]", v, t) for i, (v, t) in enumerate(zip(value, items)))
+    if dataclasses.is_dataclass(tp):
+        return _table(key, value, tp)
+    raise AssertionError(f"no converter for {tp}")  # a programming error, not input
 
 
 def _table(key: str, value: Any, cls: type) -> Any:
+    """A TOML table as the dataclass ``cls``: unknown keys and missing required keys refused."""
     if not isinstance(value, dict):
         raise ConfigError(f"{key}: expected a table, got {value!r}")
-    names = {f.name for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
     for k in value:
-        if k not in names:
-            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(names))})")
-    return value
-
-
-def _convert(key: str, value: Any, annotation: str) -> Any:
-    """Convert a TOML value to the field type written in ``annotation`` (a string, PEP 563)."""
-    optional = annotation.endswith(" | None")
-    if optional:
-        annotation = annotation.removesuffix(" | None")
-    if annotation == "float":
-        return _number(key, value)
-    if annotation == "int":
-        return _integer(key, value)
-    if annotation == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if annotation == "str":
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}")
-        return value
-    if annotation == "str | tuple[tuple[float, float], ...]":
-        if isinstance(value, str):
-            return value
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected \"random\", \"corner\" or a list of [x, y]")
-        return tuple(_point(f"{key}[{i}]", v) for i, v in enumerate(value))
-    if annotation == "tuple[Gaussian, ...]":
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list of {{center, variance, weight}} tables")
-        out = []
-        for i, g in enumerate(value):
-            k = f"{key}[{i}]"
-            _table(k, g, Gaussian)
-            if "center" not in g or "variance" not in g:
-                raise ConfigError(f"{k}: needs center and variance")
-            out.append(
-                Gaussian(
-                    _point(f"{k}.center", g["center"]),
-                    _number(f"{k}.variance", g["variance"]),
-                    _number(f"{k}.weight", g.get("weight", 1.0)),
-                )
-            )
-        return tuple(out)
-    if annotation == "tuple[tuple[int, int], ...]":
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list of [i, j] pairs")
-        out = []
-        for i, e in enumerate(value):
-            if not isinstance(e, (list, tuple)) or len(e) != 2:
-                raise ConfigError(f"{key}[{i}]: expected [i, j], got {e!r}")
-            out.append((_integer(f"{key}[{i}]", e[0]), _integer(f"{key}[{i}]", e[1])))
-        return tuple(out)
-    raise AssertionError(f"no converter for {annotation}")  # a programming error, not input
-
-
-def _section(name: str, raw: Any, cls: type) -> Any:
-    raw = _table(name, raw, cls)
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name in raw:
-            kwargs[f.name] = _convert(f"{name}.{f.name}", raw[f.name], f.type)
-    return cls(**kwargs)
-
-
-def _failures(raw: Any) -> tuple[Failure, ...]:
-    if not isinstance(raw, (list, tuple)):
-        raise ConfigError("failures: expected a list of {at_s, robots, mode} tables")
-    out = []
-    for i, item in enumerate(raw):
-        key = f"failures[{i}]"
-        _table(key, item, Failure)
-        if "at_s" not in item or "robots" not in item:
-            raise ConfigError(f"{key}: needs at_s and robots")
-        robots = item["robots"]
-        if isinstance(robots, int) and not isinstance(robots, bool):
-            robots = [robots]
-        if not isinstance(robots, (list, tuple)) or not robots:
-            raise ConfigError(f"{key}.robots: expected a non-empty list of robot ids")
-        out.append(
-            Failure(
-                _number(f"{key}.at_s", item["at_s"]),
-                tuple(_integer(f"{key}.robots", r) for r in robots),
-                _convert(f"{key}.mode", item.get("mode", "crash"), "str"),
-            )
-        )
-    return tuple(out)
+        if k not in fields:
+            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(fields)})")
+    for name, f in fields.items():
+        if name not in value and f.default is dataclasses.MISSING \
+                and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{key}.{name}: is required")
+    return cls(**{k: _convert(f"{key}.{k}", v, hints[k]) for k, v in value.items()})
 
 
 def from_dict(raw: dict[str, Any]) -> Config:
@@ -250,126 +154,14 @@ def from_dict(raw: dict[str, Any]) -> Config:
     for k in raw:
         if k not in SECTIONS and k != "failures":
             raise ConfigError(f"{k}: unknown section (known: {', '.join([*SECTIONS, 'failures'])})")
-    parts = {name: _section(name, raw.get(name, {}), cls) for name, cls in SECTIONS.items()}
-    cfg = Config(**parts, failures=_failures(raw.get("failures", [])))
+    parts = {name: _table(name, raw.get(name, {}), cls) for name, cls in SECTIONS.items()}
+    failures = raw.get("failures", [])
+    if not isinstance(failures, list):
+        raise ConfigError(f"failures: expected {_describe(tuple[Failure, ...])}, got {failures!r}")
+    cfg = Config(**parts, failures=tuple(_table(f"failures[{i}]", f, Failure)
+                                         for i, f in enumerate(failures)))
     validate(cfg)
     return cfg
-
-
-def _check(ok: bool, key: str, message: str) -> None:
-    if not ok:
-        raise ConfigError(f"{key}: {message}")
-
-
-def validate(cfg: Config) -> None:
-    """Reject values that cannot describe a run; each message names its key."""
-    s, c, e, n, r = cfg.swarm, cfg.control, cfg.environment, cfg.network, cfg.run
-    _check(s.n_robots >= 1, "swarm.n_robots", f"must be >= 1, got {s.n_robots}")
-    _check(s.seed >= 0, "swarm.seed", f"must be >= 0, got {s.seed}")
-    if isinstance(s.initial, str):
-        _check(s.initial in ("random", "corner"), "swarm.initial",
-               f"expected \"random\", \"corner\" or a list of [x, y], got {s.initial!r}")
-    else:
-        _check(len(s.initial) == s.n_robots, "swarm.initial",
-               f"lists {len(s.initial)} positions but swarm.n_robots = {s.n_robots}")
-        for i, (x, y) in enumerate(s.initial):
-            _check(0 <= x <= 1 and 0 <= y <= 1, f"swarm.initial[{i}]",
-                   f"({x}, {y}) lies outside the unit square")
-            _check((x, y) not in s.initial[:i], f"swarm.initial[{i}]",
-                   f"({x}, {y}) is taken by an earlier robot (coincident robots never part)")
-
-    _check(c.law in ("mixing", "voronoi", "potential"), "control.law",
-           f"expected \"mixing\", \"voronoi\" or \"potential\", got {c.law!r}")
-    _check(abs(c.alpha) >= 0.05 and c.alpha != math.inf, "control.alpha",
-           f"must be a number with |alpha| >= 0.05, or \"-inf\" (g_alpha degenerates as alpha "
-           f"-> 0), got {c.alpha}")
-    _check(c.gain > 0 and math.isfinite(c.gain), "control.gain", f"must be > 0, got {c.gain}")
-    _check(0 < c.rate_hz <= 1000, "control.rate_hz", f"must be in (0, 1000], got {c.rate_hz}")
-    _check(c.step in ("gradient", "lloyd"), "control.step",
-           f"expected \"gradient\" or \"lloyd\", got {c.step!r}")
-    _check(not (c.step == "lloyd" and c.law == "potential"), "control.step",
-           "\"lloyd\" divides by a cell mass, which control.law = \"potential\" does not have")
-    _check(c.max_speed > 0 and math.isfinite(c.max_speed), "control.max_speed",
-           f"must be > 0, got {c.max_speed}")
-    _check(c.prior_w is None or (c.prior_w > 0 and math.isfinite(c.prior_w)), "control.prior_w",
-           f"must be > 0, got {c.prior_w}")
-    _check(c.prior_w is None or (c.law == "mixing" and math.isfinite(c.alpha)), "control.prior_w",
-           "is a term of the mixing function: only control.law = \"mixing\" with a finite alpha uses it")
-
-    _check(e.density in ("uniform", "gaussians", "grid"), "environment.density",
-           f"expected \"uniform\", \"gaussians\" or \"grid\", got {e.density!r}")
-    if e.density == "gaussians":
-        _check(len(e.gaussians) > 0, "environment.gaussians", "needs at least one Gaussian")
-        from agent.density import density_from_config
-        for i, g in enumerate(e.gaussians):
-            _check(g.variance > 0 and math.isfinite(g.variance),
-                   f"environment.gaussians[{i}].variance", f"must be > 0, got {g.variance}")
-            _check(g.weight > 0 and math.isfinite(g.weight),
-                   f"environment.gaussians[{i}].weight", f"must be > 0, got {g.weight}")
-            _check(all(math.isfinite(v) for v in g.center),
-                   f"environment.gaussians[{i}].center", "must be finite")
-        try:
-            density_from_config(e)
-        except ValueError as exc:
-            raise ConfigError(f"environment.gaussians: {exc}") from None
-    if e.density == "grid":
-        _check(e.grid_file is not None, "environment.grid_file",
-               "is required when environment.density = \"grid\"")
-        from agent.density import load_grid
-
-        try:
-            load_grid(e.grid_file)
-        except ValueError as exc:
-            raise ConfigError(f"environment.grid_file: {exc}") from None
-    # a control step holds a few (neighbours + 1) x resolution^2 arrays: 500^2 is ~2 MB each
-    _check(4 <= e.resolution <= 500, "environment.resolution",
-           f"must be in [4, 500], got {e.resolution}")
-
-    _check(n.topology in ("disk", "knn", "graph", "full"), "network.topology",
-           f"expected \"disk\", \"knn\", \"graph\" or \"full\", got {n.topology!r}")
-    _check(n.range is None or n.range > 0, "network.range", f"must be > 0, got {n.range}")
-    _check(n.k >= 1, "network.k", f"must be >= 1, got {n.k}")
-    for i, (a, b) in enumerate(n.edges):
-        _check(0 <= a < s.n_robots and 0 <= b < s.n_robots and a != b, f"network.edges[{i}]",
-               f"[{a}, {b}] is not a pair of distinct robot ids below {s.n_robots}")
-    _check(0 <= n.loss <= 1, "network.loss", f"must be a probability in [0, 1], got {n.loss}")
-    _check(n.loss_model in ("bernoulli", "gilbert_elliott", "distance"), "network.loss_model",
-           f"expected \"bernoulli\", \"gilbert_elliott\" or \"distance\", got {n.loss_model!r}")
-    _check(n.burst_length >= 1, "network.burst_length", f"must be >= 1, got {n.burst_length}")
-    _check(not (n.loss_model == "gilbert_elliott" and n.loss >= 1), "network.loss",
-           "must be < 1 for the gilbert_elliott model")
-    _check(not (n.loss_model == "gilbert_elliott" and n.loss < 1
-                and n.burst_length < n.loss / (1 - n.loss)), "network.burst_length",
-           f"must be >= loss / (1 - loss) = {n.loss / (1 - min(n.loss, 0.999)):.3g} for a mean loss "
-           f"of {n.loss} (the good state cannot leave faster than every step)")
-    _check(n.loss_scale > 0, "network.loss_scale", f"must be > 0, got {n.loss_scale}")
-    _check(0 <= n.latency_ms < 60_000, "network.latency_ms", f"must be in [0, 60000), got {n.latency_ms}")
-    _check(0 <= n.jitter_ms < 60_000, "network.jitter_ms", f"must be in [0, 60000), got {n.jitter_ms}")
-    _check(n.jitter in ("normal", "uniform", "exponential"), "network.jitter",
-           f"expected \"normal\", \"uniform\" or \"exponential\", got {n.jitter!r}")
-    _check(n.staleness_s > 0, "network.staleness_s", f"must be > 0, got {n.staleness_s}")
-    _check(0.1 <= n.poll_ms <= 1000, "network.poll_ms", f"must be in [0.1, 1000], got {n.poll_ms}")
-
-    _check(0 < r.duration_s < math.inf, "run.duration_s", f"must be > 0, got {r.duration_s}")
-    _check(r.tolerance > 0, "run.tolerance", f"must be > 0, got {r.tolerance}")
-    _check(r.settle_s > 0, "run.settle_s", f"must be > 0, got {r.settle_s}")
-    _check(0 < r.metrics_hz <= 1000, "run.metrics_hz", f"must be in (0, 1000], got {r.metrics_hz}")
-    _check(r.watchdog_s > 0, "run.watchdog_s", f"must be > 0, got {r.watchdog_s}")
-    # the supervisor's heartbeat goes out once per metrics period: robots must hear several
-    _check(r.watchdog_s >= 3 / r.metrics_hz, "run.watchdog_s",
-           f"must be >= 3 / run.metrics_hz = {3 / r.metrics_hz:g} s, got {r.watchdog_s}")
-    _check(r.startup_timeout_s > 0, "run.startup_timeout_s", f"must be > 0, got {r.startup_timeout_s}")
-    _check(0 < r.connect_timeout_s <= 3600, "run.connect_timeout_s",
-           f"must be in (0, 3600], got {r.connect_timeout_s}")
-
-    for i, f in enumerate(cfg.failures):
-        _check(0 <= f.at_s < r.duration_s, f"failures[{i}].at_s",
-               f"must be in [0, run.duration_s = {r.duration_s:g}), got {f.at_s}")
-        _check(f.mode in FAILURE_MODES, f"failures[{i}].mode",
-               f"expected one of {', '.join(FAILURE_MODES)}, got {f.mode!r}")
-        for rid in f.robots:
-            _check(0 <= rid < s.n_robots, f"failures[{i}].robots",
-                   f"robot {rid} does not exist (swarm.n_robots = {s.n_robots})")
 
 
 # ---- overrides and files -----------------------------------------------------------------

@@ -3,8 +3,6 @@ redrawn): ``trajectories.png`` in the style of the paper's figures 5-7 and ``cos
 
 from __future__ import annotations
 
-import csv
-from collections import defaultdict
 from pathlib import Path
 
 import matplotlib
@@ -13,19 +11,10 @@ matplotlib.use("Agg")  # no screen on the machines this runs on
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from agent.control import voronoi_cells  # noqa: E402
-from agent.density import Grid, density_from_config  # noqa: E402
-from experiments import config as config_mod  # noqa: E402
-from supervisor.records import read_events, read_metrics  # noqa: E402
-
-
-def read_trajectories(path: Path) -> dict[int, np.ndarray]:
-    """trajectories.csv as robot id -> (k, 3) array of (t, x, y)."""
-    out: dict[int, list] = defaultdict(list)
-    with open(path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            out[int(row["id"])].append((float(row["t"]), float(row["x"]), float(row["y"])))
-    return {i: np.array(v) for i, v in sorted(out.items())}
+from swarm_emulator.agent.control import voronoi_cells  # noqa: E402
+from swarm_emulator.agent.density import Grid, density_from_config  # noqa: E402
+from swarm_emulator.experiments import config as config_mod  # noqa: E402
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_trajectories  # noqa: E402
 
 
 def draw(run_dir: Path) -> None:

@@ -11,7 +11,6 @@ supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -23,9 +22,9 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments import config as config_mod
-from netmodel import session
-from supervisor.records import read_events
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.netmodel import session
+from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary
 
 EXIT_INTERRUPTED = 130
 
@@ -43,7 +42,7 @@ class Child:
 
 
 def _swarm(*args: str) -> list[str]:
-    return [sys.executable, "-m", "experiments.cli", *args]
+    return [sys.executable, "-m", "swarm_emulator.experiments.cli", *args]
 
 
 def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> Child:
@@ -137,7 +136,7 @@ class Progress:
         if not self.tty and now - self._last < self.every:
             return
         self._last = now
-        row = _last_metrics_row(run_dir / "metrics.csv")
+        row = last_metrics_row(run_dir / "metrics.csv")
         if row is None:
             text = f"[{now - started:5.1f} s] starting robots ..."
         else:
@@ -150,28 +149,6 @@ class Progress:
     def done(self) -> None:
         if self.tty:
             self.stream.write("\n")
-
-
-def _last_metrics_row(path: Path) -> dict | None:
-    """The last complete row of metrics.csv, reading only its header and its tail."""
-    try:
-        with open(path, "rb") as fh:
-            header = fh.readline().decode().strip().split(",")
-            body = fh.tell()
-            end = fh.seek(0, os.SEEK_END)
-            fh.seek(max(body, end - 4096))
-            lines = fh.read().decode(errors="replace").split("\n")
-    except FileNotFoundError:
-        return None
-    # the text after the last newline may be a torn row; csv writes \r\n
-    complete = [x.strip() for x in lines[:-1] if x.strip()]
-    if not complete:
-        return None
-    values = complete[-1].split(",")
-    if len(values) != len(header):
-        return None
-    row = dict(zip(header, values))
-    return row if row["H_alpha"] else {**row, "H_alpha": "nan"}
 
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
@@ -219,7 +196,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
                            f"{_last_line(supervisor.log)}")
         _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
-        return json.loads((run_dir / "summary.json").read_text())
+        return read_summary(run_dir)
     finally:
         # the router last, so the others can still say goodbye through it
         stop_all([c for c in children if c.name != "router"])

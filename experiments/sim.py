@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agent import control
-from agent.density import Grid, density_from_config
-from experiments import config as config_mod
-from supervisor.records import Convergence, EventLog, RunRecords, run_summary, write_json
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.supervisor.records import Convergence, EventLog, RunRecords, run_summary, write_json
 
 
 def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:

@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from experiments.config import NetworkConfig
+from swarm_emulator.netmodel.settings import NetworkConfig
 
 
 def _check(latency: float, jitter: float = 0.0) -> None:

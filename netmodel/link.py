@@ -42,10 +42,10 @@ from typing import Literal
 
 import numpy as np
 
-from experiments.config import NetworkConfig
-from netmodel.delay import delay_from_config
-from netmodel.loss import LossModel, loss_from_config
-from netmodel.topology import KNearest, Point, distance, topology_from_config
+from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.netmodel.delay import delay_from_config
+from swarm_emulator.netmodel.loss import LossModel, loss_from_config
+from swarm_emulator.netmodel.topology import KNearest, Point, distance, topology_from_config
 
 Decision = Literal["self", "range", "loss", "queued"]
 

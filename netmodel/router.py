@@ -12,7 +12,7 @@ import threading
 
 import zenoh
 
-from netmodel import session
+from swarm_emulator.netmodel import session
 
 
 def main(listen: str, until_stdin_closes: bool = False) -> int:

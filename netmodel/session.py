@@ -1,6 +1,7 @@
 """Zenoh session settings and the key space of a run.
 
-Settings measured on these machines (DESIGN.md section 5): multicast scouting and gossip off
+Settings the middleware's measured behaviour calls for (docs/middleware.md says how each was
+measured and how to re-check it): multicast scouting and gossip off
 (otherwise peers find each other over the machine's real interface), shared memory off (it leaves
 files in /dev/shm), loopback unless asked otherwise, and a connect timeout so that a client
 started a moment before its router waits for it instead of failing at once.

@@ -27,7 +27,7 @@ from typing import Protocol
 
 import numpy as np
 
-from experiments.config import NetworkConfig
+from swarm_emulator.netmodel.settings import NetworkConfig
 
 Point = np.ndarray | Sequence[float]
 

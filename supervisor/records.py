@@ -1,8 +1,16 @@
-"""The files of a run directory, written the same way by the emulator and the reference simulator.
+"""The run directory's format: its writers and readers, shared by every backend and tool.
 
-``metrics.csv`` and ``trajectories.csv`` are flushed row by row and ``events.jsonl`` line by
-line, so a run that is killed keeps everything it measured up to that moment; ``summary.json``
-is written once, atomically. The rerun recording holds the same data for viewing.
+The supervisor (``swarm run``) and the simulator (``swarm sim``) write a run directory through
+:class:`RunRecords`, :class:`EventLog` and :func:`write_json`; the runner's progress line, the
+figures, the sweeps and the tests read it back with the ``read_*`` functions and
+:func:`last_metrics_row`. Nothing else knows the files' layout.
+
+* ``metrics.csv`` (:data:`METRICS_COLUMNS`), ``trajectories.csv`` (:data:`TRAJECTORY_COLUMNS`):
+  flushed row by row, so a run that is killed keeps everything it measured up to that moment;
+* ``events.jsonl``: one JSON object per line, flushed line by line;
+* ``summary.json``: written once, atomically (:func:`run_summary` has the fields both backends
+  share);
+* ``recording.rrd``: the same data for the rerun viewer.
 """
 
 from __future__ import annotations
@@ -11,12 +19,12 @@ import csv
 import json
 import math
 import os
-from collections import deque
+from collections import defaultdict, deque
 from pathlib import Path
 
 import numpy as np
 
-from netmodel.link import delay_mean_std
+from swarm_emulator.netmodel.link import delay_mean_std
 
 METRICS_COLUMNS = (
     "t", "H_alpha", "n_alive", "max_speed",
@@ -74,7 +82,7 @@ def write_json(path: Path, data: dict) -> None:
 def run_summary(kind: str, cfg, H_initial: float, H_final: float, t_converged: float | None,
                 t_end: float, final_positions: dict[int, list[float]], **extra) -> dict:
     """The fields of summary.json that ``swarm sim`` and ``swarm run`` share."""
-    alpha = cfg.alpha
+    alpha = cfg.control.effective_alpha
     return {
         "kind": kind,
         "n_robots": cfg.swarm.n_robots,
@@ -101,6 +109,11 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
             for c in rows[0]}
 
 
+def read_summary(run_dir: Path) -> dict:
+    """summary.json of a run directory."""
+    return json.loads((Path(run_dir) / "summary.json").read_text())
+
+
 def read_events(path: Path) -> list[dict]:
     """events.jsonl, possibly while it is written: a last line without its newline is skipped."""
     if not path.exists():
@@ -108,6 +121,37 @@ def read_events(path: Path) -> list[dict]:
     text = path.read_text()
     complete = text if text.endswith("\n") else text[: text.rfind("\n") + 1]
     return [json.loads(line) for line in complete.splitlines() if line.strip()]
+
+
+def read_trajectories(path: Path) -> dict[int, np.ndarray]:
+    """trajectories.csv as robot id -> (k, 3) array of (t, x, y)."""
+    out: dict[int, list] = defaultdict(list)
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            out[int(row["id"])].append((float(row["t"]), float(row["x"]), float(row["y"])))
+    return {i: np.array(v) for i, v in sorted(out.items())}
+
+
+def last_metrics_row(path: Path) -> dict | None:
+    """The last complete row of metrics.csv, reading only its header and its tail."""
+    try:
+        with open(path, "rb") as fh:
+            header = fh.readline().decode().strip().split(",")
+            body = fh.tell()
+            end = fh.seek(0, os.SEEK_END)
+            fh.seek(max(body, end - 4096))
+            lines = fh.read().decode(errors="replace").split("\n")
+    except FileNotFoundError:
+        return None
+    # the text after the last newline may be a torn row; csv writes \r\n
+    complete = [x.strip() for x in lines[:-1] if x.strip()]
+    if not complete:
+        return None
+    values = complete[-1].split(",")
+    if len(values) != len(header):
+        return None
+    row = dict(zip(header, values))
+    return row if row["H_alpha"] else {**row, "H_alpha": "nan"}
 
 
 class Convergence:

@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agent import control
-from agent.density import Grid, density_from_config
-from experiments.config import Config
-from netmodel import session, wire
-from netmodel.link import delay_mean_std, merge_counters
-from supervisor.records import (COUNTERS, Convergence, EventLog, Recording, RunRecords,
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.netmodel import session, wire
+from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
+from swarm_emulator.supervisor.settings import SupervisedScenario
+from swarm_emulator.supervisor.records import (COUNTERS, Convergence, EventLog, Recording, RunRecords,
                                 run_summary, write_json)
 
 EXIT_FAILED = 1
@@ -40,7 +40,7 @@ class RunFailed(RuntimeError):
     """The run could not go on; the message says why in one line."""
 
 
-def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
+def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path) -> int:
     stopping = session.stop_on_signals()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -57,7 +57,7 @@ def main(cfg: Config, run: str, connect: list[str], run_dir: Path) -> int:
 
 
 class Supervisor:
-    def __init__(self, cfg: Config, run: str, z: zenoh.Session, run_dir: Path, stopping: threading.Event):
+    def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path, stopping: threading.Event):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
@@ -72,6 +72,9 @@ class Supervisor:
         self.malformed_truth = 0
         self.last_truth = time.time()
         self.t0: float | None = None
+        self.H_initial = self.H = math.nan
+        self.prev: dict[int, np.ndarray] = {}  # the last sample's positions, for the speed
+        self.prev_t = 0.0
 
     # ---- the run --------------------------------------------------------------------------
 
@@ -114,54 +117,28 @@ class Supervisor:
             self._wait_until(time.time() + 0.02)
 
     def _supervise(self) -> int:
-        cfg, run_dir = self.cfg, self.run_dir
-        records = RunRecords(run_dir)  # opening the recording takes ~0.3 s: before t0
+        """Tick at ``run.metrics_hz`` from t0 until converged, out of time, out of robots or
+        stopped; then write the summary (also when the run failed, with the reason)."""
+        records = RunRecords(self.run_dir)  # opening the recording takes ~0.3 s: before t0
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
-        pending = sorted(cfg.failures, key=lambda f: f.at_s)
-        conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        period = 1.0 / cfg.run.metrics_hz
-        H_initial = H = math.nan
-        prev: dict[int, np.ndarray] = {}
-        prev_t = 0.0
-        converged = False
-        failed = None
-        tick = 0
+        self.pending = sorted(self.cfg.failures, key=lambda f: f.at_s)
+        self.conv = self._new_convergence()
+        period = 1.0 / self.cfg.run.metrics_hz
+        converged, failed, tick = False, None, 0
         try:
             while True:
                 now = time.time()
                 t = now - self.t0
-                self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))
+                self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))  # the heartbeat
                 self._drain(now)
-                while pending and pending[0].at_s <= t:
-                    self._inject(pending.pop(0), t, records.recording)
-                    conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-                if now - self.last_truth > cfg.run.watchdog_s and self.alive:
-                    raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
-                                    "(is the router still up?)")
-
-                pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
-                P = np.array(list(pos.values())).reshape(-1, 2)
-                H = control.cost(P, self.law, self.grid)
-                if tick == 0:
-                    H_initial = H
-                speed = max((float(np.linalg.norm(p - prev[i])) / (t - prev_t) for i, p in pos.items()
-                             if i in prev), default=0.0)
-                prev, prev_t = pos, t
-                # the tessellation is for the viewer: n^2 clips, so twice a second is plenty
-                draw = len(P) and tick % max(1, round(cfg.run.metrics_hz / 2)) == 0
-                records.sample(t, pos, H, speed, {i: self.truth[i].neighbors for i in pos},
-                               counters=merge_counters(self.counters.values()),
-                               cells=control.voronoi_cells(P) if draw else None,
-                               edges=[(i, j) for i in pos for j in self.truth[i].neighbors])
-
-                if conv.update(t, pos) and not pending and not self.injected:
+                self._inject_due(t, records.recording)
+                self._check_telemetry(now)
+                P = self._sample(records, t, tick)
+                if self.conv.update(t, P) and not self.pending and not self.injected:
                     converged = True
                     break
-                if not self.alive and self.lost:
-                    raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
-                                    "failure (is the router still up?)")
-                if t >= cfg.run.duration_s or not self.alive or self.stopping.is_set():
+                if self._should_end(t):
                     break
                 # the next tick on the schedule; one that is already past is skipped, not
                 # caught up with a burst of samples at one instant
@@ -171,14 +148,59 @@ class Supervisor:
             failed = str(exc)  # still write what was measured, and say why it ended
         finally:
             records.close()
+        self._write_summary(converged, failed)
+        if failed:
+            raise RunFailed(failed)
+        return 0
 
+    def _new_convergence(self) -> Convergence:
+        return Convergence(self.cfg.run.tolerance, self.cfg.run.settle_s)
+
+    def _inject_due(self, t: float, rec: Recording) -> None:
+        """Inject every failure whose time has come; convergence is then judged afresh."""
+        while self.pending and self.pending[0].at_s <= t:
+            self._inject(self.pending.pop(0), t, rec)
+            self.conv = self._new_convergence()
+
+    def _check_telemetry(self, now: float) -> None:
+        if now - self.last_truth > self.cfg.run.watchdog_s and self.alive:
+            raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
+                            "(is the router still up?)")
+
+    def _sample(self, records: RunRecords, t: float, tick: int) -> dict[int, np.ndarray]:
+        """H_alpha and the true positions of the alive robots, into the records; returns them."""
+        pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
+        P = np.array(list(pos.values())).reshape(-1, 2)
+        self.H = control.cost(P, self.law, self.grid)
+        if tick == 0:
+            self.H_initial = self.H
+        speed = max((float(np.linalg.norm(p - self.prev[i])) / (t - self.prev_t)
+                     for i, p in pos.items() if i in self.prev), default=0.0)
+        self.prev, self.prev_t = pos, t
+        # the tessellation is for the viewer: n^2 clips, so twice a second is plenty
+        draw = len(P) and tick % max(1, round(self.cfg.run.metrics_hz / 2)) == 0
+        records.sample(t, pos, self.H, speed, {i: self.truth[i].neighbors for i in pos},
+                       counters=merge_counters(self.counters.values()),
+                       cells=control.voronoi_cells(P) if draw else None,
+                       edges=[(i, j) for i in pos for j in self.truth[i].neighbors])
+        return pos
+
+    def _should_end(self, t: float) -> bool:
+        """Out of time, out of robots or stopped; losing every robot unasked is a failure."""
+        if not self.alive and self.lost:
+            raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
+                            "failure (is the router still up?)")
+        return t >= self.cfg.run.duration_s or not self.alive or self.stopping.is_set()
+
+    def _write_summary(self, converged: bool, failed: str | None) -> None:
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
         totals = merge_counters(self.counters.values())
         mean, std = delay_mean_std(totals)
         summary = run_summary(
-            "emulator", cfg, H_initial, H, conv.t_converged if converged else None, t_end,
+            "emulator", self.cfg, self.H_initial, self.H,
+            self.conv.t_converged if converged else None, t_end,
             {i: self.truth[i].p for i in self.alive},
             **{k: int(totals.get(k, 0)) for k in COUNTERS},
             received=int(totals.get("received", 0)),
@@ -193,9 +215,6 @@ class Supervisor:
             interrupted=self.stopping.is_set(),
             failed=failed)
         write_json(self.run_dir / "summary.json", summary)
-        if failed:
-            raise RunFailed(failed)
-        return 0
 
     # ---- inputs ---------------------------------------------------------------------------
 

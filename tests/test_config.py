@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from experiments import config as C
+from swarm_emulator.experiments import config as C
+from swarm_emulator.supervisor.settings import Failure
 
 
 def test_defaults_are_the_figure_5_minimum_variance_scenario():
@@ -20,7 +21,7 @@ def test_overrides_and_round_trip(tmp_path):
                         'failures=[{at_s = 1.5, robots = [1], mode = "freeze"}]'])
     assert cfg.control.alpha == -math.inf and cfg.network.range == 0.3
     assert cfg.swarm.initial == ((0.1, 0.2), (0.3, 0.4))
-    assert cfg.failures == (C.Failure(1.5, (1,), "freeze"),)
+    assert cfg.failures == (Failure(1.5, (1,), "freeze"),)
     C.save(cfg, tmp_path / "c.toml")
     assert C.load(tmp_path / "c.toml") == cfg
 

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent import control as C
-from agent.density import Gaussians, Grid, Uniform, load_grid, polygon_rule
+from swarm_emulator.agent import control as C
+from swarm_emulator.agent.density import Gaussians, Grid, Uniform, load_grid, polygon_rule
 from helpers import GRID3
 
 UNIFORM = Uniform()

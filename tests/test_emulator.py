@@ -17,12 +17,12 @@ import psutil
 import pytest
 import zenoh
 
-from experiments import config as C
-from experiments import runner
-from experiments.figures import read_trajectories
-from experiments.sim import simulate
-from netmodel import session, wire
-from supervisor.records import read_events, read_metrics
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.supervisor.records import read_trajectories
+from swarm_emulator.experiments.sim import simulate
+from swarm_emulator.netmodel import session, wire
+from swarm_emulator.supervisor.records import read_events, read_metrics
 from helpers import GRID3, swarm_cli
 
 pytestmark = pytest.mark.integration

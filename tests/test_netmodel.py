@@ -10,11 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from experiments.config import NetworkConfig
-from netmodel.delay import Constant, Exponential, Normal, Uniform, delay_from_config
-from netmodel.link import Receiver, delay_mean_std, merge_counters
-from netmodel.loss import Bernoulli, Distance, GilbertElliott, loss_from_config
-from netmodel.topology import Disk, Full, Graph, KNearest, topology_from_config
+from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.netmodel.delay import Constant, Exponential, Normal, Uniform, delay_from_config
+from swarm_emulator.netmodel.link import Receiver, delay_mean_std, merge_counters
+from swarm_emulator.netmodel.loss import Bernoulli, Distance, GilbertElliott, loss_from_config
+from swarm_emulator.netmodel.topology import Disk, Full, Graph, KNearest, topology_from_config
 
 Z = 3.3  # two-sided 99.9 % normal quantile is 3.29
 

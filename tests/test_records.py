@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from experiments.runner import _last_metrics_row
-from supervisor.records import Convergence, EventLog, read_events
+from swarm_emulator.supervisor.records import last_metrics_row
+from swarm_emulator.supervisor.records import Convergence, EventLog, read_events
 
 
 def test_convergence_needs_a_whole_settle_window_below_tolerance():
@@ -28,9 +28,9 @@ def test_event_log_is_read_while_written(tmp_path):
 def test_progress_reads_the_last_complete_metrics_row(tmp_path):
     path = tmp_path / "metrics.csv"
     path.write_text("t,H_alpha,n_alive\r\n")
-    assert _last_metrics_row(path) is None
+    assert last_metrics_row(path) is None
     rows = "".join(f"{i},{1.0 / (i + 1)},10\r\n" for i in range(5000))  # far more than the tail read
     path.write_text("t,H_alpha,n_alive\r\n" + rows + "5000,0.0")  # the last row still being written
-    assert _last_metrics_row(path) == {"t": "4999", "H_alpha": str(1 / 5000), "n_alive": "10"}
+    assert last_metrics_row(path) == {"t": "4999", "H_alpha": str(1 / 5000), "n_alive": "10"}
     path.write_text("t,H_alpha,n_alive\r\n1,,0\r\n")  # no robot left: no H
-    assert _last_metrics_row(path)["H_alpha"] == "nan"
+    assert last_metrics_row(path)["H_alpha"] == "nan"

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.density import Gaussians, polygon_rule
-from agent.control import UNIT_SQUARE
-from experiments import config as C
-from experiments.sim import simulate
+from swarm_emulator.agent.density import Gaussians, polygon_rule
+from swarm_emulator.agent.control import UNIT_SQUARE
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments.sim import simulate
 from helpers import GRID3, swarm_cli
 
 CONFIGS = Path(__file__).parent.parent / "experiments" / "configs"

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from netmodel.wire import (
+from swarm_emulator.netmodel.wire import (
     MAX_BYTES,
     SCHEMA,
     Pose,

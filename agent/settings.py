@@ -1,0 +1,143 @@
+"""The ``[swarm]``, ``[control]`` and ``[environment]`` sections: the robots, their law, phi.
+
+Allowed names are ``Literal`` types, which the scenario loader enforces; each ``validate``
+checks what a type cannot say and raises ``ValueError`` whose one-line message starts with the
+dotted key. :class:`RobotScenario` is what a robot process reads of a scenario, so this layer
+needs nothing from the one that composes scenarios.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+from swarm_emulator.agent.density import density_from_config
+from swarm_emulator.netmodel.settings import NetworkConfig, require
+
+LawName = Literal["mixing", "voronoi", "potential"]
+StepName = Literal["gradient", "lloyd"]
+DensityName = Literal["uniform", "gaussians", "grid"]
+InitialName = Literal["random", "corner"]
+
+
+@dataclass(frozen=True, slots=True)
+class Gaussian:
+    center: tuple[float, float]
+    variance: float
+    weight: float = 1.0
+
+
+PAPER_GAUSSIANS = (Gaussian((0.2, 0.2), 0.2), Gaussian((0.8, 0.8), 0.2))
+
+
+@dataclass(frozen=True, slots=True)
+class SwarmConfig:
+    n_robots: int = 10
+    seed: int = 0
+    # "random" (uniform in Q, seeded), "corner" (seeded, in [0, 0.25]^2) or explicit positions.
+    initial: InitialName | tuple[tuple[float, float], ...] = "random"
+
+    def validate(self) -> None:
+        require(self.n_robots >= 1, "swarm.n_robots", f"must be >= 1, got {self.n_robots}")
+        require(self.seed >= 0, "swarm.seed", f"must be >= 0, got {self.seed}")
+        if isinstance(self.initial, str):
+            return
+        require(len(self.initial) == self.n_robots, "swarm.initial",
+                f"lists {len(self.initial)} positions but swarm.n_robots = {self.n_robots}")
+        for i, (x, y) in enumerate(self.initial):
+            require(0 <= x <= 1 and 0 <= y <= 1, f"swarm.initial[{i}]",
+                    f"({x}, {y}) lies outside the unit square")
+            require((x, y) not in self.initial[:i], f"swarm.initial[{i}]",
+                    f"({x}, {y}) is taken by an earlier robot (coincident robots never part)")
+
+
+@dataclass(frozen=True, slots=True)
+class ControlConfig:
+    law: LawName = "mixing"  # H_alpha; "voronoi" is alpha = -inf; "potential" is eq. (10)
+    alpha: float = -1.0  # -inf is allowed; law = "voronoi" forces it
+    gain: float = 40.0  # the raw gradient is slow on the flat figure-5 density: M_i ~ 0.03
+    rate_hz: float = 10.0
+    # "gradient": u = -k dH/dp_i (the paper's controller, used for its figures);
+    # "lloyd": u = k (C_i - p_i), the gradient divided by the cell mass M_i.
+    step: StepName = "gradient"
+    max_speed: float = 0.25  # units of Q per second
+    prior_w: float | None = None  # prior w of the mixing function (finite footprints)
+
+    @property
+    def effective_alpha(self) -> float:
+        """The alpha the law uses: -inf for "voronoi", ``alpha`` otherwise."""
+        return -math.inf if self.law == "voronoi" else self.alpha
+
+    def validate(self) -> None:
+        require(abs(self.alpha) >= 0.05 and self.alpha != math.inf, "control.alpha",
+                f"must be a number with |alpha| >= 0.05, or \"-inf\" (g_alpha degenerates as "
+                f"alpha -> 0), got {self.alpha}")
+        require(self.gain > 0 and math.isfinite(self.gain), "control.gain", f"must be > 0, got {self.gain}")
+        require(0 < self.rate_hz <= 1000, "control.rate_hz", f"must be in (0, 1000], got {self.rate_hz}")
+        require(not (self.step == "lloyd" and self.law == "potential"), "control.step",
+                "\"lloyd\" divides by a cell mass, which control.law = \"potential\" does not have")
+        require(self.max_speed > 0 and math.isfinite(self.max_speed), "control.max_speed",
+                f"must be > 0, got {self.max_speed}")
+        if self.prior_w is not None:
+            require(self.prior_w > 0 and math.isfinite(self.prior_w), "control.prior_w",
+                    f"must be > 0, got {self.prior_w}")
+            require(self.law == "mixing" and math.isfinite(self.alpha), "control.prior_w",
+                    "is a term of the mixing function: only control.law = \"mixing\" with a "
+                    "finite alpha uses it")
+
+
+@dataclass(frozen=True, slots=True)
+class EnvironmentConfig:
+    density: DensityName = "gaussians"
+    gaussians: tuple[Gaussian, ...] = PAPER_GAUSSIANS
+    grid_file: str | None = None  # .npy array [iy, ix], row 0 at y = 0
+    resolution: int = 100  # quadrature cells per side of Q
+
+    def validate(self) -> None:
+        if self.density == "gaussians":
+            require(len(self.gaussians) > 0, "environment.gaussians", "needs at least one Gaussian")
+            for i, g in enumerate(self.gaussians):
+                key = f"environment.gaussians[{i}]"
+                require(g.variance > 0 and math.isfinite(g.variance), f"{key}.variance",
+                        f"must be > 0, got {g.variance}")
+                require(g.weight > 0 and math.isfinite(g.weight), f"{key}.weight",
+                        f"must be > 0, got {g.weight}")
+                require(all(math.isfinite(v) for v in g.center), f"{key}.center", "must be finite")
+        if self.density == "grid":
+            require(self.grid_file is not None, "environment.grid_file",
+                    "is required when environment.density = \"grid\"")
+        try:
+            density_from_config(self)  # no mass in Q, an unreadable grid file
+        except ValueError as exc:
+            key = "environment.grid_file" if self.density == "grid" else "environment.gaussians"
+            raise ValueError(f"{key}: {exc}") from None
+        # a control step holds a few (neighbours + 1) x resolution^2 arrays: 500^2 is ~2 MB each
+        require(4 <= self.resolution <= 500, "environment.resolution",
+                f"must be in [4, 500], got {self.resolution}")
+
+
+class RobotTimes(Protocol):
+    """The ``[run]`` settings a robot process obeys (the section belongs to the supervisor)."""
+
+    @property
+    def watchdog_s(self) -> float: ...  # exit when the supervisor was silent this long
+    @property
+    def startup_timeout_s(self) -> float: ...  # ... or, before the start, this long
+    @property
+    def connect_timeout_s(self) -> float: ...  # wait this long for the router
+
+
+class RobotScenario(Protocol):
+    """What a robot process reads of a scenario."""
+
+    @property
+    def swarm(self) -> SwarmConfig: ...
+    @property
+    def control(self) -> ControlConfig: ...
+    @property
+    def environment(self) -> EnvironmentConfig: ...
+    @property
+    def network(self) -> NetworkConfig: ...
+    @property
+    def run(self) -> RobotTimes: ...

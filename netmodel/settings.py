@@ -1,0 +1,61 @@
+"""The ``[network]`` section of a scenario: what the emulated network between robots does.
+
+The allowed names of each model are written once, as ``Literal`` types: the scenario loader
+refuses any other value (naming the key), and the factories in :mod:`topology`, :mod:`loss` and
+:mod:`delay` dispatch on them. :meth:`NetworkConfig.validate` checks what a type cannot say.
+Errors are ``ValueError`` with a one-line message that starts with the dotted key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+TopologyName = Literal["disk", "knn", "graph", "full"]
+LossName = Literal["bernoulli", "gilbert_elliott", "distance"]
+JitterName = Literal["normal", "uniform", "exponential"]
+
+
+def require(ok: bool, key: str, message: str) -> None:
+    """Raise ``ValueError("key: message")`` unless ``ok``: the one shape of a settings error."""
+    if not ok:
+        raise ValueError(f"{key}: {message}")
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkConfig:
+    topology: TopologyName = "disk"  # disk without a range: everyone hears everyone
+    range: float | None = None
+    k: int = 3  # for topology = "knn"
+    edges: tuple[tuple[int, int], ...] = ()  # undirected, for topology = "graph"
+    loss: float = 0.0  # mean loss probability
+    loss_model: LossName = "bernoulli"
+    burst_length: float = 4.0  # mean length of a loss burst, gilbert_elliott
+    loss_scale: float = 0.5  # distance model: p(d) = 1 - (1 - loss) exp(-d / loss_scale)
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    jitter: JitterName = "normal"
+    reorder: bool = True  # False: each link delivers in send order
+    staleness_s: float = 1.0  # a robot forgets a neighbour not heard from for this long
+    poll_ms: float = 5.0  # a robot takes messages in this often between control ticks
+
+    def validate(self, n_robots: int) -> None:
+        """Refuse values no network can have; ``n_robots`` bounds the graph's ids."""
+        require(self.range is None or self.range > 0, "network.range", f"must be > 0, got {self.range}")
+        require(self.k >= 1, "network.k", f"must be >= 1, got {self.k}")
+        for i, (a, b) in enumerate(self.edges):
+            require(0 <= a < n_robots and 0 <= b < n_robots and a != b, f"network.edges[{i}]",
+                    f"[{a}, {b}] is not a pair of distinct robot ids below {n_robots}")
+        require(0 <= self.loss <= 1, "network.loss", f"must be a probability in [0, 1], got {self.loss}")
+        require(self.burst_length >= 1, "network.burst_length", f"must be >= 1, got {self.burst_length}")
+        if self.loss_model == "gilbert_elliott":
+            require(self.loss < 1, "network.loss", "must be < 1 for the gilbert_elliott model")
+            require(self.burst_length >= self.loss / (1 - self.loss), "network.burst_length",
+                    f"must be >= loss / (1 - loss) = {self.loss / (1 - self.loss):.3g} for a mean "
+                    f"loss of {self.loss} (the good state cannot leave faster than every step)")
+        require(self.loss_scale > 0, "network.loss_scale", f"must be > 0, got {self.loss_scale}")
+        for key in ("latency_ms", "jitter_ms"):
+            v = getattr(self, key)
+            require(0 <= v < 60_000, f"network.{key}", f"must be in [0, 60000), got {v}")
+        require(self.staleness_s > 0, "network.staleness_s", f"must be > 0, got {self.staleness_s}")
+        require(0.1 <= self.poll_ms <= 1000, "network.poll_ms", f"must be in [0.1, 1000], got {self.poll_ms}")

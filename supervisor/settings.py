@@ -1,0 +1,77 @@
+"""The ``[run]`` section and the ``failures`` list: how a run is supervised and what breaks.
+
+As in the other layers, allowed names are ``Literal`` types enforced by the scenario loader and
+``validate`` raises ``ValueError`` whose one-line message starts with the dotted key.
+:class:`SupervisedScenario` is what the supervisor reads of a scenario.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+from swarm_emulator.agent.settings import ControlConfig, EnvironmentConfig, SwarmConfig
+from swarm_emulator.netmodel.settings import require
+
+# crash: SIGKILL; stop: a clean exit; freeze: stops moving, keeps talking; silent: keeps moving,
+# stops talking to the other robots
+FailureMode = Literal["crash", "stop", "freeze", "silent"]
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    duration_s: float = 60.0
+    tolerance: float = 2e-3  # converged: every robot slower than this (units/s) ...
+    settle_s: float = 1.0  # ... on average over the last settle_s seconds
+    metrics_hz: float = 10.0  # supervisor's sampling rate of H_alpha
+    watchdog_s: float = 5.0  # a robot exits when its supervisor was silent this long
+    startup_timeout_s: float = 60.0
+    connect_timeout_s: float = 15.0  # a client waits this long for its router
+
+    def validate(self) -> None:
+        require(0 < self.duration_s < math.inf, "run.duration_s", f"must be > 0, got {self.duration_s}")
+        require(self.tolerance > 0, "run.tolerance", f"must be > 0, got {self.tolerance}")
+        require(self.settle_s > 0, "run.settle_s", f"must be > 0, got {self.settle_s}")
+        require(0 < self.metrics_hz <= 1000, "run.metrics_hz", f"must be in (0, 1000], got {self.metrics_hz}")
+        require(self.watchdog_s > 0, "run.watchdog_s", f"must be > 0, got {self.watchdog_s}")
+        # the supervisor's heartbeat goes out once per metrics period: robots must hear several
+        require(self.watchdog_s >= 3 / self.metrics_hz, "run.watchdog_s",
+                f"must be >= 3 / run.metrics_hz = {3 / self.metrics_hz:g} s, got {self.watchdog_s}")
+        require(self.startup_timeout_s > 0, "run.startup_timeout_s",
+                f"must be > 0, got {self.startup_timeout_s}")
+        require(0 < self.connect_timeout_s <= 3600, "run.connect_timeout_s",
+                f"must be in (0, 3600], got {self.connect_timeout_s}")
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    at_s: float
+    robots: tuple[int, ...]
+    mode: FailureMode = "crash"
+
+
+def validate_failures(failures: tuple[Failure, ...], run: RunConfig, n_robots: int) -> None:
+    """Every failure happens during the run, to robots that exist."""
+    for i, f in enumerate(failures):
+        require(len(f.robots) > 0, f"failures[{i}].robots", "must name at least one robot")
+        require(0 <= f.at_s < run.duration_s, f"failures[{i}].at_s",
+                f"must be in [0, run.duration_s = {run.duration_s:g}), got {f.at_s}")
+        for rid in f.robots:
+            require(0 <= rid < n_robots, f"failures[{i}].robots",
+                    f"robot {rid} does not exist (swarm.n_robots = {n_robots})")
+
+
+class SupervisedScenario(Protocol):
+    """What the supervisor reads of a scenario."""
+
+    @property
+    def swarm(self) -> SwarmConfig: ...
+    @property
+    def control(self) -> ControlConfig: ...
+    @property
+    def environment(self) -> EnvironmentConfig: ...
+    @property
+    def run(self) -> RunConfig: ...
+    @property
+    def failures(self) -> tuple[Failure, ...]: ...
