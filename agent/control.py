@@ -32,7 +32,7 @@ from swarm_emulator.agent.settings import LawName, StepName
 
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 
-# Tiles whose weight is provably below this everywhere are skipped by a robot (see _live_tiles).
+# Tiles whose weight is provably below this everywhere are skipped by a robot (see live_tiles).
 WEIGHT_EPS = 1e-6
 # Robots closer than this (squared distance) have no usable bisector: they count as one point.
 COINCIDENT = 1e-24
@@ -184,7 +184,7 @@ def mixing_cost(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None =
     return float(mixing(f, alpha, prior_w) @ grid.weights)
 
 
-def _live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -> np.ndarray:
+def live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -> np.ndarray:
     """Tiles of the grid where robot 0's weight can exceed WEIGHT_EPS.
 
     For alpha < 0, g <= f_j for every j (and <= w), so w_0 = (f_0/g)^(alpha-1) <= (f_j/f_0)^(1-alpha).
@@ -346,7 +346,7 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid)
         mass, first, _ = cell_integrals(voronoi_cell(own, neighbours), own, grid.density)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
-    cells = grid.cells(_live_tiles(P, grid, law.alpha, law.prior_w))
+    cells = grid.cells(live_tiles(P, grid, law.alpha, law.prior_w))
     mass, first = mixing_moments(P, grid.x[cells], grid.y[cells], grid.weights[cells],
                                  law.alpha, 0, law.prior_w)
     return _finish(law, own, mass, first)

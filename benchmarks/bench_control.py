@@ -57,7 +57,7 @@ def time_step(law: Law, grid: Grid, k: int, reps: int) -> tuple[float, float]:
 
 def kept_fraction(alpha: float, grid: Grid, k: int) -> float:
     """Mean over the layouts of the fraction of grid tiles robot 0 integrates over."""
-    return float(np.mean([len(control._live_tiles(np.vstack([own, nb]), grid, alpha, None))
+    return float(np.mean([len(control.live_tiles(np.vstack([own, nb]), grid, alpha, None))
                           / len(grid.lo) for own, nb in layouts(k)]))
 
 

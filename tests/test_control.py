@@ -180,7 +180,7 @@ def test_robot_control_is_the_negative_gradient(gauss60):
         U = C.all_controls(P, law, gauss60)
         for i in range(len(P)):
             u = C.robot_control(P[i], np.delete(P, i, axis=0), law, gauss60).u
-            # culled tiles (alpha = -8) may differ by the bound of _live_tiles
+            # culled tiles (alpha = -8) may differ by the bound of live_tiles
             tol = law.gain * C.WEIGHT_EPS * math.sqrt(2)
             assert np.allclose(u, expected[i], rtol=1e-9, atol=tol)
             assert np.allclose(U[i], expected[i], rtol=1e-9, atol=tol)
@@ -198,7 +198,7 @@ def test_culled_tiles_change_the_control_by_less_than_the_bound():
     rng = np.random.default_rng(4)
     P = rng.uniform(0, 1, (12, 2))
     for alpha in (-8.0, -30.0):
-        kept = C._live_tiles(P, grid, alpha, None)
+        kept = C.live_tiles(P, grid, alpha, None)
         assert len(kept) < len(grid.lo)  # something was skipped ...
         law = C.Law("mixing", alpha)
         u = C.robot_control(P[0], P[1:], law, grid).u
