@@ -60,13 +60,26 @@ def law_from_config(control) -> Law:
                control.prior_w)
 
 
+# How far towards the point its law drives it to a robot may go in one step, as a fraction of
+# the distance. A coverage robot's point is its cell centroid, and going all the way is Lloyd's
+# algorithm, which converges. A potential-field robot's point is one Newton step for the summed
+# stiffness of its pair potentials, and both robots of a pair move, so half of it is a whole
+# Newton step on their distance. Capping the Euler step there keeps it from overshooting
+# whatever gain x dt and however many neighbours.
+REACH = {"coverage": 1.0, "potential": 0.5}
+
+
 @dataclass(frozen=True, slots=True)
 class Control:
-    """One robot's control ``u`` and the cell it came from (mass, centroid; NaN for potential)."""
+    """One robot's control ``u``, its cell (mass, centroid; NaN for potential), how far it is
+    from the point its law drives it to (``residual``, units of Q: the convergence measure) and
+    the longest step that cannot overshoot that point (``reach``)."""
 
     u: np.ndarray
     mass: float
     centroid: np.ndarray
+    residual: float
+    reach: float
 
 
 def tune_allocator() -> None:
@@ -116,6 +129,10 @@ def mixing(f: np.ndarray, alpha: float, prior_w: float | None = None) -> np.ndar
     if alpha == -math.inf:
         g = f.min(axis=0)
         return g if prior_w is None else np.minimum(g, prior_w)
+    if alpha == -1.0:  # 1 / sum_j f_j^-1, with 1 / inf = 0 where some f_j = 0
+        with np.errstate(divide="ignore"):
+            total = (1.0 / f).sum(axis=0) + (0.0 if prior_w is None else 1.0 / prior_w)
+        return 1.0 / total
     x, hot = _log_terms(f, alpha, prior_w)
     with np.errstate(over="ignore"):
         g = np.exp(_logsumexp(x) / alpha)
@@ -169,6 +186,38 @@ def _sq_dist(x: np.ndarray, y: np.ndarray, P: np.ndarray) -> np.ndarray:
     dy *= dy
     dx += dy
     return dx
+
+
+def own_moments_minus_one(P: np.ndarray, grid: Grid, prior_w: float | None) -> tuple[float, np.ndarray]:
+    """Mass and first moment of robot 0's alpha = -1 weight, in float32 with fused passes.
+
+    This is a robot's whole step at alpha = -1, where no tile can be culled. The 1/2 of f
+    cancels in s_0 = f_0^-1 / sum_j f_j^-1, so reciprocals of squared distances are summed in
+    place; float32 halves the memory traffic (3x faster at 10 robots on 100^2: 0.34 -> 0.10
+    ms). The sums are of positive terms, so M and F carry a relative error of about 1e-6; u =
+    k (F - M p) cancels near the centroid, and over 200 random layouts of 2 to 30 robots it
+    differed from the float64 computation by at most 2.5e-5 of |u| (``tests/test_logic.py``
+    bounds it), far below what the network model changes.
+    """
+    x, y, w = grid.as_float32()
+    Q = P.astype(np.float32)
+    d2 = x[None, :] - Q[:, 0, None]
+    d2 *= d2
+    dy = y[None, :] - Q[:, 1, None]
+    dy *= dy
+    d2 += dy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.reciprocal(d2, out=d2)
+        total = d2.sum(axis=0)
+        if prior_w is not None:
+            total += np.float32(0.5 / prior_w)
+        s = d2[0] / total
+    hot = np.isinf(total)
+    if hot.any():  # some robot stands on a quadrature point: it alone (or they) weigh there
+        s[hot] = np.isinf(d2[0, hot]) / np.isinf(d2[:, hot]).sum(axis=0)
+    s *= s
+    s *= w
+    return float(s.sum(dtype=np.float64)), np.array([s @ x, s @ y], dtype=float)
 
 
 def mixing_moments(P, x, y, weights, alpha, rows, prior_w=None):
@@ -312,11 +361,23 @@ def potential_cost(P: np.ndarray) -> float:
 
 def potential_velocity(p: np.ndarray, others: np.ndarray) -> np.ndarray:
     """sum_j (r^-2 - r^-3 / 3) (p_j - p)/r, which is -1/2 dH_pot/dp (the 1/2 goes into the gain)."""
+    return _potential(p, others)[0]
+
+
+def _potential(p: np.ndarray, others: np.ndarray) -> tuple[np.ndarray, float]:
+    """The velocity of :func:`potential_velocity` and a bound on its stiffness |dv/dp|.
+
+    With the pair force phi(r) = r^-2 - r^-3 / 3 along e = (p_j - p) / r, dv/dp has the
+    eigenvalues phi'(r) along e and phi(r) / r across it for each neighbour, so the sum over
+    neighbours of the larger magnitude bounds its norm. It grows as r^-4 at close range.
+    """
     d = np.asarray(others, float).reshape(-1, 2) - p
     r = np.sqrt((d * d).sum(axis=1))
     keep = r > 0
     d, r = d[keep], r[keep]
-    return ((r ** -2 - r ** -3 / 3) / r) @ d
+    force = r ** -2 - r ** -3 / 3
+    stiffness = np.maximum(np.abs(-2 * r ** -3 + r ** -4), np.abs(force) / r).sum()
+    return (force / r) @ d, float(stiffness)
 
 
 # ---- one robot's control, and everyone's ----------------------------------------------------
@@ -328,7 +389,15 @@ def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
         u = law.gain * (centroid - p)
     else:
         u = law.gain * (first - mass * p)
-    return Control(u, float(mass), centroid)
+    residual = float(np.linalg.norm(centroid - p))
+    return Control(u, float(mass), centroid, residual, REACH["coverage"] * residual)
+
+
+def _potential_control(law: Law, p: np.ndarray, others: np.ndarray) -> Control:
+    v, stiffness = _potential(p, others)
+    residual = float(np.linalg.norm(v)) / stiffness if stiffness > 0 else 0.0
+    nan = np.full(2, np.nan)
+    return Control(law.gain * v, math.nan, nan, residual, REACH["potential"] * residual)
 
 
 def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid) -> Control:
@@ -340,12 +409,13 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid)
     own = np.asarray(own, float)
     neighbours = np.asarray(neighbours, float).reshape(-1, 2)
     if law.kind == "potential":
-        nan = np.full(2, np.nan)
-        return Control(law.gain * potential_velocity(own, neighbours), math.nan, nan)
+        return _potential_control(law, own, neighbours)
     if law.voronoi:
         mass, first, _ = cell_integrals(voronoi_cell(own, neighbours), own, grid.density)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
+    if law.alpha == -1.0:
+        return _finish(law, own, *own_moments_minus_one(P, grid, law.prior_w))
     cells = grid.cells(live_tiles(P, grid, law.alpha, law.prior_w))
     mass, first = mixing_moments(P, grid.x[cells], grid.y[cells], grid.weights[cells],
                                  law.alpha, 0, law.prior_w)
@@ -365,13 +435,18 @@ def _potential_velocities(P: np.ndarray) -> np.ndarray:
     return np.array([potential_velocity(P[i], np.delete(P, i, axis=0)) for i in range(len(P))])
 
 
-def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
-    """Every robot's control with full knowledge (n, 2)."""
+def full_knowledge_controls(P: np.ndarray, law: Law, grid: Grid) -> list[Control]:
+    """Every robot's :class:`Control` when each knows every other (the paper's controller)."""
     P = np.asarray(P, float)
     if law.kind == "potential":
-        return law.gain * _potential_velocities(P)
+        return [_potential_control(law, P[i], np.delete(P, i, axis=0)) for i in range(len(P))]
     mass, first = _moments(P, law, grid)
-    return np.array([_finish(law, P[i], mass[i], first[i]).u for i in range(len(P))])
+    return [_finish(law, P[i], mass[i], first[i]) for i in range(len(P))]
+
+
+def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
+    """Every robot's control u with full knowledge (n, 2)."""
+    return np.array([c.u for c in full_knowledge_controls(P, law, grid)]).reshape(-1, 2)
 
 
 def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
@@ -395,12 +470,16 @@ def gradient(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
     return mass[:, None] * P - first
 
 
-def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float) -> np.ndarray:
-    """One Euler step of p' = u with |u| <= max_speed, kept inside Q. Works on (2,) or (n, 2)."""
+def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float,
+              reach: float | np.ndarray = math.inf) -> np.ndarray:
+    """One Euler step of p' = u, at most ``max_speed`` and never longer than ``reach`` (a
+    :class:`Control`'s: the step then cannot overshoot), kept inside Q. Works on (2,) or (n, 2)
+    with ``reach`` a scalar or (n,)."""
     u = np.asarray(u, float)
-    speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
+    step = np.sqrt((u * u).sum(axis=-1, keepdims=True)) * dt
+    longest = np.minimum(max_speed * dt, np.asarray(reach, float)[..., None])
     with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(speed > max_speed, max_speed / speed, 1.0)
+        scale = np.where(step > longest, longest / step, 1.0)
     return np.clip(p + u * scale * dt, 0.0, 1.0)
 
 

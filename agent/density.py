@@ -141,9 +141,16 @@ class Grid:
         self.lo, self.hi = np.array(lo), np.array(hi)
         self.min_half_diagonal = float(np.hypot(*(self.hi - self.lo).T).min() / 2)
         self.starts = np.array(starts)
+        self._float32: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.corners = np.stack(
             [self.lo, self.hi, np.column_stack([self.lo[:, 0], self.hi[:, 1]]),
              np.column_stack([self.hi[:, 0], self.lo[:, 1]])], axis=1)  # (tiles, 4, 2)
+
+    def as_float32(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x, y and weights in float32 (made once), for the fast alpha = -1 step."""
+        if self._float32 is None:
+            self._float32 = tuple(a.astype(np.float32) for a in (self.x, self.y, self.weights))
+        return self._float32
 
     def cells(self, tiles: np.ndarray) -> np.ndarray | slice:
         """A mask of the cells of the given tiles (all tiles: a slice, so indexing is a view)."""

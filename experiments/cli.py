@@ -35,6 +35,13 @@ def _outcome(summary: dict) -> str:
     return f"{state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}"
 
 
+def _messages(summary: dict) -> str:
+    delay = "" if summary["delay_mean_ms"] is None else \
+        f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
+    return (f"messages sent {summary['sent']}, delivered {summary['delivered']}, "
+            f"lost {summary['dropped_loss']}, out of range {summary['dropped_range']}{delay}")
+
+
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", help="scenario TOML (default: the built-in figure-5 scenario)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -46,13 +53,13 @@ def _sim(args) -> int:
     from swarm_emulator.experiments import figures, sim
 
     cfg = config_mod.load(args.config, args.overrides)
-    if cfg.network != config_mod.NetworkConfig():
-        print("swarm sim: the reference simulator has no network: the [network] settings only "
-              "apply to swarm run", file=sys.stderr)
     run_dir = new_run_dir(args.out, "sim")
+    start = time.perf_counter()
     summary = sim.simulate(cfg, run_dir)
+    wall = time.perf_counter() - start
     figures.draw(run_dir)
-    print(f"{run_dir}: {_outcome(summary)}; {summary['steps']} steps in {summary['wall_time_s']:.2f} s")
+    print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
+          f"{_messages(summary)}; {summary['steps']} steps in {wall:.2f} s")
     return 0
 
 
@@ -81,11 +88,8 @@ def _run(args) -> int:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
         return runner.EXIT_INTERRUPTED
     figures.draw(run_dir)
-    delay = "" if summary["delay_mean_ms"] is None else \
-        f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
-          f"messages sent {summary['sent']}, delivered {summary['delivered']}, lost {summary['dropped_loss']}, "
-          f"out of range {summary['dropped_range']}{delay}")
+          f"{_messages(summary)}")
     return 0
 
 
@@ -138,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="swarm",
         description="Multi-robot deployment (H_alpha of Schwager, Slotine, Rus) over emulated messaging.")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("sim", help="reference simulation: all robots in one process, no messaging")
+    p = sub.add_parser("sim", help="the fast backend: every robot's logic and network model in one "
+                                   "process, on a simulated clock")
     _add_config_args(p)
     p.set_defaults(func=_sim)
 

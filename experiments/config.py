@@ -14,6 +14,7 @@ row says.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import os
 import tomllib
@@ -177,27 +178,59 @@ def _parse_value(text: str) -> Any:
 
 def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Apply ``section.key=value`` strings to a TOML-shaped dict (returns a new dict)."""
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    values = {}
     for item in overrides:
         key, sep, value = item.partition("=")
-        key = key.strip()
         if not sep:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
+        values[key.strip()] = _parse_value(value.strip())
+    return apply_values(raw, values, origin="--set ")
+
+
+def apply_values(raw: dict[str, Any], values: dict[str, Any], origin: str = "") -> dict[str, Any]:
+    """Set dotted keys (``"network.loss"``, or ``"failures"``) of a TOML-shaped dict to values
+    already parsed (returns a new dict); ``origin`` prefixes the error for a malformed key."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    for key, value in values.items():
         if key == "failures":
-            out["failures"] = _parse_value(value)
+            out["failures"] = value
             continue
         section, dot, name = key.partition(".")
         if not dot or section not in SECTIONS or not name:
-            raise ConfigError(f"--set {key}: expected section.key with section one of {', '.join(SECTIONS)}")
+            raise ConfigError(f"{origin}{key}: expected section.key with section one of "
+                              f"{', '.join(SECTIONS)}, or failures")
         table = out.setdefault(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{section}: expected a table")
-        table[name] = _parse_value(value.strip())
+        table[name] = value
     return out
 
 
-def load(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Load a config file (None: the built-in defaults) and apply ``--set`` overrides."""
+def builtin_scenarios() -> list[str]:
+    """The names of the scenarios shipped in ``experiments/configs``."""
+    return sorted(p.name.removesuffix(".toml") for p in _configs().iterdir() if p.name.endswith(".toml"))
+
+
+def _configs():
+    return importlib.resources.files("swarm_emulator.experiments.configs")
+
+
+def scenario_path(text: str | Path, relative_to: Path | None = None) -> Path:
+    """A scenario file: ``text`` as a path (relative to ``relative_to`` if given), or the name
+    of a built-in scenario (``fig7_potential``)."""
+    path = Path(relative_to or ".") / text
+    if path.exists() or str(text).endswith(".toml"):
+        return path
+    if str(text) in builtin_scenarios():
+        return Path(str(_configs() / f"{text}.toml"))
+    raise ConfigError(f"{text}: neither a scenario file nor a built-in scenario "
+                      f"({', '.join(builtin_scenarios())})")
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None,
+         values: dict[str, Any] | None = None) -> Config:
+    """Load a config file (None: the built-in defaults), apply ``--set`` overrides, then
+    ``values`` (dotted keys to parsed values, as a sweep sets them)."""
     raw: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
@@ -208,7 +241,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     from_file = raw.get("environment", {}).get("grid_file") if isinstance(raw.get("environment"), dict) else None
-    raw = apply_overrides(raw, overrides or [])
+    raw = apply_values(apply_overrides(raw, overrides or []), values or {})
     env = raw.get("environment")
     if isinstance(env, dict) and isinstance(env.get("grid_file"), str):
         # relative to the config file if it came from there, else to the working directory;

@@ -1,106 +1,207 @@
-"""``swarm sim``: the reference simulator. All robots in one process, synchronous steps of
-``1 / control.rate_hz`` simulated seconds, the same control law as a robot process, no messaging.
+"""``swarm sim``: every robot's own logic in one process, on a simulated clock, through the same
+network model as ``swarm run``.
 
-It writes the same run directory as ``swarm run``, so an emulated run can be compared with its
-reference. Failures are applied on ground truth: crash and stop remove the robot, freeze keeps it
-in place (the others still see it), silent lets it move while the others stop seeing it.
+Each robot is an ``agent.logic.RobotLogic``, the code a robot process runs, with its own
+``netmodel`` receiver (topology, loss, delay and jitter, reordering, one seeded stream per link),
+neighbour table and staleness; only the transport differs: a published pose is handed to every
+other robot's receiver at once instead of through zenoh and a router. Time advances by events:
+
+* the supervisor's samples at multiples of ``1 / run.metrics_hz``: failures whose time has come
+  are injected, H_alpha, positions, neighbour sets and counters recorded, convergence judged
+  (``supervisor.convergence``, on the residuals the robots report);
+* the robots' control ticks at multiples of ``1 / control.rate_hz``, all in phase. At a tick a
+  robot first takes in what its receiver released since its previous tick, each message at the
+  poll instant a robot process would have taken it in (the first multiple of
+  ``network.poll_ms`` after the previous tick at or after its release time, so measured delays
+  include the polling granularity as they do in a process), then obeys the commands sent to it
+  by then, then steps, and every robot publishes after all have stepped.
+
+A sample and a tick at the same instant happen in that order: the supervisor sees the positions
+of the previous tick, and a command sent at that instant is obeyed at that tick. Crash and stop
+are detected at once (a process's liveliness token goes within milliseconds), freeze and silent
+from the robot's report at that tick. Before t = 0 the robots publish while idle, for as long as
+the network needs to fill their neighbour tables (as robot processes do while the supervisor
+waits for all of them).
+
+On the full topology with an ideal link every robot hears every other's latest pose at each
+tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
+run directory, byte for byte, except ``recording.rrd`` (rerun draws its chunk ids at random).
 """
 
 from __future__ import annotations
 
-import time
+import math
 from pathlib import Path
 
 import numpy as np
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as config_mod
-from swarm_emulator.supervisor.records import Convergence, EventLog, RunRecords, run_summary, write_json
+from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
+from swarm_emulator.supervisor.convergence import Convergence
+from swarm_emulator.supervisor.records import COUNTERS, EventLog, RunRecords, run_summary, write_json
+from swarm_emulator.supervisor.settings import REPORTED_FAILURES
+
+EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
 
 
 def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
     """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote."""
-    wall0 = time.perf_counter()
+    run_dir = Path(run_dir)
     control.tune_allocator()
-    law = control.law_from_config(cfg.control)
-    grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
-    n = cfg.swarm.n_robots
-    P = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial)
-    alive = np.ones(n, bool)
-    frozen = np.zeros(n, bool)
-    silent = np.zeros(n, bool)
-    dt = 1.0 / cfg.control.rate_hz
-    pending = sorted(cfg.failures, key=lambda f: f.at_s)
-    conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-
     config_mod.save(cfg, run_dir / "config.toml")
     records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
-
-    def sample(t: float, speed: float) -> float:
-        ids = [int(i) for i in np.flatnonzero(alive)]
-        H = control.cost(P[ids], law, grid)
-        seen = {i: [j for j in ids if j != i and not silent[j]] for i in ids}
-        cells = control.voronoi_cells(P[ids]) if law.voronoi else None
-        records.sample(t, {i: P[i] for i in ids}, H, speed, seen, cells=cells)
-        return H
-
-    t, step, speed = 0.0, 0, 0.0
-    H = H_initial = sample(0.0, 0.0)
-    last_sample = 0.0
-    next_sample = 1.0 / cfg.run.metrics_hz
-    converged = False
     try:
-        while t < cfg.run.duration_s - 1e-9:
-            while pending and pending[0].at_s <= t + 1e-9:
-                f = pending.pop(0)
-                for r in f.robots:
-                    events.write("failure_injected", t, robot=r, mode=f.mode)
-                    records.recording.log_event(t, f"robot {r}: {f.mode}")
-                    if f.mode in ("crash", "stop"):
-                        alive[r] = False
-                    frozen[r] |= f.mode == "freeze"
-                    silent[r] |= f.mode == "silent"
-                    events.write("failure_detected", t, robot=r, mode=f.mode, latency_s=0.0,
-                                 by="ground truth")
-                conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-            U = _controls(P, alive, silent, law, grid)
-            U[frozen] = 0.0
-            newP = control.integrate(P, U, dt, law.max_speed)
-            speed = float(np.linalg.norm(newP - P, axis=1)[alive].max(initial=0.0)) / dt
-            P = np.where(alive[:, None], newP, P)
-            step += 1
-            t = step * dt
-            if t >= next_sample - 1e-9:
-                H, last_sample = sample(t, speed), t
-                next_sample += 1.0 / cfg.run.metrics_hz
-            if conv.update(t, {int(i): P[i] for i in np.flatnonzero(alive)}) and not pending:
-                converged = True
-                break
-        H_final = sample(t, speed) if t > last_sample + 1e-9 else H
-        events.write("run_end", t, converged=converged)
+        summary = _Simulation(cfg, records, events).run()
     finally:
         records.close()
         events.close()
-
-    summary = run_summary(
-        "sim", cfg, H_initial, H_final, conv.t_converged if converged else None, t,
-        {int(i): P[i] for i in np.flatnonzero(alive)}, steps=step,
-        sent=0, delivered=0, dropped_loss=0, dropped_range=0,
-        wall_time_s=time.perf_counter() - wall0)
     write_json(run_dir / "summary.json", summary)
     return summary
 
 
-def _controls(P, alive, silent, law, grid) -> np.ndarray:
-    """Each alive robot's control from the robots it can see (all alive, non-silent others)."""
-    U = np.zeros_like(P)
-    ids = np.flatnonzero(alive)
-    if not silent[ids].any():
-        U[ids] = control.all_controls(P[ids], law, grid)
-        return U
-    for i in ids:
-        seen = ids[(ids != i) & ~silent[ids]]
-        U[i] = control.robot_control(P[i], P[seen], law, grid).u
-    return U
+class _Simulation:
+    def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog):
+        self.cfg, self.records, self.events = cfg, records, events
+        grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+        self.law = control.law_from_config(cfg.control)
+        self.grid = grid
+        self.dt = 1.0 / cfg.control.rate_hz
+        self.poll = cfg.network.poll_ms / 1e3
+        net = cfg.network
+        warm_up = max(net.staleness_s, (net.latency_ms + 5 * net.jitter_ms) / 1e3 + 2 * self.dt)
+        self.first_tick = -math.ceil(warm_up / self.dt - EPS)
+        t_start = self.first_tick * self.dt
+        self.robots = {i: RobotLogic(cfg, i, t_start, grid) for i in range(cfg.swarm.n_robots)}
+        self.gone: dict[int, RobotLogic] = {}  # crashed or stopped: their counters still count
+        self.commands: dict[int, list[dict]] = {i: [] for i in self.robots}
+        self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
+        self.failures: list[dict] = []
+        self.pending = sorted(cfg.failures, key=lambda f: f.at_s)
+        self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
+        self.H = self.H_initial = math.nan
+        self.prev: dict[int, np.ndarray] = {}
+        self.prev_t = 0.0
+        self.ticks = 0
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        self.events.write("run_start", 0.0, robots=len(self.robots))
+        k, j = self.first_tick, 0
+        converged = False
+        while True:
+            t_tick, t_sample = k / cfg.control.rate_hz, j / cfg.run.metrics_hz
+            if t_sample <= t_tick + EPS:
+                if self._sample(t_sample, j) and not self.pending and not self.injected:
+                    converged = True
+                    break
+                if t_sample >= cfg.run.duration_s - EPS or not self.robots:
+                    break
+                j += 1
+            else:
+                self._tick(t_tick, k >= 0)
+                k += 1
+        t_end = j / cfg.run.metrics_hz
+        self.events.write("run_end", t_end, converged=converged, interrupted=False, failed=None)
+        totals = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
+        mean, std = delay_mean_std(totals)
+        return run_summary(
+            "sim", cfg, self.H_initial, self.H, self.conv.t_converged if converged else None, t_end,
+            {i: r.pos for i, r in self.robots.items()},
+            **{c: int(totals.get(c, 0)) for c in COUNTERS},
+            received=int(totals.get("received", 0)),
+            malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            malformed_truth=0, late_ticks=0,
+            delay_mean_ms=None if math.isnan(mean) else 1e3 * mean,
+            delay_std_ms=None if math.isnan(std) else 1e3 * std,
+            failures=self.failures, undetected=sorted(self.injected), lost=[],
+            interrupted=False, failed=None, steps=self.ticks)
+
+    # ---- the robots -----------------------------------------------------------------------
+
+    def _tick(self, t: float, started: bool) -> None:
+        """Every robot takes in, obeys, steps; then every robot publishes."""
+        if started:
+            self.ticks += 1
+        for i, robot in list(self.robots.items()):
+            self._take_polled(robot, t)
+            for cmd in self.commands[i]:
+                action = robot.obey(cmd, t)
+                if action is not None:  # crash or stop: the process is gone
+                    if action == "stop":
+                        robot.stop()
+                    self.gone[i] = self.robots.pop(i)
+                    self._detected(i, t, "liveliness", ("crash", "stop"))
+                    break
+            self.commands[i].clear()
+            if i not in self.robots:
+                continue
+            robot.tick(t, self.dt)
+            if robot.mode in ("frozen", "silent"):
+                self._detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
+        for i, robot in self.robots.items():
+            if (pose := robot.pose(t)) is None:
+                continue
+            for r, other in self.robots.items():
+                if r != i:
+                    other.hear(pose, t)
+
+    def _take_polled(self, robot: RobotLogic, t: float) -> None:
+        """Deliveries released since the previous tick, each at the poll instant that would
+        have taken it in (the last poll of a period is the next tick itself)."""
+        previous = t - self.dt
+        while (due := robot.receiver.next_release()) is not None and due <= t + EPS:
+            polls = max(1, math.ceil((due - previous) / self.poll - EPS))
+            robot.take(min(previous + polls * self.poll, t))
+
+    # ---- the supervisor -------------------------------------------------------------------
+
+    def _sample(self, t: float, index: int) -> bool:
+        """Inject failures due, record the state, and say whether the run has converged."""
+        cfg = self.cfg
+        if index == 0:
+            for i in self.robots:
+                self.commands[i].append({"cmd": "start", "t": t})
+        while self.pending and self.pending[0].at_s <= t + EPS:
+            self._inject(self.pending.pop(0), t)
+            self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
+        ids = sorted(self.robots)
+        pos = {i: self.robots[i].pos.copy() for i in ids}
+        P = np.array([pos[i] for i in ids]).reshape(-1, 2)
+        self.H = control.cost(P, self.law, self.grid)
+        if index == 0:
+            self.H_initial = self.H
+        speed = max((float(np.linalg.norm(p - self.prev[i])) / (t - self.prev_t)
+                     for i, p in pos.items() if i in self.prev), default=0.0)
+        self.prev, self.prev_t = pos, t
+        residuals = {i: self.robots[i].residual for i in ids if self.robots[i].mode != "frozen"}
+        draw = len(P) and index % max(1, round(cfg.run.metrics_hz / 2)) == 0
+        counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
+        self.records.sample(t, pos, self.H, speed, {i: self.robots[i].used() for i in ids},
+                            residual=max(residuals.values(), default=math.nan), counters=counters,
+                            cells=control.voronoi_cells(P) if draw else None,
+                            edges=[(i, j) for i in ids for j in self.robots[i].used() if j in pos]
+                            if draw else None)
+        return self.conv.update(t, residuals)
+
+    def _inject(self, failure, t: float) -> None:
+        for r in failure.robots:
+            if r not in self.robots:
+                self.events.write("failure_skipped", t, robot=r, mode=failure.mode, reason="not alive")
+                continue
+            self.events.write("failure_injected", t, robot=r, mode=failure.mode)
+            self.records.recording.log_event(t, f"robot {r}: {failure.mode} injected")
+            self.injected[r] = (failure.mode, t)
+            self.commands[r].append({"cmd": failure.mode, "t": t})
+
+    def _detected(self, i: int, t: float, by: str, expected: tuple[str, ...]) -> None:
+        if i in self.injected and self.injected[i][0] in expected:
+            mode, t_injected = self.injected.pop(i)
+            latency = t - t_injected
+            self.events.write("failure_detected", t, robot=i, mode=mode, by=by,
+                              latency_s=round(latency, 6))
+            self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
+                                  "detected_at": t, "latency_s": latency, "by": by})

@@ -4,7 +4,8 @@ Three message kinds travel over zenoh:
 
 * pose (robot -> robots, through the network model): ``v, id, seq, t, p``;
 * truth (robot -> supervisor, not through it): the pose plus ``u`` (commanded control), ``mode``,
-  ``pid``, ``neighbors`` (ids used in this control step) and ``counters``;
+  ``pid``, ``neighbors`` (ids used in this control step), ``residual`` (distance to the point its
+  law drives it to; nil before its first step) and ``counters``;
 * command (supervisor -> robot): ``v, cmd, t`` plus free fields.
 
 Every decoder returns ``None`` for anything it cannot trust, and never raises on any input:
@@ -60,6 +61,7 @@ class Truth(Pose):
     pid: int
     neighbors: tuple[int, ...]
     counters: dict[str, int | float]
+    residual: float = math.nan
 
 
 def _is_int(v: Any) -> bool:
@@ -130,12 +132,13 @@ def _number(v: Any) -> int | float:
 
 def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
                  u: Sequence[float], mode: str, pid: int, neighbors: Iterable[int],
-                 counters: Mapping[str, int | float]) -> bytes:
+                 counters: Mapping[str, int | float], residual: float = math.nan) -> bytes:
     """A robot's telemetry for the supervisor (numpy scalars are converted)."""
     m = _pose_map(robot_id, seq, sent_at, pos)
     m.update(u=[float(u[0]), float(u[1])], mode=str(mode), pid=int(pid),
              neighbors=[int(j) for j in neighbors],
-             counters={str(k): _number(v) for k, v in counters.items()})
+             counters={str(k): _number(v) for k, v in counters.items()},
+             residual=float(residual) if math.isfinite(residual) else None)
     return msgpack.packb(m)
 
 
@@ -147,6 +150,9 @@ def decode_truth(payload: Any, n_robots: int) -> Truth | None:
         return None
     u, mode, pid = _pair(m.get("u")), m.get("mode"), m.get("pid")
     neighbors, counters = m.get("neighbors"), m.get("counters")
+    residual = math.nan if m.get("residual") is None else _finite(m["residual"])
+    if residual is None or residual < 0:
+        return None
     if u is None or not isinstance(mode, str) or mode not in MODES or not (_is_int(pid) and pid >= 0):
         return None
     if not isinstance(neighbors, list) or not all(_is_int(j) and 0 <= j < n_robots for j in neighbors):
@@ -154,7 +160,7 @@ def decode_truth(payload: Any, n_robots: int) -> Truth | None:
     if not isinstance(counters, dict) or not all(
             isinstance(k, str) and (_is_int(v) or _finite(v) is not None) for k, v in counters.items()):
         return None
-    return Truth(*h, u, mode, pid, tuple(neighbors), dict(counters))
+    return Truth(*h, u, mode, pid, tuple(neighbors), dict(counters), residual)
 
 
 def encode_command(cmd: str, t: float, **fields: Any) -> bytes:

@@ -27,7 +27,7 @@ import numpy as np
 from swarm_emulator.netmodel.link import delay_mean_std
 
 METRICS_COLUMNS = (
-    "t", "H_alpha", "n_alive", "max_speed",
+    "t", "H_alpha", "n_alive", "max_speed", "max_residual",
     "sent", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms", "delay_std_ms",
 )
 # neighbors: the ids a robot used in its last control step (space separated; sim: everyone)
@@ -36,7 +36,7 @@ COUNTERS = ("sent", "delivered", "dropped_loss", "dropped_range")
 
 
 class CsvLog:
-    """A CSV file with a fixed header, flushed after every row."""
+    """A CSV file with a fixed header, flushed after every row (or every batch of rows)."""
 
     def __init__(self, path: Path, columns: tuple[str, ...]):
         self.columns = columns
@@ -45,8 +45,12 @@ class CsvLog:
         self._writer.writerow(columns)
         self._file.flush()
 
-    def row(self, **values) -> None:
+    def row(self, flush: bool = True, **values) -> None:
         self._writer.writerow([_fmt(values.get(c, "")) for c in self.columns])
+        if flush:
+            self._file.flush()
+
+    def flush(self) -> None:
         self._file.flush()
 
     def close(self) -> None:
@@ -154,37 +158,10 @@ def last_metrics_row(path: Path) -> dict | None:
     return row if row["H_alpha"] else {**row, "H_alpha": "nan"}
 
 
-class Convergence:
-    """Converged at t when every tracked robot moved slower than ``tolerance`` (units/s) on
-    average over the last ``settle_s`` seconds. The same rule serves ``swarm sim`` and
-    ``swarm run``, so their t_converged can be compared."""
-
-    def __init__(self, tolerance: float, settle_s: float):
-        self.tolerance, self.settle_s = tolerance, settle_s
-        self._history: deque[tuple[float, dict[int, np.ndarray]]] = deque()
-        self.t_converged: float | None = None
-
-    def update(self, t: float, positions: dict[int, np.ndarray]) -> bool:
-        self._history.append((t, {i: np.asarray(p, float) for i, p in positions.items()}))
-        while len(self._history) > 2 and self._history[1][0] <= t - self.settle_s:
-            self._history.popleft()
-        t0, old = self._history[0]
-        span = t - t0
-        common = positions.keys() & old.keys()
-        if span < self.settle_s - 1e-9 or not common:
-            return False
-        speed = max(float(np.linalg.norm(self._history[-1][1][i] - old[i])) for i in common) / span
-        if speed < self.tolerance:
-            if self.t_converged is None:
-                self.t_converged = t
-            return True
-        return False
-
-
 class Recording:
     """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
 
-    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 0.5):
+    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
         self._rr = rr
@@ -225,7 +202,7 @@ class Recording:
 
     def _log_trails(self, t: float, ids: list[int]) -> None:
         self._rec.set_time("t", duration=t)
-        self._rec.log("world/trails", self._rr.LineStrips2D([list(self._trails[i]) for i in ids],
+        self._rec.log("world/trails", self._rr.LineStrips2D([np.array(self._trails[i]) for i in ids],
                                                             radii=0.003, class_ids=ids))
 
     def log_event(self, t: float, text: str) -> None:
@@ -249,18 +226,20 @@ class RunRecords:
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
 
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
-               neighbors: dict[int, list[int]], counters: dict | None = None, cells=None,
-               edges=None) -> None:
+               neighbors: dict[int, list[int]], residual: float = math.nan,
+               counters: dict | None = None, cells=None, edges=None) -> None:
         """One row of metrics (message counts and delays from ``counters``, merged over the
         robots), one trajectory row per robot, and the same state in the recording."""
         counters = counters or {}
         mean, std = delay_mean_std(counters)
         self.metrics.row(t=t, H_alpha=H, n_alive=len(positions), max_speed=speed,
+                         max_residual=residual,
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
-        for i, p in positions.items():
-            self.trajectories.row(t=t, id=i, x=float(p[0]), y=float(p[1]),
+        for i, p in positions.items():  # one sample's rows, flushed together
+            self.trajectories.row(flush=False, t=t, id=i, x=float(p[0]), y=float(p[1]),
                                   neighbors=" ".join(map(str, neighbors[i])))
+        self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 
     def close(self) -> None:

@@ -17,13 +17,15 @@ from swarm_emulator.netmodel.settings import require
 # crash: SIGKILL; stop: a clean exit; freeze: stops moving, keeps talking; silent: keeps moving,
 # stops talking to the other robots
 FailureMode = Literal["crash", "stop", "freeze", "silent"]
+# the mode a robot reports after a failure that leaves it running -> that failure
+REPORTED_FAILURES = {"frozen": "freeze", "silent": "silent"}
 
 
 @dataclass(frozen=True, slots=True)
 class RunConfig:
     duration_s: float = 60.0
-    tolerance: float = 2e-3  # converged: every robot slower than this (units/s) ...
-    settle_s: float = 1.0  # ... on average over the last settle_s seconds
+    tolerance: float = 1e-3  # converged: every robot within this of its law's target point ...
+    settle_s: float = 1.0  # ... for the last settle_s seconds (supervisor.convergence)
     metrics_hz: float = 10.0  # supervisor's sampling rate of H_alpha
     watchdog_s: float = 5.0  # a robot exits when its supervisor was silent this long
     startup_timeout_s: float = 60.0

@@ -9,7 +9,8 @@ model) and liveliness, and
 * injects the config's failures at their times and records when each was detected: crash
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
   liveliness DELETE, freeze and silent by the robot's telemetry (its reported mode);
-* decides convergence with the rule ``swarm sim`` uses, stops the robots and writes the run
+* decides convergence with the rule ``swarm sim`` uses (``supervisor.convergence``: every robot
+  within ``run.tolerance`` of the point its law drives it to, by its own report), stops the robots and writes the run
   directory (metrics.csv, trajectories.csv, events.jsonl, recording.rrd, summary.json).
 """
 
@@ -28,12 +29,12 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
-from swarm_emulator.supervisor.settings import SupervisedScenario
-from swarm_emulator.supervisor.records import (COUNTERS, Convergence, EventLog, Recording, RunRecords,
+from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
+from swarm_emulator.supervisor.convergence import Convergence
+from swarm_emulator.supervisor.records import (COUNTERS, EventLog, Recording, RunRecords,
                                 run_summary, write_json)
 
 EXIT_FAILED = 1
-FAILED_MODES = {"frozen": "freeze", "silent": "silent"}  # reported mode -> failure that causes it
 
 
 class RunFailed(RuntimeError):
@@ -134,8 +135,8 @@ class Supervisor:
                 self._drain(now)
                 self._inject_due(t, records.recording)
                 self._check_telemetry(now)
-                P = self._sample(records, t, tick)
-                if self.conv.update(t, P) and not self.pending and not self.injected:
+                residuals = self._sample(records, t, tick)
+                if self.conv.update(t, residuals) and not self.pending and not self.injected:
                     converged = True
                     break
                 if self._should_end(t):
@@ -167,8 +168,9 @@ class Supervisor:
             raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
                             "(is the router still up?)")
 
-    def _sample(self, records: RunRecords, t: float, tick: int) -> dict[int, np.ndarray]:
-        """H_alpha and the true positions of the alive robots, into the records; returns them."""
+    def _sample(self, records: RunRecords, t: float, tick: int) -> dict[int, float]:
+        """H_alpha and the true positions of the alive robots, into the records; returns the
+        residuals convergence is judged on (a frozen robot cannot move: it is left out)."""
         pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
         P = np.array(list(pos.values())).reshape(-1, 2)
         self.H = control.cost(P, self.law, self.grid)
@@ -177,13 +179,15 @@ class Supervisor:
         speed = max((float(np.linalg.norm(p - self.prev[i])) / (t - self.prev_t)
                      for i, p in pos.items() if i in self.prev), default=0.0)
         self.prev, self.prev_t = pos, t
-        # the tessellation is for the viewer: n^2 clips, so twice a second is plenty
+        # the tessellation and the links are for the viewer: twice a second is plenty
         draw = len(P) and tick % max(1, round(self.cfg.run.metrics_hz / 2)) == 0
+        residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
         records.sample(t, pos, self.H, speed, {i: self.truth[i].neighbors for i in pos},
+                       residual=max(residuals.values(), default=math.nan),
                        counters=merge_counters(self.counters.values()),
                        cells=control.voronoi_cells(P) if draw else None,
-                       edges=[(i, j) for i in pos for j in self.truth[i].neighbors])
-        return pos
+                       edges=[(i, j) for i in pos for j in self.truth[i].neighbors] if draw else None)
+        return residuals
 
     def _should_end(self, t: float) -> bool:
         """Out of time, out of robots or stopped; losing every robot unasked is a failure."""
@@ -241,8 +245,8 @@ class Supervisor:
                 self.truth[m.id] = m
                 self.counters[m.id] = m.counters
                 self.last_truth = now
-            if m.mode in FAILED_MODES:
-                self._detected(m.id, now, "telemetry", expected=(FAILED_MODES[m.mode],))
+            if m.mode in REPORTED_FAILURES:
+                self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
 
     def _wait_until(self, deadline: float, stop_early: bool = True) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not

@@ -1,18 +1,8 @@
-"""The run-directory records: convergence rule, event log, metrics tail for the progress line."""
+"""The run-directory records: event log, metrics tail for the progress line."""
 
-import numpy as np
 
 from swarm_emulator.supervisor.records import last_metrics_row
-from swarm_emulator.supervisor.records import Convergence, EventLog, read_events
-
-
-def test_convergence_needs_a_whole_settle_window_below_tolerance():
-    conv = Convergence(tolerance=0.01, settle_s=1.0)
-    p = np.array([0.5, 0.5])
-    assert not conv.update(0.0, {0: p})
-    assert not conv.update(0.5, {0: p + 0.001})  # slow, but the window is not full yet
-    assert conv.update(1.0, {0: p + 0.002}) and conv.t_converged == 1.0  # 0.002 / 1 s < 0.01
-    assert not conv.update(1.5, {0: p + 0.1})  # moving again
+from swarm_emulator.supervisor.records import EventLog, read_events
 
 
 def test_event_log_is_read_while_written(tmp_path):

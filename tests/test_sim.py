@@ -67,7 +67,7 @@ def test_cost_falls_and_crashed_robots_are_gone(tmp_path):
         str(i) for i in s["alive"]}
     events = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
     assert [(e["event"], e["robot"]) for e in events if "robot" in e] == [
-        ("failure_injected", 1), ("failure_detected", 1), ("failure_injected", 4), ("failure_detected", 4)]
+        ("failure_injected", 1), ("failure_injected", 4), ("failure_detected", 1), ("failure_detected", 4)]
 
 
 def test_same_seed_same_trace(tmp_path):
@@ -109,13 +109,6 @@ def test_every_shipped_config_runs_end_to_end(path, tmp_path):
     if path.stem.endswith("consensus"):
         final = np.array(list(s["final_positions"].values()))
         assert np.ptp(final, axis=0).max() < 1e-2
-
-
-def test_sim_says_that_it_ignores_the_network(tmp_path):
-    r = swarm("sim", "--set", "network.range=0.3", "--set", "run.duration_s=1", "--out", str(tmp_path / "a"))
-    assert r.returncode == 0 and "only apply to swarm run" in r.stderr
-    r = swarm("sim", "--set", "run.duration_s=1", "--out", str(tmp_path / "b"))
-    assert r.returncode == 0 and r.stderr == ""
 
 
 def test_cli_errors_are_one_line_and_name_the_key(tmp_path):

@@ -1,0 +1,137 @@
+"""What one robot decides, with no clock and no middleware of its own.
+
+:class:`RobotLogic` holds a robot's state (its position, its mode, the neighbour table built from
+what its network model released, its counters) and turns inputs into decisions: a command to
+obey, a pose heard, the deliveries due by a time, a control tick. Every method takes the time
+as an argument. Two drivers call it and nothing else decides for a robot:
+
+* ``agent.robot`` - a robot as its own OS process over zenoh, on the wall clock;
+* ``experiments.sim`` - every robot in one process, on a simulated clock.
+
+A behaviour found in one backend is therefore the other's too; what differs is only how poses
+travel (zenoh and a router, or a direct hand-over) and what time it is.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.agent.settings import RobotScenario
+from swarm_emulator.netmodel import wire
+from swarm_emulator.netmodel.link import Receiver
+
+MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
+
+
+class RobotLogic:
+    def __init__(self, cfg: RobotScenario, robot_id: int, now: float, grid: Grid | None = None):
+        """Robot ``robot_id`` of the scenario, created at time ``now``; ``grid`` may be shared
+        by robots of one process (it depends on the scenario only)."""
+        n = cfg.swarm.n_robots
+        if not 0 <= robot_id < n:
+            raise ValueError(f"robot id {robot_id} outside [0, {n})")
+        self.cfg, self.id, self.n = cfg, robot_id, n
+        self.law = control.law_from_config(cfg.control)
+        self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+        self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
+        self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial)[robot_id].copy()
+        self.u = np.zeros(2)
+        self.residual = math.nan  # distance to the point the law drives it to, at the last step
+        self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
+        self.neighbours: dict[int, tuple[int, float, np.ndarray]] = {}  # id -> seq, heard at, pos
+        self.seq = 0
+        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
+                       "nonfinite_control": 0}
+        self.started_at = now
+        self.last_supervisor: float | None = None
+
+    # ---- inputs ---------------------------------------------------------------------------
+
+    def obey(self, command: dict, now: float) -> str | None:
+        """Take a decoded command. Returns "crash" or "stop" when the driver must end the robot
+        (abruptly or cleanly); every other command changes the mode."""
+        self.last_supervisor = now
+        cmd = command["cmd"]
+        if cmd in ("crash", "stop"):
+            return cmd
+        if cmd == "start" and self.mode == "idle":
+            self.mode = "run"
+        elif cmd == "resume":
+            self.mode = "run"
+        elif cmd == "freeze":
+            self.mode = "frozen"
+        elif cmd == "silent":
+            self.mode = "silent"
+        return None
+
+    def refuse(self, kind: str) -> None:
+        """Count a message the driver could not decode or trust ("pose" or "cmd")."""
+        self.counts[f"malformed_{kind}"] += 1
+
+    def hear(self, pose: wire.Pose, now: float) -> None:
+        """Offer a pose that reached this robot to its network model (range, loss, delay)."""
+        if abs(now - pose.t) > MAX_CLOCK_GAP_S:  # a send time no clock could have given
+            self.refuse("pose")
+            return
+        self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
+
+    def take(self, now: float) -> None:
+        """Move what the network model releases by ``now`` into the neighbour table."""
+        for d in self.receiver.release(now):
+            old = self.neighbours.get(d.sender)
+            if old is None or d.seq > old[0]:
+                self.neighbours[d.sender] = (d.seq, now, np.array(d.position))
+
+    def watchdog(self, now: float) -> str | None:
+        """Why the robot must give up (its supervisor has been silent too long), or None."""
+        run = self.cfg.run
+        quiet = now - (self.last_supervisor or self.started_at)
+        limit = run.watchdog_s if self.last_supervisor else run.startup_timeout_s
+        if quiet <= limit:
+            return None
+        return f"no word from the supervisor for {quiet:.1f} s"
+
+    # ---- the control tick -----------------------------------------------------------------
+
+    def tick(self, now: float, dt: float) -> None:
+        """Forget stale neighbours; unless idle or frozen, compute the control from the
+        neighbours heard and move for ``dt`` seconds, never past the law's target point."""
+        self.seq += 1
+        stale = [j for j, (_, heard, _) in self.neighbours.items()
+                 if now - heard > self.cfg.network.staleness_s]
+        for j in stale:
+            del self.neighbours[j]
+        if self.mode in ("idle", "frozen"):
+            return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
+        others = np.array([p for _, _, p in self.neighbours.values()]).reshape(-1, 2)
+        ctl = control.robot_control(self.pos, others, self.law, self.grid)
+        if not np.isfinite(ctl.u).all():
+            self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever
+            return
+        self.u, self.residual = ctl.u, ctl.residual
+        self.pos = control.integrate(self.pos, ctl.u, dt, self.law.max_speed, ctl.reach)
+
+    # ---- outputs --------------------------------------------------------------------------
+
+    def pose(self, now: float) -> wire.Pose | None:
+        """The pose to publish to the other robots now (None while silent); counts it sent."""
+        if self.mode == "silent":
+            return None
+        self.counts["sent"] += 1
+        return wire.Pose(self.id, self.seq, now, (float(self.pos[0]), float(self.pos[1])))
+
+    def stop(self) -> None:
+        """A clean exit: one last report says so."""
+        self.mode = "stopped"
+        self.seq += 1
+
+    def counters(self) -> dict[str, int | float]:
+        return {**self.receiver.counters(), **self.counts}
+
+    def used(self) -> list[int]:
+        """The neighbours the next control step will use."""
+        return sorted(self.neighbours)

@@ -1,0 +1,184 @@
+"""One robot logic under two clocks: the robot's decisions, and the simulator that drives every
+robot's logic through the network model on a simulated clock."""
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Gaussians, Grid, density_from_config
+from swarm_emulator.agent.logic import RobotLogic
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments.sim import simulate
+from swarm_emulator.netmodel import wire
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
+
+PAPER = Gaussians([(0.2, 0.2), (0.8, 0.8)], [0.2, 0.2], [1.0, 1.0])
+
+
+def sim(tmp_path, overrides, name="run"):
+    cfg = C.load(None, overrides)
+    out = tmp_path / name
+    out.mkdir()
+    return cfg, out, simulate(cfg, out)
+
+
+# ---- the logic on its own -----------------------------------------------------------------
+
+
+def test_a_robot_moves_only_once_started_and_obeys_its_commands():
+    cfg = C.load(None, ["swarm.n_robots=3"])
+    robot = RobotLogic(cfg, 1, now=0.0)
+    start = robot.pos.copy()
+    robot.tick(0.1, 0.1)
+    assert (robot.pos == start).all() and robot.mode == "idle"
+    assert robot.obey({"cmd": "resume", "t": 0.1}, 0.1) is None and robot.mode == "run"
+    robot.obey({"cmd": "freeze", "t": 0.2}, 0.2)
+    robot.tick(0.3, 0.1)
+    assert (robot.pos == start).all()  # frozen
+    robot.obey({"cmd": "silent", "t": 0.3}, 0.3)
+    assert robot.pose(0.3) is None and robot.counts["sent"] == 0
+    robot.tick(0.4, 0.1)
+    assert not (robot.pos == start).all()  # silent robots move: alone, they cover all of Q
+    assert robot.obey({"cmd": "crash", "t": 0.5}, 0.5) == "crash"
+    assert robot.obey({"cmd": "stop", "t": 0.5}, 0.5) == "stop"
+
+
+def test_the_watchdog_counts_from_the_last_word_of_the_supervisor():
+    cfg = C.load(None, ["swarm.n_robots=2", "run.watchdog_s=2", "run.startup_timeout_s=10"])
+    robot = RobotLogic(cfg, 0, now=100.0)
+    assert robot.watchdog(109.0) is None and "10.5 s" in robot.watchdog(110.5)
+    robot.obey({"cmd": "start", "t": 111.0}, 111.0)
+    assert robot.watchdog(113.0) is None and robot.watchdog(113.5) is not None
+
+
+def test_neighbours_come_from_the_network_model_and_go_stale():
+    cfg = C.load(None, ["swarm.n_robots=3", "network.latency_ms=100", "network.staleness_s=0.5"])
+    robot = RobotLogic(cfg, 0, now=0.0)
+    robot.hear(wire.Pose(1, 1, 0.0, (0.5, 0.5)), 0.0)
+    robot.hear(wire.Pose(2, 1, -100.0, (0.5, 0.6)), 0.0)  # a clock 100 s away: refused
+    assert robot.counts["malformed_pose"] == 1
+    robot.take(0.05)
+    assert robot.used() == []  # still on the (emulated) wire
+    robot.take(0.1)
+    assert robot.used() == [1]
+    robot.tick(0.55, 0.1)
+    assert robot.used() == [1]
+    robot.tick(0.61, 0.1)  # not heard for more than network.staleness_s
+    assert robot.used() == []
+
+
+def test_the_float32_alpha_minus_one_step_is_within_its_stated_bound():
+    grid = Grid(100, PAPER)
+    rng = np.random.default_rng(1)
+    law = control.Law("mixing", -1.0, 1.0)
+    worst = 0.0
+    for _ in range(100):
+        P = rng.random((rng.integers(2, 30), 2))
+        fast = control.robot_control(P[0], P[1:], law, grid)
+        M, F = control.mixing_moments(P, grid.x, grid.y, grid.weights, -1.0, 0)
+        exact = F - M * P[0]
+        worst = max(worst, np.abs(fast.u - exact).max() / np.abs(exact).max(), abs(fast.mass - M) / M)
+    assert worst < 5e-5  # the docstring of own_moments_minus_one states 2.5e-5 over 200 layouts
+
+
+def test_a_robot_on_a_quadrature_point_takes_it_alone():
+    grid = Grid(10, PAPER)
+    P = np.array([grid.points[0], [0.5, 0.5]])  # robot 0 exactly on a point: f = 0 there
+    fast = control.robot_control(P[0], P[1:], control.Law("mixing", -1.0, 1.0), grid)
+    M, F = control.mixing_moments(P, grid.x, grid.y, grid.weights, -1.0, 0)
+    assert np.isfinite(fast.u).all() and fast.mass == pytest.approx(M, rel=1e-5)
+
+
+# ---- the simulator: the same logic on a simulated clock ------------------------------------
+
+
+def _full_knowledge(cfg, steps):
+    """The paper's controller with every robot knowing every other, stepped synchronously."""
+    law = control.law_from_config(cfg.control)
+    grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+    P = control.initial_positions(cfg.swarm.n_robots, cfg.swarm.seed, cfg.swarm.initial)
+    out = [P]
+    for _ in range(steps):
+        ctl = control.full_knowledge_controls(P, law, grid)
+        U = np.array([c.u for c in ctl])
+        P = control.integrate(P, U, 1 / cfg.control.rate_hz, law.max_speed, np.array([c.reach for c in ctl]))
+        out.append(P)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("law, tol", [("voronoi", 1e-9), ("mixing", 1e-4)])
+def test_full_topology_on_an_ideal_link_is_the_full_knowledge_controller(tmp_path, law, tol):
+    # Voronoi is float64 on both paths; alpha = -1 steps in float32 (bounded above), which over
+    # 50 steps moves a trajectory by well under 1e-4
+    cfg, out, s = sim(tmp_path, [f'control.law="{law}"', "run.duration_s=5", "swarm.n_robots=6",
+                                 'network.topology="full"'])
+    traj = read_trajectories(out / "trajectories.csv")
+    ref = _full_knowledge(cfg, 50)
+    for i, v in traj.items():
+        steps = np.rint(v[:, 0] * cfg.control.rate_hz).astype(int)
+        assert np.abs(v[:, 1:] - ref[steps, i]).max() < tol
+    assert s["dropped_loss"] == s["dropped_range"] == 0 and s["delivered"] > 0
+
+
+def test_the_network_model_applies_in_the_simulator(tmp_path):
+    cfg, out, s = sim(tmp_path, ["network.range=0.3", "network.loss=0.3", "network.latency_ms=50",
+                                 "network.jitter_ms=10", "run.duration_s=10"])
+    assert s["dropped_range"] > 0 and s["dropped_loss"] > 0
+    # every message in range draws one loss decision: the lost fraction is a binomial proportion
+    n = s["received"] - s["dropped_range"]
+    p = s["dropped_loss"] / n
+    assert abs(p - 0.3) < 4 * math.sqrt(0.3 * 0.7 / n)  # 4 sigma: fails by chance 6e-5 of the time
+    # delivered after latency + jitter (normal, sd 10 ms), taken in at the next 5 ms poll:
+    # U(0, 5) ms more, so the mean is 52.5 ms
+    sd = math.sqrt(10 ** 2 + 5 ** 2 / 12)
+    assert abs(s["delay_mean_ms"] - 52.5) < 4 * sd / math.sqrt(s["delivered"])
+    # the neighbours used were in range when they sent (0.25 / s for at most staleness + 1 tick)
+    traj = read_trajectories(out / "trajectories.csv")
+    at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in _rows(out)}
+    slack = 2 * cfg.control.max_speed * (cfg.network.staleness_s + 0.2)
+    for r in _rows(out):
+        for j in map(int, r["neighbors"].split()):
+            assert np.linalg.norm(at[(r["t"], int(r["id"]))] - at[(r["t"], j)]) <= 0.3 + slack
+    assert len(traj) == cfg.swarm.n_robots
+
+
+def test_same_seed_same_run_directory(tmp_path):
+    overrides = ["network.range=0.4", "network.loss=0.2", "network.jitter_ms=20", "network.latency_ms=30",
+                 'failures=[{at_s = 2.0, robots = [3], mode = "crash"}]', "run.duration_s=4"]
+    runs = [sim(tmp_path, overrides + [f"swarm.seed={seed}"], name)[1]
+            for name, seed in (("a", 1), ("b", 1), ("c", 2))]
+    for f in ("config.toml", "summary.json", "metrics.csv", "trajectories.csv", "events.jsonl"):
+        assert (runs[0] / f).read_bytes() == (runs[1] / f).read_bytes(), f
+    assert (runs[0] / "trajectories.csv").read_bytes() != (runs[2] / "trajectories.csv").read_bytes()
+
+
+def test_every_failure_mode_is_detected_as_the_emulator_detects_it(tmp_path):
+    failures = ('failures=[{at_s = 1.0, robots = [1], mode = "freeze"}, '
+                '{at_s = 1.0, robots = [2], mode = "silent"}, {at_s = 1.0, robots = [3], mode = "stop"}, '
+                '{at_s = 1.5, robots = [4], mode = "crash"}]')
+    cfg, out, s = sim(tmp_path, [failures, "swarm.n_robots=6", "run.duration_s=4", "network.staleness_s=0.5"])
+    by = {f["robot"]: (f["mode"], f["by"]) for f in s["failures"]}
+    assert by == {1: ("freeze", "telemetry"), 2: ("silent", "telemetry"), 3: ("stop", "liveliness"),
+                  4: ("crash", "liveliness")}
+    assert s["alive"] == [0, 1, 2, 5] and s["undetected"] == []
+    events = [e["event"] for e in read_events(out / "events.jsonl")]
+    assert events[0] == "run_start" and events[-1] == "run_end"
+    assert events.count("failure_injected") == events.count("failure_detected") == 4
+    traj = read_trajectories(out / "trajectories.csv")
+    assert np.ptp(traj[1][traj[1][:, 0] > 1.05][:, 1:], axis=0).max() == 0.0  # frozen
+    # survivors forget the silent, stopped and crashed robots network.staleness_s after their
+    # last pose (plus one tick for the forgetting to run), and keep hearing the frozen one
+    rows = [r for r in _rows(out) if float(r["t"]) > 1.5 + 0.5 + 0.1 + 1e-9]
+    heard = {int(j) for r in rows for j in r["neighbors"].split()}
+    assert not heard & {2, 3, 4} and 1 in heard
+    m = read_metrics(out / "metrics.csv")
+    assert m["n_alive"][-1] == 4
+
+
+def _rows(out):
+    import csv
+
+    with open(out / "trajectories.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
