@@ -266,14 +266,14 @@ def live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -
 # ---- Voronoi cells on polygons -------------------------------------------------------------
 
 
-def clip_halfplane(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
-    """The part of convex polygon ``poly`` where a . q <= b (Sutherland-Hodgman, one edge)."""
-    s = poly @ a - b
-    inside = s <= 0
-    if inside.all() or len(poly) == 0:
+def clip_halfplane(poly: list[tuple[float, float]], ax: float, ay: float, b: float
+                   ) -> list[tuple[float, float]]:
+    """The part of convex polygon ``poly`` where (ax, ay) . q <= b (Sutherland-Hodgman, one
+    edge). Plain floats: a cell has a handful of vertices, where numpy's per-call cost would
+    be most of the work."""
+    s = [ax * x + ay * y - b for x, y in poly]
+    if all(v <= 0 for v in s):
         return poly
-    if not inside.any():
-        return poly[:0]
     out = []
     n = len(poly)
     for k in range(n):
@@ -281,24 +281,40 @@ def clip_halfplane(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
         if sp <= 0:
             out.append(poly[k])
         if (sp <= 0) != (sq <= 0):
-            out.append(poly[k] + sp / (sp - sq) * (poly[(k + 1) % n] - poly[k]))
-    return np.array(out)
+            (x0, y0), (x1, y1) = poly[k], poly[(k + 1) % n]
+            f = sp / (sp - sq)
+            out.append((x0 + f * (x1 - x0), y0 + f * (y1 - y0)))
+    return out
 
 
 def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
     """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2).
 
-    A robot at the same position as ``p`` (within COINCIDENT) is ignored: no bisector."""
-    poly = UNIT_SQUARE
-    p = np.asarray(p, float)
-    for q in np.asarray(others, float).reshape(-1, 2):
-        a = q - p
-        if a @ a < COINCIDENT:
+    Neighbours are clipped nearest first, and the loop stops at the first one farther than
+    twice the cell's farthest vertex from ``p`` (the radius of security of Cortes, Martinez and
+    Bullo): its bisector, and every farther one, lies beyond the cell. So a cell costs its few
+    Voronoi neighbours, not the whole swarm, and the result is exact. A robot at the same
+    position as ``p`` (within COINCIDENT) is ignored: no bisector."""
+    px, py = float(p[0]), float(p[1])
+    others = np.asarray(others, float).reshape(-1, 2)
+    a = others - (px, py)
+    d2 = (a * a).sum(axis=1)
+    poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+    reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
+    for j in np.argsort(d2, kind="stable").tolist():
+        dj = float(d2[j])
+        if dj < COINCIDENT:
             continue
-        poly = clip_halfplane(poly, a, 0.5 * (q @ q - p @ p))
-        if len(poly) == 0:
+        if dj > 4.0 * reach2:
             break
-    return poly
+        ax, ay = float(a[j, 0]), float(a[j, 1])
+        clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
+        if clipped is not poly:
+            poly = clipped
+            if not poly:
+                break
+            reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
+    return np.array(poly, float).reshape(-1, 2)
 
 
 def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:

@@ -15,6 +15,7 @@ from swarm_emulator.experiments import config as config_mod
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
+EXIT_INTERRUPTED = 130
 
 
 def new_run_dir(out: str | None, kind: str) -> Path:
@@ -35,6 +36,10 @@ def _outcome(summary: dict) -> str:
     return f"{state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}"
 
 
+def _scenario(text: str | None) -> Path | None:
+    return None if text is None else config_mod.scenario_path(text)
+
+
 def _messages(summary: dict) -> str:
     delay = "" if summary["delay_mean_ms"] is None else \
         f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
@@ -52,7 +57,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 def _sim(args) -> int:
     from swarm_emulator.experiments import figures, sim
 
-    cfg = config_mod.load(args.config, args.overrides)
+    cfg = config_mod.load(_scenario(args.config), args.overrides)
     run_dir = new_run_dir(args.out, "sim")
     start = time.perf_counter()
     summary = sim.simulate(cfg, run_dir)
@@ -66,7 +71,7 @@ def _sim(args) -> int:
 def _run(args) -> int:
     from swarm_emulator.experiments import figures, runner
 
-    cfg = config_mod.load(args.config, args.overrides)
+    cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
         _endpoint(args.connect)
     run_dir = new_run_dir(args.out, "run")
@@ -74,11 +79,7 @@ def _run(args) -> int:
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
           file=sys.stderr)
 
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt  # a kill or a closed terminal ends the run like Ctrl-C
-
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, interrupt)
+    _interrupt_on_signals()
     try:
         summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress())
     except runner.RunError as exc:
@@ -86,10 +87,68 @@ def _run(args) -> int:
         return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
-        return runner.EXIT_INTERRUPTED
+        return EXIT_INTERRUPTED
     figures.draw(run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}")
+    return 0
+
+
+def _interrupt_on_signals() -> None:
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt  # a kill or a closed terminal ends the run like Ctrl-C
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, interrupt)
+
+
+def _sweep(args) -> int:
+    from tqdm import tqdm
+
+    from swarm_emulator.experiments import figures, sweep
+
+    spec = sweep.load_sweep(sweep.sweep_path(args.sweep))
+    if args.jobs is not None and args.jobs < 1:
+        raise config_mod.ConfigError(f"--jobs {args.jobs}: must be >= 1")
+    out = Path(args.out) if args.out else Path("sweeps") / \
+        f"{Path(args.sweep).stem}-{args.backend}-{time.strftime('%Y%m%d-%H%M%S')}"
+    cells = sweep.expand(spec)
+    done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
+    print(f"swarm sweep: {len(cells)} runs ({len(cells) // len(spec.seeds)} cells x "
+          f"{len(spec.seeds)} seeds) on the {args.backend} backend, "
+          f"{args.jobs or sweep.default_jobs(args.backend)} at once; {out}", file=sys.stderr)
+    _interrupt_on_signals()
+    start = time.perf_counter()
+    with tqdm(total=len(cells), initial=min(done, len(cells)), unit="run", file=sys.stderr) as bar:
+        try:
+            rows = sweep.run_sweep(spec, out, args.backend, args.jobs, args.resume,
+                                   progress=lambda row: bar.update())
+        except KeyboardInterrupt:
+            bar.close()
+            print(f"swarm sweep: interrupted; finished rows are in {out / 'results.csv'}; "
+                  f"continue with --resume", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    figures.draw_sweep(out, sweep.read_results(out / "results.csv"), spec.keys)
+    converged = sum(1 for r in rows if str(r["converged"]) == "True")
+    print(f"{out}: {len(rows)} runs, {converged} converged, in {time.perf_counter() - start:.0f} s; "
+          f"results.csv and figures/")
+    return 0
+
+
+def _reproduce(args) -> int:
+    from swarm_emulator.experiments import reproduce
+
+    out = new_run_dir(args.out, f"reproduce-{args.figure}")
+    _interrupt_on_signals()
+    try:
+        rows = reproduce.reproduce(args.figure, out, args.backend)
+    except KeyboardInterrupt:
+        print("swarm reproduce: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    for r in rows:
+        print(f"{r['figure']} {r['scenario']}: H {r['H_initial']:.6g} -> {r['H_final']:.6g}, "
+              f"{'converged at t = %.1f s' % r['t_converged'] if r['converged'] else 'not converged'}")
+    print(f"{out}: {', '.join(sorted(p.name for p in out.glob('*.png')))}")
     return 0
 
 
@@ -152,6 +211,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="use this running router (e.g. tcp/10.0.0.5:7447) instead of starting one")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")
+    p.add_argument("sweep", help="sweep TOML, or a built-in study: topology, failures, remark3")
+    p.add_argument("--backend", choices=("sim", "emulator"), default="sim",
+                   help="sim: the simulated clock (fast); emulator: one process per robot (default: sim)")
+    p.add_argument("--jobs", type=int, help="runs at once (default: one per core for sim, 1 for the emulator)")
+    p.add_argument("--out", help="sweep directory (default: sweeps/<name>-<backend>-<time>)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted sweep in --out: keep its rows, redo the rest")
+    p.set_defaults(func=_sweep)
+
+    p = sub.add_parser("reproduce", help="the paper's figures 5-7 in its layout")
+    p.add_argument("figure", choices=("fig5", "fig6", "fig7", "all"))
+    p.add_argument("--backend", choices=("sim", "emulator"), default="sim")
+    p.add_argument("--out", help="directory to create (default: runs/reproduce-<figure>-<time>-<id>)")
+    p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",

@@ -1,8 +1,10 @@
-"""The run directory's figures, drawn from its files alone (so any run, sim or emulated, can be
-redrawn): ``trajectories.png`` in the style of the paper's figures 5-7 and ``cost.png``."""
+"""Figures drawn from files alone, so any run or sweep, simulated or emulated, can be redrawn:
+a run directory's ``trajectories.png`` (in the style of the paper's figures 5-7, see
+:func:`draw_scene`) and ``cost.png``, and a sweep's outcomes against each swept key."""
 
 from __future__ import annotations
 
+from collections import defaultdict
 from pathlib import Path
 
 import matplotlib
@@ -25,8 +27,22 @@ def draw(run_dir: Path) -> None:
 
 
 def _trajectories(run_dir: Path, cfg) -> None:
-    traj = read_trajectories(run_dir / "trajectories.csv")
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    n = draw_scene(ax, run_dir, cfg)
+    law = cfg.control.law
+    alpha = "" if law == "potential" else f", alpha = {cfg.alpha:g}"
+    ax.set_title(f"{n} robots, {law}{alpha}")
+    fig.tight_layout()
+    fig.savefig(run_dir / "trajectories.png", dpi=120)
+    plt.close(fig)
+
+
+def draw_scene(ax, run_dir: Path, cfg, trails: bool = True, cells: bool = True) -> int:
+    """A run in the style of the paper's figures 5-7 on ``ax``: density contours, Gaussian
+    centres (red x), the trajectories (``trails``) and the final configuration with its
+    Voronoi tessellation (``cells``); crashed or stopped robots end in a black x. Returns
+    the number of robots."""
+    traj = read_trajectories(run_dir / "trajectories.csv")
     if cfg.environment.density != "uniform":
         grid = Grid(100, density_from_config(cfg.environment))
         n = grid.resolution
@@ -40,22 +56,18 @@ def _trajectories(run_dir: Path, cfg) -> None:
     dead = {e["robot"] for e in read_events(run_dir / "events.jsonl")
             if e["event"] == "failure_injected" and e.get("mode") in ("crash", "stop")}
     survivors = [v[-1, 1:] for i, v in traj.items() if i not in dead]
-    if survivors:  # the tessellation of the final configuration, as in the paper's figures
+    if cells and survivors:  # the tessellation of the final configuration, as in the paper
         for cell in voronoi_cells(np.array(survivors)):
             if len(cell) >= 3:
                 closed = np.vstack([cell, cell[:1]])
                 ax.plot(closed[:, 0], closed[:, 1], color="0.45", lw=0.8)
     for i, v in traj.items():
-        ax.plot(v[:, 1], v[:, 2], lw=1.0, color="C0", alpha=0.8)
-        ax.plot(v[0, 1], v[0, 2], "o", ms=3, color="C0", alpha=0.5)
+        if trails:
+            ax.plot(v[:, 1], v[:, 2], lw=1.0, color="C0", alpha=0.8)
+            ax.plot(v[0, 1], v[0, 2], "o", ms=3, color="C0", alpha=0.5)
         ax.plot(v[-1, 1], v[-1, 2], "x" if i in dead else "o", ms=7, color="k" if i in dead else "C3")
     ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal", xlabel="x", ylabel="y")
-    law = cfg.control.law
-    alpha = "" if law == "potential" else f", alpha = {cfg.alpha:g}"
-    ax.set_title(f"{len(traj)} robots, {law}{alpha}")
-    fig.tight_layout()
-    fig.savefig(run_dir / "trajectories.png", dpi=120)
-    plt.close(fig)
+    return len(traj)
 
 
 def _cost(run_dir: Path, cfg) -> None:
@@ -71,3 +83,69 @@ def _cost(run_dir: Path, cfg) -> None:
     fig.tight_layout()
     fig.savefig(run_dir / "cost.png", dpi=120)
     plt.close(fig)
+
+
+# ---- sweeps --------------------------------------------------------------------------------
+
+SWEEP_OUTCOMES = (  # (label, function of a results.csv row, or None where it does not apply)
+    ("H_final / H_ref", lambda r: _ratio(r["H_final"], r["H_ref"])),
+    ("converged (fraction)", lambda r: 1.0 if r["converged"] == "True" else 0.0),
+    ("t_converged [s]", lambda r: _float(r["t_converged"])),
+    ("delivered / heard", lambda r: _ratio(r["delivered"], r["received"])),
+    ("n_alive", lambda r: _float(r["n_alive"])),
+)
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _ratio(a: str, b: str) -> float:
+    a, b = _float(a), _float(b)
+    return a / b if b else float("nan")
+
+
+def draw_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
+    """``out/figures/<key>.png`` for each swept key: each outcome against that key's values,
+    one line per combination of the other keys, mean over seeds with a band of one standard
+    deviation. Returns the files written."""
+    out = Path(out)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    written = []
+    for key in keys:
+        values = list(dict.fromkeys(r[key] for r in rows if r.get(key, "") != ""))
+        others = [k for k in keys if k != key]
+        groups: dict[tuple, list[dict]] = defaultdict(list)
+        for r in rows:
+            if r.get(key, "") != "":
+                groups[tuple(r.get(k, "") for k in others)].append(r)
+        fig, axes = plt.subplots(1, len(SWEEP_OUTCOMES), figsize=(3.6 * len(SWEEP_OUTCOMES), 3.4))
+        numeric = all(_float(v) == _float(v) for v in values)  # every value a number: a real axis
+        xs = [_float(v) for v in values] if numeric else list(range(len(values)))
+        for ax, (label, f) in zip(axes, SWEEP_OUTCOMES):
+            for g, members in sorted(groups.items()):
+                means, spreads = [], []
+                for v in values:
+                    ys = np.array([f(r) for r in members if r[key] == v], float)
+                    ys = ys[np.isfinite(ys)]
+                    means.append(ys.mean() if len(ys) else np.nan)
+                    spreads.append(ys.std() if len(ys) else np.nan)
+                means, spreads = np.array(means), np.array(spreads)
+                name = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(others, g)) or None
+                line, = ax.plot(xs, means, "o-", ms=3, lw=1, label=name)
+                ax.fill_between(xs, means - spreads, means + spreads, color=line.get_color(), alpha=0.15)
+            ax.set(xlabel=key, title=label)
+            if not numeric:
+                ax.set_xticks(xs, [str(v)[:12] for v in values], rotation=30, fontsize=7)
+            ax.grid(alpha=0.3)
+        if len(groups) > 1:
+            axes[-1].legend(fontsize=6, loc="center left", bbox_to_anchor=(1.02, 0.5))
+        fig.tight_layout()
+        path = out / "figures" / f"{key}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -17,6 +17,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -152,11 +153,13 @@ class Progress:
 
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
-        progress: Progress | None = None, run_id: str | None = None) -> dict:
+        progress: Progress | None = None, run_id: str | None = None,
+        stop: threading.Event | None = None) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
-    Raises :class:`RunError` when a part of the run fails and KeyboardInterrupt on Ctrl-C; in
-    every case all processes started here are ended before it returns or raises."""
+    Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
+    when ``stop`` is set (how a run in another thread is ended); in every case all processes
+    started here are ended before it returns or raises."""
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
@@ -183,6 +186,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             children.append(robots[-1])
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
         while supervisor.proc.poll() is None:
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
             if time.monotonic() - started > limit:
                 raise RunError(f"supervisor did not finish within {limit:g} s")
             _check_children(children, run_dir)

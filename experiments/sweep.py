@@ -1,0 +1,380 @@
+"""``swarm sweep SWEEP.toml``: a grid of scenarios times seeds, each a full run in its own run
+directory, one row per (cell, seed) in ``results.csv``.
+
+A sweep file::
+
+    base = "fig5_min_variance"   # a built-in scenario, or a scenario file relative to this one
+    seeds = [0, 1, 2]            # every cell runs once per seed (swarm.seed)
+    [set]                        # overrides for every cell (dotted keys, TOML values)
+    "run.duration_s" = 30
+    [grid]                       # the cartesian product of these lists
+    "network.loss" = [0.0, 0.3, 0.6]
+    "network.range" = [0.2, 0.4, 1.0]
+
+``[[grid]]`` (an array of tables) is the union of several products, for axes that only make
+sense together (``network.range`` with the disk topology, ``network.k`` with k-nearest). Any
+config key can be an axis, ``failures`` included.
+
+Each row also has ``H_ref``: H_final of the full-knowledge simulation of the same scenario (the
+same start and failures, every robot hearing every other at once), so ``H_final / H_ref`` is
+what the network cost; and ``H_opt_n``: H_final of a failure-free full-knowledge simulation of
+as many robots as survived, the optimum for that many. Both are computed once per distinct
+scenario and kept under ``DIR/refs``.
+
+Rows are appended as runs finish, so nothing measured is lost when a sweep is interrupted;
+``--resume`` keeps the finished rows, redoes runs whose row is missing (a half-written run
+directory is replaced) and finally rewrites ``results.csv`` in cell order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import dataclasses
+import hashlib
+import itertools
+import math
+import multiprocessing
+import os
+import shutil
+import signal
+import threading
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.supervisor.records import read_metrics, read_summary
+
+BACKENDS = ("sim", "emulator")
+OUTCOMES = (
+    "converged", "t_converged", "H_initial", "H_final", "H_ref", "H_opt_n", "n_alive",
+    "sent", "received", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms",
+    "late_ticks", "detection_latency_mean_s", "detection_latency_max_s", "recovery_s",
+    "recovery_H_s",
+)
+RECOVERED = 0.01  # recovery_H_s: H back within this fraction of its final value, for good
+STUDIES = "swarm_emulator.experiments.studies"  # the built-in sweep files
+ID_COLUMNS = ("cell", "seed", "backend", "run_dir")
+
+
+class SweepError(config_mod.ConfigError):
+    """A bad sweep file or directory; one line that names the key or path."""
+
+
+@dataclass(frozen=True)
+class Sweep:
+    base: Path
+    seeds: tuple[int, ...]
+    set: dict[str, Any] = field(default_factory=dict)
+    grids: tuple[dict[str, list], ...] = ({},)  # each a cartesian product; their union
+
+    @property
+    def keys(self) -> list[str]:
+        """Every grid axis, in the order first written."""
+        return list(dict.fromkeys(k for g in self.grids for k in g))
+
+
+@dataclass(frozen=True)
+class Cell:
+    index: int
+    values: dict[str, Any]  # grid key -> value
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"cell-{self.index:04d}-seed-{self.seed}"
+
+
+def builtin_studies() -> list[str]:
+    import importlib.resources
+
+    files = importlib.resources.files(STUDIES)
+    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def sweep_path(text: str) -> Path:
+    """A sweep file, or the name of a built-in study (``topology``, ``failures``, ``remark3``)."""
+    import importlib.resources
+
+    path = Path(text)
+    if path.exists() or text.endswith(".toml"):
+        return path
+    if text in builtin_studies():
+        return Path(str(importlib.resources.files(STUDIES) / f"{text}.toml"))
+    raise SweepError(f"{text}: neither a sweep file nor a built-in study ({', '.join(builtin_studies())})")
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and check a sweep file; every problem is one line naming the file and key."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"{path}: sweep file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML ({exc})") from None
+    unknown = set(raw) - {"base", "seeds", "set", "grid"}
+    if unknown:
+        raise SweepError(f"{path}: {sorted(unknown)[0]}: unknown key (known: base, seeds, set, grid)")
+    if not isinstance(raw.get("base"), str):
+        raise SweepError(f"{path}: base: expected a built-in scenario name or a scenario file")
+    seeds = raw.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds) \
+            or len(set(seeds)) != len(seeds):
+        raise SweepError(f"{path}: seeds: expected a non-empty list of distinct integers >= 0")
+    overrides = raw.get("set", {})
+    if not isinstance(overrides, dict):
+        raise SweepError(f"{path}: set: expected a table of dotted keys")
+    grids = raw.get("grid", {})
+    grids = [grids] if isinstance(grids, dict) else grids
+    if not isinstance(grids, list) or not all(isinstance(g, dict) for g in grids):
+        raise SweepError(f"{path}: grid: expected a table (or an array of tables) of dotted keys")
+    for i, g in enumerate(grids):
+        for k, v in g.items():
+            if not isinstance(v, list) or not v:
+                raise SweepError(f"{path}: grid.{k}: expected a non-empty list of values")
+    try:
+        base = config_mod.scenario_path(raw["base"], path.parent)
+    except config_mod.ConfigError as exc:
+        raise SweepError(f"{path}: base: {exc}") from None
+    sweep = Sweep(base, tuple(seeds), dict(overrides), tuple(grids) or ({},))
+    for cell in expand(sweep):  # every cell must be a valid scenario before anything runs
+        try:
+            scenario(sweep, cell)
+        except config_mod.ConfigError as exc:
+            raise SweepError(f"{path}: {cell.name} ({_describe(cell)}): {exc}") from None
+    return sweep
+
+
+def expand(sweep: Sweep) -> list[Cell]:
+    """Every (cell, seed) of the sweep: the union of its grids' products, seeds innermost."""
+    cells: list[dict[str, Any]] = []
+    for grid in sweep.grids:
+        keys = list(grid)
+        for combo in itertools.product(*(grid[k] for k in keys)):
+            values = dict(zip(keys, combo))
+            if values not in cells:
+                cells.append(values)
+    return [Cell(i, values, seed) for i, values in enumerate(cells) for seed in sweep.seeds]
+
+
+def scenario(sweep: Sweep, cell: Cell) -> config_mod.Config:
+    """The config of one (cell, seed): base, then ``[set]``, then the cell's values, then the seed."""
+    return config_mod.load(sweep.base, values={**sweep.set, **cell.values, "swarm.seed": cell.seed})
+
+
+def _describe(cell: Cell) -> str:
+    return ", ".join(f"{k} = {v!r}" for k, v in cell.values.items()) or "the base scenario"
+
+
+# ---- running -------------------------------------------------------------------------------
+
+
+def default_jobs(backend: str) -> int:
+    """How many runs at once fit this machine. The simulator is one busy process per run, so
+    one per core. An emulated run of 10 robots is 12 processes that keep a 2-core machine
+    about 40 % busy; two at once added late control ticks in our measurements
+    (docs/studies.md), so the emulator runs one at a time unless told otherwise."""
+    return max(1, os.cpu_count() or 1) if backend == "sim" else 1
+
+
+def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = None,
+              resume: bool = False, progress=None) -> list[dict]:
+    """Run every (cell, seed) not yet in ``out/results.csv``; returns all rows in cell order."""
+    if backend not in BACKENDS:
+        raise SweepError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
+    out = Path(out)
+    results = out / "results.csv"
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise SweepError(f"--out {out}: exists and is not empty (use --resume to continue it)")
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES]
+    done = {(int(r["cell"]), int(r["seed"])): r for r in read_results(results)
+            if r.get("backend") == backend}
+    todo = [c for c in expand(sweep) if (c.index, c.seed) not in done]
+    for cell in todo:  # a run directory without its row was cut short: redo it
+        shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
+    writer = _RowWriter(results, columns)
+    jobs = jobs or default_jobs(backend)
+    try:
+        for row in _rows_as_they_finish(sweep, todo, out, backend, jobs):
+            done[(row["cell"], row["seed"])] = row
+            writer.write(row)
+            if progress:
+                progress(row)
+    finally:
+        writer.close()
+    rows = [done[(c.index, c.seed)] for c in expand(sweep)]
+    _rewrite(results, columns, rows)
+    return rows
+
+
+def _rows_as_they_finish(sweep: Sweep, todo: list[Cell], out: Path, backend: str, jobs: int):
+    """Run the cells ``jobs`` at a time, yielding each row as its run ends. Simulated runs are
+    CPU-bound Python, so they run in worker processes (spawned: never fork a process that may
+    hold a zenoh session), which an interruption terminates at once; emulated runs are
+    processes already, driven from threads, and an interruption tears them down."""
+    if backend == "sim":
+        with multiprocessing.get_context("spawn").Pool(jobs, initializer=_ignore_sigint) as pool:
+            yield from pool.imap_unordered(_run_cell_args, [(sweep, c, out, backend) for c in todo])
+        return
+    stop = threading.Event()
+    with cf.ThreadPoolExecutor(jobs) as pool:
+        futures = [pool.submit(run_cell, sweep, c, out, backend, stop) for c in todo]
+        try:
+            for future in cf.as_completed(futures):
+                yield future.result()
+        except BaseException:
+            stop.set()  # the runs in flight end their processes
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+def _run_cell_args(args: tuple) -> dict:
+    return run_cell(*args)
+
+
+def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
+             stop: threading.Event | None = None) -> dict:
+    """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run)."""
+    from swarm_emulator.experiments import runner, sim
+
+    cfg = scenario(sweep, cell)
+    run_dir = out / "runs" / cell.name
+    run_dir.mkdir(parents=True)
+    if backend == "sim":
+        summary = sim.simulate(cfg, run_dir)
+    else:
+        summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
+    refs = out / "refs"
+    # on an ideal full network the run is its own full-knowledge reference
+    H_ref = summary["H_final"] if _ideal(cfg.network) and backend == "sim" else _reference(cfg, refs)["H_final"]
+    alive = len(summary["alive"])
+    H_opt_n = _reference(cfg, refs, failures=False, n_robots=alive)["H_final"] if alive else math.nan
+    return {**cell.values, "cell": cell.index, "seed": cell.seed, "backend": backend,
+            "run_dir": str(run_dir.relative_to(out)), **outcomes(summary, cfg, run_dir), "H_ref": H_ref,
+            "H_opt_n": H_opt_n}
+
+
+def _ideal(net: NetworkConfig) -> bool:
+    """Whether every robot hears every other's latest pose at each tick (staleness and polling
+    then change nothing but the measured delay)."""
+    full = net.topology == "full" or (net.topology == "disk" and net.range is None)
+    return full and net.loss == 0 and net.latency_ms == 0 and net.jitter_ms == 0
+
+
+def _reference(cfg: config_mod.Config, refs: Path, failures: bool = True,
+               n_robots: int | None = None) -> dict:
+    """The summary of the full-knowledge simulation of ``cfg`` (every robot hearing every other
+    at once), optionally without its failures and with only ``n_robots`` of its robots; cached
+    under ``refs`` by its config, so cells that differ only in the network share one."""
+    from swarm_emulator.experiments import sim
+
+    changes: dict[str, Any] = {"network": NetworkConfig(topology="full")}
+    if not failures:
+        changes["failures"] = ()
+    if n_robots is not None and n_robots != cfg.swarm.n_robots:
+        initial = cfg.swarm.initial if isinstance(cfg.swarm.initial, str) else \
+            cfg.swarm.initial[:n_robots]
+        changes["swarm"] = dataclasses.replace(cfg.swarm, n_robots=n_robots, initial=initial)
+    ref = dataclasses.replace(cfg, **changes)
+    text = config_mod.dumps(ref)
+    path = refs / hashlib.sha256(text.encode()).hexdigest()[:16]
+    if (path / "summary.json").exists():
+        return read_summary(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    sim.simulate(ref, tmp)
+    try:
+        os.replace(tmp, path)
+    except OSError:  # another worker made the same reference first: theirs is as good
+        shutil.rmtree(tmp, ignore_errors=True)
+    return read_summary(path)
+
+
+def outcomes(summary: dict, cfg: config_mod.Config, run_dir: Path) -> dict:
+    """The outcome columns of a run: its summary, and from metrics.csv how long H took after
+    the last failure to settle within ``RECOVERED`` of its final value (also when the run did
+    not converge by the residual rule)."""
+    latencies = [f["latency_s"] for f in summary.get("failures", [])]
+    last_failure = max((f.at_s for f in cfg.failures), default=None)
+    t_conv = summary["t_converged"]
+    recovery_H = None
+    if last_failure is not None:
+        m = read_metrics(run_dir / "metrics.csv")
+        t, H = m["t"], m["H_alpha"]
+        off = np.flatnonzero(~(np.abs(H - summary["H_final"]) <= RECOVERED * abs(summary["H_final"])))
+        settled = t[off[-1] + 1] if len(off) and off[-1] + 1 < len(t) else (t[0] if not len(off) else None)
+        recovery_H = None if settled is None else max(0.0, float(settled) - last_failure)
+    return {
+        "converged": summary["converged"], "t_converged": t_conv,
+        "H_initial": summary["H_initial"], "H_final": summary["H_final"],
+        "n_alive": len(summary["alive"]),
+        **{k: summary.get(k) for k in ("sent", "received", "delivered", "dropped_loss", "dropped_range",
+                                       "delay_mean_ms", "late_ticks")},
+        "detection_latency_mean_s": sum(latencies) / len(latencies) if latencies else None,
+        "detection_latency_max_s": max(latencies, default=None),
+        # the survivors' re-convergence: from the last failure to convergence
+        "recovery_s": t_conv - last_failure if t_conv is not None and last_failure is not None else None,
+        "recovery_H_s": recovery_H,
+    }
+
+
+class _RowWriter:
+    """results.csv, one row appended and flushed per finished run."""
+
+    def __init__(self, path: Path, columns: list[str]):
+        new = not path.exists() or path.stat().st_size == 0
+        self._file = open(path, "a", newline="")
+        self._writer = csv.DictWriter(self._file, columns, extrasaction="ignore")
+        if new:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict) -> None:
+        self._writer.writerow({k: _cell_text(v) for k, v in row.items()})
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _cell_text(v: Any) -> Any:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    if isinstance(v, list) and all(isinstance(f, dict) and "robots" in f for f in v):
+        # a failures list as a grid value: "2 crash @15; 2 crash @20", or "none"
+        return "; ".join(f"{len(f['robots'])} {f.get('mode', 'crash')} @{f['at_s']:g}" for f in v) or "none"
+    if isinstance(v, (list, dict)):
+        return repr(v)
+    return v
+
+
+def read_results(path: Path) -> list[dict]:
+    """The complete rows of results.csv (a torn last line is not a row)."""
+    if not path.exists():
+        return []
+    text = path.read_text()
+    text = text if text.endswith("\n") else text[: text.rfind("\n") + 1]
+    return list(csv.DictReader(text.splitlines()))
+
+
+def _rewrite(path: Path, columns: list[str], rows: list[dict]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, columns, extrasaction="ignore")
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: _cell_text(v) for k, v in row.items()})
+    os.replace(tmp, path)
