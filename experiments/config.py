@@ -206,25 +206,33 @@ def apply_values(raw: dict[str, Any], values: dict[str, Any], origin: str = "") 
     return out
 
 
-def builtin_scenarios() -> list[str]:
-    """The names of the scenarios shipped in ``experiments/configs``."""
-    return sorted(p.name.removesuffix(".toml") for p in _configs().iterdir() if p.name.endswith(".toml"))
+SCENARIOS = "swarm_emulator.experiments.configs"  # the shipped scenario files
 
 
-def _configs():
-    return importlib.resources.files("swarm_emulator.experiments.configs")
+def shipped(package: str) -> list[str]:
+    """The names of the TOML files shipped in ``package`` (scenarios, studies)."""
+    files = importlib.resources.files(package)
+    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
 
 
-def scenario_path(text: str | Path, relative_to: Path | None = None) -> Path:
-    """A scenario file: ``text`` as a path (relative to ``relative_to`` if given), or the name
-    of a built-in scenario (``fig7_potential``)."""
+def named_file(text: str | Path, package: str, what: str, relative_to: Path | None = None) -> Path:
+    """``text`` as a path (relative to ``relative_to`` if given), or the name of a TOML file
+    shipped in ``package``; ``what`` names the kind of file in the error."""
     path = Path(relative_to or ".") / text
     if path.exists() or str(text).endswith(".toml"):
         return path
-    if str(text) in builtin_scenarios():
-        return Path(str(_configs() / f"{text}.toml"))
-    raise ConfigError(f"{text}: neither a scenario file nor a built-in scenario "
-                      f"({', '.join(builtin_scenarios())})")
+    if str(text) in shipped(package):
+        return Path(str(importlib.resources.files(package) / f"{text}.toml"))
+    raise ConfigError(f"{text}: neither a {what} file nor a built-in {what} ({', '.join(shipped(package))})")
+
+
+def builtin_scenarios() -> list[str]:
+    return shipped(SCENARIOS)
+
+
+def scenario_path(text: str | Path, relative_to: Path | None = None) -> Path:
+    """A scenario file, or the name of a built-in scenario (``fig7_potential``)."""
+    return named_file(text, SCENARIOS, "scenario", relative_to)
 
 
 def load(path: str | Path | None = None, overrides: list[str] | None = None,

@@ -33,8 +33,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
-
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import RobotLogic
@@ -42,6 +40,7 @@ from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import COUNTERS, EventLog, RunRecords, run_summary, write_json
+from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 
 EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
@@ -67,8 +66,6 @@ class _Simulation:
     def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog):
         self.cfg, self.records, self.events = cfg, records, events
         grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
-        self.law = control.law_from_config(cfg.control)
-        self.grid = grid
         self.dt = 1.0 / cfg.control.rate_hz
         self.poll = cfg.network.poll_ms / 1e3
         net = cfg.network
@@ -82,9 +79,7 @@ class _Simulation:
         self.failures: list[dict] = []
         self.pending = sorted(cfg.failures, key=lambda f: f.at_s)
         self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        self.H = self.H_initial = math.nan
-        self.prev: dict[int, np.ndarray] = {}
-        self.prev_t = 0.0
+        self.sampler = Sampler(control.law_from_config(cfg.control), grid, records)
         self.ticks = 0
 
     def run(self) -> dict:
@@ -109,7 +104,7 @@ class _Simulation:
         totals = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
         mean, std = delay_mean_std(totals)
         return run_summary(
-            "sim", cfg, self.H_initial, self.H, self.conv.t_converged if converged else None, t_end,
+            "sim", cfg, self.sampler.H_initial, self.sampler.H, self.conv.t_converged if converged else None, t_end,
             {i: r.pos for i, r in self.robots.items()},
             **{c: int(totals.get(c, 0)) for c in COUNTERS},
             received=int(totals.get("received", 0)),
@@ -168,23 +163,10 @@ class _Simulation:
         while self.pending and self.pending[0].at_s <= t + EPS:
             self._inject(self.pending.pop(0), t)
             self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        ids = sorted(self.robots)
-        pos = {i: self.robots[i].pos.copy() for i in ids}
-        P = np.array([pos[i] for i in ids]).reshape(-1, 2)
-        self.H = control.cost(P, self.law, self.grid)
-        if index == 0:
-            self.H_initial = self.H
-        speed = max((float(np.linalg.norm(p - self.prev[i])) / (t - self.prev_t)
-                     for i, p in pos.items() if i in self.prev), default=0.0)
-        self.prev, self.prev_t = pos, t
-        residuals = {i: self.robots[i].residual for i in ids if self.robots[i].mode != "frozen"}
-        draw = len(P) and index % max(1, round(cfg.run.metrics_hz / 2)) == 0
+        pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
+        residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
         counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        self.records.sample(t, pos, self.H, speed, {i: self.robots[i].used() for i in ids},
-                            residual=max(residuals.values(), default=math.nan), counters=counters,
-                            cells=control.voronoi_cells(P) if draw else None,
-                            edges=[(i, j) for i in ids for j in self.robots[i].used() if j in pos]
-                            if draw else None)
+        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used() for i in pos}, counters)
         return self.conv.update(t, residuals)
 
     def _inject(self, failure, t: float) -> None:

@@ -91,22 +91,15 @@ class Cell:
 
 
 def builtin_studies() -> list[str]:
-    import importlib.resources
-
-    files = importlib.resources.files(STUDIES)
-    return sorted(p.name.removesuffix(".toml") for p in files.iterdir() if p.name.endswith(".toml"))
+    return config_mod.shipped(STUDIES)
 
 
 def sweep_path(text: str) -> Path:
     """A sweep file, or the name of a built-in study (``topology``, ``failures``, ``remark3``)."""
-    import importlib.resources
-
-    path = Path(text)
-    if path.exists() or text.endswith(".toml"):
-        return path
-    if text in builtin_studies():
-        return Path(str(importlib.resources.files(STUDIES) / f"{text}.toml"))
-    raise SweepError(f"{text}: neither a sweep file nor a built-in study ({', '.join(builtin_studies())})")
+    try:
+        return config_mod.named_file(text, STUDIES, "sweep")
+    except config_mod.ConfigError as exc:
+        raise SweepError(str(exc)) from None
 
 
 def load_sweep(path: str | Path) -> Sweep:

@@ -29,6 +29,7 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
+from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (COUNTERS, EventLog, Recording, RunRecords,
@@ -73,9 +74,6 @@ class Supervisor:
         self.malformed_truth = 0
         self.last_truth = time.time()
         self.t0: float | None = None
-        self.H_initial = self.H = math.nan
-        self.prev: dict[int, np.ndarray] = {}  # the last sample's positions, for the speed
-        self.prev_t = 0.0
 
     # ---- the run --------------------------------------------------------------------------
 
@@ -121,6 +119,7 @@ class Supervisor:
         """Tick at ``run.metrics_hz`` from t0 until converged, out of time, out of robots or
         stopped; then write the summary (also when the run failed, with the reason)."""
         records = RunRecords(self.run_dir)  # opening the recording takes ~0.3 s: before t0
+        self.sampler = Sampler(self.law, self.grid, records)
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
         self.pending = sorted(self.cfg.failures, key=lambda f: f.at_s)
@@ -135,7 +134,7 @@ class Supervisor:
                 self._drain(now)
                 self._inject_due(t, records.recording)
                 self._check_telemetry(now)
-                residuals = self._sample(records, t, tick)
+                residuals = self._sample(t)
                 if self.conv.update(t, residuals) and not self.pending and not self.injected:
                     converged = True
                     break
@@ -168,25 +167,13 @@ class Supervisor:
             raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
                             "(is the router still up?)")
 
-    def _sample(self, records: RunRecords, t: float, tick: int) -> dict[int, float]:
-        """H_alpha and the true positions of the alive robots, into the records; returns the
-        residuals convergence is judged on (a frozen robot cannot move: it is left out)."""
+    def _sample(self, t: float) -> dict[int, float]:
+        """Record the alive robots' true state; returns the residuals convergence is judged on
+        (a frozen robot cannot move: it is left out)."""
         pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
-        P = np.array(list(pos.values())).reshape(-1, 2)
-        self.H = control.cost(P, self.law, self.grid)
-        if tick == 0:
-            self.H_initial = self.H
-        speed = max((float(np.linalg.norm(p - self.prev[i])) / (t - self.prev_t)
-                     for i, p in pos.items() if i in self.prev), default=0.0)
-        self.prev, self.prev_t = pos, t
-        # the tessellation and the links are for the viewer: twice a second is plenty
-        draw = len(P) and tick % max(1, round(self.cfg.run.metrics_hz / 2)) == 0
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
-        records.sample(t, pos, self.H, speed, {i: self.truth[i].neighbors for i in pos},
-                       residual=max(residuals.values(), default=math.nan),
-                       counters=merge_counters(self.counters.values()),
-                       cells=control.voronoi_cells(P) if draw else None,
-                       edges=[(i, j) for i in pos for j in self.truth[i].neighbors] if draw else None)
+        self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
+                            merge_counters(self.counters.values()))
         return residuals
 
     def _should_end(self, t: float) -> bool:
@@ -203,7 +190,7 @@ class Supervisor:
         totals = merge_counters(self.counters.values())
         mean, std = delay_mean_std(totals)
         summary = run_summary(
-            "emulator", self.cfg, self.H_initial, self.H,
+            "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
             {i: self.truth[i].p for i in self.alive},
             **{k: int(totals.get(k, 0)) for k in COUNTERS},

@@ -12,7 +12,7 @@ from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import wire
-from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_trajectories
 
 PAPER = Gaussians([(0.2, 0.2), (0.8, 0.8)], [0.2, 0.2], [1.0, 1.0])
 

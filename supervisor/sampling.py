@@ -1,0 +1,46 @@
+"""What a supervisor records at each sample, the same for both backends (the emulator's
+supervisor process and the simulator's stand-in for it)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid
+from swarm_emulator.supervisor.records import RunRecords
+
+DRAW_EVERY_S = 0.5  # the tessellation and the links are for the viewer: twice a second is plenty
+
+
+class Sampler:
+    """H_alpha of the alive robots' true positions, the fastest one's speed since the previous
+    sample, the largest residual, the neighbour sets and the merged counters, into the run's
+    records."""
+
+    def __init__(self, law: control.Law, grid: Grid, records: RunRecords):
+        self.law, self.grid, self.records = law, grid, records
+        self.H_initial = self.H = math.nan
+        self._prev: dict[int, np.ndarray] = {}
+        self._prev_t = 0.0
+        self._next_draw = -math.inf
+
+    def sample(self, t: float, positions: dict[int, np.ndarray], residuals: dict[int, float],
+               neighbors: dict[int, list[int]], counters: dict) -> None:
+        ids = sorted(positions)
+        P = np.array([positions[i] for i in ids]).reshape(-1, 2)
+        self.H = control.cost(P, self.law, self.grid)
+        if not self._prev and math.isnan(self.H_initial):
+            self.H_initial = self.H
+        speed = max((float(np.linalg.norm(p - self._prev[i])) / (t - self._prev_t)
+                     for i, p in positions.items() if i in self._prev), default=0.0)
+        self._prev, self._prev_t = dict(positions), t
+        draw = len(P) > 0 and t >= self._next_draw
+        if draw:
+            self._next_draw = t + DRAW_EVERY_S
+        self.records.sample(t, positions, self.H, speed, neighbors,
+                            residual=max(residuals.values(), default=math.nan), counters=counters,
+                            cells=control.voronoi_cells(P) if draw else None,
+                            edges=[(i, j) for i in ids for j in neighbors[i] if j in positions]
+                            if draw else None)
