@@ -1,4 +1,4 @@
-"""Wall-time benchmarks of one robot's control step and of the figure-5 reference run.
+"""Wall-time benchmarks of one robot's control step and of figure-5 runs of the simulator.
 
     python benchmarks/bench_control.py [--repeats N] [--sim-repeats N] [--quick]
 
@@ -21,9 +21,12 @@ import numpy as np
 from swarm_emulator.agent import control
 from swarm_emulator.agent.control import Law
 from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.agent.logic import RobotLogic
+from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import sim
 from swarm_emulator.experiments.config import Config
-from swarm_emulator.supervisor.records import Convergence, CsvLog, Recording
+from swarm_emulator.supervisor.convergence import Convergence
+from swarm_emulator.supervisor.records import CsvLog, Recording
 
 NEIGHBOURS = (2, 5, 10, 30)
 RESOLUTIONS = (50, 100, 200)
@@ -83,9 +86,10 @@ def step_table(reps: int) -> list[tuple]:
 
 def instrumented_run(cfg: Config) -> dict:
     """One simulate() with its parts timed in place (each wrapper adds ~1 us per call)."""
-    spent = {"grid": 0.0, "step": 0.0, "cost": 0.0, "write": 0.0, "conv": 0.0}
-    targets = [(sim, "Grid", "grid"), (control, "all_controls", "step"),
-               (control, "integrate", "step"), (control, "cost", "cost"),
+    spent = {"grid": 0.0, "step": 0.0, "net": 0.0, "cost": 0.0, "write": 0.0, "conv": 0.0}
+    targets = [(sim, "Grid", "grid"), (control, "robot_control", "step"),
+               (control, "integrate", "step"), (RobotLogic, "hear", "net"), (RobotLogic, "take", "net"),
+               (control, "cost", "cost"), (control, "voronoi_cells", "write"),
                (CsvLog, "row", "write"), (Recording, "__init__", "write"),
                (Recording, "log_state", "write"), (Recording, "close", "write"),
                (Convergence, "update", "conv")]
@@ -114,30 +118,22 @@ def instrumented_run(cfg: Config) -> dict:
     return spent
 
 
-def sim_breakdown(repeats: int) -> dict:
-    """simulate() end to end; the same number of bare steps; one instrumented run per repeat."""
-    cfg = Config()
+def sim_breakdown(cfg: Config, repeats: int) -> dict:
+    """simulate() end to end, and one instrumented run per repeat."""
     walls = []
     for _ in range(repeats + 1):  # run 0 is cold (first imports of rerun etc.), reported apart
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             summary = sim.simulate(cfg, Path(d))
             walls.append(time.perf_counter() - t0)
-    steps, dt = summary["steps"], 1.0 / cfg.control.rate_hz
-    law = control.law_from_config(cfg.control)
-    grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
-    P0 = control.initial_positions(cfg.swarm.n_robots, cfg.swarm.seed, cfg.swarm.initial)
-    bare = []
-    for _ in range(repeats):
-        t0, P = time.perf_counter(), P0
-        for _ in range(steps):
-            P = control.integrate(P, control.all_controls(P, law, grid), dt, law.max_speed)
-        bare.append(time.perf_counter() - t0)
-    same = np.allclose(P, np.array([summary["final_positions"][str(i)] for i in range(len(P))]))
     parts = [instrumented_run(cfg) for _ in range(repeats)]
-    return {"cold": walls[0], "wall": float(np.median(walls[1:])), "steps": steps,
-            "t_conv": summary["t_converged"], "same": same, "bare": float(np.median(bare)),
+    return {"cold": walls[0], "wall": float(np.median(walls[1:])), "steps": summary["steps"],
+            "t_conv": summary["t_converged"],
             **{k: float(np.median([p[k] for p in parts])) for k in parts[0]}}
+
+
+SIM_RUNS = [("figure 5, ideal link", []),
+            ("figure 5, range 0.4, loss 0.3", ["network.range=0.4", "network.loss=0.3"])]
 
 
 def main() -> None:
@@ -164,23 +160,24 @@ def main() -> None:
           " has no integral: neither depends on the grid, so each is timed once per neighbour"
           " count. 'tiles kept': mean fraction of the 10x10-cell tiles robot 0 integrates over.")
 
-    s = sim_breakdown(a.sim_repeats)
-    print(f"\n### Figure-5 reference run, `simulate(Config())` (median of {a.sim_repeats}; "
-          f"10 robots, alpha=-1, 100^2, gaussians)\n")
-    print("| quantity | value |\n|---|---:|")
-    for name, v in [("wall time, warm (s)", f"{s['wall']:.3f}"),
-                    ("wall time, first (cold) run in this process (s)", f"{s['cold']:.3f}"),
-                    ("steps", s["steps"]), ("t_converged (simulated s)", s["t_conv"]),
-                    ("bare stepping, all_controls + integrate x steps (s)", f"{s['bare']:.3f}"),
-                    ("bare stepping reaches simulate()'s final positions", s["same"]),
-                    ("instrumented run, wall (s)", f"{s['iwall']:.3f}"),
-                    ("- Grid build (s)", f"{s['grid']:.3f}"),
-                    ("- stepping: all_controls + integrate (s)", f"{s['step']:.3f}"),
-                    ("- H_alpha every sample, control.cost (s)", f"{s['cost']:.3f}"),
-                    ("- CSV rows + rerun recording (s)", f"{s['write']:.3f}"),
-                    ("- convergence test (s)", f"{s['conv']:.3f}"),
-                    ("- rest: config.toml, events, summary, loop (s)", f"{s['rest']:.3f}")]:
-        print(f"| {name} | {v} |")
+    sims = {}
+    for title, overrides in SIM_RUNS:
+        s = sims[title] = sim_breakdown(C.load(None, overrides), a.sim_repeats)
+        print(f"\n### `simulate()`: {title} (median of {a.sim_repeats}; 10 robots, alpha=-1, "
+              f"100^2, Gaussians, the network model on a simulated clock)\n")
+        print("| quantity | value |\n|---|---:|")
+        for name, v in [("wall time, warm (s)", f"{s['wall']:.3f}"),
+                        ("wall time, first (cold) run in this process (s)", f"{s['cold']:.3f}"),
+                        ("steps", s["steps"]), ("t_converged (simulated s)", s["t_conv"]),
+                        ("instrumented run, wall (s)", f"{s['iwall']:.3f}"),
+                        ("- Grid build (s)", f"{s['grid']:.3f}"),
+                        ("- robots' control steps: robot_control + integrate (s)", f"{s['step']:.3f}"),
+                        ("- network model: hear + take (s)", f"{s['net']:.3f}"),
+                        ("- H_alpha every sample, control.cost (s)", f"{s['cost']:.3f}"),
+                        ("- CSV rows, tessellation, rerun recording (s)", f"{s['write']:.3f}"),
+                        ("- convergence test (s)", f"{s['conv']:.3f}"),
+                        ("- rest: config.toml, events, summary, loop (s)", f"{s['rest']:.3f}")]:
+            print(f"| {name} | {v} |")
 
     print("\n### Targets\n")
     for label, law, _ in LAWS:
@@ -189,8 +186,10 @@ def main() -> None:
                        if r[:3] == (label, "tuned", 10) and r[3][:3] in ("100", "any"))
             ok = "MET" if med <= 1000 else "MISSED"
             print(f"- {label}, 10 neighbours, 100^2: median {med:.0f} us vs <= 1000 us: {ok}")
-    print(f"- figure-5 reference run: median {s['wall']:.3f} s vs < 1 s: "
-          f"{'MET' if s['wall'] < 1.0 else 'MISSED'}")
+    for title, target in (("figure 5, ideal link", 1.0), ("figure 5, range 0.4, loss 0.3", 2.0)):
+        wall = sims[title]["wall"]
+        print(f"- simulate(), {title}: median {wall:.3f} s vs < {target:g} s: "
+              f"{'MET' if wall < target else 'MISSED'}")
 
 
 if __name__ == "__main__":

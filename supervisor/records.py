@@ -194,9 +194,10 @@ class Recording:
                 [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,
                 colors=[(120, 120, 120)]))
         if edges is not None:
-            rec.log("world/links", rr.LineStrips2D(
-                [[positions[a], positions[b]] for a, b in edges if a in positions and b in positions],
-                radii=0.0015, colors=[(60, 140, 220)]))
+            # one (k, 2, 2) array: rerun converts a list of small strips 4x slower
+            links = np.array([[positions[a], positions[b]] for a, b in edges
+                              if a in positions and b in positions], float).reshape(-1, 2, 2)
+            rec.log("world/links", rr.LineStrips2D(links, radii=0.0015, colors=[(60, 140, 220)]))
         if H is not None and math.isfinite(H):
             rec.log("metrics/H_alpha", rr.Scalars(H))
 

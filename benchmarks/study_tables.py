@@ -1,0 +1,96 @@
+"""The tables of docs/studies.md, from the built-in studies' results.csv files.
+
+    swarm sweep topology --out /tmp/studies/topology      # and failures, remark3
+    python benchmarks/study_tables.py /tmp/studies
+
+Each table cell is the mean over seeds (and the spread, max - min, where it says so).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+
+def read(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def num(text: str) -> float:
+    return float(text) if text not in ("", None) else math.nan
+
+
+def mean(values: list[float]) -> float:
+    values = [v for v in values if not math.isnan(v)]
+    return statistics.mean(values) if values else math.nan
+
+
+def table(rows: list[dict], row_keys: list[str], col_key: str, value, fmt="{:.3f}") -> str:
+    """A markdown table: one row per combination of ``row_keys``, one column per value of
+    ``col_key``, each cell ``value(rows of that cell)``."""
+    cols = list(dict.fromkeys(r[col_key] for r in rows))
+    groups: dict[tuple, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        groups[tuple(r[k] for k in row_keys)][r[col_key]].append(r)
+    head = "| " + " | ".join(row_keys) + " | " + " | ".join(f"{col_key} = {c}" for c in cols) + " |"
+    out = [head, "|" + "---|" * (len(row_keys) + len(cols))]
+    for key, by_col in groups.items():
+        cells = []
+        for c in cols:
+            v = value(by_col[c]) if by_col.get(c) else math.nan
+            cells.append("-" if isinstance(v, float) and math.isnan(v) else fmt.format(v))
+        out.append("| " + " | ".join(key) + " | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def ratio(a: str, b: str):
+    return lambda rs: mean([num(r[a]) / num(r[b]) for r in rs])
+
+
+def field(name: str):
+    return lambda rs: mean([num(r[name]) for r in rs])
+
+
+def converged(rs: list[dict]) -> str:
+    return f"{sum(r['converged'] == 'True' for r in rs)}/{len(rs)}"
+
+
+def main(root: Path) -> None:
+    if (root / "topology" / "results.csv").exists():
+        rows = read(root / "topology" / "results.csv")
+        for latency in dict.fromkeys(r["network.latency_ms"] for r in rows):
+            part = [r for r in rows if r["network.latency_ms"] == latency]
+            print(f"\n### topology: H_final / H_ref, latency {latency} ms (+ 10 ms jitter)\n")
+            print(table(part, ["control.alpha", "network.loss"], "network.range", ratio("H_final", "H_ref")))
+        print("\n### topology: runs converged\n")
+        print(table(rows, ["control.alpha", "network.latency_ms", "network.loss"], "network.range",
+                    converged, "{}"))
+    if (root / "failures" / "results.csv").exists():
+        rows = read(root / "failures" / "results.csv")
+        for title, value, fmt in (
+                ("H_final / H_opt_n (the failure-free optimum found for that many robots)",
+                 ratio("H_final", "H_opt_n"), "{:.4f}"),
+                ("recovery_H_s: seconds after the last crash until H stays within 1 % of its final value",
+                 field("recovery_H_s"), "{:.1f}"),
+                ("recovery_s: seconds after the last crash until converged (runs that converged)",
+                 field("recovery_s"), "{:.1f}"),
+                ("runs converged", converged, "{}")):
+            print(f"\n### failures: {title}\n")
+            print(table(rows, ["failures"], "control.alpha", value, fmt))
+    if (root / "remark3" / "results.csv").exists():
+        rows = read(root / "remark3" / "results.csv")
+        disk = [r for r in rows if r["network.topology"] == "disk"]
+        knn = [r for r in rows if r["network.topology"] == "knn"]
+        print("\n### remark 3: H_final / H_ref against the range\n")
+        print(table(disk, ["control.alpha"], "network.range", ratio("H_final", "H_ref")))
+        print("\n### remark 3: H_final / H_ref against the number of nearest neighbours heard\n")
+        print(table(knn, ["control.alpha"], "network.k", ratio("H_final", "H_ref")))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/studies"))
