@@ -103,8 +103,9 @@ class _Simulation:
         self.events.write("run_end", t_end, converged=converged, interrupted=False, failed=None)
         totals = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
         mean, std = delay_mean_std(totals)
+        t_converged = self.conv.t_converged if converged else None
         return run_summary(
-            "sim", cfg, self.sampler.H_initial, self.sampler.H, self.conv.t_converged if converged else None, t_end,
+            "sim", cfg, self.sampler.H_initial, self.sampler.H, t_converged, t_end,
             {i: r.pos for i, r in self.robots.items()},
             **{c: int(totals.get(c, 0)) for c in COUNTERS},
             received=int(totals.get("received", 0)),
