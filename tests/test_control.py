@@ -92,15 +92,48 @@ def test_weights_limits():
     assert np.isfinite(w).all() and w[0, 0] == 0.0  # alpha > 1: weight 0 where f_i = 0
 
 
+def _weights_by_definition(f: np.ndarray, alpha: float, prior_w: float | None) -> np.ndarray:
+    """(f_i / g)^(alpha - 1) with g = (sum_j f_j^alpha + w^alpha)^(1/alpha), column by column,
+    straight from the definition (alpha < 0).
+
+    Where some f_j = 0, g = 0 and f_i / g is 0/0: the weight there is the limit of the
+    definition as q approaches the point. For the k robots at the point (k coincident robots,
+    so their f are equal near it) f_i / g -> k^(-1/alpha), i.e. each holds an equal share 1/k
+    of sum f^alpha and its weight is k^((1 - alpha)/alpha) (1 when it is alone there); for
+    every other robot f_i / g -> inf and, alpha - 1 < 0, its weight -> 0."""
+    n, m = f.shape
+    out = np.zeros((n, m))
+    for c in range(m):
+        col = f[:, c]
+        zero = col == 0
+        if zero.any():
+            k = zero.sum()
+            out[zero, c] = float(k) ** ((1 - alpha) / alpha)
+            continue
+        total = (col ** alpha).sum() + (0.0 if prior_w is None else prior_w ** alpha)
+        g = total ** (1 / alpha)
+        out[:, c] = (col / g) ** (alpha - 1)
+    return out
+
+
 @given(st.lists(st.floats(1e-8, 1.0), min_size=2, max_size=6), st.booleans())
-def test_minus_one_fast_path_equals_log_domain(fs, with_prior):
-    f = np.array(fs)[:, None].repeat(2, axis=1)
-    f[0, 1] = 0.0
+def test_minus_one_fast_path_equals_the_definition(fs, with_prior):
+    f = np.array(fs)[:, None].repeat(3, axis=1)
+    f[0, 1] = 0.0  # one robot at a quadrature point
+    f[:2, 2] = 0.0  # two coincident robots at a quadrature point
     prior = 0.3 if with_prior else None
     fast = C.mixing_weights(f, -1.0, slice(None), prior)
-    x, _ = C._log_terms(f, -1.0, prior)
-    slow = np.exp(2.0 * (x[: len(f)] - C._logsumexp(x)))
-    assert np.allclose(fast, slow, rtol=1e-12, atol=1e-300)
+    expected = _weights_by_definition(f, -1.0, prior)
+    assert fast[:, 1].tolist() == [1.0] + [0.0] * (len(f) - 1)
+    assert fast[:, 2].tolist() == [0.25, 0.25] + [0.0] * (len(f) - 2)
+    # f >= 1e-8: the definition's powers stay far from overflow, so both agree to rounding
+    assert np.allclose(fast, expected, rtol=1e-12, atol=1e-300)
+    # the limit used for the f = 0 columns is the definition's: just off the point (its zeros
+    # replaced by 1e-100, the robots there still coincident) the weights are the same to rounding
+    near = f.copy()
+    near[:, 1:] = np.where(f[:, 1:] == 0, 1e-100, f[:, 1:])
+    assert np.allclose(_weights_by_definition(near, -1.0, prior)[:, 1:], expected[:, 1:],
+                       rtol=1e-12, atol=1e-80)
 
 
 def test_prior_bounds_the_cost():
@@ -170,20 +203,30 @@ def test_voronoi_grid_cost_is_one_over_108():
 
 
 def test_robot_control_is_the_negative_gradient(gauss60):
+    """Each robot's control, and everyone's at once, against -k dH/dp_i by central finite
+    differences of ``cost`` (not ``gradient``, which shares its cell moments with
+    ``all_controls``)."""
     rng = np.random.default_rng(3)
     P = rng.uniform(0, 1, (8, 2))
     for law in (C.Law("mixing", -1.0, 2.0), C.Law("mixing", -8.0, 2.0), C.Law("voronoi", -math.inf, 2.0),
                 C.Law("potential", gain=0.1), C.Law("mixing", 2.0, 2.0, prior_w=0.05)):
         # eq. (10) is -1/2 dH_pot/dp: the factor 2 of the double sum goes into the gain
         scale = 0.5 if law.kind == "potential" else 1.0
-        expected = -scale * law.gain * C.gradient(P, law, gauss60)
+        eps = 1e-7 if law.kind == "potential" else 1e-6
+        fd = _finite_difference(P, law, gauss60, eps=eps)
+        expected = -scale * law.gain * fd
+        # central differences err by O(eps^2 d3H) (truncation) plus O(ulp(H) / eps)
+        # (rounding): about 1e-8 of the largest component here (measured: at most 1.2e-8
+        # relative), so 1e-6 relative leaves two orders of margin and still catches any
+        # wrong factor or term
+        fd_tol = 1e-8 * max(1.0, np.abs(expected).max())
         U = C.all_controls(P, law, gauss60)
+        assert np.allclose(U, expected, rtol=1e-6, atol=fd_tol)
         for i in range(len(P)):
             u = C.robot_control(P[i], np.delete(P, i, axis=0), law, gauss60).u
             # culled tiles (alpha = -8) may differ by the bound of live_tiles
-            tol = law.gain * C.WEIGHT_EPS * math.sqrt(2)
-            assert np.allclose(u, expected[i], rtol=1e-9, atol=tol)
-            assert np.allclose(U[i], expected[i], rtol=1e-9, atol=tol)
+            tol = law.gain * C.WEIGHT_EPS * math.sqrt(2) + fd_tol
+            assert np.allclose(u, expected[i], rtol=1e-6, atol=tol)
 
 
 def test_lloyd_step_is_the_gradient_divided_by_the_mass(gauss60):
