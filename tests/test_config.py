@@ -30,35 +30,39 @@ def test_voronoi_law_means_alpha_minus_infinity():
     assert C.load(None, ['control.law="voronoi"']).alpha == -math.inf
 
 
-@pytest.mark.parametrize("override, key", [
-    ('control.alpha="x"', "control.alpha"),
-    ("control.alpha=0", "control.alpha"),
-    ("network.loss=-0.1", "network.loss"),
-    ("network.loss=1.5", "network.loss"),
-    ("swarm.n_robots=0", "swarm.n_robots"),
-    ("swarm.n_robots=2.5", "swarm.n_robots"),
-    ("control.bogus=1", "control.bogus"),
-    ("network.latency_ms=true", "network.latency_ms"),
-    ('control.law="herding"', "control.law"),
-    ('swarm.initial="middle"', "swarm.initial"),
-    ("swarm.initial=[[0.1, 0.2]]", "swarm.initial"),
-    ("swarm.initial=[[0.1, 1.2], [0.5, 0.5], [0.5, 0.5]]", "swarm.initial"),
-    ('failures=[{at_s = 1, robots = [99]}]', "failures[0].robots"),
-    ('failures=[{at_s = 1, robots = [0], mode = "explode"}]', "failures[0].mode"),
-    ('control.step="lloyd"\n', None),
-    ('environment.density="grid"', "environment.grid_file"),
-    ('network.loss_model="gilbert_elliott"', None),
-    ("bogus.key=1", "--set bogus.key"),
+# Each case has exactly one error, so the message must name exactly that key: the prefix
+# is "key:", and "swarm.initial[0]" cannot pass for "swarm.initial[2]".
+@pytest.mark.parametrize("overrides, key", [
+    (['control.alpha="x"'], "control.alpha"),
+    (["control.alpha=0"], "control.alpha"),
+    (["network.loss=-0.1"], "network.loss"),
+    (["network.loss=1.5"], "network.loss"),
+    (["swarm.n_robots=0"], "swarm.n_robots"),
+    (["swarm.n_robots=2.5"], "swarm.n_robots"),
+    (["control.bogus=1"], "control.bogus"),
+    (["network.latency_ms=true"], "network.latency_ms"),
+    (['control.law="herding"'], "control.law"),
+    (['swarm.initial="middle"'], "swarm.initial"),
+    (["swarm.n_robots=3", "swarm.initial=[[0.1, 0.2]]"], "swarm.initial"),
+    (["swarm.n_robots=3", "swarm.initial=[[0.1, 1.2], [0.5, 0.5], [0.3, 0.3]]"], "swarm.initial[0]"),
+    (["swarm.n_robots=3", "swarm.initial=[[0.1, 0.2], [0.5, 0.5], [0.5, 0.5]]"], "swarm.initial[2]"),
+    (['failures=[{at_s = 1, robots = [99]}]'], "failures[0].robots"),
+    (['failures=[{at_s = 1, robots = [0], mode = "explode"}]'], "failures[0].mode"),
+    (['environment.density="grid"'], "environment.grid_file"),
+    (["bogus.key=1"], "--set bogus.key"),
 ])
-def test_bad_values_name_their_key(override, key):
-    overrides = [override, "swarm.n_robots=3"] if "initial" in override else [override]
-    if key is None:  # valid on its own
-        C.load(None, overrides)
-        return
+def test_bad_values_name_their_key(overrides, key):
     with pytest.raises(C.ConfigError) as err:
         C.load(None, overrides)
     message = str(err.value)
-    assert message.startswith(key) and "\n" not in message
+    assert message.startswith(key + ":") and "\n" not in message
+
+
+def test_valid_values_are_taken_as_given():
+    cfg = C.load(None, ['control.step="lloyd"', 'network.loss_model="gilbert_elliott"',
+                        "swarm.n_robots=3", "swarm.initial=[[0.1, 0.2], [0.5, 0.5], [1.0, 0.0]]"])
+    assert cfg.control.step == "lloyd" and cfg.network.loss_model == "gilbert_elliott"
+    assert cfg.swarm.initial == ((0.1, 0.2), (0.5, 0.5), (1.0, 0.0))  # Q's corners are in Q
 
 
 @pytest.mark.parametrize("overrides, key", [
@@ -73,7 +77,7 @@ def test_bad_values_name_their_key(override, key):
 def test_values_that_would_break_a_run_later_are_refused_now(overrides, key):
     with pytest.raises(C.ConfigError) as err:
         C.load(None, overrides)
-    assert str(err.value).startswith(key)
+    assert str(err.value).startswith(key + ":")
 
 
 def test_lloyd_step_is_refused_for_the_potential_law():
