@@ -1,16 +1,17 @@
 """Scenario tests of the reference simulator, through its Python API and through the CLI."""
 
-import json
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from swarm_emulator.agent.density import Gaussians, polygon_rule
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Gaussians, Grid, polygon_rule
 from swarm_emulator.agent.control import UNIT_SQUARE
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.sim import simulate
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
 from helpers import GRID3, swarm_cli
 
 CONFIGS = Path(__file__).parent.parent / "experiments" / "configs"
@@ -21,11 +22,34 @@ def swarm(*args, cwd=None):
                           text=True, cwd=cwd, timeout=300)
 
 
-def _run(tmp_path, overrides):
+def _run(tmp_path, overrides, name="run"):
     cfg = C.load(None, overrides)
-    out = tmp_path / "run"
+    out = tmp_path / name
     out.mkdir()
     return cfg, simulate(cfg, out)
+
+
+def _final(s) -> np.ndarray:
+    return np.array([s["final_positions"][str(i)] for i in s["alive"]])
+
+
+def H_minus_one(P, centers=((0.2, 0.2), (0.8, 0.8)), variance=0.2, prior_w=None, n=1000) -> float:
+    """H_alpha for alpha = -1 by the definition, independently of the package: the midpoint rule
+    on n x n cells of Q, g = (sum_j f_j^-1 + w^-1)^-1 with f_j = |q - p_j|^2 / 2, phi the sum of
+    isotropic Gaussians normalised on Q (by the same quadrature). The integrand is smooth (g ~ f_i
+    near p_i), so the error is O(1/n^2): at n = 1000, 1e-4 of that of the 100 x 100 grid."""
+    P = np.asarray(P, float)
+    x = (np.arange(n) + 0.5) / n
+    H = mass = 0.0
+    for rows in np.array_split(x, 10):  # 1e5 points at a time
+        X, Y = np.meshgrid(x, rows)
+        q = np.column_stack([X.ravel(), Y.ravel()])
+        phi = sum(np.exp(-((q - c) ** 2).sum(axis=1) / (2 * variance)) for c in centers)
+        f = 0.5 * ((q[None] - P[:, None]) ** 2).sum(axis=2)
+        total = (1.0 / f).sum(axis=0) + (0.0 if prior_w is None else 1.0 / prior_w)
+        H += (phi / total).sum()
+        mass += phi.sum()
+    return H / mass
 
 
 def test_voronoi_reaches_the_exact_3x3_grid(tmp_path):
@@ -65,9 +89,29 @@ def test_cost_falls_and_crashed_robots_are_gone(tmp_path):
                            "run.duration_s=20"])
     assert s["alive"] == [0, 2, 3, 5, 6, 7, 8, 9] and set(s["final_positions"]) == {
         str(i) for i in s["alive"]}
-    events = [json.loads(x) for x in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    events = read_events(tmp_path / "run" / "events.jsonl")
     assert [(e["event"], e["robot"]) for e in events if "robot" in e] == [
         ("failure_injected", 1), ("failure_detected", 1), ("failure_injected", 4), ("failure_detected", 4)]
+    m = read_metrics(tmp_path / "run" / "metrics.csv")
+    before, after = m["t"] <= 2.0 + 1e-9, m["t"] > 2.0 + 1e-9
+    assert (m["n_alive"][before] == 10).all() and (m["n_alive"][after] == 8).all()
+    # the crash is applied on the positions sampled at t = 2.0 (the sample ends that step)
+    traj = read_trajectories(tmp_path / "run" / "trajectories.csv")
+    at_crash = [traj[i][np.isclose(traj[i][:, 0], 2.0)][0, 1:].tolist() for i in s["alive"]]
+    ref_cfg, ref = _run(tmp_path, ["swarm.n_robots=8", f"swarm.initial={at_crash}",
+                                   f"run.duration_s={20 - 2.0}"], name="survivors")
+    # losing robots raises H (for alpha < 0, g_alpha grows when terms of its sum go) ...
+    assert ref["H_initial"] > m["H_alpha"][before][-1]
+    # ... and from there the eight survivors descend it, step by step, to below where it jumped
+    H = m["H_alpha"][after]
+    assert (np.diff(H) <= 1e-12 * H[0]).all() and s["H_final"] < H[0]
+    # The crashed robots leave no trace: the run ends where eight robots started at the crash
+    # positions end. Both runs take the same steps on the same numbers (the positions go
+    # through trajectories.csv as repr, exactly), so they agree to rounding; 1e-9 relative
+    # allows for a different summation order, nothing more.
+    assert s["t_end"] == pytest.approx(2.0 + ref["t_end"])
+    assert s["H_final"] == pytest.approx(ref["H_final"], rel=1e-9)
+    assert np.abs(_final(s) - _final(ref)).max() < 1e-9
 
 
 def test_same_seed_same_trace(tmp_path):
@@ -88,7 +132,7 @@ def test_default_cli_run_reproduces_figure_5_and_writes_every_file(tmp_path):
     for f in ("config.toml", "summary.json", "metrics.csv", "events.jsonl", "recording.rrd",
               "trajectories.png", "cost.png", "trajectories.csv"):
         assert (out / f).stat().st_size > 0, f
-    s = json.loads((out / "summary.json").read_text())
+    s = read_summary(out)
     assert s["converged"] and s["H_final"] < s["H_initial"] and len(s["final_positions"]) == 10
     for key in ("H_initial", "H_final", "converged", "t_converged", "final_positions", "alive",
                 "sent", "delivered", "dropped_loss", "dropped_range"):
@@ -96,13 +140,68 @@ def test_default_cli_run_reproduces_figure_5_and_writes_every_file(tmp_path):
     assert C.load(out / "config.toml") == C.load()
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["t", "H_alpha", "n_alive"]
+    # H_final is H_alpha at the final positions: against the definition on a 1000 x 1000 grid.
+    # The run's 100 x 100 midpoint rule errs by (h^2 / 24) int Laplacian(g phi) + O(h^4), with
+    # h = 1/100: measured -1.36e-4 relative here (against 2000 x 2000; the 1000 x 1000 reference
+    # is itself 1.4e-6 off). 3e-4 is that with a factor 2 of margin, and far below what a wrong
+    # alpha would give (-2: +0.78 relative).
+    assert s["H_final"] == pytest.approx(H_minus_one(_final(s)), rel=3e-4)
+
+
+def test_a_prior_bounds_the_cost_and_changes_where_the_robots_settle(tmp_path):
+    w, gain = 0.003, 80.0  # footprints of radius sqrt(2 w) ~ 0.08; the larger gain makes up
+    cfg, s = _run(tmp_path, [f"control.prior_w={w}", f"control.gain={gain}"])  # for the weights
+    assert s["converged"]
+    H = read_metrics(tmp_path / "run" / "metrics.csv")["H_alpha"]
+    assert (np.diff(H) <= 1e-12 * H[0]).all() and H[-1] < H[0]
+    P = _final(s)
+    # the cost is the one with the prior: g <= w pointwise and int phi = 1, so H <= w; and it
+    # is the definition's (tolerance as in the figure-5 test above)
+    assert s["H_final"] < w
+    assert s["H_final"] == pytest.approx(H_minus_one(P, prior_w=w), rel=3e-4)
+    # and the robots descended that cost, not the one without the prior: where they stopped,
+    # H with the prior is stationary (every robot slower than run.tolerance, the stopping rule)
+    # while H without it still pulls them at over ten times that speed
+    grid = Grid(cfg.environment.resolution, Gaussians([(0.2, 0.2), (0.8, 0.8)], [0.2, 0.2], [1.0, 1.0]))
+    speed = lambda law: gain * np.linalg.norm(control.gradient(P, law, grid), axis=1).max()  # noqa: E731
+    assert speed(control.Law("mixing", -1.0, prior_w=w)) < cfg.run.tolerance
+    assert speed(control.Law("mixing", -1.0)) > 10 * cfg.run.tolerance
+
+
+def test_robots_gather_where_a_grid_density_has_its_mass(tmp_path):
+    raster = np.zeros((4, 4))
+    raster[2:, 2:] = 1.0  # all mass in the quadrant x, y > 1/2 (row 0 is at y = 0)
+    np.save(tmp_path / "quadrant.npy", raster)
+    _, s = _run(tmp_path, ["swarm.n_robots=6", 'environment.density="grid"',
+                           f'environment.grid_file="{tmp_path / "quadrant.npy"}"'])
+    assert s["converged"] and s["H_final"] < 0.2 * s["H_initial"]
+    # phi = 0 outside the quadrant, so each robot's pull is towards a phi-weighted mean of
+    # points inside it (a convex set): every robot ends there, none is left outside
+    assert (_final(s) > 0.5).all(), _final(s)
+
+
+def test_the_lloyd_step_reaches_the_same_optimum_in_fewer_steps(tmp_path):
+    # The Lloyd step u = k (C_i - p_i) has the gradient step's fixed points (F_i - M_i p_i = 0 is
+    # C_i = p_i); k dt = 1 is Lloyd's iteration, a jump to the centroid (within the speed limit).
+    # A tight tolerance takes both close to the optimum, where they can be compared.
+    tight = ["run.tolerance=1e-4", "run.duration_s=200"]
+    _, grad = _run(tmp_path, tight, name="gradient")
+    _, lloyd = _run(tmp_path, [*tight, 'control.step="lloyd"', "control.gain=10"], name="lloyd")
+    assert grad["converged"] and lloyd["converged"]
+    assert lloyd["steps"] < grad["steps"] / 2
+    # the same configuration, up to which robot takes which place (measured: 1.5e-6 relative in
+    # H, 2e-3 in position; each run stops with its robots up to tolerance / (k M_i) from it)
+    assert lloyd["H_final"] == pytest.approx(grad["H_final"], rel=1e-5)
+    a, b = _final(grad), _final(lloyd)
+    nearest = np.linalg.norm(a[:, None] - b[None], axis=2)
+    assert nearest.min(axis=1).max() < 0.01 and nearest.min(axis=0).max() < 0.01
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.stem)
 def test_every_shipped_config_runs_end_to_end(path, tmp_path):
     r = swarm("sim", str(path), "--out", str(tmp_path / "run"))
     assert r.returncode == 0, r.stderr
-    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    s = read_summary(tmp_path / "run")
     assert s["converged"], f"{path.name} did not converge by t = {s['t_end']}"
     if path.stem.startswith("fig6") and "voronoi" in path.stem:
         assert s["H_final"] == pytest.approx(1 / 108, rel=0.005)
