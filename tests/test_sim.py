@@ -149,8 +149,10 @@ def test_default_cli_run_reproduces_figure_5_and_writes_every_file(tmp_path):
 
 
 def test_a_prior_bounds_the_cost_and_changes_where_the_robots_settle(tmp_path):
-    w, gain = 0.003, 80.0  # footprints of radius sqrt(2 w) ~ 0.08; the larger gain makes up
-    cfg, s = _run(tmp_path, [f"control.prior_w={w}", f"control.gain={gain}"])  # for the weights
+    # footprints of radius sqrt(2 w) ~ 0.08; twice the default gain makes up for the smaller
+    # weights, so the run converges within run.duration_s
+    w, gain = 0.003, 80.0
+    cfg, s = _run(tmp_path, [f"control.prior_w={w}", f"control.gain={gain}"])
     assert s["converged"]
     H = read_metrics(tmp_path / "run" / "metrics.csv")["H_alpha"]
     assert (np.diff(H) <= 1e-12 * H[0]).all() and H[-1] < H[0]
