@@ -4,8 +4,8 @@ Waits are on events (a router's "listening" line, liveliness tokens, process exi
 fixed sleeps. After every test no process started by it may remain.
 """
 
-import json
 import math
+import os
 import signal
 import subprocess
 import threading
@@ -19,14 +19,15 @@ import zenoh
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
-from swarm_emulator.supervisor.records import read_trajectories
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
-from swarm_emulator.supervisor.records import read_events, read_metrics
-from helpers import GRID3, swarm_cli
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
+from helpers import GRID3, binomial_interval, swarm_cli
 
 pytestmark = pytest.mark.integration
 
+# Statistical checks hold at 99.9 % confidence each (two-sided normal quantile 3.29).
+CONFIDENCE, Z = 0.999, 3.29
 
 
 @pytest.fixture(autouse=True)
@@ -60,6 +61,54 @@ def wait_for(predicate, timeout, what):
         time.sleep(0.02)
 
 
+def run_started(run_dir, rows=2):
+    """The supervisor has started the robots and sampled more than ``rows`` times."""
+    metrics = run_dir / "metrics.csv"
+    return lambda: metrics.exists() and len(metrics.read_text().splitlines()) > rows + 1
+
+
+def assert_start_and_end_only(events, summary):
+    """The event log of a run in which nothing failed and nobody stopped it: its start and its
+    end, nothing else (in particular no robot_lost for the robots the supervisor stops)."""
+    assert [e["event"] for e in events] == ["run_start", "run_end"], events
+    start, end = events
+    assert start["t"] == 0.0 and start["robots"] == summary["n_robots"]
+    assert end["t"] == pytest.approx(summary["t_end"], abs=1e-6)
+    assert (end["converged"], end["interrupted"], end["failed"]) == (summary["converged"], False, None)
+
+
+def detected_by(events, t, tol=1e-6):
+    """How many failure_detected events lie at or before each time in ``t``. Events carry t
+    rounded to 1e-6; a detection and the sample that first leaves the robot out share one
+    clock reading (both in the same supervisor tick) or the detection comes earlier."""
+    times = np.array([e["t"] for e in events if e["event"] == "failure_detected"])
+    return (times[None, :] <= np.asarray(t)[:, None] + tol).sum(axis=1)
+
+
+def forgotten_by(cfg, t_gone):
+    """Latest trajectory time at which a survivor may still list a robot that stopped talking
+    at ``t_gone``: the robot's last pose left before then; a survivor takes it in at its next
+    poll (network.poll_ms, no latency configured) and forgets the robot at its first control
+    tick more than network.staleness_s later; its telemetry of that tick is the first without
+    it. One supervisor sample period is headroom for the two loopback hops (pose to the
+    survivor, telemetry to the supervisor), which the code does not bound."""
+    return (t_gone + cfg.network.poll_ms / 1e3 + cfg.network.staleness_s
+            + 1 / cfg.control.rate_hz + 1 / cfg.run.metrics_hz)
+
+
+def assert_on_schedule(t, cfg):
+    """metrics.csv's sample times as the supervisor's loop guarantees them: tick 0 at t0 (the
+    first row is written before tick 1's slot: only the run_start line comes between t0 and its
+    clock reading), then ticks in increasing order, each sampled no earlier than its slot
+    k / metrics_hz (a late tick is skipped, never caught up), so t grows strictly and the k-th
+    row is at or after slot k. Gaps are not bounded below: a late tick may be followed at once
+    by the next one."""
+    period = 1 / cfg.run.metrics_hz
+    assert 0 <= t[0] < period
+    assert (np.diff(t) > 0).all()
+    assert (t >= np.arange(len(t)) * period - 1e-6).all()
+
+
 def test_voronoi_emulation_matches_the_reference_simulation(tmp_path):
     start = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
     overrides = ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
@@ -74,9 +123,10 @@ def test_voronoi_emulation_matches_the_reference_simulation(tmp_path):
     assert np.abs(a - b).max() < 0.02
     assert emu["alive"] == list(range(9)) and emu["dropped_loss"] == emu["dropped_range"] == 0
     assert emu["delivered"] > 0 and emu["malformed"] == 0
+    assert (emu["lost"], emu["failures"], emu["interrupted"], emu["failed"]) == ([], [], False, None)
+    assert_start_and_end_only(read_events(out / "events.jsonl"), emu)
     assert (out / "recording.rrd").read_bytes()[:4] == b"RRF2"  # a rerun recording
-    t = read_metrics(out / "metrics.csv")["t"]
-    assert t[0] < 0.05 and np.diff(t).min() > 0.5 / cfg.run.metrics_hz  # on schedule, no bursts
+    assert_on_schedule(read_metrics(out / "metrics.csv")["t"], cfg)
     for f in ("config.toml", "summary.json", "metrics.csv", "events.jsonl", "recording.rrd",
               "trajectories.csv"):
         assert (out / f).stat().st_size > 0
@@ -120,21 +170,122 @@ def csvrows(path):
         return list(csv.DictReader(fh))
 
 
+def test_k_nearest_neighbours_with_bursty_loss(tmp_path):
+    k, stale = 2, 0.5
+    # On a line at y = 0.5 the two nearest of every robot are clear: its second and third
+    # nearest are at least 0.1 farther apart than each other, and with every robot moving at
+    # most max_speed * duration_s = 0.02, a distance changes by at most 0.04, so no two can
+    # change order. Every robot's 2 nearest are the same all run long.
+    xs = [0.05, 0.15, 0.40, 0.95]
+    loss, burst = 0.3, 4.0
+    cfg, out, s = emulate(tmp_path, [
+        'network.topology="knn"', f"network.k={k}", f"network.staleness_s={stale}",
+        'network.loss_model="gilbert_elliott"', f"network.loss={loss}", f"network.burst_length={burst}",
+        "swarm.n_robots=4", f"swarm.initial={[[x, 0.5] for x in xs]}", "control.max_speed=0.005",
+        "run.duration_s=4"])
+    assert s["alive"] == [0, 1, 2, 3]
+    rows = csvrows(out / "trajectories.csv")
+    at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in rows}
+    # A robot admits a pose only if its sender is among the k nearest of the positions it has
+    # heard. Until it has heard everyone (within a control period of the start, all robots
+    # sending from before it) it may admit a farther one, which it then forgets at its first
+    # tick staleness_s later (+ one sample period of headroom for the telemetry's hop).
+    settled = stale + 2 / cfg.control.rate_hz + 1 / cfg.run.metrics_hz
+    checked = {i: 0 for i in range(4)}
+    for r in rows:
+        i, t = int(r["id"]), float(r["t"])
+        if t <= settled:
+            continue
+        d = {j: np.linalg.norm(at[(r["t"], j)] - at[(r["t"], i)]) for j in range(4) if j != i}
+        nearest = set(sorted(d, key=d.get)[:k])
+        used = {int(j) for j in r["neighbors"].split()}
+        assert used <= nearest, (r, nearest)
+        checked[i] += len(used) == k
+    assert all(checked.values()), checked  # every robot did use its k nearest
+    # the others were refused by the topology, before any loss draw
+    assert s["dropped_range"] > 0
+    # Gilbert-Elliott: each link's losses are a two-state Markov chain started stationary, so the
+    # mean loss is exactly `loss`; its count over n decisions has variance at most
+    # n p (1 - p) (1 + lam) / (1 - lam), lam = 1 - q - r the chain's eigenvalue (see
+    # test_netmodel), here 4.6 times the Bernoulli variance
+    decided = s["received"] - s["dropped_range"]
+    r_ = 1 / burst
+    q_ = loss * r_ / (1 - loss)
+    lam = 1 - q_ - r_
+    sigma = math.sqrt(decided * loss * (1 - loss) * (1 + lam) / (1 - lam))
+    assert s["dropped_loss"] > 0
+    assert abs(s["dropped_loss"] - loss * decided) <= Z * sigma, (s["dropped_loss"], decided)
+
+
+def test_a_graph_topology_without_reordering(tmp_path):
+    """A path graph 0 - 1 - 2 with a jitter large enough to reorder, and network.reorder = false.
+    The reordered count is not in the summary or the run directory: it is read here from the
+    robots' telemetry (their counters), which this test subscribes to."""
+    # poses 100 ms apart with delays N(100 ms, (50 ms)^2): consecutive ones would swap with
+    # probability P(N(0, 2 * 50^2) > 100) = 8 % if reordering were allowed (measured with
+    # network.reorder = true: 6 of 134 deliveries came out of order)
+    cfg = C.load(None, ['network.topology="graph"', "network.edges=[[0, 1], [1, 2]]",
+                        "network.reorder=false", "network.latency_ms=100", "network.jitter_ms=50",
+                        "swarm.n_robots=3", "run.duration_s=3"])
+    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
+    latest: dict[int, wire.Truth] = {}
+
+    def keep(sample):
+        m = wire.decode_truth(sample.payload.to_bytes(), cfg.swarm.n_robots)
+        if m is not None and (m.id not in latest or m.seq > latest[m.id].seq):
+            latest[m.id] = m
+
+    try:
+        with zenoh.open(session.config("client", connect=[router.endpoint])) as z:
+            sub = z.declare_subscriber(session.Keys("graph").truth_all, keep)
+            try:
+                s = runner.run(cfg, tmp_path / "emu", connect=router.endpoint, run_id="graph")
+            finally:
+                sub.undeclare()
+    finally:
+        runner.stop_all([router])
+    assert s["alive"] == [0, 1, 2] and s["delivered"] > 0
+    graph = {0: {1}, 1: {0, 2}, 2: {1}}
+    rows = csvrows(tmp_path / "emu" / "trajectories.csv")
+    for r in rows:
+        assert {int(j) for j in r["neighbors"].split()} <= graph[int(r["id"])], r
+    assert any(r["neighbors"].split() == ["0", "2"] for r in rows if r["id"] == "1")
+    assert s["dropped_range"] > 0  # 0 and 2 hear each other but are not neighbours
+    assert sorted(latest) == [0, 1, 2]
+    for i, m in latest.items():
+        assert m.counters["delivered"] > 0 and m.counters["reordered"] == 0, (i, m.counters)
+
+
 def test_measured_loss_and_delay_match_the_configuration(tmp_path):
     loss, latency, jitter = 0.3, 50.0, 10.0
     cfg, out, s = emulate(tmp_path, [f"network.loss={loss}", f"network.latency_ms={latency}",
                                      f"network.jitter_ms={jitter}", "run.duration_s=8",
                                      "swarm.n_robots=6"])
-    decided = s["delivered"] + s["dropped_loss"]
-    assert decided > 1500
-    sigma = math.sqrt(loss * (1 - loss) / decided)
-    assert abs(s["dropped_loss"] / decided - loss) < 4 * sigma
-    # delay = configured latency + jitter + up to one network.poll_ms of sampling (uniform)
-    poll = cfg.network.poll_ms
+    # Every pose a robot heard was decided once: in range here (no range set), then lost or
+    # queued for delivery; those still queued at the end are neither lost nor delivered.
+    assert s["dropped_range"] == 0
+    decided = s["received"] - s["dropped_range"]
+    queued = decided - s["dropped_loss"] - s["delivered"]
+    assert decided > 0 and queued >= 0
+    # each decision is an independent Bernoulli(loss) draw (one stream per link), so the count
+    # lost is Binomial(decided, loss), however many were decided
+    lo, hi = binomial_interval(decided, loss, CONFIDENCE)
+    assert lo <= s["dropped_loss"] <= hi, (s["dropped_loss"], decided, lo, hi)
+    # The receiver measures now - sent_at when it releases a pose, at its first poll at or
+    # after sent_at + the drawn delay, so each measured delay is at least its drawn delay,
+    # N(latency, jitter^2) (truncated at 0, which is 5 sigma away here). The mean of n draws is
+    # above latency - Z jitter / sqrt(n) at our confidence: 0.8 ms below the latency here.
+    # The few poses still queued at the end, drawn longest, are left out of the measured mean:
+    # measured fewer than 1 % of those delivered, a few jitters above the mean, they lower it
+    # by ~0.2 ms, within that bound. What comes on top of the draw, transport and the wait for
+    # the next poll (up to network.poll_ms while the robot keeps its schedule; measured mean
+    # 2.6 ms above the latency), is not bounded by the code, so no upper bound is asserted;
+    # test_netmodel checks the poll part on a simulated clock.
     n = s["delivered"]
-    se = math.sqrt(jitter ** 2 + poll ** 2 / 12) / math.sqrt(n)
-    assert latency - 4 * se <= s["delay_mean_ms"] <= latency + poll + 5.0 + 4 * se
-    assert jitter * 0.9 <= s["delay_std_ms"] <= math.sqrt(jitter ** 2 + poll ** 2 / 12) * 1.1 + 0.5
+    assert s["delay_mean_ms"] >= latency - Z * jitter / math.sqrt(n)
+    # the added waits do not depend on the draw, so they only add variance: the spread is at
+    # least the jitter's, less the standard error of a standard deviation, sigma / sqrt(2 n)
+    assert s["delay_std_ms"] >= jitter * (1 - Z / math.sqrt(2 * n))
 
 
 def test_crashing_three_of_ten_robots(tmp_path):
@@ -142,27 +293,46 @@ def test_crashing_three_of_ten_robots(tmp_path):
                                      'failures=[{at_s = 5.0, robots = [2, 5, 7], mode = "crash"}]',
                                      "run.duration_s=30"])
     assert s["alive"] == [0, 1, 3, 4, 6, 8, 9] and len(s["final_positions"]) == 7
+    assert s["undetected"] == [] and s["lost"] == []
     events = read_events(out / "events.jsonl")
+    # injected together at the first tick at or after at_s, then each detected by its token
+    assert [e["event"] for e in events] == ["run_start", *["failure_injected"] * 3,
+                                            *["failure_detected"] * 3, "run_end"]
+    injected = {e["robot"]: e["t"] for e in events if e["event"] == "failure_injected"}
     detected = {e["robot"]: e for e in events if e["event"] == "failure_detected"}
-    assert set(detected) == {2, 5, 7} and all(e["by"] == "liveliness" for e in detected.values())
-    assert all(0 <= e["latency_s"] < 1.0 for e in detected.values())
-    assert s["undetected"] == []
+    assert list(injected) == [2, 5, 7] and set(detected) == {2, 5, 7}
+    assert len(set(injected.values())) == 1 and injected[2] >= 5.0
+    for r, e in detected.items():
+        assert (e["mode"], e["by"]) == ("crash", "liveliness")
+        assert e["t"] >= injected[r] and e["latency_s"] == pytest.approx(e["t"] - injected[r], abs=2e-6)
+    # ten alive until each detection, then one fewer for each
     m = read_metrics(out / "metrics.csv")
-    after = m["t"] > 5.0 + 0.5
-    assert (m["n_alive"][after] == 7).all()
-    # the survivors re-cover: H of the seven falls again after the failure ...
-    H_after_failure = m["H_alpha"][after][0]
-    assert s["H_final"] < 0.9 * H_after_failure
+    assert (m["n_alive"] == 10 - detected_by(events, m["t"])).all()
+    # the survivors re-cover: H of the seven falls again from the first sample without the three ...
+    first7 = int(np.flatnonzero(m["n_alive"] == 7)[0])
+    assert s["H_final"] < m["H_alpha"][first7]
     assert s["converged"]
-    # ... to where the reference simulator takes seven robots from where they were
+    # Survivors learn of a crash only by no longer hearing from the robot: each crashed robot
+    # is listed by a survivor before the crash and by nobody after forgotten_by(...)
+    rows = csvrows(out / "trajectories.csv")
+    last_listed = {}
+    for j, e in detected.items():
+        listing = [float(r["t"]) for r in rows if str(j) in r["neighbors"].split()]
+        assert min(listing) < injected[j]
+        assert max(listing) <= forgotten_by(cfg, e["t"]), (j, e["t"], max(listing))
+        last_listed[j] = max(listing)
+    # ... and then re-cover as seven: from the first sample at which no survivor knows of the
+    # three any more, the reference simulator takes seven robots where the emulated ones go.
+    # Both descend H_V of the same seven from the same start, the emulated robots on poses a
+    # few ms old at wall-clock ticks: measured up to 2e-5 relative apart; 1e-3 is 50 times that.
     traj = read_trajectories(out / "trajectories.csv")
-    survivors = [int(i) for i in s["alive"]]
-    start = [traj[i][traj[i][:, 0] > 5.5][0, 1:].tolist() for i in survivors]
+    t_forgot = min(t for t in traj[0][:, 0] if t > max(last_listed.values()))
+    start = [traj[i][traj[i][:, 0] >= t_forgot][0, 1:].tolist() for i in s["alive"]]
     ref_cfg = C.load(None, ['control.law="voronoi"', "control.gain=20", "swarm.n_robots=7",
                             f"swarm.initial={start}"])
     (tmp_path / "sim").mkdir()
     ref = simulate(ref_cfg, tmp_path / "sim")
-    assert s["H_final"] == pytest.approx(ref["H_final"], rel=0.02)
+    assert s["H_final"] == pytest.approx(ref["H_final"], rel=1e-3)
 
 
 def test_freeze_silent_and_stop_are_detected(tmp_path):
@@ -171,13 +341,19 @@ def test_freeze_silent_and_stop_are_detected(tmp_path):
     cfg, out, s = emulate(tmp_path, [failures, "swarm.n_robots=5", "run.duration_s=6"])
     by = {f["robot"]: (f["mode"], f["by"]) for f in s["failures"]}
     assert by == {1: ("freeze", "telemetry"), 2: ("silent", "telemetry"), 3: ("stop", "liveliness")}
-    assert s["alive"] == [0, 1, 2, 4]
+    assert s["alive"] == [0, 1, 2, 4] and s["lost"] == []
+    detected = {f["robot"]: f["detected_at"] for f in s["failures"]}
     traj = read_trajectories(out / "trajectories.csv")
-    frozen = traj[1][traj[1][:, 0] > 2.5]
-    assert np.ptp(frozen[:, 1:], axis=0).max() == 0.0  # robot 1 never moved again
-    others_seen = {int(j) for r in csvrows(out / "trajectories.csv") if float(r["t"]) > 4.0
-                   for j in r["neighbors"].split()}
-    assert 2 not in others_seen and 1 in others_seen  # silent is forgotten, frozen still heard
+    # robot 1 reported "frozen" only once it had stopped moving: from the sample that took in
+    # that report on (detection and sample share the tick's clock reading, or the detection
+    # comes first) its position never changed again
+    frozen = traj[1][traj[1][:, 0] >= detected[1] - 1e-6]
+    assert len(frozen) > 1 and np.ptp(frozen[:, 1:], axis=0).max() == 0.0
+    # the silent robot sent its last pose before its report of "silent": it is forgotten; the
+    # frozen robot keeps talking and is still heard
+    late = [r for r in csvrows(out / "trajectories.csv") if float(r["t"]) > forgotten_by(cfg, detected[2])]
+    others_seen = {int(j) for r in late for j in r["neighbors"].split()}
+    assert late and 2 not in others_seen and 1 in others_seen
 
 
 def test_malformed_messages_are_counted_and_dropped(tmp_path):
@@ -245,10 +421,74 @@ def test_processes_started_by_hand_across_hosts(tmp_path):
         procs += [sup, *robots]
         assert sup.wait(timeout=120) == 0
         assert [r.wait(timeout=30) for r in robots] == [0, 0, 0]  # stopped by the supervisor
-        s = json.loads((tmp_path / "run" / "summary.json").read_text())
-        assert s["alive"] == [0, 1, 2] and s["delivered"] > 0
+        s = read_summary(tmp_path / "run")
+        assert s["alive"] == [0, 1, 2] and s["delivered"] > 0 and s["lost"] == []
+        assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
     finally:
         runner.stop_all([runner.Child(str(p.pid), p, tmp_path / "router.log") for p in procs], grace=5)
+
+
+def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
+    """Started by hand, so no runner fails the run: the supervisor carries on without it."""
+    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=4"])
+    conf = tmp_path / "config.toml"
+    C.save(cfg, conf)
+    router = runner.start_router(tmp_path, endpoint)
+    common = ["--run", "lost", "--connect", endpoint, "--config", str(conf)]
+    run = tmp_path / "run"
+    sup = spawn("supervisor", *common, "--out", str(run))
+    robots = [spawn("agent", "--id", str(i), *common) for i in range(3)]
+    try:
+        wait_for(run_started(run), 60, "the run to start")
+        robots[1].send_signal(signal.SIGKILL)
+        assert sup.wait(timeout=60) == 0  # two robots are left: the run goes on to its end
+        assert [r.wait(timeout=30) for r in robots] == [0, -signal.SIGKILL, 0]
+    finally:
+        runner.stop_all([router, *(runner.Child("p", p, tmp_path) for p in (sup, *robots))])
+    s = read_summary(run)
+    assert (s["lost"], s["alive"], s["failures"], s["undetected"]) == ([1], [0, 2], [], [])
+    assert (s["failed"], s["interrupted"]) == (None, False)
+    events = read_events(run / "events.jsonl")
+    assert [e["event"] for e in events] == ["run_start", "robot_lost", "run_end"]
+    lost = events[1]
+    assert (lost["robot"], lost["by"]) == (1, "liveliness")
+    m = read_metrics(run / "metrics.csv")
+    assert (m["n_alive"] == np.where(m["t"] >= lost["t"] - 1e-6, 2, 3)).all()
+
+
+def is_robot(proc: psutil.Process, i: int) -> bool:
+    """``proc`` runs ``swarm agent --id i``."""
+    try:
+        argv = proc.cmdline()
+    except psutil.Error:  # gone meanwhile
+        return False
+    return "agent" in argv and "--id" in argv and argv[argv.index("--id") + 1] == str(i)
+
+
+def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60"])
+    out = tmp_path / "emu"
+    error = {}
+
+    def go():
+        try:
+            runner.run(cfg, out)
+        except runner.RunError as exc:
+            error["e"] = str(exc)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        (victim,) = [p for p in psutil.Process().children(recursive=True) if is_robot(p, 1)]
+        os.kill(victim.pid, signal.SIGKILL)
+    finally:
+        thread.join(timeout=60)
+    assert not thread.is_alive()
+    assert error["e"].startswith(f"robot 1 (pid {victim.pid}) exited unexpectedly with status "
+                                 f"{-signal.SIGKILL}: "), error
+    assert "\n" not in error["e"]
 
 
 def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
@@ -288,20 +528,24 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
     thread = threading.Thread(target=go)
     thread.start()
     try:
-        wait_for(lambda: (out / "metrics.csv").exists()
-                 and len((out / "metrics.csv").read_text().splitlines()) > 3, 60, "the run to start")
+        wait_for(run_started(out), 60, "the run to start")
         router.proc.kill()
         router.proc.wait()
         thread.join(timeout=60)
         assert not thread.is_alive()
     finally:
         runner.stop_all([router])
-    assert "e" in error and ("supervisor" in error["e"] or "robot" in error["e"]), error
-    assert "\n" not in error["e"]
-    # what was measured is kept, and the summary says the run did not end normally
-    s = json.loads((out / "summary.json").read_text())
-    assert (s["failed"] or s["interrupted"]) and not s["converged"]
+    # Zenoh drops every robot's token at the supervisor as soon as its router is gone, long
+    # before the robots' watchdogs (run.watchdog_s) fire: the supervisor gives up first
+    lost_all = "lost all robots, 3 of them without an injected failure (is the router still up?)"
+    assert error.get("e") == f"supervisor exited with status 1: supervisor: {lost_all}", error
+    # what was measured is kept, and the summary says why the run failed
+    s = read_summary(out)
+    assert (s["failed"], s["interrupted"], s["converged"], s["lost"]) == (lost_all, False, False, [0, 1, 2])
     assert len(read_metrics(out / "metrics.csv")["t"]) > 3
+    events = read_events(out / "events.jsonl")
+    assert [e["event"] for e in events] == ["run_start", *["robot_lost"] * 3, "run_end"]
+    assert events[-1]["failed"] == lost_all
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
@@ -323,7 +567,13 @@ def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
             assert proc.wait(timeout=30) == 130
             assert b"interrupted" in proc.stderr.read()
             gone, alive = psutil.wait_procs(family, timeout=10)
-            assert json.loads((out / "summary.json").read_text())["interrupted"]  # nothing lost
+            # what was measured is kept; the run was stopped, nothing failed and no robot was
+            # lost (the robots went because the runner stopped them, with the supervisor)
+            s = read_summary(out)
+            assert (s["interrupted"], s["failed"], s["converged"], s["lost"]) == (True, None, False, [])
+            events = read_events(out / "events.jsonl")
+            assert [e["event"] for e in events] == ["run_start", "run_end"], events
+            assert (events[1]["interrupted"], events[1]["failed"]) == (True, None)
         assert not alive
     finally:
         if proc.poll() is None:
@@ -336,21 +586,40 @@ def test_the_default_swarm_run(tmp_path):
     r = subprocess.run(swarm_cli("run", "--out", str(tmp_path / "run")), capture_output=True,
                        text=True, timeout=180)
     assert r.returncode == 0, r.stderr
-    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    s = read_summary(tmp_path / "run")
     assert s["converged"] and len(s["alive"]) == 10 and s["H_final"] < s["H_initial"]
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
+    assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
+    # The README's claim: the emulated swarm converges like the reference simulator.
+    r = subprocess.run(swarm_cli("sim", "--out", str(tmp_path / "sim")), capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    ref = read_summary(tmp_path / "sim")
+    assert s["H_initial"] == ref["H_initial"]  # one seed, one start, one cost function
+    # Both stop once every robot is slower than run.tolerance, on slightly different paths (the
+    # emulated robots act on poses a few ms old, at wall-clock ticks): measured 3.5e-5 relative
+    # in H_final and 3.3e-3 in position. Near the optimum H is flat (second order in the
+    # distance), so 1e-3 relative is 30 times that margin for where each stops, yet below the
+    # 1.5e-3 by which the last 10 s of either run still lower H.
+    assert s["H_final"] == pytest.approx(ref["H_final"], rel=1e-3)
+    # each robot ends where its reference twin does: 0.02 is 6 times the measured distance and
+    # a fifteenth of the spacing of ten robots on Q (~0.3), so no two robots may swap places
+    a = np.array([s["final_positions"][str(i)] for i in range(10)])
+    b = np.array([ref["final_positions"][str(i)] for i in range(10)])
+    assert np.linalg.norm(a - b, axis=1).max() < 0.02
 
 
 def test_a_robot_without_a_router_says_so_in_one_line(tmp_path):
     cfg = C.load(None, ["swarm.n_robots=2", "run.connect_timeout_s=1"])
     C.save(cfg, tmp_path / "c.toml")
     nowhere = f"tcp/127.0.0.1:{session.free_port()}"
-    for args in (["agent", "--id", "1"], ["supervisor", "--out", str(tmp_path / "run")]):
+    for args, who in ((["agent", "--id", "1"], "robot 1"),
+                      (["supervisor", "--out", str(tmp_path / "run")], "supervisor")):
         r = subprocess.run(swarm_cli(*args, "--run", "x", "--connect", nowhere, "--config",
                                      str(tmp_path / "c.toml")), capture_output=True, text=True, timeout=60)
         assert r.returncode == 1
         line = r.stderr.strip()
-        assert "\n" not in line and nowhere in line and ("robot 1" in line or "supervisor" in line)
+        assert "\n" not in line and line.startswith(f"{who}: cannot reach a router at {nowhere} within 1 s")
     r = subprocess.run(swarm_cli("agent", "--id", "7", "--run", "x", "--connect", nowhere, "--config",
                                  str(tmp_path / "c.toml")), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--id" in r.stderr
