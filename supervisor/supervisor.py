@@ -69,6 +69,7 @@ class Supervisor:
         self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
         self.failures: list[dict] = []
         self.lost: set[int] = set()  # robots whose token vanished without an injected failure
+        self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.malformed_truth = 0
         self.last_truth = time.time()
         self.t0: float | None = None
@@ -98,6 +99,7 @@ class Supervisor:
     def _stop_robots(self, timeout: float = 3.0) -> None:
         """Tell every robot to stop, again every 0.2 s until their tokens are gone (or the
         timeout: a robot that missed it all exits by its watchdog)."""
+        self.stopping_robots = True
         deadline = time.time() + timeout
         while True:
             self.cmd_pub.put(wire.encode_command("stop", time.time()))
@@ -269,6 +271,6 @@ class Supervisor:
             self.events.write("failure_detected", t, robot=i, mode=mode, by=by, latency_s=round(latency, 6))
             self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
                                   "detected_at": t, "latency_s": latency, "by": by})
-        elif by == "liveliness" and self.t0 is not None:
+        elif by == "liveliness" and self.t0 is not None and not self.stopping_robots:
             self.lost.add(i)
             self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
