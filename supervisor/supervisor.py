@@ -271,6 +271,7 @@ class Supervisor:
             self.events.write("failure_detected", t, robot=i, mode=mode, by=by, latency_s=round(latency, 6))
             self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
                                   "detected_at": t, "latency_s": latency, "by": by})
-        elif by == "liveliness" and self.t0 is not None and not self.stopping_robots:
+        elif by == "liveliness" and self.t0 is not None and not self.stopping_robots \
+                and not self.stopping.is_set():  # whoever stops us (the runner) stops them too
             self.lost.add(i)
             self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
