@@ -146,9 +146,16 @@ def test_a_range_limited_run_uses_only_neighbours_in_range(tmp_path):
     cfg, out, s = emulate(tmp_path, [f"network.range={radius}", f"network.staleness_s={stale}",
                                      f"control.max_speed={speed}", "run.duration_s=8"])
     assert s["dropped_range"] > 0 and s["delivered"] > 0
-    # A neighbour was within range when its pose was sent; by the supervisor's sample both may
-    # have moved for at most the staleness time plus a poll and a sample period each.
-    slack = 2 * speed * (stale + 0.2)
+    # Robot i's row (its telemetry of some tick) lists j only if i took in a pose of j at most
+    # staleness_s before that tick (it forgets older ones at every tick), at its next poll
+    # after j sent it (no latency), and that pose was in range of i's own position then, which
+    # dates from i's tick before. So the row's position of i is at most staleness_s plus a
+    # control period later than the one tested, and the row's position of j (from j's latest
+    # tick) at most staleness_s plus a control period and a poll. Each moved at max_speed at
+    # most; one supervisor sample period is headroom for the loopback hops (pose, telemetry),
+    # which the code does not bound.
+    poll, period = cfg.network.poll_ms / 1e3, 1 / cfg.control.rate_hz
+    slack = speed * (2 * stale + 2 * period + poll + 1 / cfg.run.metrics_hz)
     rows = csvrows(out / "trajectories.csv")
     at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in rows}
     pairs = 0
