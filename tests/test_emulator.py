@@ -102,11 +102,13 @@ def assert_on_schedule(t, cfg):
     clock reading), then ticks in increasing order, each sampled no earlier than its slot
     k / metrics_hz (a late tick is skipped, never caught up), so t grows strictly and the k-th
     row is at or after slot k. Gaps are not bounded below: a late tick may be followed at once
-    by the next one."""
+    by the next one. The first row at or after run.duration_s is the last, so there are fewer
+    than duration_s * metrics_hz + 2 rows."""
     period = 1 / cfg.run.metrics_hz
     assert 0 <= t[0] < period
     assert (np.diff(t) > 0).all()
     assert (t >= np.arange(len(t)) * period - 1e-6).all()
+    assert (t[:-1] < cfg.run.duration_s).all() and len(t) < cfg.run.duration_s * cfg.run.metrics_hz + 2
 
 
 def test_voronoi_emulation_matches_the_reference_simulation(tmp_path):
@@ -431,6 +433,7 @@ def test_processes_started_by_hand_across_hosts(tmp_path):
         s = read_summary(tmp_path / "run")
         assert s["alive"] == [0, 1, 2] and s["delivered"] > 0 and s["lost"] == []
         assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
+        assert_on_schedule(read_metrics(tmp_path / "run" / "metrics.csv")["t"], cfg)
     finally:
         runner.stop_all([runner.Child(str(p.pid), p, tmp_path / "router.log") for p in procs], grace=5)
 
