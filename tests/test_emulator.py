@@ -511,9 +511,7 @@ def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
     sup = spawn("supervisor", *common, "--out", str(tmp_path / "run"))
     robots = [spawn("agent", "--id", str(i), *common, stderr=subprocess.PIPE) for i in range(2)]
     try:
-        wait_for(lambda: (tmp_path / "run" / "metrics.csv").exists()
-                 and len((tmp_path / "run" / "metrics.csv").read_text().splitlines()) > 3,
-                 60, "the run to start")
+        wait_for(run_started(tmp_path / "run"), 60, "the run to start")
         sup.send_signal(signal.SIGKILL)
         sup.wait()
         codes = [r.wait(timeout=20) for r in robots]
@@ -564,10 +562,9 @@ def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
     proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3",
                                       "--set", "run.watchdog_s=2"), stderr=subprocess.PIPE)
     try:
-        wait_for(lambda: (out / "metrics.csv").exists()
-                 and len((out / "metrics.csv").read_text().splitlines()) > 2, 60, "the run to start")
+        wait_for(run_started(out, rows=1), 60, "the run to start")
         family = psutil.Process(proc.pid).children(recursive=True)
-        assert len(family) >= 5  # router, supervisor, 3 robots
+        assert len(family) == 5  # router, supervisor, 3 robots
         proc.send_signal(sig)
         if sig == signal.SIGKILL:
             # no clean-up code runs: the router sees its stdin close, the others their watchdogs
