@@ -128,6 +128,11 @@ def _sweep(args) -> int:
             print(f"swarm sweep: interrupted; finished rows are in {out / 'results.csv'}; "
                   f"continue with --resume", file=sys.stderr)
             return EXIT_INTERRUPTED
+        except sweep.CellFailed as exc:
+            bar.close()
+            print(f"swarm sweep: {exc}; the finished rows are kept, --resume retries the rest",
+                  file=sys.stderr)
+            return EXIT_RUN_FAILED
     figures.draw_sweep(out, sweep.read_results(out / "results.csv"), spec.keys)
     converged = sum(1 for r in rows if str(r["converged"]) == "True")
     print(f"{out}: {len(rows)} runs, {converged} converged, in {time.perf_counter() - start:.0f} s; "

@@ -66,6 +66,10 @@ class SweepError(config_mod.ConfigError):
     """A bad sweep file or directory; one line that names the key or path."""
 
 
+class CellFailed(RuntimeError):
+    """An emulated run of the sweep failed; one line that names the cell and why."""
+
+
 @dataclass(frozen=True)
 class Sweep:
     base: Path
@@ -248,15 +252,22 @@ def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
     if backend == "sim":
         summary = sim.simulate(cfg, run_dir)
     else:
-        summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
+        try:
+            summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
+        except runner.RunError as exc:
+            raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
     refs = out / "refs"
-    # on an ideal full network the run is its own full-knowledge reference
-    H_ref = summary["H_final"] if _ideal(cfg.network) and backend == "sim" else _reference(cfg, refs)["H_final"]
+    # on an ideal full network a simulated run is its own full-knowledge reference
+    H_ref = summary["H_final"] if backend == "sim" and _ideal(cfg.network) else \
+        _reference(cfg, refs)["H_final"]
     alive = len(summary["alive"])
-    H_opt_n = _reference(cfg, refs, failures=False, n_robots=alive)["H_final"] if alive else math.nan
+    if alive == cfg.swarm.n_robots and not cfg.failures:
+        H_opt_n = H_ref
+    else:
+        H_opt_n = _reference(cfg, refs, failures=False, n_robots=alive)["H_final"] if alive else math.nan
     return {**cell.values, "cell": cell.index, "seed": cell.seed, "backend": backend,
-            "run_dir": str(run_dir.relative_to(out)), **outcomes(summary, cfg, run_dir), "H_ref": H_ref,
-            "H_opt_n": H_opt_n}
+            "run_dir": str(run_dir.relative_to(out)), **outcomes(summary, cfg, run_dir),
+            "H_ref": H_ref, "H_opt_n": H_opt_n}
 
 
 def _ideal(net: NetworkConfig) -> bool:

@@ -158,3 +158,15 @@ def test_an_emulator_sweep_end_to_end(tmp_path):
         ("0.0", "emulator", "3"), ("0.5", "emulator", "3")]
     assert int(table[0]["dropped_loss"]) == 0 < int(table[1]["dropped_loss"])
     assert all(float(r["H_final"]) < float(r["H_initial"]) and r["H_ref"] for r in table)
+
+
+def test_a_failed_emulated_run_names_its_cell(tmp_path, monkeypatch):
+    from swarm_emulator.experiments import runner
+
+    def fail(cfg, run_dir, **kw):
+        raise runner.RunError("robot 2 (pid 1234) exited unexpectedly with status -9")
+
+    monkeypatch.setattr(runner, "run", fail)
+    sweep = S.load_sweep(write(tmp_path, 'base = "fig5_voronoi"\n[grid]\n"network.loss" = [0.0, 0.2]\n'))
+    with pytest.raises(S.CellFailed, match=r"^cell-0001-seed-0 \(network.loss = 0.2\): robot 2 \(pid"):
+        S.run_cell(sweep, S.expand(sweep)[1], tmp_path / "out", "emulator")
