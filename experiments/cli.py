@@ -116,7 +116,7 @@ def _sweep(args) -> int:
     done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
     print(f"swarm sweep: {len(cells)} runs ({len(cells) // len(spec.seeds)} cells x "
           f"{len(spec.seeds)} seeds) on the {args.backend} backend, "
-          f"{args.jobs or sweep.default_jobs(args.backend)} at once; {out}", file=sys.stderr)
+          f"{args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))} at once; {out}", file=sys.stderr)
     _interrupt_on_signals()
     start = time.perf_counter()
     with tqdm(total=len(cells), initial=min(done, len(cells)), unit="run", file=sys.stderr) as bar:
@@ -221,7 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sweep", help="sweep TOML, or a built-in study: topology, failures, remark3")
     p.add_argument("--backend", choices=("sim", "emulator"), default="sim",
                    help="sim: the simulated clock (fast); emulator: one process per robot (default: sim)")
-    p.add_argument("--jobs", type=int, help="runs at once (default: one per core for sim, 1 for the emulator)")
+    p.add_argument("--jobs", type=int, help="runs at once (default: one per core for sim; for the emulator "
+                   "as many as keep 12 processes per core, e.g. 2 runs of 10 robots on 2 cores)")
     p.add_argument("--out", help="sweep directory (default: sweeps/<name>-<backend>-<time>)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted sweep in --out: keep its rows, redo the rest")

@@ -173,12 +173,24 @@ def _describe(cell: Cell) -> str:
 # ---- running -------------------------------------------------------------------------------
 
 
-def default_jobs(backend: str) -> int:
-    """How many runs at once fit this machine. The simulator is one busy process per run, so
-    one per core. An emulated run of 10 robots is 12 processes that keep a 2-core machine
-    about 40 % busy; two at once added late control ticks in our measurements
-    (docs/studies.md), so the emulator runs one at a time unless told otherwise."""
-    return max(1, os.cpu_count() or 1) if backend == "sim" else 1
+PROCESSES_PER_CORE = 12  # emulated processes a core carried without a late control tick
+
+
+def default_jobs(backend: str, n_robots: int = 10) -> int:
+    """How many runs at once fit this machine. A simulated run is one busy process: one per
+    core. An emulated run is ``n_robots + 2`` processes; two 10-robot runs at once (24
+    processes on 2 cores) had no late control tick and 0.1 ms more delay than one
+    (docs/studies.md), while 30 robots alone already had late ticks. So runs are packed at up
+    to PROCESSES_PER_CORE processes per core, and at least one runs."""
+    cores = max(1, os.cpu_count() or 1)
+    if backend == "sim":
+        return cores
+    return max(1, min(cores, PROCESSES_PER_CORE * cores // (n_robots + 2)))
+
+
+def largest_swarm(sweep: Sweep) -> int:
+    """The most robots any cell of the sweep has."""
+    return max(scenario(sweep, c).swarm.n_robots for c in expand(sweep))
 
 
 def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = None,
@@ -198,7 +210,7 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
     for cell in todo:  # a run directory without its row was cut short: redo it
         shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
     writer = _RowWriter(results, columns)
-    jobs = jobs or default_jobs(backend)
+    jobs = jobs or default_jobs(backend, largest_swarm(sweep))
     try:
         for row in _rows_as_they_finish(sweep, todo, out, backend, jobs):
             done[(row["cell"], row["seed"])] = row
