@@ -27,7 +27,6 @@ from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary
 
-EXIT_INTERRUPTED = 130
 
 
 class RunError(RuntimeError):

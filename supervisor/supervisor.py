@@ -10,8 +10,9 @@ model) and liveliness, and
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
   liveliness DELETE, freeze and silent by the robot's telemetry (its reported mode);
 * decides convergence with the rule ``swarm sim`` uses (``supervisor.convergence``: every robot
-  within ``run.tolerance`` of the point its law drives it to, by its own report), stops the robots and writes the run
-  directory (metrics.csv, trajectories.csv, events.jsonl, recording.rrd, summary.json).
+  within ``run.tolerance`` of the point its law drives it to, by its own report), stops the
+  robots and writes the run directory (metrics.csv, trajectories.csv, events.jsonl,
+  recording.rrd, summary.json).
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
-from swarm_emulator.supervisor.sampling import Sampler
-from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (COUNTERS, EventLog, Recording, RunRecords,
-                                run_summary, write_json)
+                                               run_summary, write_json)
+from swarm_emulator.supervisor.sampling import Sampler
+from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
 EXIT_FAILED = 1
 
@@ -59,7 +60,8 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path) -
 
 
 class Supervisor:
-    def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path, stopping: threading.Event):
+    def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path,
+                 stopping: threading.Event):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)

@@ -170,3 +170,18 @@ def test_a_failed_emulated_run_names_its_cell(tmp_path, monkeypatch):
     sweep = S.load_sweep(write(tmp_path, 'base = "fig5_voronoi"\n[grid]\n"network.loss" = [0.0, 0.2]\n'))
     with pytest.raises(S.CellFailed, match=r"^cell-0001-seed-0 \(network.loss = 0.2\): robot 2 \(pid"):
         S.run_cell(sweep, S.expand(sweep)[1], tmp_path / "out", "emulator")
+
+
+def test_reproduce_draws_a_figure_from_its_runs(tmp_path):
+    r = subprocess.run(swarm_cli("reproduce", "fig7", "--out", str(tmp_path / "paper")),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "paper"
+    assert (out / "fig7.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    costs = rows(out / "costs.csv")
+    assert [(c["figure"], c["scenario"], c["backend"], c["converged"]) for c in costs] == [
+        ("fig7", "fig7_potential", "sim", "True")]
+    summary = (out / "fig7" / "fig7_potential" / "summary.json").read_text()
+    assert costs[0]["H_final"] in summary  # the table is the run's own number
+    r = subprocess.run(swarm_cli("reproduce", "fig8"), capture_output=True, text=True)
+    assert r.returncode == 2 and "invalid choice: 'fig8'" in r.stderr
