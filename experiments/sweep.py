@@ -39,6 +39,7 @@ import os
 import shutil
 import signal
 import threading
+import uuid
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -308,8 +309,9 @@ def _reference(cfg: config_mod.Config, refs: Path, failures: bool = True,
     path = refs / hashlib.sha256(text.encode()).hexdigest()[:16]
     if (path / "summary.json").exists():
         return read_summary(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
+    # a directory of its own: emulated cells run in threads of one process, and two of them
+    # may need the same reference at once
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     tmp.mkdir(parents=True)
     sim.simulate(ref, tmp)
     try:

@@ -61,6 +61,11 @@ def wait_for(predicate, timeout, what):
         time.sleep(0.02)
 
 
+# A tolerance no run reaches: a few robots converge within seconds, and a test that breaks a
+# run part-way must find it still going however slow the machine.
+NEVER_CONVERGES = "run.tolerance=1e-12"
+
+
 def run_started(run_dir, rows=2):
     """The supervisor has started the robots and sampled more than ``rows`` times."""
     metrics = run_dir / "metrics.csv"
@@ -441,7 +446,7 @@ def test_processes_started_by_hand_across_hosts(tmp_path):
 def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
     """Started by hand, so no runner fails the run: the supervisor carries on without it."""
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=4"])
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=4", NEVER_CONVERGES])
     conf = tmp_path / "config.toml"
     C.save(cfg, conf)
     router = runner.start_router(tmp_path, endpoint)
@@ -477,7 +482,7 @@ def is_robot(proc: psutil.Process, i: int) -> bool:
 
 
 def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60"])
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
     out = tmp_path / "emu"
     error = {}
 
@@ -503,7 +508,7 @@ def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
 
 def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
-    cfg = C.load(None, ["swarm.n_robots=2", "run.duration_s=60", "run.watchdog_s=1.5"])
+    cfg = C.load(None, ["swarm.n_robots=2", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
     conf = tmp_path / "config.toml"
     C.save(cfg, conf)
     router = runner.start_router(tmp_path, endpoint)
@@ -523,7 +528,7 @@ def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
 
 def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
     router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5"])
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
     out = tmp_path / "emu"
     error = {}
 
@@ -560,7 +565,8 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
 def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
     out = tmp_path / "run"
     proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3",
-                                      "--set", "run.watchdog_s=2"), stderr=subprocess.PIPE)
+                                      "--set", "run.watchdog_s=2", "--set", NEVER_CONVERGES),
+                            stderr=subprocess.PIPE)
     try:
         wait_for(run_started(out, rows=1), 60, "the run to start")
         family = psutil.Process(proc.pid).children(recursive=True)
