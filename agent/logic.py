@@ -58,10 +58,9 @@ class RobotLogic:
         cmd = command["cmd"]
         if cmd in ("crash", "stop"):
             return cmd
-        if cmd == "start" and self.mode == "idle":
-            self.mode = "run"
-        elif cmd == "resume":
-            self.mode = "run"
+        if (cmd == "start" and self.mode == "idle") or \
+                (cmd == "resume" and self.mode in ("frozen", "silent")):
+            self.mode = "run"  # a resume undoes a failure; only the start starts a robot
         elif cmd == "freeze":
             self.mode = "frozen"
         elif cmd == "silent":

@@ -53,6 +53,14 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str]) -> int
         return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop).loop()
 
 
+def next_deadline(deadline: float, now: float, period: float) -> tuple[float, bool]:
+    """The next tick's deadline after the tick due at ``deadline``, and whether that one is
+    already late. A late schedule restarts one period from ``now``: catching up would mean a
+    burst of ticks, and a tick right away one with almost no time to integrate."""
+    deadline += period
+    return (now + period, True) if deadline < now else (deadline, False)
+
+
 class Robot:
     """The zenoh driver of a :class:`RobotLogic`: wall clock, ring channels, liveliness."""
 
@@ -85,10 +93,8 @@ class Robot:
                 logic.tick(now, min(tick - last_tick, 3 * period))  # a stalled process must not jump
                 last_tick = tick
                 self._publish()
-                deadline += period
-                if deadline < time.monotonic():
-                    logic.counts["late_ticks"] += 1
-                    deadline = time.monotonic()  # do not catch up with a burst of ticks
+                deadline, late = next_deadline(deadline, time.monotonic(), period)
+                logic.counts["late_ticks"] += int(late)
                 # Between ticks, take messages in every network.poll_ms: a pose is then
                 # delivered (and its delay measured), and a command obeyed, to within poll_ms
                 # rather than a whole period.

@@ -95,10 +95,13 @@ def _run(args) -> int:
 
 
 def _interrupt_on_signals() -> None:
+    """Ctrl-C, a kill or a closed terminal all end a run the same way. SIGINT is set too: a
+    process started in the background of a non-interactive shell inherits it ignored, and
+    Python then leaves it ignored."""
     def interrupt(signum, frame):
-        raise KeyboardInterrupt  # a kill or a closed terminal ends the run like Ctrl-C
+        raise KeyboardInterrupt
 
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, interrupt)
 
 

@@ -22,20 +22,24 @@ class Sampler:
     def __init__(self, law: control.Law, grid: Grid, records: RunRecords):
         self.law, self.grid, self.records = law, grid, records
         self.H_initial = self.H = math.nan
-        self._prev: dict[int, np.ndarray] = {}
-        self._prev_t = 0.0
+        self._prev: dict[int, tuple[float, np.ndarray]] = {}  # id -> when, where
         self._next_draw = -math.inf
 
     def sample(self, t: float, positions: dict[int, np.ndarray], residuals: dict[int, float],
-               neighbors: dict[int, list[int]], counters: dict) -> None:
+               neighbors: dict[int, list[int]], counters: dict,
+               stamps: dict[int, float] | None = None) -> None:
+        """Record the state at ``t``. ``stamps`` are the times at which the positions held (a
+        robot's report is a little older than the sample), ``t`` for every robot if None."""
         ids = sorted(positions)
         P = np.array([positions[i] for i in ids]).reshape(-1, 2)
         self.H = control.cost(P, self.law, self.grid)
-        if not self._prev and math.isnan(self.H_initial):
+        if math.isnan(self.H_initial):
             self.H_initial = self.H
-        speed = max((float(np.linalg.norm(p - self._prev[i])) / (t - self._prev_t)
-                     for i, p in positions.items() if i in self._prev), default=0.0)
-        self._prev, self._prev_t = dict(positions), t
+        now = {i: ((stamps or {}).get(i, t), np.asarray(positions[i], float)) for i in ids}
+        speed = max((float(np.linalg.norm(p - self._prev[i][1])) / (when - self._prev[i][0])
+                     for i, (when, p) in now.items()
+                     if i in self._prev and when > self._prev[i][0]), default=0.0)
+        self._prev.update(now)
         draw = len(P) > 0 and t >= self._next_draw
         if draw:
             self._next_draw = t + DRAW_EVERY_S

@@ -177,7 +177,8 @@ class Supervisor:
         pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
-                            merge_counters(self.counters.values()))
+                            merge_counters(self.counters.values()),
+                            stamps={i: self.truth[i].t - self.t0 for i in pos})
         return residuals
 
     def _should_end(self, t: float) -> bool:

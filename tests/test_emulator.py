@@ -564,9 +564,12 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
 def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
     out = tmp_path / "run"
+    # SIGINT reaches a runner that started with it ignored, as a background job of a
+    # non-interactive shell does (CI scripts): Ctrl-C must work all the same
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sig == signal.SIGINT else None
     proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3",
                                       "--set", "run.watchdog_s=2", "--set", NEVER_CONVERGES),
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE, preexec_fn=ignore)
     try:
         wait_for(run_started(out, rows=1), 60, "the run to start")
         family = psutil.Process(proc.pid).children(recursive=True)

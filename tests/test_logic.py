@@ -33,7 +33,9 @@ def test_a_robot_moves_only_once_started_and_obeys_its_commands():
     start = robot.pos.copy()
     robot.tick(0.1, 0.1)
     assert (robot.pos == start).all() and robot.mode == "idle"
-    assert robot.obey({"cmd": "resume", "t": 0.1}, 0.1) is None and robot.mode == "run"
+    robot.obey({"cmd": "resume", "t": 0.05}, 0.05)
+    assert robot.mode == "idle"  # a resume undoes a failure: it does not start an idle robot
+    assert robot.obey({"cmd": "start", "t": 0.1}, 0.1) is None and robot.mode == "run"
     robot.obey({"cmd": "freeze", "t": 0.2}, 0.2)
     robot.tick(0.3, 0.1)
     assert (robot.pos == start).all()  # frozen
@@ -41,6 +43,8 @@ def test_a_robot_moves_only_once_started_and_obeys_its_commands():
     assert robot.pose(0.3) is None and robot.counts["sent"] == 0
     robot.tick(0.4, 0.1)
     assert not (robot.pos == start).all()  # silent robots move: alone, they cover all of Q
+    robot.obey({"cmd": "resume", "t": 0.45}, 0.45)
+    assert robot.mode == "run" and robot.pose(0.45) is not None
     assert robot.obey({"cmd": "crash", "t": 0.5}, 0.5) == "crash"
     assert robot.obey({"cmd": "stop", "t": 0.5}, 0.5) == "stop"
 
@@ -182,3 +186,12 @@ def _rows(out):
 
     with open(out / "trajectories.csv", newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+def test_a_late_tick_restarts_the_schedule_instead_of_ticking_again_at_once():
+    from swarm_emulator.agent.robot import next_deadline
+
+    assert next_deadline(1.0, 1.05, 0.1) == (1.1, False)
+    # the tick due at 1.0 ended at 1.25: the next is due one period later, not right away
+    # (which would integrate over almost no time) nor at 1.1 and 1.2 (a burst)
+    assert next_deadline(1.0, 1.25, 0.1) == (pytest.approx(1.35), True)

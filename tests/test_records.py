@@ -1,8 +1,9 @@
-"""The run-directory records: event log, metrics tail for the progress line."""
+"""The run-directory records: event log, metrics tail for the progress line, sampled speeds."""
 
+import numpy as np
+import pytest
 
-from swarm_emulator.supervisor.records import last_metrics_row
-from swarm_emulator.supervisor.records import EventLog, read_events
+from swarm_emulator.supervisor.records import EventLog, last_metrics_row, read_events
 
 
 def test_event_log_is_read_while_written(tmp_path):
@@ -24,3 +25,22 @@ def test_progress_reads_the_last_complete_metrics_row(tmp_path):
     assert last_metrics_row(path) == {"t": "4999", "H_alpha": str(1 / 5000), "n_alive": "10"}
     path.write_text("t,H_alpha,n_alive\r\n1,,0\r\n")  # no robot left: no H
     assert last_metrics_row(path)["H_alpha"] == "nan"
+
+
+def test_speeds_are_measured_over_the_reports_own_times(tmp_path):
+    from swarm_emulator.agent.control import Law
+    from swarm_emulator.agent.density import Grid, Uniform
+    from swarm_emulator.supervisor.records import RunRecords, read_metrics
+    from swarm_emulator.supervisor.sampling import Sampler
+
+    records = RunRecords(tmp_path)
+    sampler = Sampler(Law("voronoi", float("-inf")), Grid(10, Uniform()), records)
+    p = np.array([0.5, 0.5])
+    nb = {0: [], 1: []}
+    sampler.sample(0.0, {0: p, 1: p + 0.2}, {0: 0.1, 1: 0.1}, nb, {}, stamps={0: 0.0, 1: 0.0})
+    # the next sample comes 0.1 s later, but robot 0's report is 0.5 s newer than its last
+    # (it was late), and robot 1 sent nothing new
+    sampler.sample(0.1, {0: p + [0.1, 0.0], 1: p + 0.2}, {0: 0.1, 1: 0.1}, nb, {},
+                   stamps={0: 0.5, 1: 0.0})
+    records.close()
+    assert read_metrics(tmp_path / "metrics.csv")["max_speed"].tolist() == [0.0, pytest.approx(0.2)]
