@@ -42,7 +42,8 @@ def _scenario(text: str | None) -> Path | None:
 
 def _messages(summary: dict) -> str:
     delay = "" if summary["delay_mean_ms"] is None else \
-        f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms"
+        f", delay {summary['delay_mean_ms']:.2f} +- {summary['delay_std_ms']:.2f} ms " \
+        f"(p99 {summary['delay_p99_ms']:.1f})"
     return (f"messages sent {summary['sent']}, delivered {summary['delivered']}, "
             f"lost {summary['dropped_loss']}, out of range {summary['dropped_range']}{delay}")
 
@@ -90,7 +91,7 @@ def _run(args) -> int:
         return EXIT_INTERRUPTED
     figures.draw(run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
-          f"{_messages(summary)}")
+          f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s")
     return 0
 
 
@@ -191,7 +192,8 @@ def _supervisor(args) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (run_dir / "config.toml").exists():
         config_mod.save(cfg, run_dir / "config.toml")
-    return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir)
+    return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir,
+                           args.launched_at)
 
 
 def _run_id(text: str) -> str:
@@ -254,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--config", required=True, help="the run's resolved config.toml")
         if name == "supervisor":
             p.add_argument("--out", help="run directory (created if missing)")
+            p.add_argument("--launched-at", type=float, metavar="UNIX_TIME",
+                           help="when the run was launched, for the summary's startup_s "
+                                "(default: when this process started; the runner passes its own)")
         p.set_defaults(func=_agent if name == "agent" else _supervisor)
     return parser
 

@@ -165,7 +165,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     # the key space refuses '/', '*', '$', '?', '#': keep the directory's name readable but safe
     run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
     children: list[Child] = []
-    started = time.monotonic()
+    started, launched_at = time.monotonic(), time.time()
     try:
         if connect is None:
             children.append(start_local_router(run_dir))
@@ -174,7 +174,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             endpoint = session.check_endpoint(connect)
         conf = str(run_dir / "config.toml")
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
-                                                 "--config", conf, "--out", str(run_dir)),
+                                                 "--config", conf, "--out", str(run_dir),
+                                                 "--launched-at", repr(launched_at)),
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
         robots = []

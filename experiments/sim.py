@@ -37,9 +37,10 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as config_mod
-from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
+from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
-from swarm_emulator.supervisor.records import COUNTERS, EventLog, RunRecords, run_summary, write_json
+from swarm_emulator.supervisor.records import (COUNTERS, EventLog, RunRecords, delay_fields, run_summary,
+                                               write_json)
 from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 
@@ -102,7 +103,6 @@ class _Simulation:
         t_end = j / cfg.run.metrics_hz
         self.events.write("run_end", t_end, converged=converged, interrupted=False, failed=None)
         totals = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        mean, std = delay_mean_std(totals)
         t_converged = self.conv.t_converged if converged else None
         return run_summary(
             "sim", cfg, self.sampler.H_initial, self.sampler.H, t_converged, t_end,
@@ -111,8 +111,7 @@ class _Simulation:
             received=int(totals.get("received", 0)),
             malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
             malformed_truth=0, late_ticks=0,
-            delay_mean_ms=None if math.isnan(mean) else 1e3 * mean,
-            delay_std_ms=None if math.isnan(std) else 1e3 * std,
+            **delay_fields(totals),
             failures=self.failures, undetected=sorted(self.injected), lost=[],
             interrupted=False, failed=None, steps=self.ticks)
 

@@ -55,7 +55,7 @@ BACKENDS = ("sim", "emulator")
 OUTCOMES = (
     "converged", "t_converged", "H_initial", "H_final", "H_ref", "H_opt_n", "n_alive",
     "sent", "received", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms",
-    "late_ticks", "detection_latency_mean_s", "detection_latency_max_s", "recovery_s",
+    "delay_p99_ms", "late_ticks", "detection_latency_mean_s", "detection_latency_max_s", "recovery_s",
     "recovery_H_s",
 )
 RECOVERED = 0.01  # recovery_H_s: H back within this fraction of its final value, for good
@@ -207,6 +207,8 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
     columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES]
     done = {(int(r["cell"]), int(r["seed"])): r for r in read_results(results)
             if r.get("backend") == backend}
+    if done:  # rows of an older version may lack columns: one header for all from here on
+        _rewrite(results, columns, list(done.values()))
     todo = [c for c in expand(sweep) if (c.index, c.seed) not in done]
     for cell in todo:  # a run directory without its row was cut short: redo it
         shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
@@ -340,7 +342,7 @@ def outcomes(summary: dict, cfg: config_mod.Config, run_dir: Path) -> dict:
         "H_initial": summary["H_initial"], "H_final": summary["H_final"],
         "n_alive": len(summary["alive"]),
         **{k: summary.get(k) for k in ("sent", "received", "delivered", "dropped_loss", "dropped_range",
-                                       "delay_mean_ms", "late_ticks")},
+                                       "delay_mean_ms", "delay_p99_ms", "late_ticks")},
         "detection_latency_mean_s": sum(latencies) / len(latencies) if latencies else None,
         "detection_latency_max_s": max(latencies, default=None),
         # the survivors' re-convergence: from the last failure to convergence

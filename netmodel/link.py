@@ -99,6 +99,7 @@ class Receiver:
         self._delay_n = 0
         self._delay_sum = self._delay_sumsq = 0.0
         self._delay_min, self._delay_max = math.inf, -math.inf
+        self._hist: dict[str, int] = {}  # HIST_PREFIX + bin -> count of measured delays
 
     def _link(self, sender: int) -> _Link:
         link = self._links.get(sender)
@@ -165,6 +166,8 @@ class Receiver:
             self._delay_sumsq += d * d
             self._delay_min = min(self._delay_min, d)
             self._delay_max = max(self._delay_max, d)
+            key = f"{HIST_PREFIX}{delay_bin(d)}"
+            self._hist[key] = self._hist.get(key, 0) + 1
             out.append(msg)
         self._delivered += len(out)
         return out
@@ -192,6 +195,7 @@ class Receiver:
             "delay_sumsq": self._delay_sumsq,
             "delay_min": 0.0 if empty else self._delay_min,
             "delay_max": 0.0 if empty else self._delay_max,
+            **self._hist,
         }
 
 
@@ -209,6 +213,48 @@ def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int 
     out["delay_min"] = min(lows, default=0.0)
     out["delay_max"] = max(highs, default=0.0)
     return out
+
+
+# Measured delays are also counted in fixed bins, one counter per occupied bin, so that
+# percentiles survive the summing of counters over robots: 0.1 ms bins below 100 ms, 1 ms bins
+# below 1 s, 10 ms bins up to 60 s (a pose further from the receiver's clock is refused).
+HIST_PREFIX = "dh"
+_EDGES_MS = ((0.0, 0.1, 1000), (100.0, 1.0, 900), (1000.0, 10.0, 5900))  # start, width, bins
+
+
+def delay_bin(seconds: float) -> int:
+    """The histogram bin of a measured delay (negative ones, from clock offsets, in bin 0)."""
+    ms, first = max(0.0, seconds * 1e3), 0
+    for start, width, count in _EDGES_MS:
+        if ms < start + width * count:
+            return first + int((ms - start) // width)
+        first += count
+    return first - 1  # beyond the last edge: the last bin
+
+
+def _bin_middle(k: int) -> float:
+    """The middle of bin ``k``, in seconds."""
+    for start, width, count in _EDGES_MS:
+        if k < count:
+            return (start + (k + 0.5) * width) / 1e3
+        k -= count
+    raise ValueError("not a delay bin")
+
+
+def delay_percentile(c: Mapping[str, int | float], q: float) -> float:
+    """The ``q``-quantile (0 < q <= 1) of the measured delays in counters ``c`` (merged or not),
+    to within half a bin; NaN when there are none."""
+    bins = sorted((int(k[len(HIST_PREFIX):]), v) for k, v in c.items()
+                  if k.startswith(HIST_PREFIX) and k[len(HIST_PREFIX):].isdigit())
+    total = sum(v for _, v in bins)
+    if total == 0:
+        return math.nan
+    seen = 0
+    for k, v in bins:
+        seen += v
+        if seen >= q * total:
+            return _bin_middle(k)
+    return _bin_middle(bins[-1][0])
 
 
 def delay_mean_std(c: Mapping[str, int | float]) -> tuple[float, float]:

@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_emulator.netmodel.link import delay_mean_std
+from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile
 
 METRICS_COLUMNS = (
     "t", "H_alpha", "n_alive", "max_speed", "max_residual",
     "sent", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms", "delay_std_ms",
+    "delay_p50_ms", "delay_p99_ms",
 )
 # neighbors: the ids a robot used in its last control step (space separated; sim: everyone)
 TRAJECTORY_COLUMNS = ("t", "id", "x", "y", "neighbors")
@@ -81,6 +82,15 @@ def write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
     os.replace(tmp, path)
+
+
+def delay_fields(counters: dict) -> dict:
+    """The summary's measured-delay fields from merged counters (None where nothing arrived)."""
+    mean, std = delay_mean_std(counters)
+    values = {"delay_mean_ms": mean, "delay_std_ms": std,
+              "delay_p50_ms": delay_percentile(counters, 0.5),
+              "delay_p99_ms": delay_percentile(counters, 0.99)}
+    return {k: None if math.isnan(v) else 1e3 * v for k, v in values.items()}
 
 
 def run_summary(kind: str, cfg, H_initial: float, H_final: float, t_converged: float | None,
@@ -233,9 +243,11 @@ class RunRecords:
         robots), one trajectory row per robot, and the same state in the recording."""
         counters = counters or {}
         mean, std = delay_mean_std(counters)
+        p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
         self.metrics.row(t=t, H_alpha=H, n_alive=len(positions), max_speed=speed,
                          max_residual=residual,
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
+                         delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
         for i, p in positions.items():  # one sample's rows, flushed together
             self.trajectories.row(flush=False, t=t, id=i, x=float(p[0]), y=float(p[1]),

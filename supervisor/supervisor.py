@@ -29,10 +29,10 @@ import zenoh
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
-from swarm_emulator.netmodel.link import delay_mean_std, merge_counters
+from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (COUNTERS, EventLog, Recording, RunRecords,
-                                               run_summary, write_json)
+                                               delay_fields, run_summary, write_json)
 from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
@@ -43,7 +43,11 @@ class RunFailed(RuntimeError):
     """The run could not go on; the message says why in one line."""
 
 
-def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path) -> int:
+def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
+         launched_at: float | None = None) -> int:
+    """Supervise run ``run``; ``launched_at`` (Unix time) is when the whole run was launched,
+    for the start-up time in the summary (default: when this process started)."""
+    launched_at = time.time() if launched_at is None else launched_at
     stopping = session.stop_on_signals()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -53,7 +57,7 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path) -
         return EXIT_FAILED
     try:
         with z:
-            return Supervisor(cfg, run, z, run_dir, stopping).run()
+            return Supervisor(cfg, run, z, run_dir, stopping, launched_at).run()
     except RunFailed as exc:
         print(f"supervisor: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -61,8 +65,9 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path) -
 
 class Supervisor:
     def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path,
-                 stopping: threading.Event):
+                 stopping: threading.Event, launched_at: float):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
+        self.launched_at = launched_at
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
         self.law = control.law_from_config(cfg.control)
@@ -125,7 +130,8 @@ class Supervisor:
         records = RunRecords(self.run_dir)  # opening the recording takes ~0.3 s: before t0
         self.sampler = Sampler(self.law, self.grid, records)
         self.t0 = time.time()
-        self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n)
+        self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n,
+                          startup_s=round(self.t0 - self.launched_at, 3))
         self.pending = sorted(self.cfg.failures, key=lambda f: f.at_s)
         self.conv = self._new_convergence()
         period = 1.0 / self.cfg.run.metrics_hz
@@ -193,7 +199,6 @@ class Supervisor:
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
         totals = merge_counters(self.counters.values())
-        mean, std = delay_mean_std(totals)
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
@@ -203,13 +208,13 @@ class Supervisor:
             malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
             malformed_truth=self.malformed_truth,
             late_ticks=int(totals.get("late_ticks", 0)),
-            delay_mean_ms=None if math.isnan(mean) else 1e3 * mean,
-            delay_std_ms=None if math.isnan(std) else 1e3 * std,
+            **delay_fields(totals),
             failures=self.failures,
             undetected=sorted(self.injected),
             lost=sorted(self.lost),
             interrupted=self.stopping.is_set(),
-            failed=failed)
+            failed=failed,
+            startup_s=self.t0 - self.launched_at)
         write_json(self.run_dir / "summary.json", summary)
 
     # ---- inputs ---------------------------------------------------------------------------

@@ -300,6 +300,14 @@ def test_measured_loss_and_delay_match_the_configuration(tmp_path):
     # the added waits do not depend on the draw, so they only add variance: the spread is at
     # least the jitter's, less the standard error of a standard deviation, sigma / sqrt(2 n)
     assert s["delay_std_ms"] >= jitter * (1 - Z / math.sqrt(2 * n))
+    # the percentiles come from every robot's delay histogram, summed: the median of the draw
+    # is the latency (a symmetric jitter), and the waits only add, so the measured median is
+    # at least the latency less its standard error (1.25 sigma / sqrt(n)) and half a bin
+    assert s["delay_p50_ms"] >= latency - Z * 1.25 * jitter / math.sqrt(n) - 0.05
+    # (Cantelli: less than 1 % of any distribution lies 10 standard deviations above its mean)
+    assert s["delay_p50_ms"] < s["delay_p99_ms"] <= s["delay_mean_ms"] + 10 * s["delay_std_ms"]
+    m = read_metrics(out / "metrics.csv")
+    assert m["delay_p99_ms"][-1] == pytest.approx(s["delay_p99_ms"], abs=1.0)
 
 
 def test_crashing_three_of_ten_robots(tmp_path):
@@ -604,6 +612,8 @@ def test_the_default_swarm_run(tmp_path):
     assert r.returncode == 0, r.stderr
     s = read_summary(tmp_path / "run")
     assert s["converged"] and len(s["alive"]) == 10 and s["H_final"] < s["H_initial"]
+    # from the runner's launch to t0 (router, 11 processes, every token), within run.startup_timeout_s
+    assert 0 < s["startup_s"] < 60 and f"start-up {s['startup_s']:.1f} s" in r.stdout
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
     assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
     # The README's claim: the emulated swarm converges like the reference simulator.

@@ -138,6 +138,12 @@ def test_the_network_model_applies_in_the_simulator(tmp_path):
     # U(0, 5) ms more, so the mean is 52.5 ms
     sd = math.sqrt(10 ** 2 + 5 ** 2 / 12)
     assert abs(s["delay_mean_ms"] - 52.5) < 4 * sd / math.sqrt(s["delivered"])
+    # The robots tick in phase and poll on one 5 ms grid, so each measured delay is the
+    # latency rounded up to that grid: its median is the multiple of 5 ms at or above the
+    # latency's median (50 ms), to within the histogram's half bin of 0.05 ms (and float
+    # rounding of the poll instants, which may put 55 ms just below the bin edge).
+    assert min(abs(s["delay_p50_ms"] - m) for m in (50.0, 55.0)) <= 0.1
+    assert s["delay_p50_ms"] < s["delay_p99_ms"]
     # the neighbours used were in range when they sent (0.25 / s for at most staleness + 1 tick)
     traj = read_trajectories(out / "trajectories.csv")
     at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in _rows(out)}

@@ -343,3 +343,22 @@ def test_merge_counters():
     assert m["delivered"] == 2 and m["delay_n"] == 2
     assert m["delay_min"] == m["delay_max"] == 1.0  # the idle receiver's 0.0 is not a minimum
     assert all(math.isnan(v) for v in delay_mean_std(idle))
+
+
+def test_delay_percentiles_from_the_histogram_match_the_delays_to_half_a_bin():
+    from swarm_emulator.netmodel.link import delay_percentile
+
+    rng = np.random.default_rng(7)
+    a = Receiver(0, 3, 0, NetworkConfig())
+    b = Receiver(0, 3, 0, NetworkConfig())
+    delays = np.concatenate([rng.exponential(0.004, 3000), rng.uniform(0.1, 2.0, 50)])
+    for k, d in enumerate(delays):  # release every message at now = sent_at + d
+        r = a if k % 2 else b
+        r.offer(1 + k % 2, k, 100.0, (0.5, 0.5), (0.5, 0.5), 100.0)
+        r.release(100.0 + d)
+    merged = merge_counters([a.counters(), b.counters()])  # percentiles survive the merge
+    for q in (0.5, 0.9, 0.99):
+        exact = np.quantile(delays, q, method="inverted_cdf")
+        half_bin = 0.05e-3 if exact < 0.1 else 0.5e-3
+        assert abs(delay_percentile(merged, q) - exact) <= half_bin + 1e-12
+    assert np.isnan(delay_percentile(Receiver(0, 3, 0, NetworkConfig()).counters(), 0.5))
