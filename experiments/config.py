@@ -235,19 +235,22 @@ def scenario_path(text: str | Path, relative_to: Path | None = None) -> Path:
     return named_file(text, SCENARIOS, "scenario", relative_to)
 
 
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict; a missing or malformed file is one line naming it."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: {what} file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+
+
 def load(path: str | Path | None = None, overrides: list[str] | None = None,
          values: dict[str, Any] | None = None) -> Config:
     """Load a config file (None: the built-in defaults), apply ``--set`` overrides, then
     ``values`` (dotted keys to parsed values, as a sweep sets them)."""
-    raw: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            raw = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: config file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    raw: dict[str, Any] = {} if path is None else read_toml(path, "config")
     from_file = raw.get("environment", {}).get("grid_file") if isinstance(raw.get("environment"), dict) else None
     raw = apply_values(apply_overrides(raw, overrides or []), values or {})
     env = raw.get("environment")

@@ -40,7 +40,6 @@ import shutil
 import signal
 import threading
 import uuid
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -110,12 +109,7 @@ def sweep_path(text: str) -> Path:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file; every problem is one line naming the file and key."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SweepError(f"{path}: sweep file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML ({exc})") from None
+    raw = config_mod.read_toml(path, "sweep")
     unknown = set(raw) - {"base", "seeds", "set", "grid"}
     if unknown:
         raise SweepError(f"{path}: {sorted(unknown)[0]}: unknown key (known: base, seeds, set, grid)")

@@ -66,6 +66,21 @@ def wait_for(predicate, timeout, what):
 NEVER_CONVERGES = "run.tolerance=1e-12"
 
 
+def run_in_background(cfg, out, **kw):
+    """``runner.run`` in a thread; the message of the RunError it may raise lands in the dict."""
+    error = {}
+
+    def go():
+        try:
+            runner.run(cfg, out, **kw)
+        except runner.RunError as exc:
+            error["e"] = str(exc)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    return thread, error
+
+
 def run_started(run_dir, rows=2):
     """The supervisor has started the robots and sampled more than ``rows`` times."""
     metrics = run_dir / "metrics.csv"
@@ -492,16 +507,7 @@ def is_robot(proc: psutil.Process, i: int) -> bool:
 def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
     out = tmp_path / "emu"
-    error = {}
-
-    def go():
-        try:
-            runner.run(cfg, out)
-        except runner.RunError as exc:
-            error["e"] = str(exc)
-
-    thread = threading.Thread(target=go)
-    thread.start()
+    thread, error = run_in_background(cfg, out)
     try:
         wait_for(run_started(out), 60, "the run to start")
         (victim,) = [p for p in psutil.Process().children(recursive=True) if is_robot(p, 1)]
@@ -538,16 +544,7 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
     router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
     out = tmp_path / "emu"
-    error = {}
-
-    def go():
-        try:
-            runner.run(cfg, out, connect=router.endpoint)
-        except runner.RunError as exc:
-            error["e"] = str(exc)
-
-    thread = threading.Thread(target=go)
-    thread.start()
+    thread, error = run_in_background(cfg, out, connect=router.endpoint)
     try:
         wait_for(run_started(out), 60, "the run to start")
         router.proc.kill()
