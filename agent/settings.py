@@ -128,8 +128,8 @@ class RobotTimes(Protocol):
     def connect_timeout_s(self) -> float: ...  # wait this long for the router
 
 
-class RobotScenario(Protocol):
-    """What a robot process reads of a scenario."""
+class Deployment(Protocol):
+    """The sections every process of a run reads: the robots, their law, phi."""
 
     @property
     def swarm(self) -> SwarmConfig: ...
@@ -137,6 +137,11 @@ class RobotScenario(Protocol):
     def control(self) -> ControlConfig: ...
     @property
     def environment(self) -> EnvironmentConfig: ...
+
+
+class RobotScenario(Deployment, Protocol):
+    """What a robot process reads of a scenario."""
+
     @property
     def network(self) -> NetworkConfig: ...
     @property

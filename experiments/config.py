@@ -51,8 +51,8 @@ class Config:
         return self.control.effective_alpha
 
 
-SECTIONS = {"swarm": SwarmConfig, "control": ControlConfig, "environment": EnvironmentConfig,
-            "network": NetworkConfig, "run": RunConfig}
+# section name -> its dataclass, read off Config so the two cannot disagree
+SECTIONS = {name: cls for name, cls in typing.get_type_hints(Config).items() if name != "failures"}
 
 
 def validate(cfg: Config) -> None:

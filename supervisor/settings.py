@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from swarm_emulator.agent.settings import ControlConfig, EnvironmentConfig, SwarmConfig
+from swarm_emulator.agent.settings import Deployment
 from swarm_emulator.netmodel.settings import require
 
 # crash: SIGKILL; stop: a clean exit; freeze: stops moving, keeps talking; silent: keeps moving,
@@ -64,15 +64,9 @@ def validate_failures(failures: tuple[Failure, ...], run: RunConfig, n_robots: i
                     f"robot {rid} does not exist (swarm.n_robots = {n_robots})")
 
 
-class SupervisedScenario(Protocol):
+class SupervisedScenario(Deployment, Protocol):
     """What the supervisor reads of a scenario."""
 
-    @property
-    def swarm(self) -> SwarmConfig: ...
-    @property
-    def control(self) -> ControlConfig: ...
-    @property
-    def environment(self) -> EnvironmentConfig: ...
     @property
     def run(self) -> RunConfig: ...
     @property
