@@ -358,10 +358,12 @@ def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[f
     return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
 
 
-def voronoi_cost(P: np.ndarray, density: Density) -> float:
-    """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells."""
+def voronoi_cost(P: np.ndarray, density: Density, cells: list[np.ndarray] | None = None) -> float:
+    """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (``voronoi_cells(P)``, made
+    here unless the caller has them already)."""
     P = np.asarray(P, float)
-    return sum(cell_integrals(c, P[i], density)[2] for i, c in enumerate(voronoi_cells(P)))
+    cells = voronoi_cells(P) if cells is None else cells
+    return sum(cell_integrals(c, P[i], density)[2] for i, c in enumerate(cells))
 
 
 # ---- potential field herding (8)-(10) -----------------------------------------------------
@@ -465,15 +467,15 @@ def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
     return np.array([c.u for c in full_knowledge_controls(P, law, grid)]).reshape(-1, 2)
 
 
-def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
-    """The cost the law descends: H_pot, H_V on polygons, or H_alpha on the grid (NaN for no
-    robots at all)."""
+def cost(P: np.ndarray, law: Law, grid: Grid, cells: list[np.ndarray] | None = None) -> float:
+    """The cost the law descends: H_pot, H_V on polygons (``cells``: the tessellation of P, if
+    the caller has it), or H_alpha on the grid (NaN for no robots at all)."""
     if len(P) == 0:
         return math.nan
     if law.kind == "potential":
         return potential_cost(P)
     if law.voronoi:
-        return voronoi_cost(P, grid.density)
+        return voronoi_cost(P, grid.density, cells)
     return mixing_cost(P, grid, law.alpha, law.prior_w)
 
 

@@ -32,7 +32,12 @@ class Sampler:
         robot's report is a little older than the sample), ``t`` for every robot if None."""
         ids = sorted(positions)
         P = np.array([positions[i] for i in ids]).reshape(-1, 2)
-        self.H = control.cost(P, self.law, self.grid)
+        draw = len(P) > 0 and t >= self._next_draw
+        if draw:
+            self._next_draw = t + DRAW_EVERY_S
+        # one tessellation serves the drawing and, for the Voronoi law, the cost
+        cells = control.voronoi_cells(P) if draw else None
+        self.H = control.cost(P, self.law, self.grid, cells)
         if math.isnan(self.H_initial):
             self.H_initial = self.H
         now = {i: ((stamps or {}).get(i, t), np.asarray(positions[i], float)) for i in ids}
@@ -40,11 +45,8 @@ class Sampler:
                      for i, (when, p) in now.items()
                      if i in self._prev and when > self._prev[i][0]), default=0.0)
         self._prev.update(now)
-        draw = len(P) > 0 and t >= self._next_draw
-        if draw:
-            self._next_draw = t + DRAW_EVERY_S
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=max(residuals.values(), default=math.nan), counters=counters,
-                            cells=control.voronoi_cells(P) if draw else None,
+                            cells=cells,
                             edges=[(i, j) for i in ids for j in neighbors[i] if j in positions]
                             if draw else None)
