@@ -39,8 +39,8 @@ from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
-from swarm_emulator.supervisor.records import (COUNTERS, EventLog, RunRecords, delay_fields, run_summary,
-                                               write_json)
+from swarm_emulator.supervisor.records import (EventLog, FailureBook, RunRecords, message_fields,
+                                               run_summary, write_json)
 from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 
@@ -76,8 +76,7 @@ class _Simulation:
         self.robots = {i: RobotLogic(cfg, i, t_start, grid) for i in range(cfg.swarm.n_robots)}
         self.gone: dict[int, RobotLogic] = {}  # crashed or stopped: their counters still count
         self.commands: dict[int, list[dict]] = {i: [] for i in self.robots}
-        self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
-        self.failures: list[dict] = []
+        self.book = FailureBook(events)
         self.pending = sorted(cfg.failures, key=lambda f: f.at_s)
         self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         self.sampler = Sampler(control.law_from_config(cfg.control), grid, records)
@@ -91,7 +90,7 @@ class _Simulation:
         while True:
             t_tick, t_sample = k / cfg.control.rate_hz, j / cfg.run.metrics_hz
             if t_sample <= t_tick + EPS:
-                if self._sample(t_sample, j) and not self.pending and not self.injected:
+                if self._sample(t_sample, j) and not self.pending and not self.book.awaiting:
                     converged = True
                     break
                 if t_sample >= cfg.run.duration_s - EPS or not self.robots:
@@ -107,12 +106,7 @@ class _Simulation:
         return run_summary(
             "sim", cfg, self.sampler.H_initial, self.sampler.H, t_converged, t_end,
             {i: r.pos for i, r in self.robots.items()},
-            **{c: int(totals.get(c, 0)) for c in COUNTERS},
-            received=int(totals.get("received", 0)),
-            malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
-            malformed_truth=0, late_ticks=0,
-            **delay_fields(totals),
-            failures=self.failures, undetected=sorted(self.injected), lost=[],
+            **message_fields(totals), malformed_truth=0, **self.book.summary(), lost=[],
             interrupted=False, failed=None, steps=self.ticks)
 
     # ---- the robots -----------------------------------------------------------------------
@@ -129,14 +123,14 @@ class _Simulation:
                     if action == "stop":
                         robot.stop()
                     self.gone[i] = self.robots.pop(i)
-                    self._detected(i, t, "liveliness", ("crash", "stop"))
+                    self.book.detected(i, t, "liveliness", ("crash", "stop"))
                     break
             self.commands[i].clear()
             if i not in self.robots:
                 continue
             robot.tick(t, self.dt)
             if robot.mode in ("frozen", "silent"):
-                self._detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
+                self.book.detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
         for i, robot in self.robots.items():
             if (pose := robot.pose(t)) is None:
                 continue
@@ -171,19 +165,5 @@ class _Simulation:
 
     def _inject(self, failure, t: float) -> None:
         for r in failure.robots:
-            if r not in self.robots:
-                self.events.write("failure_skipped", t, robot=r, mode=failure.mode, reason="not alive")
-                continue
-            self.events.write("failure_injected", t, robot=r, mode=failure.mode)
-            self.records.recording.log_event(t, f"robot {r}: {failure.mode} injected")
-            self.injected[r] = (failure.mode, t)
-            self.commands[r].append({"cmd": failure.mode, "t": t})
-
-    def _detected(self, i: int, t: float, by: str, expected: tuple[str, ...]) -> None:
-        if i in self.injected and self.injected[i][0] in expected:
-            mode, t_injected = self.injected.pop(i)
-            latency = t - t_injected
-            self.events.write("failure_detected", t, robot=i, mode=mode, by=by,
-                              latency_s=round(latency, 6))
-            self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
-                                  "detected_at": t, "latency_s": latency, "by": by})
+            if self.book.inject(r, failure.mode, t, r in self.robots, self.records.recording):
+                self.commands[r].append({"cmd": failure.mode, "t": t})

@@ -78,19 +78,58 @@ class EventLog:
         self._file.close()
 
 
+class FailureBook:
+    """The failures of a run as both backends record them: each injection (or its skip, for a
+    robot already gone) in events.jsonl and the recording, the ones still awaiting detection,
+    and each detection with its latency."""
+
+    def __init__(self, events: EventLog):
+        self.events = events
+        self.awaiting: dict[int, tuple[str, float]] = {}  # robot -> mode, t injected
+        self.detections: list[dict] = []
+
+    def inject(self, robot: int, mode: str, t: float, alive: bool, recording: Recording) -> bool:
+        """Record the injection at ``t``; True when the robot is alive and must be told."""
+        if not alive:
+            self.events.write("failure_skipped", t, robot=robot, mode=mode, reason="not alive")
+            return False
+        self.events.write("failure_injected", t, robot=robot, mode=mode)
+        recording.log_event(t, f"robot {robot}: {mode} injected")
+        self.awaiting[robot] = (mode, t)
+        return True
+
+    def detected(self, robot: int, t: float, by: str, expected: tuple[str, ...]) -> bool:
+        """Record a detection if ``robot`` awaits one of the ``expected`` failures; whether so."""
+        if robot not in self.awaiting or self.awaiting[robot][0] not in expected:
+            return False
+        mode, t_injected = self.awaiting.pop(robot)
+        latency = t - t_injected
+        self.events.write("failure_detected", t, robot=robot, mode=mode, by=by,
+                          latency_s=round(latency, 6))
+        self.detections.append({"robot": robot, "mode": mode, "injected_at": t_injected,
+                                "detected_at": t, "latency_s": latency, "by": by})
+        return True
+
+    def summary(self) -> dict:
+        return {"failures": self.detections, "undetected": sorted(self.awaiting)}
+
+
 def write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
     os.replace(tmp, path)
 
 
-def delay_fields(counters: dict) -> dict:
-    """The summary's measured-delay fields from merged counters (None where nothing arrived)."""
-    mean, std = delay_mean_std(counters)
-    values = {"delay_mean_ms": mean, "delay_std_ms": std,
-              "delay_p50_ms": delay_percentile(counters, 0.5),
-              "delay_p99_ms": delay_percentile(counters, 0.99)}
-    return {k: None if math.isnan(v) else 1e3 * v for k, v in values.items()}
+def message_fields(totals: dict) -> dict:
+    """The summary's message counts and measured delays, from the robots' counters merged
+    (delays None where nothing arrived)."""
+    mean, std = delay_mean_std(totals)
+    delays = {"delay_mean_ms": mean, "delay_std_ms": std,
+              "delay_p50_ms": delay_percentile(totals, 0.5),
+              "delay_p99_ms": delay_percentile(totals, 0.99)}
+    return {**{k: int(totals.get(k, 0)) for k in (*COUNTERS, "received", "late_ticks")},
+            "malformed": int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            **{k: None if math.isnan(v) else 1e3 * v for k, v in delays.items()}}
 
 
 def run_summary(kind: str, cfg, H_initial: float, H_final: float, t_converged: float | None,

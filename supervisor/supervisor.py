@@ -31,8 +31,8 @@ from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
-from swarm_emulator.supervisor.records import (COUNTERS, EventLog, Recording, RunRecords,
-                                               delay_fields, run_summary, write_json)
+from swarm_emulator.supervisor.records import (EventLog, FailureBook, Recording, RunRecords,
+                                               message_fields, run_summary, write_json)
 from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
@@ -75,8 +75,6 @@ class Supervisor:
         self.alive: set[int] = set()
         self.truth: dict[int, wire.Truth] = {}
         self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
-        self.injected: dict[int, tuple[str, float]] = {}  # awaiting detection: mode, t injected
-        self.failures: list[dict] = []
         self.lost: set[int] = set()  # robots whose token vanished without an injected failure
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.malformed_truth = 0
@@ -93,6 +91,7 @@ class Supervisor:
         self.cmd_pub = z.declare_publisher(keys.cmd_all)
         token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
+        self.book = FailureBook(self.events)
         try:
             self._wait_for_robots()
             return self._supervise()
@@ -145,7 +144,7 @@ class Supervisor:
                 self._inject_due(t, records.recording)
                 self._check_telemetry(now)
                 residuals = self._sample(t)
-                if self.conv.update(t, residuals) and not self.pending and not self.injected:
+                if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
                     converged = True
                     break
                 if self._should_end(t):
@@ -203,14 +202,9 @@ class Supervisor:
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
             {i: self.truth[i].p for i in self.alive},
-            **{k: int(totals.get(k, 0)) for k in COUNTERS},
-            received=int(totals.get("received", 0)),
-            malformed=int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            **message_fields(totals),
             malformed_truth=self.malformed_truth,
-            late_ticks=int(totals.get("late_ticks", 0)),
-            **delay_fields(totals),
-            failures=self.failures,
-            undetected=sorted(self.injected),
+            **self.book.summary(),
             lost=sorted(self.lost),
             interrupted=self.stopping.is_set(),
             failed=failed,
@@ -254,23 +248,14 @@ class Supervisor:
 
     def _inject(self, failure, t: float, rec: Recording) -> None:
         for r in failure.robots:
-            if r not in self.alive:
-                self.events.write("failure_skipped", t, robot=r, mode=failure.mode, reason="not alive")
-                continue
-            self.events.write("failure_injected", t, robot=r, mode=failure.mode)
-            rec.log_event(t, f"robot {r}: {failure.mode} injected")
-            self.injected[r] = (failure.mode, t)
-            self.z.put(self.keys.cmd(r), wire.encode_command(failure.mode, time.time()))
+            if self.book.inject(r, failure.mode, t, r in self.alive, rec):
+                self.z.put(self.keys.cmd(r), wire.encode_command(failure.mode, time.time()))
 
     def _detected(self, i: int, now: float, by: str, expected: tuple[str, ...]) -> None:
         t = self._t(now)
-        if i in self.injected and self.injected[i][0] in expected:
-            mode, t_injected = self.injected.pop(i)
-            latency = t - t_injected
-            self.events.write("failure_detected", t, robot=i, mode=mode, by=by, latency_s=round(latency, 6))
-            self.failures.append({"robot": i, "mode": mode, "injected_at": t_injected,
-                                  "detected_at": t, "latency_s": latency, "by": by})
-        elif by == "liveliness" and self.t0 is not None and not self.stopping_robots \
+        if self.book.detected(i, t, by, expected):
+            return
+        if by == "liveliness" and self.t0 is not None and not self.stopping_robots \
                 and not self.stopping.is_set():  # whoever stops us (the runner) stops them too
             self.lost.add(i)
             self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
