@@ -56,7 +56,8 @@ def _draw(runs, path: Path, fig_name: str) -> None:
     cols = len(runs)
     fig, axes = plt.subplots(2, cols, figsize=(3.4 * cols, 6.8), squeeze=False)
     for c, (scenario, cfg, run_dir) in enumerate(runs):
-        letter_top, letter_bottom = "abc"[c], "def"[c] if cols > 1 else "b"
+        # the paper's panels: (a)-(c) above and (d)-(f) below; a single column is (a), (b)
+        letter_top, letter_bottom = ("abc"[c], "def"[c]) if cols > 1 else ("a", "b")
         draw_scene(axes[0, c], run_dir, cfg, trails=True, cells=False)
         draw_scene(axes[1, c], run_dir, cfg, trails=False, cells=True)
         title = TITLES[scenario.split("_", 1)[1]]

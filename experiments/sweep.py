@@ -48,7 +48,7 @@ import numpy as np
 
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.settings import NetworkConfig
-from swarm_emulator.supervisor.records import read_metrics, read_summary
+from swarm_emulator.supervisor.records import CsvLog, read_metrics, read_summary
 
 BACKENDS = ("sim", "emulator")
 OUTCOMES = (
@@ -206,12 +206,12 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
     todo = [c for c in expand(sweep) if (c.index, c.seed) not in done]
     for cell in todo:  # a run directory without its row was cut short: redo it
         shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
-    writer = _RowWriter(results, columns)
+    writer = CsvLog(results, tuple(columns), append=True)  # one row per finished run
     jobs = jobs or default_jobs(backend, largest_swarm(sweep))
     try:
         for row in _rows_as_they_finish(sweep, todo, out, backend, jobs):
             done[(row["cell"], row["seed"])] = row
-            writer.write(row)
+            writer.row(**_texts(row))
             if progress:
                 progress(row)
     finally:
@@ -327,10 +327,11 @@ def outcomes(summary: dict, cfg: config_mod.Config, run_dir: Path) -> dict:
     recovery_H = None
     if last_failure is not None:
         m = read_metrics(run_dir / "metrics.csv")
-        t, H = m["t"], m["H_alpha"]
-        off = np.flatnonzero(~(np.abs(H - summary["H_final"]) <= RECOVERED * abs(summary["H_final"])))
-        settled = t[off[-1] + 1] if len(off) and off[-1] + 1 < len(t) else (t[0] if not len(off) else None)
-        recovery_H = None if settled is None else max(0.0, float(settled) - last_failure)
+        H_final = summary["H_final"]
+        outside = np.flatnonzero(~(np.abs(m["H_alpha"] - H_final) <= RECOVERED * abs(H_final)))
+        if len(outside) == 0 or outside[-1] + 1 < len(m["t"]):  # else: never settled
+            settled = m["t"][outside[-1] + 1] if len(outside) else m["t"][0]
+            recovery_H = max(0.0, float(settled) - last_failure)
     return {
         "converged": summary["converged"], "t_converged": t_conv,
         "H_initial": summary["H_initial"], "H_final": summary["H_final"],
@@ -343,25 +344,6 @@ def outcomes(summary: dict, cfg: config_mod.Config, run_dir: Path) -> dict:
         "recovery_s": t_conv - last_failure if t_conv is not None and last_failure is not None else None,
         "recovery_H_s": recovery_H,
     }
-
-
-class _RowWriter:
-    """results.csv, one row appended and flushed per finished run."""
-
-    def __init__(self, path: Path, columns: list[str]):
-        new = not path.exists() or path.stat().st_size == 0
-        self._file = open(path, "a", newline="")
-        self._writer = csv.DictWriter(self._file, columns, extrasaction="ignore")
-        if new:
-            self._writer.writeheader()
-            self._file.flush()
-
-    def write(self, row: dict) -> None:
-        self._writer.writerow({k: _cell_text(v) for k, v in row.items()})
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
 
 
 def _cell_text(v: Any) -> Any:
@@ -384,11 +366,15 @@ def read_results(path: Path) -> list[dict]:
     return list(csv.DictReader(text.splitlines()))
 
 
+def _texts(row: dict) -> dict:
+    return {k: _cell_text(v) for k, v in row.items()}
+
+
 def _rewrite(path: Path, columns: list[str], rows: list[dict]) -> None:
+    """results.csv anew, atomically: these rows, in this order, under this header."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, columns, extrasaction="ignore")
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: _cell_text(v) for k, v in row.items()})
+    log = CsvLog(tmp, tuple(columns))
+    for row in rows:
+        log.row(flush=False, **_texts(row))
+    log.close()
     os.replace(tmp, path)

@@ -37,14 +37,17 @@ COUNTERS = ("sent", "delivered", "dropped_loss", "dropped_range")
 
 
 class CsvLog:
-    """A CSV file with a fixed header, flushed after every row (or every batch of rows)."""
+    """A CSV file with a fixed header, flushed after every row (or every batch of rows);
+    ``append`` continues a file that has that header already."""
 
-    def __init__(self, path: Path, columns: tuple[str, ...]):
+    def __init__(self, path: Path, columns: tuple[str, ...], append: bool = False):
         self.columns = columns
-        self._file = open(path, "w", newline="")
+        continued = append and path.exists() and path.stat().st_size > 0
+        self._file = open(path, "a" if continued else "w", newline="")
         self._writer = csv.writer(self._file)
-        self._writer.writerow(columns)
-        self._file.flush()
+        if not continued:
+            self._writer.writerow(columns)
+            self._file.flush()
 
     def row(self, flush: bool = True, **values) -> None:
         self._writer.writerow([_fmt(values.get(c, "")) for c in self.columns])
