@@ -118,14 +118,15 @@ def _sweep(args) -> int:
         f"{Path(args.sweep).stem}-{args.backend}-{time.strftime('%Y%m%d-%H%M%S')}"
     cells = sweep.expand(spec)
     done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
+    jobs = args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))
     print(f"swarm sweep: {len(cells)} runs ({len(cells) // len(spec.seeds)} cells x "
-          f"{len(spec.seeds)} seeds) on the {args.backend} backend, "
-          f"{args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))} at once; {out}", file=sys.stderr)
+          f"{len(spec.seeds)} seeds) on the {args.backend} backend, {jobs} at once; {out}",
+          file=sys.stderr)
     _interrupt_on_signals()
     start = time.perf_counter()
     with tqdm(total=len(cells), initial=min(done, len(cells)), unit="run", file=sys.stderr) as bar:
         try:
-            rows = sweep.run_sweep(spec, out, args.backend, args.jobs, args.resume,
+            rows = sweep.run_sweep(spec, out, args.backend, jobs, args.resume,
                                    progress=lambda row: bar.update())
         except KeyboardInterrupt:
             bar.close()

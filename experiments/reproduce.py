@@ -13,6 +13,8 @@ import csv
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments import figures, runner, sim
+from swarm_emulator.experiments.figures import draw_scene, plt
 
 FIGURES = {
     "fig5": ("fig5_voronoi", "fig5_min_variance", "fig5_consensus"),
@@ -25,8 +27,6 @@ TITLES = {"voronoi": "alpha = -inf (Voronoi)", "min_variance": "alpha = -1 (mini
 
 def reproduce(which: str, out: Path, backend: str = "sim") -> list[dict]:
     """Run and draw ``which`` ("fig5", "fig6", "fig7" or "all"); returns one row per panel."""
-    from swarm_emulator.experiments import figures, runner, sim
-
     names = list(FIGURES) if which == "all" else [which]
     out = Path(out)
     rows = []
@@ -51,8 +51,6 @@ def reproduce(which: str, out: Path, backend: str = "sim") -> list[dict]:
 
 
 def _draw(runs, path: Path, fig_name: str) -> None:
-    from swarm_emulator.experiments.figures import draw_scene, plt
-
     cols = len(runs)
     fig, axes = plt.subplots(2, cols, figsize=(3.4 * cols, 6.8), squeeze=False)
     for c, (scenario, cfg, run_dir) in enumerate(runs):

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments import runner, sim
 from swarm_emulator.netmodel.settings import NetworkConfig
 from swarm_emulator.supervisor.records import CsvLog, read_metrics, read_summary
 
@@ -253,8 +254,6 @@ def _run_cell_args(args: tuple) -> dict:
 def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
              stop: threading.Event | None = None) -> dict:
     """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run)."""
-    from swarm_emulator.experiments import runner, sim
-
     cfg = scenario(sweep, cell)
     run_dir = out / "runs" / cell.name
     run_dir.mkdir(parents=True)
@@ -291,8 +290,6 @@ def _reference(cfg: config_mod.Config, refs: Path, failures: bool = True,
     """The summary of the full-knowledge simulation of ``cfg`` (every robot hearing every other
     at once), optionally without its failures and with only ``n_robots`` of its robots; cached
     under ``refs`` by its config, so cells that differ only in the network share one."""
-    from swarm_emulator.experiments import sim
-
     changes: dict[str, Any] = {"network": NetworkConfig(topology="full")}
     if not failures:
         changes["failures"] = ()
