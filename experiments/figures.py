@@ -4,6 +4,7 @@ a run directory's ``trajectories.png`` (in the style of the paper's figures 5-7,
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from pathlib import Path
 
@@ -123,7 +124,7 @@ def draw_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
             if r.get(key, "") != "":
                 groups[tuple(r.get(k, "") for k in others)].append(r)
         fig, axes = plt.subplots(1, len(SWEEP_OUTCOMES), figsize=(3.6 * len(SWEEP_OUTCOMES), 3.4))
-        numeric = all(_float(v) == _float(v) for v in values)  # every value a number: a real axis
+        numeric = not any(math.isnan(_float(v)) for v in values)  # all numbers: a real axis
         xs = [_float(v) for v in values] if numeric else list(range(len(values)))
         for ax, (label, f) in zip(axes, SWEEP_OUTCOMES):
             for g, members in sorted(groups.items()):
