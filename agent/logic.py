@@ -44,7 +44,7 @@ class RobotLogic:
         self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
         self.neighbours: dict[int, tuple[int, float, np.ndarray]] = {}  # id -> seq, heard at, pos
         self.seq = 0
-        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
+        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "ticks": 0, "late_ticks": 0,
                        "nonfinite_control": 0}
         self.started_at = now
         self.last_supervisor: float | None = None
@@ -100,6 +100,7 @@ class RobotLogic:
         """Forget stale neighbours; unless idle or frozen, compute the control from the
         neighbours heard and move for ``dt`` seconds, never past the law's target point."""
         self.seq += 1
+        self.counts["ticks"] += 1
         stale = [j for j, (_, heard, _) in self.neighbours.items()
                  if now - heard > self.cfg.network.staleness_s]
         for j in stale:

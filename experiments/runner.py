@@ -11,6 +11,7 @@ supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -46,8 +47,13 @@ def _swarm(*args: str) -> list[str]:
 
 
 def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> Child:
+    """Start one child in its own session, logging to ``log``, and note its pid in
+    ``logs/processes.jsonl`` next to it (what a benchmark samples, and what a check for
+    orphans looks for: every process a run started, by pid)."""
     with open(log, "wb") as fh:
         proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=stdin, start_new_session=True)
+    with open(log.parent / "processes.jsonl", "a") as fh:
+        fh.write(json.dumps({"name": name, "pid": proc.pid, "log": log.name}) + "\n")
     return Child(name, proc, log)
 
 

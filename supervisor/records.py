@@ -130,7 +130,7 @@ def message_fields(totals: dict) -> dict:
     delays = {"delay_mean_ms": mean, "delay_std_ms": std,
               "delay_p50_ms": delay_percentile(totals, 0.5),
               "delay_p99_ms": delay_percentile(totals, 0.99)}
-    return {**{k: int(totals.get(k, 0)) for k in (*COUNTERS, "received", "late_ticks")},
+    return {**{k: int(totals.get(k, 0)) for k in (*COUNTERS, "received", "ticks", "late_ticks")},
             "malformed": int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
             **{k: None if math.isnan(v) else 1e3 * v for k, v in delays.items()}}
 
