@@ -1,17 +1,21 @@
 """One robot as its own OS process: ``swarm agent --id I --run RUN --connect EP --config FILE``.
 
-At ``control.rate_hz`` of wall-clock time the loop
+At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
+``PHASE_SLOTS`` phase slots (robots of a slot tick together; see :func:`first_deadline`), the loop
 
 1. drains the supervisor's commands and the pose messages zenoh delivered (ring-channel
-   subscribers polled here, so no Python runs in zenoh's callback threads);
+   subscribers polled here, so no Python runs in zenoh's callback threads); with a range-limited
+   topology it subscribes only to the cells of Q that can hold a neighbour
+   (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
 2. offers every pose to the network model, which drops it (range, loss) or holds it until its
    delivery time, and takes what is due; neighbours not heard from for ``network.staleness_s``
    are forgotten, which is how survivors learn about failures;
 3. computes its control from its own pose and those neighbours only (``agent.control``),
    integrates p' = u over the elapsed time with the speed limit, never past the point its law
    drives it to, inside Q;
-4. publishes its pose to the other robots, and its true state and counters to the supervisor
-   on a key that bypasses the network model.
+4. publishes its pose to the other robots on its cell's key, and its true state to the
+   supervisor on a key that bypasses the network model (with its counters once every
+   ``COUNTERS_EVERY_S`` and in its last report: they are most of a report's encoding cost).
 
 What the robot decides (steps 2 and 3, its mode, its watchdog) is
 :class:`agent.logic.RobotLogic`, which the simulator drives too; this module is its zenoh
@@ -23,20 +27,24 @@ router died leaves nothing behind.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.agent.settings import RobotScenario
-from swarm_emulator.netmodel import session, wire
+from swarm_emulator.netmodel import session, spatial, wire
 
 EXIT_WATCHDOG = 3
+PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadline)
+COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 
 
 def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str]) -> int:
@@ -53,12 +61,28 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str]) -> int
         return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop).loop()
 
 
+def first_deadline(wall: float, mono: float, period: float, robot_id: int) -> float:
+    """The monotonic time of a robot's first tick: on the wall clock's grid of ``period``, in
+    phase slot ``robot_id % PHASE_SLOTS`` (slots PHASE_SLOTS apart within a period).
+
+    Robots of one slot tick together, so their poses reach each receiver in bursts that zenoh
+    carries in few wake-ups; measured with 50 bare clients at 10 Hz, in-phase puts cost a third
+    of the CPU of evenly spread ones. More than one slot keeps the burst of control steps, and
+    with it the delay of the poses sent first, short (docs/benchmarks.md)."""
+    phase = (robot_id % PHASE_SLOTS) * period / PHASE_SLOTS
+    wait = (phase - wall) % period
+    return mono + (wait if wait > 1e-3 else wait + period)
+
+
 def next_deadline(deadline: float, now: float, period: float) -> tuple[float, bool]:
     """The next tick's deadline after the tick due at ``deadline``, and whether that one is
-    already late. A late schedule restarts one period from ``now``: catching up would mean a
-    burst of ticks, and a tick right away one with almost no time to integrate."""
+    already late. A late schedule skips to the first deadline of its grid at least half a
+    period after ``now``: catching up would mean a burst of ticks, a tick right away one with
+    almost no time to integrate, and leaving the grid would leave the robot's phase slot."""
     deadline += period
-    return (now + period, True) if deadline < now else (deadline, False)
+    if deadline >= now:
+        return deadline, False
+    return deadline + period * math.ceil((now + period / 2 - deadline) / period - 1e-9), True
 
 
 class Robot:
@@ -67,20 +91,35 @@ class Robot:
     def __init__(self, logic: RobotLogic, keys: session.Keys, z: zenoh.Session, stop: threading.Event):
         self.logic, self.keys, self.z, self.stop = logic, keys, z, stop
         self.id = logic.id
+        net = logic.cfg.network
+        self.cells = spatial.CellGrid(net.range if net.topology == "disk" else None)
+        self._centre: np.ndarray | None = None  # where the pose subscriptions were made
+        self.pose_subs: dict[tuple[int, int] | None, zenoh.Subscriber] = {}  # None: all cells
+        self.pose_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
+        self._ring = max(256, 8 * logic.n)  # a few periods of every robot's poses
+        self._counters_due = -math.inf
 
     def loop(self) -> int:
         keys, z, logic = self.keys, self.z, self.logic
         period = 1.0 / logic.cfg.control.rate_hz
         poll = logic.cfg.network.poll_ms / 1e3
-        self.poses = z.declare_subscriber(keys.pose_all, zenoh.handlers.RingChannel(max(256, 8 * logic.n)))
+        self._subscribe_near()
         self.cmds = [z.declare_subscriber(k, zenoh.handlers.RingChannel(64))
                      for k in (keys.cmd(self.id), keys.cmd_all)]
-        self.pose_pub = z.declare_publisher(keys.pose(self.id))
         self.truth_pub = z.declare_publisher(keys.truth(self.id))
         token = z.liveliness().declare_token(keys.robot_alive(self.id))  # last: alive means listening
         try:
-            last_tick = deadline = time.monotonic()
+            deadline = first_deadline(time.time(), time.monotonic(), period, self.id)
+            last_tick = deadline - period
             while not self.stop.is_set():
+                # Between ticks, take messages in every network.poll_ms: a pose is then
+                # delivered (and its delay measured), and a command obeyed, to within poll_ms
+                # rather than a whole period.
+                while (left := deadline - time.monotonic()) > 0 and not self.stop.is_set():
+                    time.sleep(min(left, poll))
+                    now = time.time()
+                    self._commands(now)
+                    self._receive(now)
                 now = time.time()
                 self._commands(now)
                 if self.stop.is_set():
@@ -93,22 +132,29 @@ class Robot:
                 logic.tick(now, min(tick - last_tick, 3 * period))  # a stalled process must not jump
                 last_tick = tick
                 self._publish()
+                self._subscribe_near()
                 deadline, late = next_deadline(deadline, time.monotonic(), period)
                 logic.counts["late_ticks"] += int(late)
-                # Between ticks, take messages in every network.poll_ms: a pose is then
-                # delivered (and its delay measured), and a command obeyed, to within poll_ms
-                # rather than a whole period.
-                while (left := deadline - time.monotonic()) > 0 and not self.stop.is_set():
-                    time.sleep(min(left, poll))
-                    now = time.time()
-                    self._commands(now)
-                    self._receive(now)
             logic.stop()
-            self._publish()  # the supervisor sees the clean exit in the telemetry too
+            self._publish(final=True)  # the supervisor sees the clean exit in the telemetry too
         finally:
-            for entity in (token, self.pose_pub, self.truth_pub, self.poses, *self.cmds):
+            for entity in (token, *self.pose_pubs.values(), self.truth_pub, *self.pose_subs.values(),
+                           *self.cmds):
                 entity.undeclare()
         return 0
+
+    def _subscribe_near(self) -> None:
+        """Subscribe to the pose cells that can hold a neighbour (netmodel.spatial), again
+        whenever the robot has moved far enough for that set to change."""
+        if not self.cells.moved_out(self._centre, self.logic.pos):
+            return
+        self._centre = self.logic.pos.copy()
+        want = self.cells.cells_near(self._centre) if self.cells.partitioned else {None}
+        for c in set(self.pose_subs) - want:
+            self.pose_subs.pop(c).undeclare()
+        for c in want - set(self.pose_subs):
+            key = self.keys.pose_all if c is None else self.keys.pose_cell(c)
+            self.pose_subs[c] = self.z.declare_subscriber(key, zenoh.handlers.RingChannel(self._ring))
 
     def _commands(self, now: float) -> None:
         for sub in self.cmds:
@@ -125,18 +171,28 @@ class Robot:
 
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
-        while (sample := self.poses.try_recv()) is not None:
-            pose = wire.decode_pose(sample.payload.to_bytes(), self.logic.n)
-            if pose is None or pose.id != session.key_id(sample.key_expr):
-                self.logic.refuse("pose")  # garbage, or an id its key does not carry
-                continue
-            self.logic.hear(pose, now)
+        for sub in self.pose_subs.values():
+            while (sample := sub.try_recv()) is not None:
+                pose = wire.decode_pose(sample.payload.to_bytes(), self.logic.n)
+                if pose is None or pose.id != session.key_id(sample.key_expr):
+                    self.logic.refuse("pose")  # garbage, or an id its key does not carry
+                    continue
+                self.logic.hear(pose, now)
         self.logic.take(now)
 
-    def _publish(self) -> None:
+    def _publish(self, final: bool = False) -> None:
+        """The pose on its cell's key, and the truth; the counters ride along once every
+        COUNTERS_EVERY_S and in the last report (encoding them is most of a report's cost)."""
         logic, sent_at = self.logic, time.time()
         if (pose := logic.pose(sent_at)) is not None:
-            self.pose_pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p))
+            cell = self.cells.cell(pose.p)
+            if (pub := self.pose_pubs.get(cell)) is None:
+                pub = self.pose_pubs[cell] = self.z.declare_publisher(self.keys.pose(self.id, cell))
+            pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p))
+        counters = {}
+        if final or sent_at >= self._counters_due:
+            self._counters_due = sent_at + COUNTERS_EVERY_S
+            counters = logic.counters()
         self.truth_pub.put(wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u,
                                              logic.mode, os.getpid(), logic.used(),
-                                             logic.counters(), logic.residual))
+                                             counters, logic.residual))

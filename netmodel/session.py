@@ -33,6 +33,13 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     return conf
 
 
+# The supervisor's commands (its heartbeat among them) go ahead of the poses and reports that
+# share a robot's link: zenoh keeps one queue per priority on every link, and express skips the
+# wait for a batch. A robot whose link is backed up with poses then still hears its supervisor
+# and does not give up on its watchdog.
+COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
+
+
 def stop_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM: every process of a run polls one in its loop."""
     stop = threading.Event()
@@ -65,15 +72,20 @@ class Keys:
         if not run or any(c in run for c in "/*$?#"):
             raise ValueError(f"run id {run!r}: must be non-empty without '/', '*', '$', '?', '#'")
         base = f"swarm/{run}"
-        self.pose_all = f"{base}/pose/*"
+        self.pose_all = f"{base}/pose/*/*"  # every cell (netmodel.spatial), every robot
         self.truth_all = f"{base}/truth/*"
         self.cmd_all = f"{base}/cmd/all"
         self.robot_alive_all = f"{base}/alive/robot/*"
         self.supervisor_alive = f"{base}/alive/supervisor"
         self._base = base
 
-    def pose(self, i: int) -> str:
-        return f"{self._base}/pose/{i}"
+    def pose(self, i: int, cell: tuple[int, int] = (0, 0)) -> str:
+        """Robot ``i``'s pose key while it is in ``cell`` of the run's netmodel.spatial grid."""
+        return f"{self._base}/pose/{cell[0]}_{cell[1]}/{i}"
+
+    def pose_cell(self, cell: tuple[int, int]) -> str:
+        """Every robot's pose while in ``cell``."""
+        return f"{self._base}/pose/{cell[0]}_{cell[1]}/*"
 
     def truth(self, i: int) -> str:
         return f"{self._base}/truth/{i}"

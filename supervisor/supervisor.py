@@ -88,7 +88,7 @@ class Supervisor:
         self.live_sub = z.liveliness().declare_subscriber(
             keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)
         self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(16 * self.n + 64))
-        self.cmd_pub = z.declare_publisher(keys.cmd_all)
+        self.cmd_pub = z.declare_publisher(keys.cmd_all, **session.COMMAND_QOS)
         token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
         self.book = FailureBook(self.events)
@@ -234,7 +234,8 @@ class Supervisor:
             old = self.truth.get(m.id)
             if old is None or m.seq > old.seq:
                 self.truth[m.id] = m
-                self.counters[m.id] = m.counters
+                if m.counters:  # robots send their counters only now and then (agent.robot)
+                    self.counters[m.id] = m.counters
                 self.last_truth = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
@@ -249,7 +250,8 @@ class Supervisor:
     def _inject(self, failure, t: float, rec: Recording) -> None:
         for r in failure.robots:
             if self.book.inject(r, failure.mode, t, r in self.alive, rec):
-                self.z.put(self.keys.cmd(r), wire.encode_command(failure.mode, time.time()))
+                self.z.put(self.keys.cmd(r), wire.encode_command(failure.mode, time.time()),
+                           **session.COMMAND_QOS)
 
     def _detected(self, i: int, now: float, by: str, expected: tuple[str, ...]) -> None:
         t = self._t(now)

@@ -422,7 +422,7 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
             for payload in bad_poses:
                 z.put(keys.pose(1), payload)
             z.put(keys.pose(3), good)  # a valid pose on another robot's key: foreign
-            z.put("swarm/fuzz/pose/99", wire.encode_pose(99, 1, time.time(), (0.5, 0.5)))
+            z.put(keys.pose(99), wire.encode_pose(99, 1, time.time(), (0.5, 0.5)))
             bad_cmds = [b"\x00", msgpack.packb({"v": 2, "cmd": "crash", "t": time.time()}),
                         msgpack.packb({"v": 1, "cmd": "explode", "t": time.time()}),
                         msgpack.packb({"v": 1, "cmd": "crash", "t": math.nan})]

@@ -198,6 +198,20 @@ def test_a_late_tick_restarts_the_schedule_instead_of_ticking_again_at_once():
     from swarm_emulator.agent.robot import next_deadline
 
     assert next_deadline(1.0, 1.05, 0.1) == (1.1, False)
-    # the tick due at 1.0 ended at 1.25: the next is due one period later, not right away
-    # (which would integrate over almost no time) nor at 1.1 and 1.2 (a burst)
-    assert next_deadline(1.0, 1.25, 0.1) == (pytest.approx(1.35), True)
+    # the tick due at 1.0 ended at 1.25: the next is due on the same grid (the robot's phase
+    # slot) at least half a period later, not right away (which would integrate over almost
+    # no time) nor at 1.1 and 1.2 (a burst)
+    assert next_deadline(1.0, 1.25, 0.1) == (pytest.approx(1.3), True)
+    assert next_deadline(1.0, 1.26, 0.1) == (pytest.approx(1.4), True)
+
+
+def test_first_ticks_fall_in_phase_slots_of_the_wall_clock_grid():
+    from swarm_emulator.agent.robot import PHASE_SLOTS, first_deadline
+
+    period, wall, mono = 0.1, 1000.0123, 50.0
+    for i in range(2 * PHASE_SLOTS):
+        first = first_deadline(wall, mono, period, i)
+        assert 1e-3 < first - mono <= period + 1e-3
+        phase = (wall + first - mono) % period  # on the wall clock
+        assert phase == pytest.approx((i % PHASE_SLOTS) * period / PHASE_SLOTS, abs=1e-9) or \
+            phase == pytest.approx(period, abs=1e-9) and i % PHASE_SLOTS == 0
