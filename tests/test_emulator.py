@@ -190,6 +190,20 @@ def test_a_range_limited_run_uses_only_neighbours_in_range(tmp_path):
     assert pairs > 0
     # and out-of-range robots were really out of the neighbour sets: someone had fewer than all
     assert min(len(r["neighbors"].split()) for r in rows) < cfg.swarm.n_robots - 1
+    # Robots clearly in range were neighbours: the spatially partitioned keys hid none of their
+    # poses (same slack, the other way round; rows from the first staleness_s may predate a pose)
+    n, close = cfg.swarm.n_robots, 0
+    for r in rows:
+        i = int(r["id"])
+        if float(r["t"]) < stale + period or not r["neighbors"]:
+            continue
+        for j in set(range(n)) - {i} - set(map(int, r["neighbors"].split())):
+            if (r["t"], j) in at:
+                assert np.linalg.norm(at[(r["t"], i)] - at[(r["t"], j)]) > radius - slack, (r, j)
+        close += 1
+    assert close > 0
+    # and zenoh carried fewer poses than a subscription to every robot would have
+    assert s["received"] < 0.9 * s["sent"] * (n - 1)
 
 
 def csvrows(path):
