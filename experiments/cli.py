@@ -75,6 +75,8 @@ def _run(args) -> int:
     cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
         _endpoint(args.connect)
+    if args.routers < 1 or (args.connect and args.routers != 1):
+        raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
     run_dir = new_run_dir(args.out, "run")
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
@@ -82,7 +84,8 @@ def _run(args) -> int:
 
     _interrupt_on_signals()
     try:
-        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress())
+        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
+                             routers=args.routers)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -174,7 +177,8 @@ def _endpoint(text: str) -> str:
 def _router(args) -> int:
     from swarm_emulator.netmodel import router
 
-    return router.main(_endpoint(args.listen), until_stdin_closes=args.until_stdin_closes)
+    return router.main(_endpoint(args.listen), until_stdin_closes=args.until_stdin_closes,
+                       connect=[_endpoint(e) for e in args.connect])
 
 
 def _agent(args) -> int:
@@ -221,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="use this running router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.add_argument("--routers", type=int, default=1, metavar="K",
+                   help="start K meshed routers and spread the robots over them, as on K hosts "
+                        "(default: 1)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")
@@ -243,6 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                    help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to mesh with, e.g. on another host (repeatable)")
     p.add_argument("--until-stdin-closes", action="store_true",
                    help="also exit when stdin reaches its end (the runner holds it as a pipe)")
     p.set_defaults(func=_router)

@@ -65,14 +65,17 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
-    """Start ``swarm router`` and wait for the "listening" line in its log (the event that it
-    accepts connections; a log file rather than a pipe, which could fill and block it)."""
-    log = run_dir / "logs" / "router.log"
+def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tuple[str, ...] = (),
+                 name: str = "router") -> Child:
+    """Start ``swarm router`` (meshed with the routers at ``mesh``) and wait for the
+    "listening" line in its log (the event that it accepts connections, and is linked to its
+    mesh; a log file rather than a pipe, which could fill and block it)."""
+    log = run_dir / "logs" / f"{name.replace(' ', '-')}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     # stdin is a pipe only we hold: if this process dies, even by SIGKILL, the router sees EOF
-    child = _spawn("router", _swarm("router", "--listen", endpoint, "--until-stdin-closes"), log,
-                   stdin=subprocess.PIPE)
+    argv = _swarm("router", "--listen", endpoint, "--until-stdin-closes",
+                  *[a for m in mesh for a in ("--connect", m)])
+    child = _spawn(name, argv, log, stdin=subprocess.PIPE)
     try:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -88,12 +91,13 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
         raise
 
 
-def start_local_router(run_dir: Path, attempts: int = 3) -> Child:
+def start_local_router(run_dir: Path, attempts: int = 3, mesh: tuple[str, ...] = (),
+                       name: str = "router") -> Child:
     """A router on a free loopback port; another run may take the port between our choice and
     the router's bind, so a port found busy is replaced by another."""
     for attempt in range(attempts):
         try:
-            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}")
+            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", mesh=mesh, name=name)
         except RunError as exc:
             if "in use" not in str(exc) or attempt == attempts - 1:
                 raise
@@ -159,8 +163,12 @@ class Progress:
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
-        stop: threading.Event | None = None) -> dict:
+        stop: threading.Event | None = None, routers: int = 1) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
+
+    Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
+    first, with robot i a client of router ``i % routers`` and the supervisor of the first, as
+    a run spread over that many hosts would be.
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
@@ -175,9 +183,12 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     try:
         if connect is None:
             children.append(start_local_router(run_dir))
-            endpoint = children[0].endpoint
+            for k in range(1, routers):
+                children.append(start_local_router(run_dir, mesh=(children[0].endpoint,), name=f"router {k}"))
+            endpoints = [c.endpoint for c in children]
         else:
-            endpoint = session.check_endpoint(connect)
+            endpoints = [session.check_endpoint(connect)]
+        endpoint = endpoints[0]
         conf = str(run_dir / "config.toml")
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
                                                  "--config", conf, "--out", str(run_dir),
@@ -187,7 +198,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
-                                                      "--connect", endpoint, "--config", conf),
+                                                      "--connect", endpoints[i % len(endpoints)],
+                                                      "--config", conf),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
@@ -209,9 +221,9 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
         return read_summary(run_dir)
     finally:
-        # the router last, so the others can still say goodbye through it
-        stop_all([c for c in children if c.name != "router"])
-        stop_all([c for c in children if c.name == "router"])
+        # the routers last, so the others can still say goodbye through them
+        stop_all([c for c in children if not c.name.startswith("router")])
+        stop_all([c for c in children if c.name.startswith("router")])
 
 
 def _check_children(children: list[Child], run_dir: Path) -> None:

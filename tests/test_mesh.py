@@ -1,0 +1,36 @@
+"""A run spread over two meshed routers (``swarm run --routers 2``), as over two hosts, on loopback."""
+
+import csv
+import json
+
+import numpy as np
+
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.experiments.sim import simulate
+from helpers import GRID3
+
+
+def test_a_run_across_two_routers_matches_the_simulation_as_one_router_does(tmp_path):
+    # the scenario and the bound of test_emulator's one-router comparison with the simulator
+    start = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
+    cfg = C.load(None, ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
+                        'environment.density="uniform"', f"swarm.initial={start.tolist()}",
+                        "run.tolerance=1e-3", "run.duration_s=40"])
+    emu = runner.run(cfg, tmp_path / "emu", routers=2)
+    (tmp_path / "sim").mkdir()
+    ref = simulate(cfg, tmp_path / "sim")
+    assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
+    a = np.array([emu["final_positions"][str(i)] for i in range(9)])
+    b = np.array([ref["final_positions"][str(i)] for i in range(9)])
+    assert np.abs(a - b).max() < 0.02
+    # two routers, the second linked to the first; robots on both used robots on the other
+    procs = [json.loads(x) for x in (tmp_path / "emu" / "logs" / "processes.jsonl").read_text().splitlines()]
+    assert [p["name"] for p in procs if p["name"].startswith("router")] == ["router", "router 1"]
+    first = (tmp_path / "emu" / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
+    assert f"meshed with {first}" in (tmp_path / "emu" / "logs" / "router-1.log").read_text()
+    with open(tmp_path / "emu" / "trajectories.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    final = {int(r["id"]): set(map(int, r["neighbors"].split())) for r in rows if r["t"] == rows[-1]["t"]}
+    # robot i is a client of router i % 2; on the full topology it hears all 8 others
+    assert all(final[i] == set(range(9)) - {i} for i in range(9))
