@@ -233,8 +233,9 @@ class Recording:
         rec.set_time("t", duration=t)
         ids = sorted(positions)
         pts = np.array([positions[i] for i in ids]).reshape(-1, 2)
+        # ids as a numpy array: rerun converts a Python list of them ~100x slower
         rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
-                                            class_ids=ids))
+                                            class_ids=np.asarray(ids, np.uint16)))
         for i in ids:
             self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(positions[i]))
         self._last = (t, ids)
@@ -256,7 +257,7 @@ class Recording:
     def _log_trails(self, t: float, ids: list[int]) -> None:
         self._rec.set_time("t", duration=t)
         self._rec.log("world/trails", self._rr.LineStrips2D([np.array(self._trails[i]) for i in ids],
-                                                            radii=0.003, class_ids=ids))
+                                                            radii=0.003, class_ids=np.asarray(ids, np.uint16)))
 
     def log_event(self, t: float, text: str) -> None:
         self._rec.set_time("t", duration=t)
