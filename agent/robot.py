@@ -39,14 +39,15 @@ from swarm_emulator.netmodel import session, wire
 EXIT_WATCHDOG = 3
 
 
-def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str]) -> int:
-    """Run robot ``robot_id`` until stopped; returns the process exit status."""
+def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None) -> int:
+    """Run robot ``robot_id`` until stopped; returns the process exit status. ``auth``: its
+    credentials for a secured router (``netmodel.security``)."""
     if not 0 <= robot_id < cfg.swarm.n_robots:
         print(f"robot {robot_id}: --id must be in [0, {cfg.swarm.n_robots})", file=sys.stderr)
         return 2
     stop = session.stop_on_signals()
     control.tune_allocator()
-    z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}")
+    z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}", auth)
     if z is None:
         return 1
     with z:

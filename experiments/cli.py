@@ -75,6 +75,9 @@ def _run(args) -> int:
     cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
         _endpoint(args.connect)
+        if args.secure:
+            raise config_mod.ConfigError("--secure starts its own router with fresh secrets; with "
+                                         "--connect, start that router with --secure-dir instead")
     run_dir = new_run_dir(args.out, "run")
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
@@ -82,7 +85,8 @@ def _run(args) -> int:
 
     _interrupt_on_signals()
     try:
-        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress())
+        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
+                             secure=args.secure)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -172,16 +176,43 @@ def _endpoint(text: str) -> str:
 
 
 def _router(args) -> int:
-    from swarm_emulator.netmodel import router
+    from swarm_emulator.netmodel import router, security
 
-    return router.main(_endpoint(args.listen), until_stdin_closes=args.until_stdin_closes)
+    endpoint = _endpoint(args.listen)
+    if (args.run is None) != (args.robots is None):
+        raise config_mod.ConfigError("--run and --robots go together (they write fresh secrets)")
+    if args.run is not None:
+        if args.secure_dir is None:
+            raise config_mod.ConfigError("--run/--robots write secrets into --secure-dir DIR: give it")
+        if args.robots < 1:
+            raise config_mod.ConfigError(f"--robots {args.robots}: must be >= 1")
+        try:
+            security.write_run_secrets(Path(args.secure_dir), _run_id(args.run), args.robots)
+        except security.SecurityError as exc:
+            raise config_mod.ConfigError(f"--secure-dir {exc}") from None
+        print(f"router: wrote passwords, ACL and one .cred file per process for run {args.run} "
+              f"into {args.secure_dir}; give each host only its own .cred file", file=sys.stderr)
+    return router.main(endpoint, until_stdin_closes=args.until_stdin_closes,
+                       secure_dir=None if args.secure_dir is None else Path(args.secure_dir))
+
+
+def _credentials(path: str | None):
+    from swarm_emulator.netmodel import security
+
+    if path is None:
+        return None
+    try:
+        return security.read_credentials(Path(path))
+    except security.SecurityError as exc:
+        raise config_mod.ConfigError(f"--credentials {exc}") from None
 
 
 def _agent(args) -> int:
     from swarm_emulator.agent import robot
 
     cfg = config_mod.load(args.config)
-    return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect])
+    return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
+                      auth=_credentials(args.credentials))
 
 
 def _supervisor(args) -> int:
@@ -194,7 +225,7 @@ def _supervisor(args) -> int:
     if not (run_dir / "config.toml").exists():
         config_mod.save(cfg, run_dir / "config.toml")
     return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir,
-                           args.launched_at)
+                           args.launched_at, auth=_credentials(args.credentials))
 
 
 def _run_id(text: str) -> str:
@@ -221,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="use this running router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.add_argument("--secure", action="store_true",
+                   help="start the router with fresh per-run credentials and an ACL (in "
+                        "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")
@@ -245,6 +279,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
     p.add_argument("--until-stdin-closes", action="store_true",
                    help="also exit when stdin reaches its end (the runner holds it as a pipe)")
+    p.add_argument("--secure-dir", metavar="DIR",
+                   help="admit only the users of DIR/passwords and enforce DIR/acl.json "
+                        "(each process then needs --credentials DIR/<user>.cred)")
+    p.add_argument("--run", help="with --robots: first write fresh secrets for this run id into "
+                                 "the new or empty --secure-dir")
+    p.add_argument("--robots", type=int, metavar="N", help="with --run: the run's swarm.n_robots")
     p.set_defaults(func=_router)
 
     for name, help_text in (("agent", "one robot process"), ("supervisor", "the supervisor process")):
@@ -255,6 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
         p.add_argument("--config", required=True, help="the run's resolved config.toml")
+        p.add_argument("--credentials", metavar="FILE",
+                       help="log in to a secured router with this file's one line user:password "
+                            f"(mode 0600; {'robot-<id>' if name == 'agent' else 'supervisor'}.cred "
+                            "from the router's --secure-dir)")
         if name == "supervisor":
             p.add_argument("--out", help="run directory (created if missing)")
             p.add_argument("--launched-at", type=float, metavar="UNIX_TIME",

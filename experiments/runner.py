@@ -5,6 +5,9 @@ has loaded zenoh) in its own session, so it can be ended by its process group, a
 processes this runner started are ever signalled. The runner itself opens no zenoh session: it
 follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
 
+With ``secure`` the run's router admits only the run's own processes, each as its own user
+and allowed only its own keys (``netmodel.security``); the secrets live in ``RUN_DIR/secrets``.
+
 The run fails (non-zero exit, a one-line reason naming the process) when the router, the
 supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it cleanly.
 """
@@ -24,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
-from swarm_emulator.netmodel import session
+from swarm_emulator.netmodel import security, session
 from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary
 
 
@@ -59,14 +62,17 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
+def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0,
+                 secure_dir: Path | None = None) -> Child:
     """Start ``swarm router`` and wait for the "listening" line in its log (the event that it
-    accepts connections; a log file rather than a pipe, which could fill and block it)."""
+    accepts connections; a log file rather than a pipe, which could fill and block it).
+    ``secure_dir``: the run's secrets (``netmodel.security``), which the router enforces."""
     log = run_dir / "logs" / "router.log"
     log.parent.mkdir(parents=True, exist_ok=True)
+    secure = [] if secure_dir is None else ["--secure-dir", str(secure_dir)]
     # stdin is a pipe only we hold: if this process dies, even by SIGKILL, the router sees EOF
-    child = _spawn("router", _swarm("router", "--listen", endpoint, "--until-stdin-closes"), log,
-                   stdin=subprocess.PIPE)
+    child = _spawn("router", _swarm("router", "--listen", endpoint, "--until-stdin-closes", *secure),
+                   log, stdin=subprocess.PIPE)
     try:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -82,12 +88,12 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
         raise
 
 
-def start_local_router(run_dir: Path, attempts: int = 3) -> Child:
+def start_local_router(run_dir: Path, attempts: int = 3, secure_dir: Path | None = None) -> Child:
     """A router on a free loopback port; another run may take the port between our choice and
     the router's bind, so a port found busy is replaced by another."""
     for attempt in range(attempts):
         try:
-            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}")
+            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", secure_dir=secure_dir)
         except RunError as exc:
             if "in use" not in str(exc) or attempt == attempts - 1:
                 raise
@@ -153,35 +159,50 @@ class Progress:
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
-        stop: threading.Event | None = None) -> dict:
+        stop: threading.Event | None = None, secure: bool = False) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
+
+    ``secure``: write fresh credentials and the ACL of this run into ``run_dir/secrets`` and
+    start the router with them, each process logging in as its own user (only with the
+    router started here, not with ``connect``).
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
     started here are ended before it returns or raises."""
+    if secure and connect is not None:
+        raise ValueError("secure runs start their own router: connect must be None")
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
     # the key space refuses '/', '*', '$', '?', '#': keep the directory's name readable but safe
     run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
+    secret_dir = run_dir / "secrets" if secure else None
+    if secret_dir is not None:
+        security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots)
+
+    def login(user: str) -> list[str]:
+        return [] if secret_dir is None else ["--credentials", str(security.cred_path(secret_dir, user))]
+
     children: list[Child] = []
     started, launched_at = time.monotonic(), time.time()
     try:
         if connect is None:
-            children.append(start_local_router(run_dir))
+            children.append(start_local_router(run_dir, secure_dir=secret_dir))
             endpoint = children[0].endpoint
         else:
             endpoint = session.check_endpoint(connect)
         conf = str(run_dir / "config.toml")
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
                                                  "--config", conf, "--out", str(run_dir),
-                                                 "--launched-at", repr(launched_at)),
+                                                 "--launched-at", repr(launched_at),
+                                                 *login(security.SUPERVISOR)),
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
-                                                      "--connect", endpoint, "--config", conf),
+                                                      "--connect", endpoint, "--config", conf,
+                                                      *login(security.robot_user(i))),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0

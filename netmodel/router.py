@@ -2,33 +2,45 @@
 
 Multicast scouting and gossip are off and it listens on loopback unless told otherwise. It prints
 one line, ``router listening on <endpoint>``, once it accepts connections (the runner waits for
-that line), and closes its session on SIGINT/SIGTERM.
+that line), and closes its session on SIGINT/SIGTERM. With a secret directory
+(``netmodel.security``) it admits only the users of its password file and enforces its ACL.
 """
 
 from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 
 import zenoh
 
-from swarm_emulator.netmodel import session
+from swarm_emulator.netmodel import security, session
 
 
-def main(listen: str, until_stdin_closes: bool = False) -> int:
+def main(listen: str, until_stdin_closes: bool = False, secure_dir: Path | None = None) -> int:
     """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
-    stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router."""
+    stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router.
+    ``secure_dir``: admit only its users, with its ACL (``security.read_router_secrets``)."""
     session.check_endpoint(listen)
+    secure = {}
+    if secure_dir is not None:
+        try:
+            secrets = security.read_router_secrets(secure_dir)
+        except security.SecurityError as exc:
+            print(f"router: {exc}", file=sys.stderr)
+            return 2
+        secure = {"passwords_file": secrets.passwords, "access_control": secrets.acl}
     done = session.stop_on_signals()
     if until_stdin_closes:
         threading.Thread(target=lambda: (sys.stdin.buffer.read(), done.set()), daemon=True).start()
     try:
-        z = zenoh.open(session.config("router", listen=[listen]))
+        z = zenoh.open(session.config("router", listen=[listen], **secure))
     except zenoh.ZError as exc:
         print(f"router: cannot listen on {listen}: {exc}", file=sys.stderr)
         return 1
     with z:
-        print(f"router listening on {listen}", flush=True)
+        print(f"router listening on {listen}"
+              f"{f' (users and ACL of {secure_dir})' if secure_dir is not None else ''}", flush=True)
         while not done.wait(0.5):
             pass
     return 0

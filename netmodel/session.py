@@ -18,9 +18,14 @@ import threading
 import zenoh
 
 def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
-           connect_timeout_s: float = 15.0) -> zenoh.Config:
+           connect_timeout_s: float = 15.0, auth=None, passwords_file=None,
+           access_control: dict | None = None) -> zenoh.Config:
     """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints; a
-    client waits up to ``connect_timeout_s`` for its router."""
+    client waits up to ``connect_timeout_s`` for its router.
+
+    Security (``netmodel.security``): a client logs in with ``auth`` (its ``.user`` and
+    ``.password``); a router admits the users of ``passwords_file`` (``user:password`` lines)
+    and enforces ``access_control``, the section of that name in zenoh's config."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -30,6 +35,13 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if mode != "router":
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
+    if auth is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(auth.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(auth.password))
+    if passwords_file is not None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(passwords_file)))
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 
@@ -91,11 +103,14 @@ def key_id(key: str) -> int | None:
     return int(tail) if tail.isdigit() and len(tail) < 7 else None
 
 
-def open_client(connect: list[str], timeout_s: float, who: str) -> zenoh.Session | None:
-    """A client session, or None after printing one line that names ``who`` and the endpoints."""
+def open_client(connect: list[str], timeout_s: float, who: str, auth=None) -> zenoh.Session | None:
+    """A client session, or None after printing one line that names ``who`` and the endpoints.
+    ``auth`` (``security.Credentials``) logs in to a secured router; a secured router refuses a
+    client without or with wrong credentials by letting its connect time out."""
     try:
-        return zenoh.open(config("client", connect=connect, connect_timeout_s=timeout_s))
+        return zenoh.open(config("client", connect=connect, connect_timeout_s=timeout_s, auth=auth))
     except zenoh.ZError as exc:
-        print(f"{who}: cannot reach a router at {', '.join(connect)} within {timeout_s:g} s ({exc})",
+        hint = "" if auth is None else f" as user {auth.user} (are the credentials right?)"
+        print(f"{who}: cannot reach a router at {', '.join(connect)} within {timeout_s:g} s{hint} ({exc})",
               file=sys.stderr)
         return None

@@ -44,15 +44,16 @@ class RunFailed(RuntimeError):
 
 
 def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
-         launched_at: float | None = None) -> int:
+         launched_at: float | None = None, auth=None) -> int:
     """Supervise run ``run``; ``launched_at`` (Unix time) is when the whole run was launched,
-    for the start-up time in the summary (default: when this process started)."""
+    for the start-up time in the summary (default: when this process started); ``auth``: its
+    credentials for a secured router (``netmodel.security``)."""
     launched_at = time.time() if launched_at is None else launched_at
     stopping = session.stop_on_signals()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     control.tune_allocator()
-    z = session.open_client(connect, cfg.run.connect_timeout_s, "supervisor")
+    z = session.open_client(connect, cfg.run.connect_timeout_s, "supervisor", auth)
     if z is None:
         return EXIT_FAILED
     try:

@@ -1,0 +1,196 @@
+"""Who may speak in a run: zenoh user/password authentication and an access-control list.
+
+Without it any process that reaches the router can publish poses or commands into a run. With
+it (``swarm router --secure-dir DIR``, ``swarm run --secure``) the router admits only the users
+in its password file, and lets each say only what its part of the run needs:
+
+* ``robot-<i>`` may put its own pose and truth, hold its own liveliness token, and subscribe to
+  the poses and to its own and the broadcast commands;
+* ``supervisor`` may put commands, hold its token, and subscribe to truth and to the robots'
+  liveliness.
+
+Everything else is denied, in both directions (zenoh's ``default_permission = "deny"``): a
+robot's put on another robot's pose key or on a command key is dropped by the router and never
+reaches a subscriber. The rules are written from :class:`session.Keys`, so they follow its key
+space; a robot's pose rule is ``.../pose/**/<id>``, which covers its pose whatever
+partitioning sits between ``pose`` and the id (robot ids end every per-robot key, see
+``session.key_id``).
+
+A run's secret directory holds ``passwords`` (the router's ``user:password`` lines), ``acl.json``
+(the ``access_control`` section) and one ``<user>.cred`` per process (its own single
+``user:password`` line), all mode 0600 in a 0700 directory: hand each host only its own
+``.cred`` file. docs/middleware.md says how the zenoh behaviour this relies on was measured.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import stat
+from dataclasses import dataclass
+from pathlib import Path
+
+from swarm_emulator.netmodel.session import Keys
+
+PASSWORDS = "passwords"
+ACL = "acl.json"
+SUPERVISOR = "supervisor"
+
+
+class SecurityError(ValueError):
+    """A secret file is missing, malformed or readable by others; the message names it."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    user: str
+    password: str
+
+    def __repr__(self) -> str:  # never print a password into a log
+        return f"Credentials(user={self.user!r})"
+
+
+def robot_user(i: int) -> str:
+    return f"robot-{i}"
+
+
+def cred_path(secret_dir: Path, user: str) -> Path:
+    return Path(secret_dir) / f"{user}.cred"
+
+
+def _chunks_before_wildcard(key_expr: str) -> list[str]:
+    chunks = key_expr.split("/")
+    n = next((k for k, c in enumerate(chunks) if "*" in c or "$" in c), len(chunks))
+    return chunks[:n]
+
+
+def subtree(key_expr: str) -> str:
+    """Everything under the fixed part of ``key_expr``: ``a/b/*`` -> ``a/b/**``."""
+    return "/".join(_chunks_before_wildcard(key_expr) + ["**"])
+
+
+def own(key_expr_all: str, i: int) -> str:
+    """The keys of robot ``i`` in the family ``key_expr_all`` (e.g. ``Keys.pose_all``), with any
+    chunks between the fixed part and the id: ``a/pose/*`` -> ``a/pose/**/3``."""
+    return "/".join(_chunks_before_wildcard(key_expr_all) + ["**", str(i)])
+
+
+def _rule(rule_id: str, messages: list[str], flow: str, key_exprs: list[str]) -> dict:
+    return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow",
+            "key_exprs": sorted(set(key_exprs))}
+
+
+def acl(run: str, n_robots: int) -> dict:
+    """The ``access_control`` section for run ``run`` with robots 0 .. n_robots - 1.
+
+    Ingress is what a process sends to the router, egress what the router forwards to it."""
+    keys = Keys(run)
+    cmds = [keys.cmd_all] + [keys.cmd(i) for i in range(n_robots)]
+    rules, subjects, policies = [], [], []
+
+    def grant(user: str, own_rules: list[dict]) -> None:
+        rules.extend(own_rules)
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"rules": [r["id"] for r in own_rules], "subjects": [user]})
+
+    for i in range(n_robots):
+        u = robot_user(i)
+        grant(u, [
+            _rule(f"{u}-says", ["put"], "ingress", [own(keys.pose_all, i), keys.truth(i)]),
+            _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.robot_alive(i)]),
+            _rule(f"{u}-listens", ["declare_subscriber"], "ingress",
+                  [subtree(keys.pose_all), keys.cmd(i), keys.cmd_all]),
+            _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.pose_all), keys.cmd(i), keys.cmd_all]),
+            # a client sends a put only where it knows of a subscriber: it must learn of those
+            # on the keys it publishes (the declarations say only who listens where)
+            _rule(f"{u}-is-heard", ["declare_subscriber"], "egress",
+                  [subtree(keys.pose_all), subtree(keys.truth_all)]),
+        ])
+    u = SUPERVISOR
+    grant(u, [
+        _rule(f"{u}-says", ["put"], "ingress", cmds),
+        _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.supervisor_alive]),
+        _rule(f"{u}-listens", ["declare_subscriber"], "ingress", [subtree(keys.truth_all)]),
+        _rule(f"{u}-watches", ["declare_liveliness_subscriber", "liveliness_query"], "ingress",
+              [subtree(keys.robot_alive_all)]),
+        _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.truth_all)]),
+        _rule(f"{u}-sees", ["liveliness_token"], "egress", [subtree(keys.robot_alive_all)]),
+        _rule(f"{u}-is-heard", ["declare_subscriber"], "egress", cmds),
+    ])
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _write_secret(path: Path, text: str) -> None:
+    """Create ``path`` readable by its owner only, from the first byte (no window at 0644)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+
+
+def write_run_secrets(secret_dir: Path, run: str, n_robots: int) -> list[str]:
+    """Write fresh random credentials and the ACL for a run into the new or empty directory
+    ``secret_dir`` (mode 0700, files 0600); returns the users."""
+    secret_dir = Path(secret_dir)
+    if secret_dir.exists() and any(secret_dir.iterdir()):
+        raise SecurityError(f"{secret_dir}: exists and is not empty; not overwriting secrets")
+    secret_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(secret_dir, 0o700)
+    users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR]
+    creds = {u: Credentials(u, secrets.token_urlsafe(24)) for u in users}  # no ':' in urlsafe
+    _write_secret(secret_dir / PASSWORDS, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
+    _write_secret(secret_dir / ACL, json.dumps(acl(run, n_robots), indent=1) + "\n")
+    for c in creds.values():
+        _write_secret(cred_path(secret_dir, c.user), f"{c.user}:{c.password}\n")
+    return users
+
+
+def _private_text(path: Path) -> str:
+    path = Path(path)
+    try:
+        st = path.stat()
+        text = path.read_text()
+    except OSError as exc:
+        raise SecurityError(f"{path}: cannot read ({exc.strerror})") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise SecurityError(f"{path}: readable by others (mode {stat.S_IMODE(st.st_mode):04o}); "
+                            f"chmod 600 {path}")
+    return text
+
+
+def _parse_line(line: str, path: Path, lineno: int) -> Credentials:
+    user, colon, password = line.strip().partition(":")
+    if not colon or not user or not password:
+        raise SecurityError(f"{path}:{lineno}: expected user:password")
+    return Credentials(user, password)
+
+
+def read_credentials(path: Path) -> Credentials:
+    """One process's credentials: a file holding the single line ``user:password``."""
+    lines = [x for x in _private_text(path).splitlines() if x.strip()]
+    if len(lines) != 1:
+        raise SecurityError(f"{path}: expected one line user:password, found {len(lines)}")
+    return _parse_line(lines[0], Path(path), 1)
+
+
+@dataclass(frozen=True)
+class RouterSecrets:
+    passwords: Path  # zenoh reads it itself (``dictionary_file``)
+    acl: dict
+
+
+def read_router_secrets(secret_dir: Path) -> RouterSecrets:
+    """The password file and ACL of ``secret_dir``, checked before zenoh sees them."""
+    secret_dir = Path(secret_dir)
+    passwords = secret_dir / PASSWORDS
+    for k, line in enumerate(_private_text(passwords).splitlines(), 1):
+        if line.strip():
+            _parse_line(line, passwords, k)
+    try:
+        rules = json.loads(_private_text(secret_dir / ACL))
+    except json.JSONDecodeError as exc:
+        raise SecurityError(f"{secret_dir / ACL}: not JSON ({exc})") from None
+    if not isinstance(rules, dict) or rules.get("enabled") is not True:
+        raise SecurityError(f"{secret_dir / ACL}: expected an access_control object with enabled = true")
+    return RouterSecrets(passwords.resolve(), rules)
