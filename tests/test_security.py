@@ -1,0 +1,266 @@
+"""Only a run's own processes may speak: credentials, the ACL, and a secured run.
+
+The ACL's rules are checked twice: against a model of zenoh's decision (allow when a rule's key
+expression includes the message's; zenoh's ``policy_decision_point``) for every key a process
+uses, and through a real router process on loopback, where forged messages must never reach a
+subscriber. Waits are on events (a message arriving, a process exiting), never fixed sleeps.
+"""
+
+import json
+import os
+import stat
+import subprocess
+import time
+
+import psutil
+import pytest
+import zenoh
+
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.netmodel import security, session
+from swarm_emulator.supervisor.records import read_events, read_summary
+from helpers import swarm_cli
+
+RUN = "sec"
+
+
+@pytest.fixture(autouse=True)
+def no_process_left_behind():
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
+    yield
+    left = [p for p in me.children(recursive=True) if p.pid not in before]
+    gone, alive = psutil.wait_procs(left, timeout=10)
+    for p in alive:
+        p.kill()
+    assert not alive, f"processes left behind: {[(p.pid, p.cmdline()) for p in alive]}"
+
+
+def allowed(acl: dict, user: str, flow: str, message: str, key: str) -> bool:
+    """zenoh's decision with default_permission = deny and allow rules only: some rule of a
+    policy naming ``user`` covers the flow and message and has a key expression including ``key``."""
+    assert acl["default_permission"] == "deny"
+    subjects = {s["id"] for s in acl["subjects"] if user in s["usernames"]}
+    rule_ids = {r for p in acl["policies"] if subjects & set(p["subjects"]) for r in p["rules"]}
+    return any(r["id"] in rule_ids and flow in r["flows"] and message in r["messages"]
+               and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in r["key_exprs"])
+               for r in acl["rules"])
+
+
+def test_each_process_may_use_exactly_its_own_keys():
+    n, keys = 3, session.Keys(RUN)
+    acl = security.acl(RUN, n)
+    sup, r0, r1 = security.SUPERVISOR, security.robot_user(0), security.robot_user(1)
+    # everything the robots and the supervisor do (agent/robot.py, supervisor/supervisor.py)
+    for user, flow, message, key in [
+            (r0, "ingress", "put", keys.pose(0)), (r0, "ingress", "put", keys.truth(0)),
+            (r0, "ingress", "liveliness_token", keys.robot_alive(0)),
+            (r0, "ingress", "declare_subscriber", keys.pose_all),
+            (r0, "ingress", "declare_subscriber", keys.cmd(0)),
+            (r0, "ingress", "declare_subscriber", keys.cmd_all),
+            (r0, "egress", "put", keys.pose(1)), (r0, "egress", "put", keys.cmd(0)),
+            (r0, "egress", "put", keys.cmd_all),
+            (sup, "ingress", "put", keys.cmd_all), (sup, "ingress", "put", keys.cmd(2)),
+            (sup, "ingress", "liveliness_token", keys.supervisor_alive),
+            (sup, "ingress", "declare_subscriber", keys.truth_all),
+            (sup, "ingress", "declare_liveliness_subscriber", keys.robot_alive_all),
+            (sup, "egress", "put", keys.truth(1)),
+            (sup, "egress", "liveliness_token", keys.robot_alive(2))]:
+        assert allowed(acl, user, flow, message, key), (user, flow, message, key)
+    # a pose key with a spatial cell between "pose" and the id is still the robot's own
+    assert allowed(acl, r0, "ingress", "put", keys.pose_all.replace("*", "cell_2_3/0"))
+    other = session.Keys("another-run")
+    for user, flow, message, key in [
+            (r0, "ingress", "put", keys.pose(1)), (r1, "ingress", "put", keys.pose(10)),
+            (r0, "ingress", "put", keys.pose_all.replace("*", "cell_2_3/1")),
+            (r0, "ingress", "put", keys.truth(1)), (r0, "ingress", "put", keys.cmd_all),
+            (r0, "ingress", "put", keys.cmd(0)), (r0, "ingress", "delete", keys.pose(0)),
+            (r0, "ingress", "liveliness_token", keys.robot_alive(1)),
+            (r0, "ingress", "liveliness_token", keys.supervisor_alive),
+            (r0, "ingress", "declare_subscriber", keys.truth_all),
+            (r0, "ingress", "declare_subscriber", keys.cmd(1)),
+            (r0, "ingress", "declare_subscriber", f"swarm/{RUN}/**"),
+            (r0, "ingress", "declare_queryable", keys.pose(0)),
+            (r0, "egress", "put", keys.cmd(1)), (r0, "egress", "put", keys.truth(1)),
+            (r0, "ingress", "put", other.pose(0)),
+            (sup, "ingress", "put", keys.pose(0)), (sup, "ingress", "put", keys.truth(0)),
+            (sup, "ingress", "liveliness_token", keys.robot_alive(0)),
+            (sup, "ingress", "put", keys.cmd(n)),  # no such robot
+            (sup, "ingress", "put", other.cmd_all),
+            ("robot-7", "ingress", "put", keys.pose(7)), ("intruder", "ingress", "put", keys.cmd_all)]:
+        assert not allowed(acl, user, flow, message, key), (user, flow, message, key)
+
+
+def test_secrets_are_private_and_one_user_per_file(tmp_path):
+    d = tmp_path / "secrets"
+    users = security.write_run_secrets(d, RUN, 3)
+    assert users == ["robot-0", "robot-1", "robot-2", "supervisor"]
+    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    assert sorted(p.name for p in d.iterdir()) == sorted(
+        [security.PASSWORDS, security.ACL] + [f"{u}.cred" for u in users])
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in d.iterdir())
+    table = dict(line.split(":", 1) for line in (d / security.PASSWORDS).read_text().splitlines())
+    creds = [security.read_credentials(security.cred_path(d, u)) for u in users]
+    assert {c.user: c.password for c in creds} == table
+    assert len(set(table.values())) == len(users) and min(map(len, table.values())) >= 32
+    assert all(c.password not in repr(c) for c in creds)
+    assert json.loads((d / security.ACL).read_text()) == security.acl(RUN, 3)
+    with pytest.raises(security.SecurityError, match="not empty"):
+        security.write_run_secrets(d, RUN, 3)  # a second run never overwrites the first's
+
+
+@pytest.mark.parametrize("text, mode, match", [
+    ("robot-0:pw\n", 0o644, r"readable by others \(mode 0644\); chmod 600"),
+    ("robot-0\n", 0o600, r":1: expected user:password"),
+    ("robot-0:pw\nrobot-1:pw\n", 0o600, "expected one line user:password, found 2"),
+    ("", 0o600, "expected one line user:password, found 0")])
+def test_bad_credential_files_are_refused_naming_the_file(tmp_path, text, mode, match):
+    path = tmp_path / "robot-0.cred"
+    path.write_text(text)
+    os.chmod(path, mode)
+    with pytest.raises(security.SecurityError, match=match) as exc:
+        security.read_credentials(path)
+    assert str(exc.value).startswith(str(path)) and "\n" not in str(exc.value)
+
+
+def test_the_cli_refuses_bad_security_options_in_one_line(tmp_path):
+    conf = tmp_path / "c.toml"
+    C.save(C.load(None, ["swarm.n_robots=2"]), conf)
+    open_cred = tmp_path / "robot-1.cred"
+    open_cred.write_text("robot-1:pw\n")
+    os.chmod(open_cred, 0o644)
+    cases = [(["router", "--secure-dir", str(tmp_path / "none")], f"{tmp_path / 'none' / 'passwords'}"),
+             (["router", "--run", "x", "--robots", "2"], "--secure-dir"),
+             (["router", "--secure-dir", str(tmp_path), "--run", "x"], "--run and --robots"),
+             (["run", "--secure", "--connect", "tcp/127.0.0.1:7447"], "--secure"),
+             (["agent", "--id", "1", "--run", "x", "--connect", "tcp/127.0.0.1:7447", "--config", str(conf),
+               "--credentials", str(open_cred)], f"{open_cred}: readable by others")]
+    procs = [subprocess.Popen(swarm_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for args, _ in cases]
+    for p, (args, needle) in zip(procs, cases):
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 2, (args, err)
+        assert needle in err and len(err.strip().splitlines()) == 1, (args, err)
+
+
+@pytest.fixture
+def secured(tmp_path):
+    """A router process enforcing a fresh run's secrets: (endpoint, secret directory)."""
+    d = tmp_path / "secrets"
+    security.write_run_secrets(d, RUN, 3)
+    router = runner.start_local_router(tmp_path, secure_dir=d)
+    try:
+        yield router.endpoint, d
+    finally:
+        runner.stop_all([router])
+
+
+def test_clients_without_or_with_wrong_credentials_are_refused(tmp_path, secured):
+    endpoint, d = secured
+    conf = tmp_path / "c.toml"
+    C.save(C.load(None, ["swarm.n_robots=3", "run.connect_timeout_s=1"]), conf)
+    wrong = tmp_path / "wrong.cred"
+    security._write_secret(wrong, "robot-1:" + "x" * 32 + "\n")
+    stranger = tmp_path / "stranger.cred"
+    security._write_secret(stranger, "mallory:" + "x" * 32 + "\n")
+    common = ["--run", RUN, "--connect", endpoint, "--config", str(conf)]
+    cases = [(["agent", "--id", "1", *common], "robot 1", ""),
+             (["supervisor", *common, "--out", str(tmp_path / "run")], "supervisor", ""),
+             (["agent", "--id", "1", *common, "--credentials", str(wrong)], "robot 1", " as user robot-1"),
+             (["agent", "--id", "2", *common, "--credentials", str(stranger)], "robot 2", " as user mallory")]
+    procs = [subprocess.Popen(swarm_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              start_new_session=True) for args, _, _ in cases]
+    for p, (args, who, as_user) in zip(procs, cases):
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 1, (args, err)
+        line = err.strip()
+        assert "\n" not in line and line.startswith(
+            f"{who}: cannot reach a router at {endpoint} within 1 s{as_user}"), (args, err)
+    assert not (tmp_path / "run" / "events.jsonl").exists() or \
+        not read_events(tmp_path / "run" / "events.jsonl")
+
+
+def _login(endpoint, d, user):
+    cred = security.read_credentials(security.cred_path(d, user))
+    return zenoh.open(session.config("client", connect=[endpoint], connect_timeout_s=10, auth=cred))
+
+
+def _drain(sub) -> list[tuple[str, bytes]]:
+    return [(str(s.key_expr), s.payload.to_bytes()) for s in iter(sub.try_recv, None)]
+
+
+def _until(sub, want, put, timeout=20.0):
+    """Call ``put`` until a sample with payload ``want`` arrives on ``sub`` (a new client
+    learns of the router's subscribers shortly after it opens); returns what arrived."""
+    got, deadline = [], time.monotonic() + timeout
+    while not any(payload == want for _, payload in got):
+        assert time.monotonic() < deadline, f"timed out waiting for {want!r}; got {got}"
+        put()
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end and not any(p == want for _, p in got):
+            got += _drain(sub)
+            time.sleep(0.005)
+    return got
+
+
+def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
+    """Forged messages sent before an allowed one from the same session would have arrived
+    before it (one router, one ordered stream each way): the allowed one is the flush."""
+    endpoint, d = secured
+    keys = session.Keys(RUN)
+    fifo = lambda: zenoh.handlers.FifoChannel(256)
+    with _login(endpoint, d, "robot-1") as victim, _login(endpoint, d, "supervisor") as sup, \
+            _login(endpoint, d, "robot-0") as robot:
+        poses = victim.declare_subscriber(keys.pose_all, fifo())
+        cmds = [victim.declare_subscriber(k, fifo()) for k in (keys.cmd(1), keys.cmd_all)]
+        truth = sup.declare_subscriber(keys.truth_all, fifo())
+        alive = sup.liveliness().declare_subscriber(keys.robot_alive_all, fifo(), history=True)
+        nosy = victim.declare_subscriber(keys.truth_all, fifo())  # a robot may not read truth
+        # the robot's own pose and truth do arrive
+        seen = _until(poses, b"own", lambda: robot.put(keys.pose(0), b"own"))
+        seen_truth = _until(truth, b"own", lambda: robot.put(keys.truth(0), b"own"))
+        # the supervisor's commands do arrive
+        seen_cmd = _until(cmds[1], b"start", lambda: sup.put(keys.cmd_all, b"start"))
+
+        for key in (keys.pose(1), keys.pose(2), keys.cmd_all, keys.cmd(1), keys.truth(1)):
+            robot.put(key, b"forged")
+        forged_tokens = [robot.liveliness().declare_token(k) for k in (keys.robot_alive(1),
+                                                                        keys.supervisor_alive)]
+        own_token = robot.liveliness().declare_token(keys.robot_alive(0))
+        robot.put(keys.truth(0), b"flush")
+        robot.put(keys.pose(0), b"flush")
+        seen += _until(poses, b"flush", lambda: None)
+        seen_truth += _until(truth, b"flush", lambda: None)
+        live = []
+        deadline = time.monotonic() + 20
+        while keys.robot_alive(0) not in live:  # tokens are ordered among themselves too
+            assert time.monotonic() < deadline, f"own token not seen; got {live}"
+            live += [str(s.key_expr) for s in iter(alive.try_recv, None)]
+            time.sleep(0.005)
+        # the pose flush reached the victim after the forged commands would have (same
+        # sender, same stream to the victim), so whatever of them got through is queued now
+        seen_cmd += _drain(cmds[1])
+        heard_own_cmd = _drain(cmds[0])
+        nosy_heard = _drain(nosy)
+        for entity in (*forged_tokens, own_token, poses, *cmds, truth, alive, nosy):
+            entity.undeclare()
+    assert {k for k, _ in seen} == {keys.pose(0)} and b"forged" not in {p for _, p in seen}
+    assert {k for k, _ in seen_truth} == {keys.truth(0)}
+    assert live == [keys.robot_alive(0)]
+    assert {p for _, p in seen_cmd} == {b"start"} and heard_own_cmd == [] and nosy_heard == []
+
+
+def test_a_secure_run_converges(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run(swarm_cli("run", "--secure", "--set", "swarm.n_robots=3", "--set",
+                                 "run.duration_s=20", "--out", str(out)),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = read_summary(out)
+    assert s["converged"] and s["alive"] == [0, 1, 2] and s["lost"] == [] and s["delivered"] > 0
+    assert s["malformed"] == 0
+    assert "users and ACL of" in (out / "logs" / "router.log").read_text()
+    secret_dir = out / "secrets"
+    assert stat.S_IMODE(secret_dir.stat().st_mode) == 0o700
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in secret_dir.iterdir())
