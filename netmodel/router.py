@@ -8,6 +8,7 @@ that line), and closes its session on SIGINT/SIGTERM. With a secret directory
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 from pathlib import Path
@@ -32,11 +33,11 @@ def main(listen: str, until_stdin_closes: bool = False, secure_dir: Path | None 
         secure = {"passwords_file": secrets.passwords, "access_control": secrets.acl}
     done = session.stop_on_signals()
     if until_stdin_closes:
-        threading.Thread(target=lambda: (sys.stdin.buffer.read(), done.set()), daemon=True).start()
+        threading.Thread(target=_wait_for_eof, args=(sys.stdin.fileno(), done), daemon=True).start()
     try:
         z = zenoh.open(session.config("router", listen=[listen], **secure))
-    except zenoh.ZError as exc:
-        print(f"router: cannot listen on {listen}: {exc}", file=sys.stderr)
+    except zenoh.ZError as exc:  # a port in use, or a config zenoh refuses (e.g. the ACL)
+        print(f"router: cannot start on {listen}: {exc}", file=sys.stderr)
         return 1
     with z:
         print(f"router listening on {listen}"
@@ -44,3 +45,12 @@ def main(listen: str, until_stdin_closes: bool = False, secure_dir: Path | None 
         while not done.wait(0.5):
             pass
     return 0
+
+
+def _wait_for_eof(fd: int, done: threading.Event) -> None:
+    """Set ``done`` at the end of ``fd``. It reads the raw descriptor: a daemon thread blocked
+    in ``sys.stdin.buffer.read()`` holds the buffer's lock, and Python aborts (SIGABRT, "could
+    not acquire lock ... at interpreter shutdown") when the process exits for another reason."""
+    while os.read(fd, 4096):
+        pass
+    done.set()

@@ -264,3 +264,46 @@ def test_a_secure_run_converges(tmp_path):
     secret_dir = out / "secrets"
     assert stat.S_IMODE(secret_dir.stat().st_mode) == 0o700
     assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in secret_dir.iterdir())
+
+
+def test_a_router_that_cannot_start_exits_cleanly_with_one_line(tmp_path):
+    """An ACL zenoh refuses (a policy naming a missing rule): one line and status 1, not an
+    abort at interpreter exit from the stdin watcher the runner asks for."""
+    d = tmp_path / "secrets"
+    security.write_run_secrets(d, RUN, 2)
+    acl = json.loads((d / security.ACL).read_text())
+    acl["rules"] = acl["rules"][1:]
+    (d / security.ACL).write_text(json.dumps(acl))
+    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+    log = tmp_path / "router.log"
+    with open(log, "wb") as fh:  # stdin stays open until the router has exited, as in a run
+        p = subprocess.Popen(swarm_cli("router", "--listen", endpoint, "--until-stdin-closes",
+                                       "--secure-dir", str(d)), stdin=subprocess.PIPE, stdout=fh, stderr=fh)
+    try:
+        rc = p.wait(timeout=60)
+    finally:
+        p.stdin.close()
+    err = log.read_text()
+    assert rc == 1, err
+    assert err.strip().startswith(f"router: cannot start on {endpoint}: ") and "does not exist" in err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_a_router_stopped_by_a_signal_exits_cleanly(tmp_path):
+    log = tmp_path / "router.log"
+    with open(log, "wb") as fh:
+        p = subprocess.Popen(swarm_cli("router", "--listen", f"tcp/127.0.0.1:{session.free_port()}",
+                                       "--until-stdin-closes"), stdin=subprocess.PIPE, stdout=fh, stderr=fh)
+    try:
+        deadline = time.monotonic() + 30
+        while b"listening" not in log.read_bytes():
+            assert p.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.02)
+        p.terminate()
+        assert p.wait(timeout=30) == 0, log.read_text()
+    finally:
+        p.stdin.close()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert "Fatal" not in log.read_text()
