@@ -196,36 +196,45 @@ def _router(args) -> int:
                        secure_dir=None if args.secure_dir is None else Path(args.secure_dir))
 
 
-def _credentials(path: str | None):
+def _credentials(path: str | None, user: str):
+    """The credentials in ``path`` (None without one), which must be ``user``'s: the router's
+    ACL gives each user only its own keys, so another's would fail later and obscurely."""
     from swarm_emulator.netmodel import security
 
     if path is None:
         return None
     try:
-        return security.read_credentials(Path(path))
+        cred = security.read_credentials(Path(path))
     except security.SecurityError as exc:
         raise config_mod.ConfigError(f"--credentials {exc}") from None
+    if cred.user != user:
+        raise config_mod.ConfigError(f"--credentials {path}: user {cred.user!r}, but this process "
+                                     f"logs in as {user!r}")
+    return cred
 
 
 def _agent(args) -> int:
     from swarm_emulator.agent import robot
+    from swarm_emulator.netmodel import security
 
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
-                      auth=_credentials(args.credentials))
+                      auth=_credentials(args.credentials, security.robot_user(args.id)))
 
 
 def _supervisor(args) -> int:
+    from swarm_emulator.netmodel import security
     from swarm_emulator.supervisor import supervisor
 
     cfg = config_mod.load(args.config)
+    auth = _credentials(args.credentials, security.SUPERVISOR)
     # may exist: the runner creates it and puts config.toml there, which the robots are reading
     run_dir = Path(args.out) if args.out else new_run_dir(None, "run")
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (run_dir / "config.toml").exists():
         config_mod.save(cfg, run_dir / "config.toml")
     return supervisor.main(cfg, _run_id(args.run), [_endpoint(e) for e in args.connect], run_dir,
-                           args.launched_at, auth=_credentials(args.credentials))
+                           args.launched_at, auth=auth)
 
 
 def _run_id(text: str) -> str:

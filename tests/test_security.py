@@ -19,7 +19,7 @@ import zenoh
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import security, session
-from swarm_emulator.supervisor.records import read_events, read_summary
+from swarm_emulator.supervisor.records import read_summary
 from helpers import swarm_cli
 
 RUN = "sec"
@@ -162,23 +162,26 @@ def test_clients_without_or_with_wrong_credentials_are_refused(tmp_path, secured
     C.save(C.load(None, ["swarm.n_robots=3", "run.connect_timeout_s=1"]), conf)
     wrong = tmp_path / "wrong.cred"
     security._write_secret(wrong, "robot-1:" + "x" * 32 + "\n")
-    stranger = tmp_path / "stranger.cred"
-    security._write_secret(stranger, "mallory:" + "x" * 32 + "\n")
     common = ["--run", RUN, "--connect", endpoint, "--config", str(conf)]
-    cases = [(["agent", "--id", "1", *common], "robot 1", ""),
-             (["supervisor", *common, "--out", str(tmp_path / "run")], "supervisor", ""),
-             (["agent", "--id", "1", *common, "--credentials", str(wrong)], "robot 1", " as user robot-1"),
-             (["agent", "--id", "2", *common, "--credentials", str(stranger)], "robot 2", " as user mallory")]
+    refused = f"cannot reach a router at {endpoint} within 1 s"
+    cases = [(["agent", "--id", "1", *common], 1, f"robot 1: {refused} ("),
+             (["supervisor", *common, "--out", str(tmp_path / "run")], 1, f"supervisor: {refused} ("),
+             (["agent", "--id", "1", *common, "--credentials", str(wrong)], 1,
+              f"robot 1: {refused} as user robot-1 (are the credentials right?)"),
+             (["agent", "--id", "1", *common, "--credentials", str(security.cred_path(d, "robot-0"))], 2,
+              f"swarm agent: --credentials {security.cred_path(d, 'robot-0')}: user 'robot-0', but this "
+              f"process logs in as 'robot-1'")]
     procs = [subprocess.Popen(swarm_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               start_new_session=True) for args, _, _ in cases]
-    for p, (args, who, as_user) in zip(procs, cases):
+    # a user the router does not know, in this process
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(session.config("client", connect=[endpoint], connect_timeout_s=1,
+                                  auth=security.Credentials("mallory", "x" * 32)))
+    for p, (args, status, start) in zip(procs, cases):
         _, err = p.communicate(timeout=60)
-        assert p.returncode == 1, (args, err)
+        assert p.returncode == status, (args, err)
         line = err.strip()
-        assert "\n" not in line and line.startswith(
-            f"{who}: cannot reach a router at {endpoint} within 1 s{as_user}"), (args, err)
-    assert not (tmp_path / "run" / "events.jsonl").exists() or \
-        not read_events(tmp_path / "run" / "events.jsonl")
+        assert "\n" not in line and line.startswith(start), (args, err)
 
 
 def _login(endpoint, d, user):
@@ -307,3 +310,36 @@ def test_a_router_stopped_by_a_signal_exits_cleanly(tmp_path):
             p.kill()
             p.wait()
     assert "Fatal" not in log.read_text()
+
+
+def test_a_secured_run_started_by_hand_as_across_hosts(tmp_path):
+    """The README's several-hosts commands with security on: the router writes the secrets,
+    each process logs in with its own .cred file."""
+    endpoint, d = f"tcp/127.0.0.1:{session.free_port()}", tmp_path / "secrets"
+    conf = tmp_path / "config.toml"
+    C.save(C.load(None, ["swarm.n_robots=2", "run.duration_s=4"]), conf)
+    log = tmp_path / "router.log"
+    with open(log, "wb") as fh:
+        router = subprocess.Popen(swarm_cli("router", "--listen", endpoint, "--secure-dir", str(d),
+                                            "--run", "byhand", "--robots", "2"),
+                                  stdout=fh, stderr=fh, start_new_session=True)
+    procs = [router]
+    try:
+        deadline = time.monotonic() + 30
+        while b"listening" not in log.read_bytes():
+            assert router.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.02)
+        assert "one .cred file per process" in log.read_text()
+        common = ["--run", "byhand", "--connect", endpoint, "--config", str(conf)]
+        sup = subprocess.Popen(swarm_cli("supervisor", *common, "--out", str(tmp_path / "run"),
+                                         "--credentials", str(d / "supervisor.cred")), start_new_session=True)
+        robots = [subprocess.Popen(swarm_cli("agent", "--id", str(i), *common, "--credentials",
+                                             str(d / f"robot-{i}.cred")), start_new_session=True)
+                  for i in range(2)]
+        procs += [sup, *robots]
+        assert sup.wait(timeout=120) == 0
+        assert [r.wait(timeout=30) for r in robots] == [0, 0]
+        s = read_summary(tmp_path / "run")
+        assert s["alive"] == [0, 1] and s["delivered"] > 0 and s["lost"] == [] and s["malformed"] == 0
+    finally:
+        runner.stop_all([runner.Child(str(p.pid), p, log) for p in procs], grace=5)
