@@ -112,7 +112,7 @@ def acl(run: str, n_robots: int) -> dict:
         _rule(f"{u}-says", ["put"], "ingress", cmds),
         _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.supervisor_alive]),
         _rule(f"{u}-listens", ["declare_subscriber"], "ingress", [subtree(keys.truth_all)]),
-        _rule(f"{u}-watches", ["declare_liveliness_subscriber", "liveliness_query"], "ingress",
+        _rule(f"{u}-watches", ["declare_liveliness_subscriber"], "ingress",
               [subtree(keys.robot_alive_all)]),
         _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.truth_all)]),
         _rule(f"{u}-sees", ["liveliness_token"], "egress", [subtree(keys.robot_alive_all)]),

@@ -8,6 +8,7 @@ subscriber. Waits are on events (a message arriving, a process exiting), never f
 
 import json
 import os
+import signal
 import stat
 import subprocess
 import time
@@ -19,7 +20,7 @@ import zenoh
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import security, session
-from swarm_emulator.supervisor.records import read_summary
+from swarm_emulator.supervisor.records import read_events, read_summary
 from helpers import swarm_cli
 
 RUN = "sec"
@@ -314,14 +315,16 @@ def test_a_router_stopped_by_a_signal_exits_cleanly(tmp_path):
 
 def test_a_secured_run_started_by_hand_as_across_hosts(tmp_path):
     """The README's several-hosts commands with security on: the router writes the secrets,
-    each process logs in with its own .cred file."""
+    each process logs in with its own .cred file. A crash checks that a per-robot command and
+    a liveliness DELETE get through the ACL."""
     endpoint, d = f"tcp/127.0.0.1:{session.free_port()}", tmp_path / "secrets"
     conf = tmp_path / "config.toml"
-    C.save(C.load(None, ["swarm.n_robots=2", "run.duration_s=4"]), conf)
+    C.save(C.load(None, ["swarm.n_robots=3", "run.duration_s=4",
+                         'failures=[{at_s = 1, robots = [2], mode = "crash"}]']), conf)
     log = tmp_path / "router.log"
     with open(log, "wb") as fh:
         router = subprocess.Popen(swarm_cli("router", "--listen", endpoint, "--secure-dir", str(d),
-                                            "--run", "byhand", "--robots", "2"),
+                                            "--run", "byhand", "--robots", "3"),
                                   stdout=fh, stderr=fh, start_new_session=True)
     procs = [router]
     try:
@@ -335,11 +338,13 @@ def test_a_secured_run_started_by_hand_as_across_hosts(tmp_path):
                                          "--credentials", str(d / "supervisor.cred")), start_new_session=True)
         robots = [subprocess.Popen(swarm_cli("agent", "--id", str(i), *common, "--credentials",
                                              str(d / f"robot-{i}.cred")), start_new_session=True)
-                  for i in range(2)]
+                  for i in range(3)]
         procs += [sup, *robots]
         assert sup.wait(timeout=120) == 0
-        assert [r.wait(timeout=30) for r in robots] == [0, 0]
+        assert [r.wait(timeout=30) for r in robots] == [0, 0, -signal.SIGKILL]
         s = read_summary(tmp_path / "run")
         assert s["alive"] == [0, 1] and s["delivered"] > 0 and s["lost"] == [] and s["malformed"] == 0
+        detected = [e for e in read_events(tmp_path / "run" / "events.jsonl") if e["event"] == "failure_detected"]
+        assert [(e["robot"], e["by"]) for e in detected] == [(2, "liveliness")]
     finally:
         runner.stop_all([runner.Child(str(p.pid), p, log) for p in procs], grace=5)
