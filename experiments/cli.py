@@ -78,6 +78,11 @@ def _run(args) -> int:
         if args.secure:
             raise config_mod.ConfigError("--secure starts its own router with fresh secrets; with "
                                          "--connect, start that router with --secure-dir instead")
+    if args.routers < 1 or (args.connect and args.routers != 1):
+        raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
+    if args.secure and args.routers != 1:
+        raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
+                                     "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run")
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
@@ -86,7 +91,7 @@ def _run(args) -> int:
     _interrupt_on_signals()
     try:
         summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
-                             secure=args.secure)
+                             routers=args.routers, secure=args.secure)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -179,6 +184,9 @@ def _router(args) -> int:
     from swarm_emulator.netmodel import router, security
 
     endpoint = _endpoint(args.listen)
+    mesh = [_endpoint(e) for e in args.connect]
+    if args.secure_dir is not None and mesh:
+        raise config_mod.ConfigError("--secure-dir with --connect: secured routers do not mesh yet")
     if (args.run is None) != (args.robots is None):
         raise config_mod.ConfigError("--run and --robots go together (they write fresh secrets)")
     if args.run is not None:
@@ -192,7 +200,7 @@ def _router(args) -> int:
             raise config_mod.ConfigError(f"--secure-dir {exc}") from None
         print(f"router: wrote passwords, ACL and one .cred file per process for run {args.run} "
               f"into {args.secure_dir}; give each host only its own .cred file", file=sys.stderr)
-    return router.main(endpoint, until_stdin_closes=args.until_stdin_closes,
+    return router.main(endpoint, until_stdin_closes=args.until_stdin_closes, connect=mesh,
                        secure_dir=None if args.secure_dir is None else Path(args.secure_dir))
 
 
@@ -261,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--connect", metavar="ENDPOINT",
                    help="use this running router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.add_argument("--routers", type=int, default=1, metavar="K",
+                   help="start K meshed routers and spread the robots over them, as on K hosts "
+                        "(default: 1)")
     p.add_argument("--secure", action="store_true",
                    help="start the router with fresh per-run credentials and an ACL (in "
                         "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
@@ -286,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
                    help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to mesh with, e.g. on another host (repeatable)")
     p.add_argument("--until-stdin-closes", action="store_true",
                    help="also exit when stdin reaches its end (the runner holds it as a pipe)")
     p.add_argument("--secure-dir", metavar="DIR",

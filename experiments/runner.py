@@ -14,6 +14,7 @@ supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -49,8 +50,13 @@ def _swarm(*args: str) -> list[str]:
 
 
 def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> Child:
+    """Start one child in its own session, logging to ``log``, and note its pid in
+    ``logs/processes.jsonl`` next to it (what a benchmark samples, and what a check for
+    orphans looks for: every process a run started, by pid)."""
     with open(log, "wb") as fh:
         proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=stdin, start_new_session=True)
+    with open(log.parent / "processes.jsonl", "a") as fh:
+        fh.write(json.dumps({"name": name, "pid": proc.pid, "log": log.name}) + "\n")
     return Child(name, proc, log)
 
 
@@ -62,17 +68,19 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0,
-                 secure_dir: Path | None = None) -> Child:
-    """Start ``swarm router`` and wait for the "listening" line in its log (the event that it
-    accepts connections; a log file rather than a pipe, which could fill and block it).
-    ``secure_dir``: the run's secrets (``netmodel.security``), which the router enforces."""
-    log = run_dir / "logs" / "router.log"
+def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tuple[str, ...] = (),
+                 name: str = "router", secure_dir: Path | None = None) -> Child:
+    """Start ``swarm router`` (meshed with the routers at ``mesh``) and wait for the
+    "listening" line in its log (the event that it accepts connections, and is linked to its
+    mesh; a log file rather than a pipe, which could fill and block it). ``secure_dir``: the
+    run's secrets (``netmodel.security``), which the router enforces."""
+    log = run_dir / "logs" / f"{name.replace(' ', '-')}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     secure = [] if secure_dir is None else ["--secure-dir", str(secure_dir)]
     # stdin is a pipe only we hold: if this process dies, even by SIGKILL, the router sees EOF
-    child = _spawn("router", _swarm("router", "--listen", endpoint, "--until-stdin-closes", *secure),
-                   log, stdin=subprocess.PIPE)
+    argv = _swarm("router", "--listen", endpoint, "--until-stdin-closes",
+                  *[a for m in mesh for a in ("--connect", m)], *secure)
+    child = _spawn(name, argv, log, stdin=subprocess.PIPE)
     try:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -88,12 +96,14 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0,
         raise
 
 
-def start_local_router(run_dir: Path, attempts: int = 3, secure_dir: Path | None = None) -> Child:
+def start_local_router(run_dir: Path, attempts: int = 3, mesh: tuple[str, ...] = (),
+                       name: str = "router", secure_dir: Path | None = None) -> Child:
     """A router on a free loopback port; another run may take the port between our choice and
     the router's bind, so a port found busy is replaced by another."""
     for attempt in range(attempts):
         try:
-            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", secure_dir=secure_dir)
+            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", mesh=mesh, name=name,
+                                secure_dir=secure_dir)
         except RunError as exc:
             if "in use" not in str(exc) or attempt == attempts - 1:
                 raise
@@ -159,18 +169,22 @@ class Progress:
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
-        stop: threading.Event | None = None, secure: bool = False) -> dict:
+        stop: threading.Event | None = None, routers: int = 1, secure: bool = False) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
+    Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
+    first, with robot i a client of router ``i % routers`` and the supervisor of the first, as
+    a run spread over that many hosts would be.
+
     ``secure``: write fresh credentials and the ACL of this run into ``run_dir/secrets`` and
-    start the router with them, each process logging in as its own user (only with the
-    router started here, not with ``connect``).
+    start the router with them, each process logging in as its own user (only with one router
+    started here: not with ``connect``, and secured routers do not mesh yet).
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
     started here are ended before it returns or raises."""
-    if secure and connect is not None:
-        raise ValueError("secure runs start their own router: connect must be None")
+    if secure and (connect is not None or routers != 1):
+        raise ValueError("a secure run starts its own single router: no connect, routers = 1")
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
@@ -188,9 +202,12 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     try:
         if connect is None:
             children.append(start_local_router(run_dir, secure_dir=secret_dir))
-            endpoint = children[0].endpoint
+            for k in range(1, routers):
+                children.append(start_local_router(run_dir, mesh=(children[0].endpoint,), name=f"router {k}"))
+            endpoints = [c.endpoint for c in children]
         else:
-            endpoint = session.check_endpoint(connect)
+            endpoints = [session.check_endpoint(connect)]
+        endpoint = endpoints[0]
         conf = str(run_dir / "config.toml")
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
                                                  "--config", conf, "--out", str(run_dir),
@@ -201,8 +218,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
-                                                      "--connect", endpoint, "--config", conf,
-                                                      *login(security.robot_user(i))),
+                                                      "--connect", endpoints[i % len(endpoints)],
+                                                      "--config", conf, *login(security.robot_user(i))),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
@@ -224,9 +241,9 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
         return read_summary(run_dir)
     finally:
-        # the router last, so the others can still say goodbye through it
-        stop_all([c for c in children if c.name != "router"])
-        stop_all([c for c in children if c.name == "router"])
+        # the routers last, so the others can still say goodbye through them
+        stop_all([c for c in children if not c.name.startswith("router")])
+        stop_all([c for c in children if c.name.startswith("router")])
 
 
 def _check_children(children: list[Child], run_dir: Path) -> None:

@@ -4,6 +4,12 @@ Multicast scouting and gossip are off and it listens on loopback unless told oth
 one line, ``router listening on <endpoint>``, once it accepts connections (the runner waits for
 that line), and closes its session on SIGINT/SIGTERM. With a secret directory
 (``netmodel.security``) it admits only the users of its password file and enforces its ACL.
+
+Routers given ``connect`` endpoints of other routers form a mesh, as routers on several hosts
+do: zenoh routes puts, subscriptions and liveliness tokens across it, so clients of any router
+of the mesh talk to each other. Such a router prints its line only once it is linked to a router,
+so that a run does not start on half a mesh. A secured router does not mesh (yet): the links
+between routers would need logins and rules of their own.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 from pathlib import Path
 
 import zenoh
@@ -18,13 +25,23 @@ import zenoh
 from swarm_emulator.netmodel import security, session
 
 
-def main(listen: str, until_stdin_closes: bool = False, secure_dir: Path | None = None) -> int:
+MESH_TIMEOUT_S = 20.0
+
+
+def main(listen: str, until_stdin_closes: bool = False, connect: list[str] | tuple[str, ...] = (),
+         secure_dir: Path | None = None) -> int:
     """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
     stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router.
-    ``secure_dir``: admit only its users, with its ACL (``security.read_router_secrets``)."""
+    ``connect``: other routers to mesh with. ``secure_dir``: admit only its users, with its
+    ACL (``security.read_router_secrets``); not with ``connect``."""
     session.check_endpoint(listen)
+    for endpoint in connect:
+        session.check_endpoint(endpoint)
     secure = {}
     if secure_dir is not None:
+        if connect:
+            print("router: a secured router cannot mesh with other routers yet", file=sys.stderr)
+            return 2
         try:
             secrets = security.read_router_secrets(secure_dir)
         except security.SecurityError as exc:
@@ -35,13 +52,19 @@ def main(listen: str, until_stdin_closes: bool = False, secure_dir: Path | None 
     if until_stdin_closes:
         threading.Thread(target=_wait_for_eof, args=(sys.stdin.fileno(), done), daemon=True).start()
     try:
-        z = zenoh.open(session.config("router", listen=[listen], **secure))
+        z = zenoh.open(session.config("router", listen=[listen], connect=list(connect), **secure))
     except zenoh.ZError as exc:  # a port in use, or a config zenoh refuses (e.g. the ACL)
         print(f"router: cannot start on {listen}: {exc}", file=sys.stderr)
         return 1
     with z:
-        print(f"router listening on {listen}"
-              f"{f' (users and ACL of {secure_dir})' if secure_dir is not None else ''}", flush=True)
+        deadline = time.monotonic() + MESH_TIMEOUT_S
+        while connect and not list(z.info.routers_zid()):
+            if done.wait(0.01) or time.monotonic() > deadline:
+                print(f"router: no router reached at {', '.join(connect)} within {MESH_TIMEOUT_S:g} s",
+                      file=sys.stderr)
+                return 1
+        print(f"router listening on {listen}" + (f", meshed with {', '.join(connect)}" if connect else "")
+              + (f" (users and ACL of {secure_dir})" if secure_dir is not None else ""), flush=True)
         while not done.wait(0.5):
             pass
     return 0

@@ -69,12 +69,16 @@ def test_each_process_may_use_exactly_its_own_keys():
             (sup, "egress", "put", keys.truth(1)),
             (sup, "egress", "liveliness_token", keys.robot_alive(2))]:
         assert allowed(acl, user, flow, message, key), (user, flow, message, key)
-    # a pose key with a spatial cell between "pose" and the id is still the robot's own
-    assert allowed(acl, r0, "ingress", "put", keys.pose_all.replace("*", "cell_2_3/0"))
+    # the pose keys are partitioned by cell: the robot's own in every cell, others' in none
+    for cell in [(0, 0), (2, 3), (11, 7)]:
+        assert allowed(acl, r0, "ingress", "put", keys.pose(0, cell))
+        assert allowed(acl, r0, "ingress", "declare_subscriber", keys.pose_cell(cell))
+        assert allowed(acl, r0, "egress", "put", keys.pose(1, cell))
+        assert not allowed(acl, r0, "ingress", "put", keys.pose(1, cell))
+        assert not allowed(acl, r0, "ingress", "put", keys.pose(10, cell))
     other = session.Keys("another-run")
     for user, flow, message, key in [
             (r0, "ingress", "put", keys.pose(1)), (r1, "ingress", "put", keys.pose(10)),
-            (r0, "ingress", "put", keys.pose_all.replace("*", "cell_2_3/1")),
             (r0, "ingress", "put", keys.truth(1)), (r0, "ingress", "put", keys.cmd_all),
             (r0, "ingress", "put", keys.cmd(0)), (r0, "ingress", "delete", keys.pose(0)),
             (r0, "ingress", "liveliness_token", keys.robot_alive(1)),
@@ -135,6 +139,9 @@ def test_the_cli_refuses_bad_security_options_in_one_line(tmp_path):
              (["router", "--run", "x", "--robots", "2"], "--secure-dir"),
              (["router", "--secure-dir", str(tmp_path), "--run", "x"], "--run and --robots"),
              (["run", "--secure", "--connect", "tcp/127.0.0.1:7447"], "--secure"),
+             (["run", "--secure", "--routers", "2"], "secured routers do not mesh yet"),
+             (["router", "--secure-dir", str(tmp_path), "--connect", "tcp/127.0.0.1:7447"],
+              "secured routers do not mesh yet"),
              (["agent", "--id", "1", "--run", "x", "--connect", "tcp/127.0.0.1:7447", "--config", str(conf),
                "--credentials", str(open_cred)], f"{open_cred}: readable by others")]
     procs = [subprocess.Popen(swarm_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -213,6 +220,7 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
     before it (one router, one ordered stream each way): the allowed one is the flush."""
     endpoint, d = secured
     keys = session.Keys(RUN)
+    assert security.own(keys.pose_all, 0).endswith("/pose/**/0")
     fifo = lambda: zenoh.handlers.FifoChannel(256)
     with _login(endpoint, d, "robot-1") as victim, _login(endpoint, d, "supervisor") as sup, \
             _login(endpoint, d, "robot-0") as robot:
