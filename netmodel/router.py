@@ -2,42 +2,59 @@
 
 Multicast scouting and gossip are off and it listens on loopback unless told otherwise. It prints
 one line, ``router listening on <endpoint>``, once it accepts connections (the runner waits for
-that line), and closes its session on SIGINT/SIGTERM.
+that line), and closes its session on SIGINT/SIGTERM. With a secret directory
+(``netmodel.security``) it admits only the users of its password file and enforces its ACL.
 
 Routers given ``connect`` endpoints of other routers form a mesh, as routers on several hosts
 do: zenoh routes puts, subscriptions and liveliness tokens across it, so clients of any router
 of the mesh talk to each other. Such a router prints its line only once it is linked to a router,
-so that a run does not start on half a mesh.
+so that a run does not start on half a mesh. A secured router does not mesh (yet): the links
+between routers would need logins and rules of their own.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
-from swarm_emulator.netmodel import session
+from swarm_emulator.netmodel import security, session
 
 
 MESH_TIMEOUT_S = 20.0
 
 
-def main(listen: str, until_stdin_closes: bool = False, connect: list[str] | tuple[str, ...] = ()) -> int:
+def main(listen: str, until_stdin_closes: bool = False, connect: list[str] | tuple[str, ...] = (),
+         secure_dir: Path | None = None) -> int:
     """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
     stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router.
-    ``connect``: other routers to mesh with."""
+    ``connect``: other routers to mesh with. ``secure_dir``: admit only its users, with its
+    ACL (``security.read_router_secrets``); not with ``connect``."""
     session.check_endpoint(listen)
     for endpoint in connect:
         session.check_endpoint(endpoint)
+    secure = {}
+    if secure_dir is not None:
+        if connect:
+            print("router: a secured router cannot mesh with other routers yet", file=sys.stderr)
+            return 2
+        try:
+            secrets = security.read_router_secrets(secure_dir)
+        except security.SecurityError as exc:
+            print(f"router: {exc}", file=sys.stderr)
+            return 2
+        secure = {"passwords_file": secrets.passwords, "access_control": secrets.acl}
     done = session.stop_on_signals()
     if until_stdin_closes:
-        threading.Thread(target=lambda: (sys.stdin.buffer.read(), done.set()), daemon=True).start()
+        threading.Thread(target=_wait_for_eof, args=(sys.stdin.fileno(), done), daemon=True).start()
     try:
-        z = zenoh.open(session.config("router", listen=[listen], connect=list(connect)))
-    except zenoh.ZError as exc:
-        print(f"router: cannot listen on {listen}: {exc}", file=sys.stderr)
+        z = zenoh.open(session.config("router", listen=[listen], connect=list(connect), **secure))
+    except zenoh.ZError as exc:  # a port in use, or a config zenoh refuses (e.g. the ACL)
+        print(f"router: cannot start on {listen}: {exc}", file=sys.stderr)
         return 1
     with z:
         deadline = time.monotonic() + MESH_TIMEOUT_S
@@ -46,8 +63,17 @@ def main(listen: str, until_stdin_closes: bool = False, connect: list[str] | tup
                 print(f"router: no router reached at {', '.join(connect)} within {MESH_TIMEOUT_S:g} s",
                       file=sys.stderr)
                 return 1
-        print(f"router listening on {listen}" + (f", meshed with {', '.join(connect)}" if connect else ""),
-              flush=True)
+        print(f"router listening on {listen}" + (f", meshed with {', '.join(connect)}" if connect else "")
+              + (f" (users and ACL of {secure_dir})" if secure_dir is not None else ""), flush=True)
         while not done.wait(0.5):
             pass
     return 0
+
+
+def _wait_for_eof(fd: int, done: threading.Event) -> None:
+    """Set ``done`` at the end of ``fd``. It reads the raw descriptor: a daemon thread blocked
+    in ``sys.stdin.buffer.read()`` holds the buffer's lock, and Python aborts (SIGABRT, "could
+    not acquire lock ... at interpreter shutdown") when the process exits for another reason."""
+    while os.read(fd, 4096):
+        pass
+    done.set()
