@@ -44,8 +44,8 @@ class RobotLogic:
         self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
         self.neighbours: dict[int, tuple[int, float, np.ndarray]] = {}  # id -> seq, heard at, pos
         self.seq = 0
-        self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
-                       "nonfinite_control": 0}
+        # refused_<kind>_<reason> counters join these at a kind's first refusal
+        self.counts = {"sent": 0, "late_ticks": 0, "nonfinite_control": 0}
         self.started_at = now
         self.last_supervisor: float | None = None
 
@@ -67,14 +67,15 @@ class RobotLogic:
             self.mode = "silent"
         return None
 
-    def refuse(self, kind: str) -> None:
-        """Count a message the driver could not decode or trust ("pose" or "cmd")."""
-        self.counts[f"malformed_{kind}"] += 1
+    def refuse(self, kind: str, reason: wire.Refusal) -> None:
+        """Count a message ("pose" or "cmd") the driver could not decode or trust, by reason."""
+        key = wire.refusal_key(kind, reason)
+        self.counts[key] = self.counts.get(key, 0) + 1
 
     def hear(self, pose: wire.Pose, now: float) -> None:
         """Offer a pose that reached this robot to its network model (range, loss, delay)."""
         if abs(now - pose.t) > MAX_CLOCK_GAP_S:  # a send time no clock could have given
-            self.refuse("pose")
+            self.refuse("pose", wire.Refusal.CLOCK_GAP)
             return
         self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
 

@@ -113,9 +113,9 @@ class Robot:
     def _commands(self, now: float) -> None:
         for sub in self.cmds:
             while (sample := sub.try_recv()) is not None:
-                msg = wire.decode_command(sample.payload.to_bytes())
-                if msg is None:
-                    self.logic.refuse("cmd")
+                msg = wire.parse_command(sample.payload.to_bytes())
+                if isinstance(msg, wire.Refusal):
+                    self.logic.refuse("cmd", msg)
                     continue
                 action = self.logic.obey(msg, now)
                 if action == "crash":
@@ -126,9 +126,10 @@ class Robot:
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
         while (sample := self.poses.try_recv()) is not None:
-            pose = wire.decode_pose(sample.payload.to_bytes(), self.logic.n)
-            if pose is None or pose.id != session.key_id(sample.key_expr):
-                self.logic.refuse("pose")  # garbage, or an id its key does not carry
+            pose = wire.parse_pose(sample.payload.to_bytes(), self.logic.n,
+                                   key_id=session.key_id(sample.key_expr))
+            if isinstance(pose, wire.Refusal):
+                self.logic.refuse("pose", pose)  # counted by reason, dropped
                 continue
             self.logic.hear(pose, now)
         self.logic.take(now)

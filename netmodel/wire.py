@@ -8,17 +8,29 @@ Three message kinds travel over zenoh:
   law drives it to; nil before its first step) and ``counters``;
 * command (supervisor -> robot): ``v, cmd, t`` plus free fields.
 
-Every decoder returns ``None`` for anything it cannot trust, and never raises on any input:
-a malformed, oversized, NaN-carrying or foreign message is something for the caller to count and
-drop, never a reason for a robot process to crash. What is checked, and why:
+Every parser (``parse_pose``, ``parse_truth``, ``parse_command``) returns the message or the
+:class:`Refusal` that says why it was refused, and never raises on any input: a malformed,
+oversized, NaN-carrying or foreign message is something for the caller to count (by reason) and
+drop, never a reason for a robot process to crash. ``decode_*`` are the same with ``None`` for
+any refusal, for callers that do not count. What is checked, in this order, and why:
 
-* size first (``MAX_BYTES`` for poses, before unpacking, so a huge payload costs nothing);
+* size first (``MAX_BYTES`` for poses, before unpacking, so a huge payload costs nothing):
+  ``oversize``;
+* it must unpack to a msgpack map: else ``malformed``;
 * the schema version ``v`` must equal :data:`SCHEMA`, so a mixed-version run fails loudly in the
-  counters rather than mis-reading fields;
+  counters rather than mis-reading fields: ``version``;
 * types are exact: ``bool`` is not an integer (msgpack keeps them apart, Python does not), ints
-  are accepted where floats are expected;
-* ids must lie in ``[0, n_robots)`` (a message from another run or a stale robot is foreign),
-  sequence numbers must be non-negative, times and coordinates finite.
+  are accepted where floats are expected; sequence numbers non-negative, times and coordinates
+  finite: else ``malformed``;
+* ids must lie in ``[0, n_robots)`` (a message from another run or a stale robot):
+  ``foreign_id``; and equal the id at the end of the zenoh key it came on, when the caller
+  passes that (``key_id``): ``key_mismatch``;
+* positions must lie in Q, the unit square, widened by :data:`Q_MARGIN`: ``outside_q``. Robots
+  clip every step to Q exactly (``agent.control.integrate``) and start in it, so the margin
+  only forgives rounding by another implementation.
+
+``clock_gap`` (a send time too far from the receiver's clock) is the receiver's to judge: the
+robot refuses such poses (``agent.logic``) and the supervisor such telemetry.
 
 Extra keys are ignored, so a later schema can add fields without breaking older readers as long
 as it keeps the meaning of the existing ones (otherwise it must bump ``v``).
@@ -26,6 +38,7 @@ as it keeps the meaning of the existing ones (otherwise it must bump ``v``).
 
 from __future__ import annotations
 
+import enum
 import math
 import numbers
 from collections.abc import Iterable, Mapping, Sequence
@@ -41,7 +54,30 @@ COMMAND_MAX_BYTES = 4096
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
 
+Q_MARGIN = 1e-6  # how far outside the unit square a position may be and still be believed
+
 _UNPACK_ERRORS = (ValueError, TypeError, OverflowError, msgpack.UnpackException)
+
+
+class Refusal(enum.StrEnum):
+    """Why a message was refused; receivers count ``refused_<kind>_<reason>``."""
+
+    MALFORMED = "malformed"  # not msgpack, not a map, a field missing or of the wrong type
+    OVERSIZE = "oversize"  # more bytes than its kind may have
+    VERSION = "version"  # another schema version
+    FOREIGN_ID = "foreign_id"  # a robot id outside [0, n_robots)
+    KEY_MISMATCH = "key_mismatch"  # the id in the message is not the id of its key
+    CLOCK_GAP = "clock_gap"  # sent further from the receiver's clock than it believes
+    OUTSIDE_Q = "outside_q"  # a position outside the unit square (beyond Q_MARGIN)
+
+
+REFUSALS = tuple(Refusal)
+KINDS = ("pose", "cmd", "truth")  # the message kinds receivers count refusals of
+
+
+def refusal_key(kind: str, reason: Refusal | str) -> str:
+    """The counter of refused ``kind`` messages for ``reason``: ``refused_pose_outside_q``."""
+    return f"refused_{kind}_{Refusal(reason).value}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,29 +120,41 @@ def _pair(v: Any) -> tuple[float, float] | None:
     return None if x is None or y is None else (x, y)
 
 
-def _unpack(payload: Any, limit: int) -> dict | None:
-    """The top-level map of a payload of at most ``limit`` bytes with our schema, else None."""
+def _in_q(p: tuple[float, float]) -> bool:
+    return all(-Q_MARGIN <= c <= 1.0 + Q_MARGIN for c in p)
+
+
+def _unpack(payload: Any, limit: int) -> dict | Refusal:
+    """The top-level map of a payload of at most ``limit`` bytes with our schema, or why not."""
     if isinstance(payload, memoryview):
         payload = payload.tobytes()
-    if not isinstance(payload, (bytes, bytearray)) or len(payload) > limit:
-        return None
+    if not isinstance(payload, (bytes, bytearray)):
+        return Refusal.MALFORMED
+    if len(payload) > limit:
+        return Refusal.OVERSIZE
     try:
         m = msgpack.unpackb(payload, raw=False)
     except _UNPACK_ERRORS:
-        return None
-    if not isinstance(m, dict) or not _is_int(m.get("v")) or m["v"] != SCHEMA:
-        return None
+        return Refusal.MALFORMED
+    if not isinstance(m, dict) or "v" not in m:
+        return Refusal.MALFORMED
+    if not _is_int(m["v"]) or m["v"] != SCHEMA:
+        return Refusal.VERSION
     return m
 
 
-def _header(m: dict, n_robots: int) -> tuple[int, int, float, tuple[float, float]] | None:
-    """The (id, seq, t, p) fields shared by pose and truth, validated, else None."""
+def _header(m: dict, n_robots: int, key_id: int | None | bool) -> Pose | Refusal:
+    """The (id, seq, t, p) fields shared by pose and truth, validated, or why not."""
     rid, seq, t, p = m.get("id"), m.get("seq"), _finite(m.get("t")), _pair(m.get("p"))
-    if not (_is_int(rid) and 0 <= rid < n_robots and _is_int(seq) and seq >= 0):
-        return None
-    if t is None or p is None:
-        return None
-    return rid, seq, t, p
+    if not (_is_int(rid) and _is_int(seq) and seq >= 0) or t is None or p is None:
+        return Refusal.MALFORMED
+    if not 0 <= rid < n_robots:
+        return Refusal.FOREIGN_ID
+    if key_id is not False and rid != key_id:
+        return Refusal.KEY_MISMATCH
+    if not _in_q(p):
+        return Refusal.OUTSIDE_Q
+    return Pose(rid, seq, t, p)
 
 
 def _pose_map(robot_id: int, seq: int, sent_at: float, pos: Sequence[float]) -> dict[str, Any]:
@@ -119,11 +167,17 @@ def encode_pose(robot_id: int, seq: int, sent_at: float, pos: Sequence[float]) -
     return msgpack.packb(_pose_map(robot_id, seq, sent_at, pos))
 
 
-def decode_pose(payload: Any, n_robots: int) -> Pose | None:
-    """The pose in ``payload``, or None if it is malformed, oversized or foreign."""
+def parse_pose(payload: Any, n_robots: int, key_id: int | None | bool = False) -> Pose | Refusal:
+    """The pose in ``payload``, or why it is refused. ``key_id``: the id at the end of the key
+    it came on (None if that is not an id); False (the default) skips that check."""
     m = _unpack(payload, MAX_BYTES)
-    h = None if m is None else _header(m, n_robots)
-    return None if h is None else Pose(*h)
+    return m if isinstance(m, Refusal) else _header(m, n_robots, key_id)
+
+
+def decode_pose(payload: Any, n_robots: int) -> Pose | None:
+    """The pose in ``payload``, or None if it is refused."""
+    m = parse_pose(payload, n_robots)
+    return None if isinstance(m, Refusal) else m
 
 
 def _number(v: Any) -> int | float:
@@ -142,25 +196,35 @@ def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
     return msgpack.packb(m)
 
 
-def decode_truth(payload: Any, n_robots: int) -> Truth | None:
-    """The telemetry in ``payload`` (up to ``TRUTH_MAX_BYTES``), or None if it is not valid."""
+def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) -> Truth | Refusal:
+    """The telemetry in ``payload`` (up to ``TRUTH_MAX_BYTES``), or why it is refused
+    (``key_id`` as for :func:`parse_pose`)."""
     m = _unpack(payload, TRUTH_MAX_BYTES)
-    h = None if m is None else _header(m, n_robots)
-    if h is None:
-        return None
+    if isinstance(m, Refusal):
+        return m
     u, mode, pid = _pair(m.get("u")), m.get("mode"), m.get("pid")
     neighbors, counters = m.get("neighbors"), m.get("counters")
     residual = math.nan if m.get("residual") is None else _finite(m["residual"])
-    if residual is None or residual < 0:
-        return None
-    if u is None or not isinstance(mode, str) or mode not in MODES or not (_is_int(pid) and pid >= 0):
-        return None
-    if not isinstance(neighbors, list) or not all(_is_int(j) and 0 <= j < n_robots for j in neighbors):
-        return None
-    if not isinstance(counters, dict) or not all(
-            isinstance(k, str) and (_is_int(v) or _finite(v) is not None) for k, v in counters.items()):
-        return None
-    return Truth(*h, u, mode, pid, tuple(neighbors), dict(counters), residual)
+    malformed = (
+        residual is None or residual < 0
+        or u is None or not isinstance(mode, str) or mode not in MODES
+        or not (_is_int(pid) and pid >= 0)
+        or not isinstance(neighbors, list) or not all(_is_int(j) for j in neighbors)
+        or not isinstance(counters, dict) or not all(
+            isinstance(k, str) and (_is_int(v) or _finite(v) is not None) for k, v in counters.items()))
+    h = _header(m, n_robots, key_id)
+    if malformed or isinstance(h, Refusal):  # a wrong type outranks what the fields say
+        return Refusal.MALFORMED if malformed else h
+    if not all(0 <= j < n_robots for j in neighbors):
+        return Refusal.FOREIGN_ID
+    return Truth(*(getattr(h, f) for f in ("id", "seq", "t", "p")), u, mode, pid,
+                 tuple(neighbors), dict(counters), residual)
+
+
+def decode_truth(payload: Any, n_robots: int) -> Truth | None:
+    """The telemetry in ``payload``, or None if it is refused."""
+    m = parse_truth(payload, n_robots)
+    return None if isinstance(m, Refusal) else m
 
 
 def encode_command(cmd: str, t: float, **fields: Any) -> bytes:
@@ -172,9 +236,18 @@ def encode_command(cmd: str, t: float, **fields: Any) -> bytes:
     return msgpack.packb({**fields, "v": SCHEMA, "cmd": cmd, "t": float(t)})
 
 
-def decode_command(payload: Any) -> dict[str, Any] | None:
-    """The command map (``v``, ``cmd``, ``t`` and any extra fields), or None if it is not valid."""
+def parse_command(payload: Any) -> dict[str, Any] | Refusal:
+    """The command map (``v``, ``cmd``, ``t`` and any extra fields), or why it is refused."""
     m = _unpack(payload, COMMAND_MAX_BYTES)
-    if m is None or m.get("cmd") not in COMMANDS or _finite(m.get("t")) is None:
-        return None
+    if isinstance(m, Refusal):
+        return m
+    cmd = m.get("cmd")
+    if not isinstance(cmd, str) or cmd not in COMMANDS or _finite(m.get("t")) is None:
+        return Refusal.MALFORMED
     return m
+
+
+def decode_command(payload: Any) -> dict[str, Any] | None:
+    """The command map, or None if it is refused."""
+    m = parse_command(payload)
+    return None if isinstance(m, Refusal) else m

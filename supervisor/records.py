@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile
 
 METRICS_COLUMNS = (
@@ -123,15 +124,26 @@ def write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def refusals(totals: dict) -> dict[str, dict[str, int]]:
+    """Refused messages by kind (pose, cmd, truth) and reason, every reason listed, from
+    counters named ``refused_<kind>_<reason>`` (``netmodel.wire.refusal_key``)."""
+    return {kind: {r.value: int(totals.get(wire.refusal_key(kind, r), 0)) for r in wire.REFUSALS}
+            for kind in wire.KINDS}
+
+
 def message_fields(totals: dict) -> dict:
-    """The summary's message counts and measured delays, from the robots' counters merged
-    (delays None where nothing arrived)."""
+    """The summary's message counts, refusals and measured delays, from the robots' counters
+    merged (delays None where nothing arrived). ``malformed`` is every pose and command the
+    robots refused, whatever the reason; ``refused`` has them (and truths, if the supervisor's
+    counts are among ``totals``) by reason."""
     mean, std = delay_mean_std(totals)
     delays = {"delay_mean_ms": mean, "delay_std_ms": std,
               "delay_p50_ms": delay_percentile(totals, 0.5),
               "delay_p99_ms": delay_percentile(totals, 0.99)}
+    refused = refusals(totals)
     return {**{k: int(totals.get(k, 0)) for k in (*COUNTERS, "received", "late_ticks")},
-            "malformed": int(totals.get("malformed_pose", 0) + totals.get("malformed_cmd", 0)),
+            "malformed": sum(refused["pose"].values()) + sum(refused["cmd"].values()),
+            "refused": refused,
             **{k: None if math.isnan(v) else 1e3 * v for k, v in delays.items()}}
 
 

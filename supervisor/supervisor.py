@@ -28,6 +28,7 @@ import zenoh
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.agent.logic import MAX_CLOCK_GAP_S
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor.convergence import Convergence
@@ -77,7 +78,7 @@ class Supervisor:
         self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
         self.lost: set[int] = set()  # robots whose token vanished without an injected failure
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
-        self.malformed_truth = 0
+        self.refused_truth: dict[str, int] = {}  # refused_truth_<reason> -> count
         self.last_truth = time.time()
         self.t0: float | None = None
 
@@ -197,13 +198,13 @@ class Supervisor:
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
-        totals = merge_counters(self.counters.values())
+        totals = merge_counters([*self.counters.values(), self.refused_truth])
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
             {i: self.truth[i].p for i in self.alive},
             **message_fields(totals),
-            malformed_truth=self.malformed_truth,
+            malformed_truth=sum(self.refused_truth.values()),
             **self.book.summary(),
             lost=sorted(self.lost),
             interrupted=self.stopping.is_set(),
@@ -227,9 +228,12 @@ class Supervisor:
                 self.alive.discard(i)
                 self._detected(i, now, "liveliness", expected=("crash", "stop"))
         while (s := self.truth_sub.try_recv()) is not None:
-            m = wire.decode_truth(s.payload.to_bytes(), self.n)
-            if m is None or m.id != session.key_id(s.key_expr):
-                self.malformed_truth += 1
+            m = wire.parse_truth(s.payload.to_bytes(), self.n, key_id=session.key_id(s.key_expr))
+            if not isinstance(m, wire.Refusal) and abs(now - m.t) > MAX_CLOCK_GAP_S:
+                m = wire.Refusal.CLOCK_GAP  # as a robot refuses such poses
+            if isinstance(m, wire.Refusal):
+                key = wire.refusal_key("truth", m)
+                self.refused_truth[key] = self.refused_truth.get(key, 0) + 1
                 continue
             old = self.truth.get(m.id)
             if old is None or m.seq > old.seq:

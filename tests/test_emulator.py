@@ -418,7 +418,8 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
                          msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
                          msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [math.nan, 0.5]}),
                          msgpack.packb({"v": 1, "id": True, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
-                         b"x" * 5000]
+                         b"x" * 5000,
+                         msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
             for payload in bad_poses:
                 z.put(keys.pose(1), payload)
             z.put(keys.pose(3), good)  # a valid pose on another robot's key: foreign
@@ -440,6 +441,10 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
     expected = 4 * (len(bad_poses) + 2) + 4 * len(bad_cmds)
     assert s["malformed"] == expected
     assert s["malformed_truth"] == 1
+    by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
+    assert by_reason == {"pose": {"malformed": 4 * 5, "version": 4, "oversize": 4, "outside_q": 4,
+                                  "key_mismatch": 4, "foreign_id": 4},
+                         "cmd": {"malformed": 4 * 3, "version": 4}, "truth": {"malformed": 1}}
 
 
 def test_processes_started_by_hand_across_hosts(tmp_path):

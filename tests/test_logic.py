@@ -62,7 +62,7 @@ def test_neighbours_come_from_the_network_model_and_go_stale():
     robot = RobotLogic(cfg, 0, now=0.0)
     robot.hear(wire.Pose(1, 1, 0.0, (0.5, 0.5)), 0.0)
     robot.hear(wire.Pose(2, 1, -100.0, (0.5, 0.6)), 0.0)  # a clock 100 s away: refused
-    assert robot.counts["malformed_pose"] == 1
+    assert robot.counts["refused_pose_clock_gap"] == 1
     robot.take(0.05)
     assert robot.used() == []  # still on the (emulated) wire
     robot.take(0.1)
