@@ -44,3 +44,25 @@ def test_speeds_are_measured_over_the_reports_own_times(tmp_path):
                    stamps={0: 0.5, 1: 0.0})
     records.close()
     assert read_metrics(tmp_path / "metrics.csv")["max_speed"].tolist() == [0.0, pytest.approx(0.2)]
+
+
+def test_refusals_sum_over_robots_and_show_by_reason_in_the_summary():
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.experiments import config as C
+    from swarm_emulator.netmodel import wire
+    from swarm_emulator.netmodel.link import merge_counters
+    from swarm_emulator.supervisor.records import message_fields
+
+    cfg = C.load(None, ["swarm.n_robots=3"])
+    robots = [RobotLogic(cfg, i, now=0.0) for i in range(3)]
+    robots[0].refuse("pose", wire.Refusal.OUTSIDE_Q)
+    robots[1].refuse("pose", wire.Refusal.OUTSIDE_Q)
+    robots[1].refuse("cmd", wire.Refusal.VERSION)
+    robots[2].hear(wire.Pose(0, 1, 1000.0, (0.5, 0.5)), 0.0)  # from a clock 1000 s away
+    supervisor = {"refused_truth_key_mismatch": 2}
+    fields = message_fields(merge_counters([*(r.counters() for r in robots), supervisor]))
+    zero = {r.value: 0 for r in wire.Refusal}
+    assert fields["refused"] == {"pose": {**zero, "outside_q": 2, "clock_gap": 1},
+                                 "cmd": {**zero, "version": 1}, "truth": {**zero, "key_mismatch": 2}}
+    assert fields["malformed"] == 4  # every refused pose and command, as before
+    assert message_fields({})["refused"]["pose"] == zero  # every reason listed, also when none

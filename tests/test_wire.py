@@ -1,19 +1,25 @@
-"""Wire format: round trips, and decoders that return None, never raise, on hostile input."""
+"""Wire format: round trips, and parsers that say why they refuse, never raise, on hostile input."""
 
 from __future__ import annotations
 
 import math
+import random
 
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from swarm_emulator.agent.control import integrate
 from swarm_emulator.netmodel.wire import (
+    COMMANDS,
     MAX_BYTES,
+    MODES,
+    Q_MARGIN,
     SCHEMA,
     Pose,
+    Refusal,
     Truth,
     decode_command,
     decode_pose,
@@ -21,6 +27,9 @@ from swarm_emulator.netmodel.wire import (
     encode_command,
     encode_pose,
     encode_truth,
+    parse_command,
+    parse_pose,
+    parse_truth,
 )
 
 N = 10
@@ -41,37 +50,73 @@ def test_pose_round_trip():
     assert decode_pose(pose_map(extra="ignored"), N) == Pose(3, 7, 1.5, (0.25, 0.75))
 
 
-@pytest.mark.parametrize("payload", [
-    pose_map(p=[math.nan, 0.5]),
-    pose_map(p=[0.5, math.inf]),
-    pose_map(t=math.nan),
-    pose_map(t=-math.inf),
-    pose_map(id=N),
-    pose_map(id=-1),
-    pose_map(id=True),
-    pose_map(id=3.0),
-    pose_map(seq=-1),
-    pose_map(seq=False),
-    pose_map(v=2),
-    pose_map(v=True),
-    pose_map(p=[0.5]),
-    pose_map(p=[0.5, 0.5, 0.5]),
-    pose_map(p=[0.5, True]),
-    pose_map(p="ab"),
-    pose_map(t="1.5"),
-    msgpack.packb({"id": 3, "seq": 7, "t": 1.5, "p": [0.25, 0.75]}),  # no version
-    msgpack.packb([1, 3, 7, 1.5, [0.25, 0.75]]),  # not a map
-    msgpack.packb({b"v": 1, b"id": 3, b"seq": 7, b"t": 1.5, b"p": [0.25, 0.75]}),  # bytes keys
-    pose_map(pad="x" * MAX_BYTES),  # oversized
-    pose_map()[:-1],  # truncated
-    pose_map() + b"\x00",  # trailing data
-    b"",
-    b"\xc1",  # a reserved byte, never valid msgpack
-    "a str, not bytes",
-    None,
+M, O, V, F = Refusal.MALFORMED, Refusal.OVERSIZE, Refusal.VERSION, Refusal.FOREIGN_ID
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (pose_map(p=[math.nan, 0.5]), M),
+    (pose_map(p=[0.5, math.inf]), M),
+    (pose_map(t=math.nan), M),
+    (pose_map(t=-math.inf), M),
+    (pose_map(id=N), F),
+    (pose_map(id=-1), F),
+    (pose_map(id=True), M),
+    (pose_map(id=3.0), M),
+    (pose_map(seq=-1), M),
+    (pose_map(seq=False), M),
+    (pose_map(v=2), V),
+    (pose_map(v=True), V),
+    (pose_map(v="1"), V),
+    (pose_map(p=[0.5]), M),
+    (pose_map(p=[0.5, 0.5, 0.5]), M),
+    (pose_map(p=[0.5, True]), M),
+    (pose_map(p="ab"), M),
+    (pose_map(t="1.5"), M),
+    (pose_map(p=[1.5, 0.5]), Refusal.OUTSIDE_Q),
+    (pose_map(p=[0.5, -0.01]), Refusal.OUTSIDE_Q),
+    (msgpack.packb({"id": 3, "seq": 7, "t": 1.5, "p": [0.25, 0.75]}), M),  # no version
+    (msgpack.packb([1, 3, 7, 1.5, [0.25, 0.75]]), M),  # not a map
+    (msgpack.packb({b"v": 1, b"id": 3, b"seq": 7, b"t": 1.5, b"p": [0.25, 0.75]}), M),  # bytes keys
+    (pose_map(pad="x" * MAX_BYTES), O),
+    (pose_map()[:-1], M),  # truncated
+    (pose_map() + b"\x00", M),  # trailing data
+    (b"", M),
+    (b"\xc1", M),  # a reserved byte, never valid msgpack
+    ("a str, not bytes", M),
+    (None, M),
 ])
-def test_malformed_pose_is_none(payload):
+def test_refused_pose_says_why(payload, reason):
+    assert parse_pose(payload, N) is reason
     assert decode_pose(payload, N) is None
+
+
+def test_an_id_its_key_does_not_carry_is_a_key_mismatch():
+    payload = pose_map(id=3)
+    assert parse_pose(payload, N, key_id=3) == Pose(3, 7, 1.5, (0.25, 0.75))
+    assert parse_pose(payload, N, key_id=4) is Refusal.KEY_MISMATCH
+    assert parse_pose(payload, N, key_id=None) is Refusal.KEY_MISMATCH  # a key without an id
+    assert parse_pose(pose_map(id=N), N, key_id=N) is Refusal.FOREIGN_ID  # foreign comes first
+
+
+def test_q_margin_boundary():
+    for c in (-Q_MARGIN, 0.0, 1.0, 1.0 + Q_MARGIN):
+        assert isinstance(parse_pose(pose_map(p=[c, 0.5]), N), Pose)
+        assert isinstance(parse_pose(pose_map(p=[0.5, c]), N), Pose)
+    for c in (-2 * Q_MARGIN, 1.0 + 2 * Q_MARGIN):
+        assert parse_pose(pose_map(p=[c, 0.5]), N) is Refusal.OUTSIDE_Q
+        assert parse_pose(pose_map(p=[0.5, c]), N) is Refusal.OUTSIDE_Q
+
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+in_q = st.floats(0.0, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(in_q, in_q), st.tuples(finite, finite), st.floats(0.0, 10.0), st.floats(0.0, 100.0))
+def test_every_position_a_robot_can_reach_is_accepted(p, u, dt, max_speed):
+    """What ``integrate`` produces from a point of Q is inside Q, so no honest robot is refused."""
+    q = integrate(np.array(p), np.array(u), dt, max_speed)
+    assert parse_pose(encode_pose(1, 1, 0.0, q), N) == Pose(1, 1, 0.0, (float(q[0]), float(q[1])))
 
 
 def test_oversized_boundary():
@@ -80,51 +125,81 @@ def test_oversized_boundary():
     body = len(ok) - len(pad)
     exact = pose_map(pad="x" * (MAX_BYTES - body))
     assert len(exact) == MAX_BYTES and decode_pose(exact, N) is not None
-    assert decode_pose(pose_map(pad="x" * (MAX_BYTES - body + 1)), N) is None
+    assert parse_pose(pose_map(pad="x" * (MAX_BYTES - body + 1)), N) is Refusal.OVERSIZE
 
 
-json_like = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1)
-    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8) | st.binary(max_size=8),
+KEYS = ["v", "id", "seq", "t", "p", "u", "mode", "pid", "neighbors", "counters", "residual", "cmd"]
+scalars = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.integers(-3, N + 3)
+           | st.floats(allow_nan=True, allow_infinity=True) | st.floats(width=32)
+           | st.text(max_size=8) | st.binary(max_size=8) | st.sampled_from(MODES + COMMANDS))
+values = st.recursive(  # nested lists and maps of anything msgpack carries
+    scalars,
     lambda children: st.lists(children, max_size=4)
-    | st.dictionaries(st.text(max_size=4) | st.sampled_from(["v", "id", "seq", "t", "p", "u",
-                                                             "mode", "pid", "neighbors",
-                                                             "counters", "cmd"]),
-                      children, max_size=6),
+    | st.dictionaries(st.text(max_size=4) | st.sampled_from(KEYS), children, max_size=6),
     max_leaves=20,
 )
-
-pose_like = st.fixed_dictionaries(
-    {"v": st.sampled_from([SCHEMA, 0, 2, True]), "id": json_like | st.integers(-2, N + 1),
-     "seq": json_like | st.integers(-2, 100), "t": json_like,
-     "p": json_like | st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=3)},
-)
+VALID_POSE = {"v": SCHEMA, "id": 3, "seq": 7, "t": 1.5, "p": [0.25, 0.75]}
+VALID_TRUTH = {**VALID_POSE, "u": [0.1, -0.1], "mode": "run", "pid": 42, "neighbors": [0, 1],
+               "counters": {"sent": 3}, "residual": 0.01}
+VALID_COMMAND = {"v": SCHEMA, "cmd": "stop", "t": 2.0}
 
 
-def decode_all(payload) -> None:
-    for result in (decode_pose(payload, N), decode_truth(payload, N), decode_command(payload)):
-        assert result is None or isinstance(result, (Pose, Truth, dict))
+def shaped(valid: dict):
+    """Maps with our fields, each either its valid value, a near miss or anything at all
+    (wrong versions, bools where ints go, NaN, huge ints, bytes, nesting), some left out."""
+    near = {"v": st.sampled_from([SCHEMA, 0, 2, True, 1.0, "1", None]),
+            "id": st.integers(-2, N + 1), "p": st.lists(st.floats(-0.1, 1.1) | scalars, max_size=3),
+            "neighbors": st.lists(st.integers(-1, N), max_size=4)}
+    return st.fixed_dictionaries(
+        {}, optional={k: st.just(v) | near.get(k, st.nothing()) | values for k, v in valid.items()})
+
+
+messages = values | shaped(VALID_POSE) | shaped(VALID_TRUTH) | shaped(VALID_COMMAND)
+
+
+def in_q(p) -> bool:
+    return all(-Q_MARGIN <= c <= 1 + Q_MARGIN for c in p)
+
+
+def check_all(payload, key_id=False) -> dict:
+    """Every parser on ``payload``: a refusal, or a message whose every field can be trusted."""
+    pose, truth, cmd = parse_pose(payload, N, key_id), parse_truth(payload, N, key_id), parse_command(payload)
+    for m in (pose, truth):
+        assert isinstance(m, (Refusal, Pose))
+        if isinstance(m, Pose):
+            assert type(m.id) is int and 0 <= m.id < N and (key_id is False or m.id == key_id)
+            assert type(m.seq) is int and m.seq >= 0
+            assert math.isfinite(m.t) and in_q(m.p)
+    assert isinstance(truth, Refusal) or (
+        isinstance(truth, Truth) and truth.mode in MODES and all(math.isfinite(c) for c in truth.u)
+        and all(type(j) is int and 0 <= j < N for j in truth.neighbors)
+        and all(math.isfinite(v) for v in truth.counters.values()))
+    assert isinstance(cmd, Refusal) or (
+        isinstance(cmd, dict) and cmd["v"] == SCHEMA and cmd["cmd"] in COMMANDS
+        and math.isfinite(cmd["t"]))
+    return {"pose": pose, "truth": truth, "cmd": cmd}
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=2048))
 def test_never_raises_on_bytes(payload):
-    decode_all(payload)
+    check_all(payload)
+
+
+@settings(max_examples=500, deadline=None)
+@given(messages, st.sampled_from([False, None, 3, N]))
+def test_never_raises_on_msgpack_values(obj, key_id):
+    check_all(msgpack.packb(obj), key_id)
 
 
 @settings(max_examples=300, deadline=None)
-@given(json_like | pose_like)
-def test_never_raises_on_msgpack_objects(obj):
-    decode_all(msgpack.packb(obj))
-
-
-@settings(max_examples=200, deadline=None)
-@given(pose_like)
-def test_accepted_pose_is_valid(obj):
-    pose = decode_pose(msgpack.packb(obj), N)
-    if pose is not None:
-        assert 0 <= pose.id < N and pose.seq >= 0 and type(pose.id) is int
-        assert math.isfinite(pose.t) and all(math.isfinite(c) for c in pose.p)
+@given(messages)
+def test_never_raises_on_single_precision_floats(obj):
+    try:
+        payload = msgpack.packb(obj, use_single_float=True)
+    except OverflowError:  # a double beyond float32's range: no peer could send it like this
+        assume(False)
+    check_all(payload)
 
 
 def test_never_raises_on_msgpack_oddities():
@@ -132,9 +207,100 @@ def test_never_raises_on_msgpack_oddities():
     ext = msgpack.packb(msgpack.ExtType(5, b"abc"))
     bad_timestamp = b"\xd7\xff" + b"\xff" * 8  # timestamp ext with nanoseconds out of range
     huge_len = b"\xdd\xff\xff\xff\xff"  # array header claiming 4 G elements
-    for payload in (nested, ext, bad_timestamp, huge_len, msgpack.packb({"v": SCHEMA, 1: 2})):
-        decode_all(payload)
-        assert decode_pose(payload, N) is None
+    for payload in (nested, ext, bad_timestamp, huge_len, msgpack.packb({"v": SCHEMA, 1: 2}),
+                    msgpack.packb({"v": SCHEMA, "id": msgpack.ExtType(1, b"")})):
+        results = check_all(payload)
+        assert all(isinstance(r, Refusal) for r in results.values())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, N - 1), st.integers(0, 2**63 - 1), st.floats(-1e12, 1e12),
+       st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)))
+def test_valid_poses_round_trip(rid, seq, t, p):
+    assert parse_pose(encode_pose(rid, seq, t, p), N, key_id=rid) == Pose(rid, seq, t, p)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, N - 1), st.sampled_from(MODES), st.integers(0, 2**31),
+       st.lists(st.integers(0, N - 1), max_size=N),
+       st.dictionaries(st.text(max_size=10), st.integers(-(2**63), 2**63 - 1) | st.floats(-1e9, 1e9),
+                       max_size=30),
+       st.none() | st.floats(0.0, 10.0), st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)))
+def test_valid_truths_round_trip(rid, mode, pid, neighbors, counters, residual, u):
+    payload = encode_truth(rid, 5, 2.5, (0.5, 0.25), u, mode, pid, neighbors, counters,
+                           math.nan if residual is None else residual)
+    t = parse_truth(payload, N, key_id=rid)
+    assert isinstance(t, Truth) and t.counters == counters and t.neighbors == tuple(neighbors)
+    assert (t.id, t.mode, t.pid, t.u) == (rid, mode, pid, u)
+    assert math.isnan(t.residual) if residual is None else t.residual == residual
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(COMMANDS), st.floats(-1e12, 1e12),
+       st.dictionaries(st.text(max_size=6).filter(lambda k: k not in ("v", "cmd", "t")),
+                       st.integers(-(2**63), 2**63 - 1) | st.text(max_size=6) | st.floats(-1e9, 1e9),
+                       max_size=5))
+def test_valid_commands_round_trip(cmd, t, extra):
+    assert parse_command(encode_command(cmd, t, **extra)) == {**extra, "v": SCHEMA, "cmd": cmd, "t": t}
+
+
+def mutants(rng: random.Random, count: int):
+    """``count`` payloads made from valid ones as a hostile or broken peer would: bytes flipped,
+    cut or appended, a field replaced by a value of another type, ids and positions pushed out
+    of range, another version, padding past the size limits; with the key id each came on."""
+    odd = [None, True, False, -1, N, 2**64 - 1, -(2**63), math.nan, math.inf, -math.inf, 1e300,
+           "x", b"\x00", [], [0.5], [0.5, 0.5, 0.5], {}, [[0.5, 0.5]], "run", 1.5]
+    for _ in range(count):
+        base = dict(rng.choice([VALID_POSE, VALID_TRUTH, VALID_COMMAND]))
+        key_id = base.get("id", False)
+        how = rng.randrange(8)
+        if how == 0:
+            base[rng.choice(list(base))] = rng.choice(odd)
+        elif how == 1:
+            base.pop(rng.choice(list(base)))
+        elif how == 2 and "id" in base:
+            base["id"] = key_id = rng.randint(-3, N + 3)
+        elif how == 3 and "p" in base:
+            base["p"] = [rng.uniform(-0.5, 1.5), rng.uniform(-0.5, 1.5)]
+        elif how == 4:
+            base["v"] = rng.choice([0, 2, SCHEMA + 1, True, "1", None])
+        elif how == 5:
+            base["pad"] = "x" * rng.choice([500, 1100, 5000, 70000])
+        elif how == 6 and "id" in base:
+            key_id = rng.choice([None, (base["id"] + 1) % N])
+        payload = msgpack.packb(base)
+        if how == 7:
+            data = bytearray(payload)
+            for _ in range(rng.randint(1, 4)):
+                op, i = rng.randrange(3), rng.randrange(len(data))
+                if op == 0:
+                    data[i] = rng.randrange(256)
+                elif op == 1:
+                    del data[i:]
+                    if not data:
+                        break
+                else:
+                    data[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+            payload = bytes(data)
+        yield payload, key_id
+
+
+def tally(count: int, seed: int = 0) -> dict[str, dict[str, int]]:
+    """How each parser judged ``count`` mutants: kind -> "accepted" or a reason -> count."""
+    out: dict[str, dict[str, int]] = {"pose": {}, "truth": {}, "cmd": {}}
+    for payload, key_id in mutants(random.Random(seed), count):
+        for kind, result in check_all(payload, key_id).items():
+            verdict = result.value if isinstance(result, Refusal) else "accepted"
+            out[kind][verdict] = out[kind].get(verdict, 0) + 1
+    return out
+
+
+def test_mutated_messages_are_refused_for_every_reason_and_never_raise():
+    counts = tally(3000)
+    commands = {Refusal.MALFORMED, Refusal.OVERSIZE, Refusal.VERSION}  # commands carry no id or pose
+    for kind in ("pose", "truth"):
+        assert set(counts[kind]) == {"accepted", *(r.value for r in Refusal if r is not Refusal.CLOCK_GAP)}
+    assert set(counts["cmd"]) == {"accepted", *(r.value for r in commands)}
 
 
 def truth_args(**kw):
@@ -152,23 +318,28 @@ def test_truth_round_trip():
     assert type(t.counters["sent"]) is int
 
 
-@pytest.mark.parametrize("kw", [
-    {"mode": "dancing"},
-    {"u": [math.nan, 0.0]},
-    {"neighbors": [0, N]},
-    {"pid": -1},
-    {"counters": {"x": math.inf}},
-    {"pos": [0.0, math.nan]},
+@pytest.mark.parametrize("kw, reason", [
+    ({"mode": "dancing"}, M),
+    ({"u": [math.nan, 0.0]}, M),
+    ({"neighbors": [0, N]}, F),
+    ({"robot_id": N}, F),
+    ({"pid": -1}, M),
+    ({"counters": {"x": math.inf}}, M),
+    ({"pos": [0.0, math.nan]}, M),
+    ({"pos": [0.0, 1.01]}, Refusal.OUTSIDE_Q),
+    ({"pos": [0.0, 1.01], "mode": "dancing"}, M),  # a wrong type outranks the rest
 ])
-def test_malformed_truth_is_none(kw):
-    assert decode_truth(encode_truth(**truth_args(**kw)), N) is None
+def test_refused_truth_says_why(kw, reason):
+    payload = encode_truth(**truth_args(**kw))
+    assert parse_truth(payload, N) is reason and decode_truth(payload, N) is None
+    assert parse_truth(encode_truth(**truth_args()), N, key_id=3) is Refusal.KEY_MISMATCH
 
 
 def test_truth_may_be_large_but_bounded():
     many = {f"c{i}": i for i in range(2000)}
     assert decode_truth(encode_truth(**truth_args(counters=many)), N) is not None
     huge = {f"c{i}": i for i in range(20000)}
-    assert decode_truth(encode_truth(**truth_args(counters=huge)), N) is None
+    assert parse_truth(encode_truth(**truth_args(counters=huge)), N) is Refusal.OVERSIZE
     assert decode_pose(encode_truth(**truth_args()), N) == Pose(2, 5, 3.25, (0.1, 0.2))
 
 
@@ -181,7 +352,9 @@ def test_command_round_trip_and_validation():
         encode_command("explode", 0.0)
     with pytest.raises(ValueError):
         encode_command("stop", 0.0, v=2)
-    assert decode_command(msgpack.packb({"v": SCHEMA, "cmd": "explode", "t": 0.0})) is None
-    assert decode_command(msgpack.packb({"v": SCHEMA, "cmd": "stop", "t": math.nan})) is None
-    assert decode_command(msgpack.packb({"v": SCHEMA, "cmd": ["stop"], "t": 0.0})) is None
+    assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": "explode", "t": 0.0})) is M
+    assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": "stop", "t": math.nan})) is M
+    assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": ["stop"], "t": 0.0})) is M
+    assert parse_command(msgpack.packb({"v": 2, "cmd": "stop", "t": 0.0})) is V
+    assert parse_command(encode_command("stop", 0.0, pad="x" * 5000)) is O
     assert decode_command(encode_pose(1, 1, 1.0, (0.0, 0.0))) is None
