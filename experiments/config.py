@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.resources
+import json
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 import types
@@ -71,13 +73,28 @@ def validate(cfg: Config) -> None:
 # ---- parsing: TOML values to the field types the sections declare ---------------------------
 
 
+def _show(value: Any, limit: int = 60) -> str:
+    """A value for an error message: its repr, cut short (a line, not a page)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+INFINITE_OK = ("control.alpha",)  # the one key where an infinity means something (Voronoi)
+INT_RANGE = (-(2**63), 2**63 - 1)  # TOML's integers; tomllib reads longer ones too
+
+
 def _number(key: str, value: Any) -> float:
     if isinstance(value, str) and value.strip().lower() in ("-inf", "inf", "+inf"):
-        return float(value)
+        value = float(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{key}: expected a number, got {value!r}")
+        raise ConfigError(f"{key}: expected a number, got {_show(value)}")
+    if isinstance(value, int) and not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        raise ConfigError(f"{key}: {_show(value)} is out of range")  # float() would overflow
     if math.isnan(value):
         raise ConfigError(f"{key}: NaN is not allowed")
+    if math.isinf(value) and key not in INFINITE_OK:
+        # an infinite watchdog would leave processes behind, an infinite period never ticks
+        raise ConfigError(f"{key}: must be finite, got {value}")
     return float(value)
 
 
@@ -108,11 +125,13 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
         return _number(key, value)
     if tp is int or tp is bool or tp is str:
         if type(value) is not tp:  # bool is not an int here, nor a float
-            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
+        if tp is int and not INT_RANGE[0] <= value <= INT_RANGE[1]:
+            raise ConfigError(f"{key}: {_show(value)} is out of range")
         return value
     if origin is Literal:
         if not isinstance(value, str) or value not in args:
-            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
         return value
     if origin in (Union, types.UnionType):  # X | None, or a name | a list
         options = [a for a in args if a is not type(None)]
@@ -122,11 +141,11 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
             literal = typing.get_origin(option) is Literal
             if isinstance(value, str) == literal:
                 return _convert(key, value, option)
-        raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+        raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
     if origin is tuple:
         repeated = len(args) == 2 and args[1] is Ellipsis
         if not isinstance(value, list) or (not repeated and len(value) != len(args)):
-            raise ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+            raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
         items = args[:1] * len(value) if repeated else args
         return tuple(_convert(f"{key}[{i}]", v, t) for i, (v, t) in enumerate(zip(value, items)))
     if dataclasses.is_dataclass(tp):
@@ -134,15 +153,24 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
     raise AssertionError(f"no converter for {tp}")  # a programming error, not input
 
 
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def key_text(name: str) -> str:
+    """A key as TOML writes it: bare, or quoted with its control characters escaped, so an
+    error naming a key of any spelling stays one readable line."""
+    return name if _BARE_KEY.fullmatch(name) else json.dumps(name)
+
+
 def _table(key: str, value: Any, cls: type) -> Any:
     """A TOML table as the dataclass ``cls``: unknown keys and missing required keys refused."""
     if not isinstance(value, dict):
-        raise ConfigError(f"{key}: expected a table, got {value!r}")
+        raise ConfigError(f"{key}: expected a table, got {_show(value)}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for k in value:
         if k not in fields:
-            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(fields)})")
+            raise ConfigError(f"{key}.{key_text(k)}: unknown key (known: {', '.join(fields)})")
     for name, f in fields.items():
         if name not in value and f.default is dataclasses.MISSING \
                 and f.default_factory is dataclasses.MISSING:
@@ -154,11 +182,11 @@ def from_dict(raw: dict[str, Any]) -> Config:
     """Build and validate a :class:`Config` from a TOML-shaped dict."""
     for k in raw:
         if k not in SECTIONS and k != "failures":
-            raise ConfigError(f"{k}: unknown section (known: {', '.join([*SECTIONS, 'failures'])})")
+            raise ConfigError(f"{key_text(k)}: unknown section (known: {', '.join([*SECTIONS, 'failures'])})")
     parts = {name: _table(name, raw.get(name, {}), cls) for name, cls in SECTIONS.items()}
     failures = raw.get("failures", [])
     if not isinstance(failures, list):
-        raise ConfigError(f"failures: expected {_describe(tuple[Failure, ...])}, got {failures!r}")
+        raise ConfigError(f"failures: expected {_describe(tuple[Failure, ...])}, got {_show(failures)}")
     cfg = Config(**parts, failures=tuple(_table(f"failures[{i}]", f, Failure)
                                          for i, f in enumerate(failures)))
     validate(cfg)
@@ -197,7 +225,8 @@ def apply_values(raw: dict[str, Any], values: dict[str, Any], origin: str = "") 
             continue
         section, dot, name = key.partition(".")
         if not dot or section not in SECTIONS or not name:
-            raise ConfigError(f"{origin}{key}: expected section.key with section one of "
+            raise ConfigError(f"{origin}{json.dumps(key) if key != key.strip() or not key.isprintable() else key}: "
+                              f"expected section.key with section one of "
                               f"{', '.join(SECTIONS)}, or failures")
         table = out.setdefault(section, {})
         if not isinstance(table, dict):
@@ -239,9 +268,13 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """A TOML file as a dict; a missing or malformed file is one line naming it."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_bytes().decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{p}: {what} file not found") from None
+    except OSError as exc:  # a directory, no permission
+        raise ConfigError(f"{p}: cannot read the {what} file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:  # TOML is UTF-8
+        raise ConfigError(f"{p}: not valid TOML (not UTF-8 at byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
 
@@ -258,7 +291,11 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None,
         # relative to the config file if it came from there, else to the working directory;
         # absolute in the resolved config.toml that every process reads
         base = Path(path).parent if path is not None and env["grid_file"] == from_file else Path.cwd()
-        env["grid_file"] = str((base / env["grid_file"]).resolve())
+        try:
+            env["grid_file"] = str((base / env["grid_file"]).resolve())
+        except (OSError, ValueError) as exc:  # a NUL in the name, a loop of links
+            raise ConfigError(f"environment.grid_file: {_show(env['grid_file'])} is not a usable "
+                              f"path ({exc})") from None
     return from_dict(raw)
 
 
