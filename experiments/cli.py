@@ -5,6 +5,7 @@ and a non-zero exit status."""
 from __future__ import annotations
 
 import argparse
+import shutil
 import signal
 import sys
 import time
@@ -12,22 +13,55 @@ import uuid
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.supervisor.records import WriteError
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
 EXIT_INTERRUPTED = 130
 
 
-def new_run_dir(out: str | None, kind: str) -> Path:
-    """The run directory: ``--out`` (must be new or empty) or ``runs/<kind>-<time>-<id>``."""
+def new_run_dir(out: str | None, kind: str, overwrite: bool = False) -> Path:
+    """The run directory: ``--out`` (must be new or empty, unless ``overwrite``: then what is
+    there is deleted) or ``runs/<kind>-<time>-<id>``."""
     if out is None:
         path = Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     else:
         path = Path(out)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
-            raise config_mod.ConfigError(f"--out {path}: exists and is not an empty directory")
+            if not overwrite:
+                raise config_mod.ConfigError(f"--out {path}: exists and is not empty "
+                                             "(--overwrite replaces it)")
+            replace_dir(path)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+# What swarm writes at the top of a run (config.toml...), sweep (results.csv, runs/) or
+# reproduce directory (costs.csv, or fig5/<scenario>/ before its first figure is drawn).
+OURS = ("config.toml", "summary.json", "metrics.csv", "results.csv", "runs", "costs.csv")
+
+
+def replace_dir(path: Path) -> None:
+    """Delete ``path`` for --overwrite, but only a directory swarm wrote: a typo in --out must
+    not cost a home directory."""
+    if not path.is_dir():
+        raise config_mod.ConfigError(f"--out {path}: exists and is not a directory")
+    here = Path.cwd().resolve()
+    ours = any((path / name).exists() for name in OURS) or any(path.glob("fig*/*/config.toml"))
+    if not ours or here == path.resolve() or path.resolve() in here.parents:
+        raise config_mod.ConfigError(f"--out {path}: --overwrite deletes only a directory swarm "
+                                     "wrote, and this is not one (or holds the working directory)")
+    shutil.rmtree(path)
+
+
+def _draw(figures, run_dir: Path) -> None:
+    """The run's figures; a full disk is one line naming the directory (matplotlib's error
+    does not name the file)."""
+    try:
+        figures.draw(run_dir)
+    except OSError as exc:
+        raise WriteError(f"{run_dir}: cannot write its figures ({exc.strerror or exc}); "
+                         "the run's records are kept") from None
 
 
 def _outcome(summary: dict) -> str:
@@ -53,17 +87,18 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set network.loss=0.3 (repeatable)")
     p.add_argument("--out", help="run directory to create (default: runs/<kind>-<time>-<id>)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
 
 
 def _sim(args) -> int:
     from swarm_emulator.experiments import figures, sim
 
     cfg = config_mod.load(_scenario(args.config), args.overrides)
-    run_dir = new_run_dir(args.out, "sim")
+    run_dir = new_run_dir(args.out, "sim", args.overwrite)
     start = time.perf_counter()
     summary = sim.simulate(cfg, run_dir)
     wall = time.perf_counter() - start
-    figures.draw(run_dir)
+    _draw(figures, run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; {summary['steps']} steps in {wall:.2f} s")
     return 0
@@ -75,7 +110,7 @@ def _run(args) -> int:
     cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
         _endpoint(args.connect)
-    run_dir = new_run_dir(args.out, "run")
+    run_dir = new_run_dir(args.out, "run", args.overwrite)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
           file=sys.stderr)
@@ -89,7 +124,7 @@ def _run(args) -> int:
     except KeyboardInterrupt:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
-    figures.draw(run_dir)
+    _draw(figures, run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s")
     return 0
@@ -116,6 +151,14 @@ def _sweep(args) -> int:
         raise config_mod.ConfigError(f"--jobs {args.jobs}: must be >= 1")
     out = Path(args.out) if args.out else Path("sweeps") / \
         f"{Path(args.sweep).stem}-{args.backend}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if args.resume and args.overwrite:
+        raise config_mod.ConfigError("--resume keeps a sweep's rows and --overwrite deletes them: "
+                                     "give one of them")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.resume:
+        if not args.overwrite:
+            raise config_mod.ConfigError(f"--out {out}: exists and is not empty (--resume "
+                                         "continues it, --overwrite replaces it)")
+        replace_dir(out)
     cells = sweep.expand(spec)
     done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
     jobs = args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))
@@ -148,7 +191,7 @@ def _sweep(args) -> int:
 def _reproduce(args) -> int:
     from swarm_emulator.experiments import reproduce
 
-    out = new_run_dir(args.out, f"reproduce-{args.figure}")
+    out = new_run_dir(args.out, f"reproduce-{args.figure}", args.overwrite)
     _interrupt_on_signals()
     try:
         rows = reproduce.reproduce(args.figure, out, args.backend)
@@ -232,12 +275,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="sweep directory (default: sweeps/<name>-<backend>-<time>)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted sweep in --out: keep its rows, redo the rest")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out if it holds a sweep (its rows and runs are deleted)")
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("reproduce", help="the paper's figures 5-7 in its layout")
     p.add_argument("figure", choices=("fig5", "fig6", "fig7", "all"))
     p.add_argument("--backend", choices=("sim", "emulator"), default="sim")
     p.add_argument("--out", help="directory to create (default: runs/reproduce-<figure>-<time>-<id>)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it holds figures of ours")
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
@@ -271,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     except config_mod.ConfigError as exc:
         print(f"swarm {args.command}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as exc:  # a full disk, a file-size limit: records.WriteError names the file
+        print(f"swarm {args.command}: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
 
 
 if __name__ == "__main__":

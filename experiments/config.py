@@ -30,6 +30,7 @@ import tomli_w
 
 from swarm_emulator.agent.settings import ControlConfig, EnvironmentConfig, SwarmConfig
 from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.supervisor.records import WriteError
 from swarm_emulator.supervisor.settings import Failure, RunConfig, validate_failures
 
 
@@ -326,5 +327,9 @@ def save(cfg: Config, path: str | Path) -> None:
     """Write atomically: another process may be reading the file (never a half-written one)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(dumps(cfg))
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(dumps(cfg))
+        os.replace(tmp, path)
+    except OSError as exc:  # a full disk: one line naming the file, nothing half-written
+        tmp.unlink(missing_ok=True)
+        raise WriteError(f"{path}: cannot write ({exc.strerror or exc})") from None

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -57,6 +58,18 @@ def _last_line(path: Path) -> str:
     except FileNotFoundError:
         return ""
     return lines[-1].strip() if lines else ""
+
+
+def _why(log: Path) -> str:
+    """What a child that failed said last; when it said nothing, whether its log's disk is
+    full (then its one-line reason could not be written either)."""
+    if (line := _last_line(log)):
+        return line
+    try:
+        full = shutil.disk_usage(log.parent).free < 1 << 20
+    except OSError:
+        full = False
+    return f"no output (the disk of {log.parent} is full)" if full else "no output"
 
 
 def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0) -> Child:
@@ -199,7 +212,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             progress.done()
         if supervisor.proc.returncode != 0:
             raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
-                           f"{_last_line(supervisor.log)}")
+                           f"{_why(supervisor.log)}")
         _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
         return read_summary(run_dir)
     finally:
@@ -226,7 +239,7 @@ def _check_children(children: list[Child], run_dir: Path) -> None:
         elif c.name == "supervisor":
             continue  # handled by the caller
         raise RunError(f"{c.name} (pid {c.proc.pid}) exited unexpectedly with status {rc}: "
-                       f"{_last_line(c.log) or 'no output'} (log: {c.log})")
+                       f"{_why(c.log)} (log: {c.log})")
 
 
 def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0) -> None:

@@ -8,6 +8,8 @@ figures, the sweeps and the tests read it back with the ``read_*`` functions and
 * ``metrics.csv`` (:data:`METRICS_COLUMNS`), ``trajectories.csv`` (:data:`TRAJECTORY_COLUMNS`):
   flushed row by row, so a run that is killed keeps everything it measured up to that moment;
 * ``events.jsonl``: one JSON object per line, flushed line by line;
+* a write that fails (a full disk, a file-size limit) raises :class:`WriteError`, one line
+  naming the file, and leaves the file ending with its last complete row or line;
 * ``summary.json``: written once, atomically (:func:`run_summary` has the fields both backends
   share);
 * ``recording.rrd``: the same data for the rerun viewer.
@@ -16,6 +18,7 @@ figures, the sweeps and the tests read it back with the ``read_*`` functions and
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -37,29 +40,91 @@ TRAJECTORY_COLUMNS = ("t", "id", "x", "y", "neighbors")
 COUNTERS = ("sent", "delivered", "dropped_loss", "dropped_range")
 
 
+class WriteError(OSError):
+    """A record could not be written (a full disk, a file-size limit); the message is one line
+    naming the file. What was written before stays readable: the file is cut back to its last
+    complete line."""
+
+
+def _cannot(what: str, path: Path, exc: OSError) -> WriteError:
+    return WriteError(f"{path}: cannot {what} ({exc.strerror or exc}); what was written before is kept")
+
+
+class _Lines:
+    """A file written by whole lines: each flush writes what was added since, and a flush that
+    fails (ENOSPC, EFBIG) cuts the file back to where the previous one ended, so a reader never
+    meets a torn line, and raises :class:`WriteError`. Unbuffered, in append mode: a cut-back
+    file continues at its new end."""
+
+    def __init__(self, path: Path, append: bool = False):
+        self.path = path
+        try:
+            if not append:
+                open(path, "wb").close()
+            self._file = open(path, "ab", buffering=0)
+        except OSError as exc:
+            raise _cannot("create", path, exc) from None
+        self._good = self._file.seek(0, os.SEEK_END)  # bytes known to end with a whole line
+        self._pending: list[str] = []
+
+    def add(self, text: str) -> None:
+        self._pending.append(text)
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        data = memoryview("".join(self._pending).encode())
+        self._pending.clear()
+        size = len(data)
+        try:
+            while data:  # a write may take only part (the last bytes below a limit)
+                data = data[self._file.write(data):]
+        except OSError as exc:
+            try:
+                os.ftruncate(self._file.fileno(), self._good)
+            except OSError:
+                pass  # a device (/dev/full) cannot be cut; a file on a full disk can
+            raise _cannot("write", self.path, exc) from None
+        self._good += size
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self._file.close()
+
+
 class CsvLog:
     """A CSV file with a fixed header, flushed after every row (or every batch of rows);
-    ``append`` continues a file that has that header already."""
+    ``append`` continues a file that has that header already. A full disk raises
+    :class:`WriteError` and leaves the rows flushed before it intact."""
 
     def __init__(self, path: Path, columns: tuple[str, ...], append: bool = False):
         self.columns = columns
         continued = append and path.exists() and path.stat().st_size > 0
-        self._file = open(path, "a" if continued else "w", newline="")
-        self._writer = csv.writer(self._file)
+        self._out = _Lines(path, append=continued)
+        self._text = io.StringIO()
+        self._writer = csv.writer(self._text)  # csv's quoting and \r\n, into a string
         if not continued:
-            self._writer.writerow(columns)
-            self._file.flush()
+            self._write(columns)
+            self.flush()
+
+    def _write(self, cells) -> None:
+        self._writer.writerow(cells)
+        self._out.add(self._text.getvalue())
+        self._text.seek(0)
+        self._text.truncate()
 
     def row(self, flush: bool = True, **values) -> None:
-        self._writer.writerow([_fmt(values.get(c, "")) for c in self.columns])
+        self._write([_fmt(values.get(c, "")) for c in self.columns])
         if flush:
-            self._file.flush()
+            self.flush()
 
     def flush(self) -> None:
-        self._file.flush()
+        self._out.flush()
 
     def close(self) -> None:
-        self._file.close()
+        self._out.close()
 
 
 def _fmt(v):
@@ -69,17 +134,18 @@ def _fmt(v):
 
 
 class EventLog:
-    """events.jsonl: one JSON object per line (failures injected and detected, run milestones)."""
+    """events.jsonl: one JSON object per line (failures injected and detected, run milestones),
+    flushed line by line; a full disk raises :class:`WriteError`, the lines before stay."""
 
     def __init__(self, path: Path):
-        self._file = open(path, "w")
+        self._out = _Lines(path)
 
     def write(self, event: str, t: float, **fields) -> None:
-        self._file.write(json.dumps({"event": event, "t": round(t, 6), **fields}) + "\n")
-        self._file.flush()
+        self._out.add(json.dumps({"event": event, "t": round(t, 6), **fields}) + "\n")
+        self._out.flush()
 
     def close(self) -> None:
-        self._file.close()
+        self._out.close()
 
 
 class FailureBook:
@@ -119,9 +185,14 @@ class FailureBook:
 
 
 def write_json(path: Path, data: dict) -> None:
+    """Write atomically: the file is whole or absent (a full disk raises :class:`WriteError`)."""
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _cannot("write", path, exc) from None
 
 
 def refusals(totals: dict) -> dict[str, dict[str, int]]:
@@ -222,13 +293,16 @@ def last_metrics_row(path: Path) -> dict | None:
     return row if row["H_alpha"] else {**row, "H_alpha": "nan"}
 
 
+FLUSH_TIMEOUT_S = 60.0  # a healthy recording flushes in well under a second
+
+
 class Recording:
     """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
 
     def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
-        self._rr = rr
+        self._rr, self._path = rr, path
         self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id)
         self._rec.save(str(path))
         self._trails: dict[int, deque] = {}
@@ -277,8 +351,14 @@ class Recording:
     def close(self) -> None:
         if self._last is not None:  # the trails up to the last sample, not up to 0.5 s before
             self._log_trails(*self._last)
-        self._rec.flush()
-        self._rec.disconnect()
+        try:
+            # bounded: after its file writer died (a full disk) rerun's flush can wait forever
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except (RuntimeError, TimeoutError) as exc:  # its file writer died: a full disk
+            raise WriteError(f"{self._path}: cannot write ({exc}); what was written before "
+                             "is kept") from None
+        finally:
+            self._rec.disconnect()
 
 
 class RunRecords:
@@ -310,6 +390,8 @@ class RunRecords:
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 
     def close(self) -> None:
-        self.metrics.close()
-        self.trajectories.close()
-        self.recording.close()
+        try:
+            self.metrics.close()
+            self.trajectories.close()
+        finally:  # a full disk stops one writer, not the others' closing
+            self.recording.close()

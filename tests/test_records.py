@@ -66,3 +66,103 @@ def test_refusals_sum_over_robots_and_show_by_reason_in_the_summary():
                                  "cmd": {**zero, "version": 1}, "truth": {**zero, "key_mismatch": 2}}
     assert fields["malformed"] == 4  # every refused pose and command, as before
     assert message_fields({})["refused"]["pose"] == zero  # every reason listed, also when none
+
+
+# ---- a full disk: one line naming the file, and what was written before stays readable ------
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+from swarm_emulator.supervisor.records import CsvLog, WriteError, read_metrics
+
+# Run ``body`` in a child whose files may not grow beyond ``limit`` bytes (RLIMIT_FSIZE needs
+# no root); SIGXFSZ ignored so that a write past the limit fails with EFBIG instead of killing.
+LIMITED = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit}))
+{body}
+"""
+
+
+def limited(limit: int, body: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", LIMITED.format(limit=limit, body=body), *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_writers_on_a_full_device_fail_in_one_line_naming_the_file():
+    with pytest.raises(WriteError, match=r"^/dev/full: cannot write \(No space left on device\)"):
+        CsvLog(Path("/dev/full"), ("t", "x"))  # the header is flushed at once
+    log = EventLog(Path("/dev/full"))
+    with pytest.raises(WriteError, match=r"^/dev/full: cannot write"):
+        log.write("run_start", 0.0)
+    log.close()  # nothing left pending: closing does not fail a second time
+
+
+WRITE_UNTIL_FULL = """
+import json
+from pathlib import Path
+from swarm_emulator.supervisor.records import METRICS_COLUMNS, CsvLog, EventLog, WriteError
+out = Path(sys.argv[1])
+metrics, events, rows, lines = CsvLog(out / "metrics.csv", METRICS_COLUMNS), EventLog(out / "events.jsonl"), 0, 0
+errors = []
+for writer in ("metrics", "events"):
+    try:
+        for i in range(100000):
+            if writer == "metrics":
+                metrics.row(t=i / 10, H_alpha=1.0 / (i + 1), n_alive=10, sent=i, delay_mean_ms=1.25)
+                rows += 1
+            else:
+                events.write("failure_injected", i / 10, robot=i % 10, mode="crash", note="x" * (i % 50))
+                lines += 1
+    except WriteError as exc:
+        errors.append(str(exc))
+metrics.close(); events.close()
+print(json.dumps({"rows": rows, "lines": lines, "errors": errors}))
+"""
+
+
+def test_a_file_size_limit_keeps_every_complete_row_and_line(tmp_path):
+    import json
+
+    r = limited(20000, WRITE_UNTIL_FULL, str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    done = json.loads(r.stdout)
+    assert [e.split(":")[0] for e in done["errors"]] == [str(tmp_path / "metrics.csv"),
+                                                        str(tmp_path / "events.jsonl")]
+    assert all("cannot write (File too large)" in e for e in done["errors"])
+    data = (tmp_path / "metrics.csv").read_bytes()
+    assert data.endswith(b"\r\n") and len(data) <= 20000  # cut back to the last whole row
+    m = read_metrics(tmp_path / "metrics.csv")
+    assert len(m["t"]) == done["rows"] > 100  # every row written before the limit, and no other
+    assert m["t"][-1] == (done["rows"] - 1) / 10 and m["delay_mean_ms"][-1] == 1.25
+    events = read_events(tmp_path / "events.jsonl")
+    assert len(events) == done["lines"] > 100 and (tmp_path / "events.jsonl").read_text().endswith("\n")
+
+
+SWARM = """
+import runpy
+sys.argv = ["swarm", *sys.argv[1:]]
+runpy.run_module("swarm_emulator.experiments.cli", run_name="__main__")
+"""
+
+
+def test_a_full_disk_ends_swarm_sim_with_one_line_naming_the_file(tmp_path):
+    import re
+
+    out = tmp_path / "run"
+    r = limited(30000, SWARM, "sim", "--out", str(out), "--set", "swarm.n_robots=4",
+                "--set", "run.duration_s=30")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    # the last line is ours (the recorder logs its own lines before it)
+    last = r.stderr.strip().splitlines()[-1]
+    # which file reaches the limit first depends on how far the recorder's thread got
+    named = re.fullmatch(rf"swarm sim: {re.escape(str(out))}(/\w+\.\w+)?: cannot write "
+                         r"(its figures )?\(.+\); .* kept", last)
+    assert named, r.stderr
+    with open(out / "trajectories.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 100 and all(None not in row.values() for row in rows)
+    assert len(read_metrics(out / "metrics.csv")["t"]) > 10
