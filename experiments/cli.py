@@ -29,7 +29,7 @@ def new_run_dir(out: str | None, kind: str, overwrite: bool = False) -> Path:
         path = Path(out)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
             if not overwrite:
-                raise config_mod.ConfigError(f"--out {path}: exists and is not empty "
+                raise config_mod.ConfigError(f"--out {path}: exists and is not an empty directory "
                                              "(--overwrite replaces it)")
             replace_dir(path)
     path.mkdir(parents=True, exist_ok=True)
@@ -156,8 +156,8 @@ def _sweep(args) -> int:
                                      "give one of them")
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.resume:
         if not args.overwrite:
-            raise config_mod.ConfigError(f"--out {out}: exists and is not empty (--resume "
-                                         "continues it, --overwrite replaces it)")
+            raise config_mod.ConfigError(f"--out {out}: exists and is not empty (use --resume to "
+                                         "continue it, or --overwrite to replace it)")
         replace_dir(out)
     cells = sweep.expand(spec)
     done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
