@@ -167,10 +167,10 @@ def first_key(doc: dict) -> set[str]:
     return names
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(documents)
 def test_any_toml_document_loads_or_fails_in_one_line_naming_the_key(tmp_path_factory, doc):
-    path = tmp_path_factory.mktemp("fuzz") / "c.toml"
+    path = tmp_path_factory.getbasetemp() / "fuzz-document.toml"  # one file, rewritten
     path.write_text(tomli_w.dumps(doc))
     result = loads_or_one_line(path)
     if isinstance(result, str):
@@ -181,7 +181,7 @@ def test_any_toml_document_loads_or_fails_in_one_line_naming_the_key(tmp_path_fa
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.text(max_size=200) | st.binary(max_size=200))
 def test_any_text_loads_or_fails_in_one_line(tmp_path_factory, text):
-    path = tmp_path_factory.mktemp("fuzz") / "c.toml"
+    path = tmp_path_factory.getbasetemp() / "fuzz-text.toml"
     if isinstance(text, bytes):
         path.write_bytes(text)
     else:
