@@ -1,6 +1,6 @@
 """The ``swarm`` command line. Parsing lives here; each subcommand calls one ``main``-style
-function, and every expected failure (bad config, a process that died) is one line on stderr
-and a non-zero exit status."""
+function, and every expected failure (bad config, an existing --out, a process that died, a
+full disk) is one line on stderr and a non-zero exit status."""
 
 from __future__ import annotations
 
