@@ -31,10 +31,12 @@ from swarm_emulator.agent.density import Density, Grid, polygon_rule
 from swarm_emulator.agent.settings import LawName, StepName
 
 UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+REFERENCE_TRIANGLE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 # Tiles whose weight is provably below this everywhere are skipped by a robot (see live_tiles).
 WEIGHT_EPS = 1e-6
-# Robots closer than this (squared distance) have no usable bisector: they count as one point.
+# Robots closer than this (squared distance) have no usable bisector: they split a cell by id
+# (see the Voronoi section).
 COINCIDENT = 1e-24
 
 
@@ -264,6 +266,14 @@ def live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -
 
 
 # ---- Voronoi cells on polygons -------------------------------------------------------------
+#
+# Ties: robots closer than COINCIDENT (squared distance) have no usable bisector. They split the
+# cell they share as if each stood an infinitesimal step above the one with the next lower id:
+# along the horizontal line through their point, the lowest id takes the part below it, the
+# highest the part above, and any between them the line itself (a cell of zero area). So the
+# cells still tile Q, H_V is what it would be for one robot there, and two twins are driven
+# apart instead of staying together. A robot's own step gets the same cell when it is told
+# which of its neighbours have lower ids (``before``).
 
 
 def clip_halfplane(poly: list[tuple[float, float]], ax: float, ay: float, b: float
@@ -287,14 +297,17 @@ def clip_halfplane(poly: list[tuple[float, float]], ax: float, ay: float, b: flo
     return out
 
 
-def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
+def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarray:
     """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2).
 
     Neighbours are clipped nearest first, and the loop stops at the first one farther than
     twice the cell's farthest vertex from ``p`` (the radius of security of Cortes, Martinez and
     Bullo): its bisector, and every farther one, lies beyond the cell. So a cell costs its few
-    Voronoi neighbours, not the whole swarm, and the result is exact. A robot at the same
-    position as ``p`` (within COINCIDENT) is ignored: no bisector."""
+    Voronoi neighbours, not the whole swarm, and the result is exact.
+
+    The first ``before`` rows of ``others`` are the robots with lower ids than ``p``'s; only a
+    robot at the same position (within COINCIDENT) needs to know, to split the cell they share
+    (see the rule above: with ``before`` = 0, ``p`` takes the part below the line)."""
     px, py = float(p[0]), float(p[1])
     others = np.asarray(others, float).reshape(-1, 2)
     a = others - (px, py)
@@ -303,12 +316,14 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
     for j in np.argsort(d2, kind="stable").tolist():
         dj = float(d2[j])
-        if dj < COINCIDENT:
-            continue
-        if dj > 4.0 * reach2:
+        if dj < COINCIDENT:  # a twin: the half-plane y >= py if it has the lower id, else y <= py
+            clipped = clip_halfplane(poly, 0.0, -1.0, -py) if j < before else \
+                clip_halfplane(poly, 0.0, 1.0, py)
+        elif dj > 4.0 * reach2:
             break
-        ax, ay = float(a[j, 0]), float(a[j, 1])
-        clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
+        else:
+            ax, ay = float(a[j, 0]), float(a[j, 1])
+            clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
         if clipped is not poly:
             poly = clipped
             if not poly:
@@ -317,17 +332,182 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray) -> np.ndarray:
     return np.array(poly, float).reshape(-1, 2)
 
 
+@dataclass(frozen=True, slots=True)
+class Cells:
+    """Convex polygons stored padded: cell i is (x[i, :count[i]], y[i, :count[i]])."""
+
+    x: np.ndarray
+    y: np.ndarray
+    count: np.ndarray
+
+    @classmethod
+    def of(cls, polys: list[np.ndarray]) -> Cells:
+        count = np.array([len(c) for c in polys], dtype=np.intp)
+        width = max(int(count.max(initial=0)), 1)
+        x, y = np.zeros((len(polys), width)), np.zeros((len(polys), width))
+        if count.sum():
+            flat = np.concatenate([np.asarray(c, float).reshape(-1, 2) for c in polys])
+            rows = np.repeat(np.arange(len(polys)), count)
+            cols = np.arange(len(flat)) - np.repeat(np.cumsum(count) - count, count)
+            x[rows, cols], y[rows, cols] = flat[:, 0], flat[:, 1]
+        return cls(x, y, count)
+
+    def polygons(self) -> list[np.ndarray]:
+        return [np.column_stack([self.x[i, :k], self.y[i, :k]]) for i, k in enumerate(self.count.tolist())]
+
+    def reach2(self, P: np.ndarray) -> np.ndarray:
+        """Squared distance from each robot to its cell's farthest vertex (-inf: empty cell)."""
+        r2 = (self.x - P[:, :1]) ** 2 + (self.y - P[:, 1:]) ** 2
+        return np.where(np.arange(self.x.shape[1]) < self.count[:, None], r2, -np.inf).max(axis=1)
+
+    def next_index(self) -> np.ndarray:
+        """For every slot k, the slot of the vertex after it (k + 1, or 0 at the last)."""
+        k = np.arange(self.x.shape[1])
+        return np.where(k + 1 < self.count[:, None], k + 1, 0)
+
+
+# voronoi_cells clips every cell by its NEAREST nearest robots first (about the number of
+# Voronoi neighbours of a cell), then looks for robots that still cut it among its KNOWN
+# nearest; only a cell whose radius of security reaches past those looks at every robot.
+NEAREST, KNOWN = 8, 24
+
+
 def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:
-    """All cells of a configuration. Of robots at the same position, the lowest index takes
-    the cell and the others get an empty one, so the cells still tile Q."""
-    P = np.asarray(P, float)
-    cells = []
-    for i in range(len(P)):
-        if (((P[:i] - P[i]) ** 2).sum(axis=1) < COINCIDENT).any():
-            cells.append(UNIT_SQUARE[:0])
-        else:
-            cells.append(voronoi_cell(P[i], np.delete(P, i, axis=0)))
+    """All cells of a configuration: the cells of ``voronoi_cell(P[i], np.delete(P, i, axis=0),
+    before=i)`` for every i, computed for all at once in numpy (see :func:`tessellate`), so
+    coincident robots split their cell by index as described above."""
+    return tessellate(P).polygons()
+
+
+def tessellate(P: np.ndarray) -> Cells:
+    """:func:`voronoi_cells` as :class:`Cells`, exact, for every cell at once.
+
+    Every cell is Q clipped by the bisectors of its NEAREST nearest robots in distance order,
+    as :func:`voronoi_cell` would start. Then, until no cell changes, each open cell is clipped
+    by the nearest robot, not clipped by yet, within twice its farthest vertex (the radius of
+    security: no other robot can cut it) whose half-plane leaves out one of its vertices. Every
+    other robot's half-plane holds the cell already, so the result is the cell, up to rounding
+    (the clips are those of voronoi_cell without some that change nothing). Candidates come
+    from each cell's KNOWN nearest (one argpartition of the n x n distances, no full sort) and
+    from all robots for the few cells whose radius reaches past them. Memory: n^2 floats, fine
+    for a few thousand robots. Measured in ``benchmarks/bench_geometry.py``."""
+    P = np.asarray(P, float).reshape(-1, 2)
+    n = len(P)
+    x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
+    d2 = x[None, :] - x[:, None]  # [i, j]: p_j - p_i, as voronoi_cell's others - p
+    d2 *= d2
+    dy = y[None, :] - y[:, None]
+    dy *= dy
+    d2 += dy
+    every = np.arange(n)
+    d2[every, every] = -1.0  # itself: first in every order, then dropped
+    known = min(n - 1, KNOWN)
+    near = np.argpartition(d2, known, axis=1)[:, :known + 1] if known < n - 1 else \
+        np.broadcast_to(every, (n, n))
+    near = np.sort(near, axis=1)  # then by distance, stable: ties go to the lower id
+    near = np.take_along_axis(near, np.argsort(np.take_along_axis(d2, near, 1), axis=1,
+                                               kind="stable"), 1)[:, 1:]
+    cells = Cells(np.tile([0.0, 1.0, 1.0, 0.0], (n, 1)), np.tile([0.0, 0.0, 1.0, 1.0], (n, 1)),
+                  np.full(n, 4, np.intp))
+    first = min(known, NEAREST)
+    for r in range(first):
+        cells = _clip_cells(cells, P, d2, every, near[:, r])
+    used = np.zeros(near.shape, bool)
+    used[:, :first] = True
+    beyond = d2[every, near[:, -1]] if known < n - 1 else np.full(n, np.inf)
+    cells, far = _refine(cells, P, d2, every, near, used, beyond)
+    if len(far):  # radius past the known nearest: every robot, in distance order
+        order = np.argsort(d2[far], axis=1, kind="stable")[:, 1:]
+        done = np.where(used[far], near[far], -1)  # the robots each far cell was clipped by
+        used = (order[:, :, None] == done[:, None, :]).any(axis=2)
+        cells, _ = _refine(cells, P, d2, far, order, used, np.full(len(far), np.inf))
     return cells
+
+
+def _refine(cells: Cells, P: np.ndarray, d2: np.ndarray, rows: np.ndarray, cand: np.ndarray,
+            used: np.ndarray, beyond: np.ndarray) -> tuple[Cells, np.ndarray]:
+    """Clip the cells of ``rows`` by the robots ``cand`` (each row's candidates, nearest
+    first; ``used``: already clipped by) that cut them, nearest first, until none does.
+    ``beyond``: every robot not in a row's candidates is at least that far (squared); returns
+    the rows whose radius of security reaches it (still to do with more candidates)."""
+    at = np.arange(len(rows))  # positions in rows of the cells still open
+    while len(at):
+        i = rows[at]
+        X, Y, cnt = cells.x[i], cells.y[i], cells.count[i]
+        valid = np.arange(X.shape[1]) < cnt[:, None]
+        reach4 = 4.0 * np.where(valid, (X - P[i, :1]) ** 2 + (Y - P[i, 1:]) ** 2, -np.inf).max(axis=1)
+        c, k = np.nonzero((d2[i[:, None], cand[at]] <= reach4[:, None]) & ~used[at])
+        ci, j = i[c], cand[at[c], k]
+        ax, ay, b = _halfplanes(P, d2, ci, j)
+        cuts = ((ax[:, None] * X[c] + ay[:, None] * Y[c] - b[:, None] > 0) & valid[c]).any(axis=1)
+        if not cuts.any():
+            break
+        c, k = c[cuts], k[cuts]  # nonzero's order is row-major: the first per row is the nearest
+        c, first = np.unique(c, return_index=True)
+        k = k[first]
+        cells = _clip_cells(cells, P, d2, i[c], cand[at[c], k])
+        used[at[c], k] = True
+        at = at[c]
+    X, Y, cnt = cells.x[rows], cells.y[rows], cells.count[rows]
+    valid = np.arange(X.shape[1]) < cnt[:, None]
+    reach4 = 4.0 * np.where(valid, (X - P[rows, :1]) ** 2 + (Y - P[rows, 1:]) ** 2, -np.inf).max(axis=1)
+    return cells, rows[reach4 >= beyond]
+
+
+def _halfplanes(P: np.ndarray, d2: np.ndarray, i: np.ndarray, j: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ax, ay, b) of the half-plane robot j leaves robot i: their bisector's, as voronoi_cell
+    computes it, or for twins the horizontal line of the tie rule above."""
+    px, py, dj = P[i, 0], P[i, 1], d2[i, j]
+    ax, ay = P[j, 0] - px, P[j, 1] - py
+    b = ax * px + ay * py + 0.5 * dj
+    twin = dj < COINCIDENT
+    if twin.any():  # y >= py below a lower id (j < i), y <= py below a higher one
+        up = np.where(j < i, -1.0, 1.0)
+        ax, ay, b = np.where(twin, 0.0, ax), np.where(twin, up, ay), np.where(twin, up * py, b)
+    return ax, ay, b
+
+
+def _clip_cells(cells: Cells, P: np.ndarray, d2: np.ndarray, i: np.ndarray, j: np.ndarray) -> Cells:
+    """``cells`` with cell i[k] clipped by robot j[k]'s half-plane, for every k (the i distinct)."""
+    ax, ay, b = _halfplanes(P, d2, i, j)
+    X, Y, cnt = _clip_padded(cells.x[i], cells.y[i], cells.count[i], ax, ay, b)
+    x, y = cells.x, cells.y
+    if X.shape[1] > x.shape[1]:
+        x = np.pad(x, ((0, 0), (0, X.shape[1] - x.shape[1])))
+        y = np.pad(y, ((0, 0), (0, X.shape[1] - y.shape[1])))
+    x[i, :X.shape[1]], y[i, :X.shape[1]], cells.count[i] = X, Y, cnt
+    return Cells(x, y, cells.count)
+
+
+def _clip_padded(X: np.ndarray, Y: np.ndarray, cnt: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+                 b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`clip_halfplane` of every padded polygon (row) by its own half-plane, with the same
+    arithmetic, so each result is the one the loop over floats gives."""
+    cells = Cells(X, Y, cnt)
+    width = X.shape[1]
+    valid = np.arange(width) < cnt[:, None]
+    s = ax[:, None] * X + ay[:, None] * Y - b[:, None]
+    nxt = cells.next_index()
+    sn = np.take_along_axis(s, nxt, 1)
+    inside = (s <= 0) & valid
+    cross = ((s <= 0) != (sn <= 0)) & valid
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = s / (s - sn)
+    emit = inside.astype(np.intp) + cross
+    pos = np.cumsum(emit, axis=1) - emit
+    new_cnt = emit.sum(axis=1)
+    X2, Y2 = np.zeros((len(X), width + 1)), np.zeros((len(X), width + 1))
+    r, k = np.nonzero(inside)
+    X2[r, pos[r, k]], Y2[r, pos[r, k]] = X[r, k], Y[r, k]
+    r, k = np.nonzero(cross)
+    kn = nxt[r, k]
+    x0, y0, fk = X[r, k], Y[r, k], f[r, k]
+    at = pos[r, k] + inside[r, k]
+    X2[r, at] = x0 + fk * (X[r, kn] - x0)
+    Y2[r, at] = y0 + fk * (Y[r, kn] - y0)
+    width2 = max(int(new_cnt.max(initial=0)), 1)
+    return X2[:, :width2], Y2[:, :width2], new_cnt
 
 
 def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -358,12 +538,52 @@ def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[f
     return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
 
 
+def cells_integrals(cells: Cells, P: np.ndarray, density: Density
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cell_integrals` of every cell at once: mass (n,), first moment (n, 2) and cost (n,).
+
+    The same formulas, on the padded vertices (uniform: the closed-form moments; otherwise the
+    Gauss rule on every cell's fan triangles, all evaluated in one call of the density), so they
+    agree with the cell-by-cell ones up to the order of the sums."""
+    P = np.asarray(P, float).reshape(-1, 2)
+    n = len(P)
+    X, Y, cnt = cells.x, cells.y, cells.count
+    polygon = cnt >= 3
+    if density.uniform:
+        nxt = cells.next_index()
+        X1, Y1 = np.take_along_axis(X, nxt, 1), np.take_along_axis(Y, nxt, 1)
+        cross = np.where(np.arange(X.shape[1]) < cnt[:, None], X * Y1 - X1 * Y, 0.0)
+        cross[~polygon] = 0.0
+        area = cross.sum(axis=1) / 2
+        first = np.column_stack([((X + X1) * cross).sum(axis=1), ((Y + Y1) * cross).sum(axis=1)]) / 6
+        second = (((X * X + X * X1 + X1 * X1) * cross).sum(axis=1)
+                  + ((Y * Y + Y * Y1 + Y1 * Y1) * cross).sum(axis=1)) / 12
+        cost = 0.5 * (second - 2 * (P * first).sum(axis=1) + area * (P * P).sum(axis=1))
+        return area, first, cost
+    fans = np.maximum(cnt - 2, 0)
+    cell = np.repeat(np.arange(n), fans)  # fan triangles (v_0, v_t, v_t+1) of every cell
+    t = np.arange(len(cell)) - np.repeat(np.cumsum(fans) - fans, fans) + 1
+    a = np.column_stack([X[cell, 0], Y[cell, 0]])
+    e1 = np.column_stack([X[cell, t], Y[cell, t]]) - a
+    e2 = np.column_stack([X[cell, t + 1], Y[cell, t + 1]]) - a
+    ref, rw = polygon_rule(REFERENCE_TRIANGLE, density.polygon_order)  # its points are the rule's
+    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    pts = a[:, None, :] + ref[None, :, :1] * e1[:, None, :] + ref[None, :, 1:] * e2[:, None, :]
+    w = twice_area[:, None] * rw[None, :] * density(pts.reshape(-1, 2)).reshape(len(cell), -1)
+    d = pts - P[cell][:, None, :]
+    mass = np.bincount(cell, w.sum(axis=1), minlength=n)
+    first = np.column_stack([np.bincount(cell, (w * pts[..., k]).sum(axis=1), minlength=n)
+                             for k in range(2)])
+    cost = 0.5 * np.bincount(cell, (w * (d * d).sum(axis=2)).sum(axis=1), minlength=n)
+    return mass, first, cost
+
+
 def voronoi_cost(P: np.ndarray, density: Density, cells: list[np.ndarray] | None = None) -> float:
     """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (``voronoi_cells(P)``, made
     here unless the caller has them already)."""
-    P = np.asarray(P, float)
-    cells = voronoi_cells(P) if cells is None else cells
-    return sum(cell_integrals(c, P[i], density)[2] for i, c in enumerate(cells))
+    P = np.asarray(P, float).reshape(-1, 2)
+    tiles = tessellate(P) if cells is None else Cells.of(cells)
+    return float(cells_integrals(tiles, P, density)[2].sum())
 
 
 # ---- potential field herding (8)-(10) -----------------------------------------------------
@@ -418,18 +638,22 @@ def _potential_control(law: Law, p: np.ndarray, others: np.ndarray) -> Control:
     return Control(law.gain * v, math.nan, nan, residual, REACH["potential"] * residual)
 
 
-def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid) -> Control:
+def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid,
+                  before: int = 0) -> Control:
     """The control of one robot from its own position and the positions it knows of others.
 
     This is what each robot process calls: with all other robots as ``neighbours`` it is the
-    paper's controller (4); with fewer it is Remark 3's first approximation.
+    paper's controller (4); with fewer it is Remark 3's first approximation. ``before``: how
+    many of the first ``neighbours`` have lower ids than this robot; only the Voronoi law uses
+    it, to split a cell with a robot at the same position as :func:`voronoi_cells` does.
     """
     own = np.asarray(own, float)
     neighbours = np.asarray(neighbours, float).reshape(-1, 2)
     if law.kind == "potential":
         return _potential_control(law, own, neighbours)
     if law.voronoi:
-        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours), own, grid.density)
+        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours, before), own,
+                                         grid.density)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
     if law.alpha == -1.0:
@@ -444,8 +668,8 @@ def _moments(P: np.ndarray, law: Law, grid: Grid) -> tuple[np.ndarray, np.ndarra
     """Every robot's cell mass (n,) and first moment (n, 2) with full knowledge: exact cells for
     Voronoi, one shared pass over the grid for the mixing law."""
     if law.voronoi:
-        parts = [cell_integrals(c, P[i], grid.density) for i, c in enumerate(voronoi_cells(P))]
-        return np.array([m for m, _, _ in parts]), np.array([f for _, f, _ in parts]).reshape(-1, 2)
+        mass, first, _ = cells_integrals(tessellate(P), P, grid.density)
+        return mass, first
     return mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
 
 

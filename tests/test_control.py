@@ -349,3 +349,27 @@ def test_initial_positions_are_seeded():
     assert np.array_equal(a, C.initial_positions(5, 7, "random"))
     assert not np.array_equal(a, C.initial_positions(5, 8, "random"))
     assert (C.initial_positions(5, 7, "corner") <= 0.25).all()
+
+
+def test_coincident_robots_split_their_cell_by_id_the_same_in_both_functions(gauss60):
+    """Issue 9: coincident robots split the cell they share along the horizontal line through
+    their point, the lowest id below and the highest above (any in between get the line),
+    and the per-robot cell, told which neighbours have lower ids, is the same cell.
+
+    Robots 0, 2 and 3 stand at (0.3, 0.4), robot 1 at (0.7, 0.6): the shared cell is
+    2x + y <= 1.5 in Q, of area 1/2, of which 0.26 lies below y = 0.4 and 0.24 above."""
+    P = np.array([[0.3, 0.4], [0.7, 0.6], [0.3, 0.4], [0.3, 0.4]])
+    cells = C.voronoi_cells(P)
+    areas = [C.polygon_moments(c)[0] for c in cells]
+    assert areas == pytest.approx([0.26, 0.5, 0.0, 0.24], abs=1e-12)
+    law = C.Law("voronoi", -math.inf)
+    reference = C.full_knowledge_controls(P, law, gauss60)
+    for i in range(len(P)):
+        others = np.delete(P, i, axis=0)  # in id order: the first i have lower ids
+        alone = C.voronoi_cell(P[i], others, before=i)
+        assert C.polygon_moments(alone)[0] == pytest.approx(areas[i], abs=1e-12)
+        assert np.allclose(C.polygon_moments(alone)[1], C.polygon_moments(cells[i])[1], atol=1e-12)
+        u = C.robot_control(P[i], others, law, gauss60, before=i).u
+        assert np.allclose(u, reference[i].u, atol=1e-12)
+    # the two outer twins are driven apart, not kept together
+    assert reference[0].u[1] < 0 < reference[3].u[1]
