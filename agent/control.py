@@ -35,9 +35,12 @@ REFERENCE_TRIANGLE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 # Tiles whose weight is provably below this everywhere are skipped by a robot (see live_tiles).
 WEIGHT_EPS = 1e-6
-# Robots closer than this (squared distance) have no usable bisector: they split a cell by id
-# (see the Voronoi section).
-COINCIDENT = 1e-24
+# Robots whose squared distance is below this stand at one point: no bisector (its square
+# underflows), so they split a cell by id (see the Voronoi section). Any larger distance has a
+# bisector good to the rounding of the coordinates, and a threshold at a distance a bisector
+# still resolves would leave slivers that belong to no one: two robots 1e-13 apart, each near
+# a third robot, split along one line but bound their cells by two different bisectors.
+COINCIDENT = 1e-300
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,7 +273,8 @@ def live_tiles(P: np.ndarray, grid: Grid, alpha: float, prior_w: float | None) -
 # Ties: robots closer than COINCIDENT (squared distance) have no usable bisector. They split the
 # cell they share as if each stood an infinitesimal step above the one with the next lower id:
 # along the horizontal line through their point, the lowest id takes the part below it, the
-# highest the part above, and any between them the line itself (a cell of zero area). So the
+# highest the part above, and any between them the line itself (a cell of zero area: a segment
+# of that line, or no vertex at all when rounding puts every vertex off the line). So the
 # cells still tile Q, H_V is what it would be for one robot there, and two twins are driven
 # apart instead of staying together. A robot's own step gets the same cell when it is told
 # which of its neighbours have lower ids (``before``).
