@@ -411,8 +411,9 @@ def tessellate(P: np.ndarray) -> Cells:
     near = np.sort(near, axis=1)  # then by distance, stable: ties go to the lower id
     near = np.take_along_axis(near, np.argsort(np.take_along_axis(d2, near, 1), axis=1,
                                                kind="stable"), 1)[:, 1:]
-    cells = Cells(np.tile([0.0, 1.0, 1.0, 0.0], (n, 1)), np.tile([0.0, 0.0, 1.0, 1.0], (n, 1)),
-                  np.full(n, 4, np.intp))
+    room = np.zeros((n, 12))  # vertex slots to spare: a cell gains at most one per clip
+    cells = Cells(np.hstack([np.tile([0.0, 1.0, 1.0, 0.0], (n, 1)), room]),
+                  np.hstack([np.tile([0.0, 0.0, 1.0, 1.0], (n, 1)), room]), np.full(n, 4, np.intp))
     first = min(known, NEAREST)
     for r in range(first):
         cells = _clip_cells(cells, P, d2, every, near[:, r])
@@ -425,7 +426,8 @@ def tessellate(P: np.ndarray) -> Cells:
         done = np.where(used[far], near[far], -1)  # the robots each far cell was clipped by
         used = (order[:, :, None] == done[:, None, :]).any(axis=2)
         cells, _ = _refine(cells, P, d2, far, order, used, np.full(len(far), np.inf))
-    return cells
+    width = max(int(cells.count.max(initial=0)), 1)
+    return Cells(cells.x[:, :width], cells.y[:, :width], cells.count)
 
 
 def _refine(cells: Cells, P: np.ndarray, d2: np.ndarray, rows: np.ndarray, cand: np.ndarray,
@@ -477,9 +479,9 @@ def _clip_cells(cells: Cells, P: np.ndarray, d2: np.ndarray, i: np.ndarray, j: n
     ax, ay, b = _halfplanes(P, d2, i, j)
     X, Y, cnt = _clip_padded(cells.x[i], cells.y[i], cells.count[i], ax, ay, b)
     x, y = cells.x, cells.y
-    if X.shape[1] > x.shape[1]:
-        x = np.pad(x, ((0, 0), (0, X.shape[1] - x.shape[1])))
-        y = np.pad(y, ((0, 0), (0, X.shape[1] - y.shape[1])))
+    if X.shape[1] > x.shape[1]:  # out of room: double it
+        x = np.pad(x, ((0, 0), (0, x.shape[1])))
+        y = np.pad(y, ((0, 0), (0, y.shape[1])))
     x[i, :X.shape[1]], y[i, :X.shape[1]], cells.count[i] = X, Y, cnt
     return Cells(x, y, cells.count)
 
