@@ -357,10 +357,11 @@ class Cells:
         return cls(x, y, count)
 
     def polygons(self) -> list[np.ndarray]:
+        """The cells as :func:`voronoi_cell` gives them: vertex arrays (k, 2)."""
         return [np.column_stack([self.x[i, :k], self.y[i, :k]]) for i, k in enumerate(self.count.tolist())]
 
     def reach2(self, P: np.ndarray) -> np.ndarray:
-        """Squared distance from each robot to its cell's farthest vertex (-inf: empty cell)."""
+        """Squared distance from each robot P[i] to cell i's farthest vertex (-inf: no vertex)."""
         r2 = (self.x - P[:, :1]) ** 2 + (self.y - P[:, 1:]) ** 2
         return np.where(np.arange(self.x.shape[1]) < self.count[:, None], r2, -np.inf).max(axis=1)
 
@@ -439,9 +440,9 @@ def _refine(cells: Cells, P: np.ndarray, d2: np.ndarray, rows: np.ndarray, cand:
     at = np.arange(len(rows))  # positions in rows of the cells still open
     while len(at):
         i = rows[at]
-        X, Y, cnt = cells.x[i], cells.y[i], cells.count[i]
-        valid = np.arange(X.shape[1]) < cnt[:, None]
-        reach4 = 4.0 * np.where(valid, (X - P[i, :1]) ** 2 + (Y - P[i, 1:]) ** 2, -np.inf).max(axis=1)
+        own = Cells(cells.x[i], cells.y[i], cells.count[i])
+        X, Y, valid = own.x, own.y, np.arange(own.x.shape[1]) < own.count[:, None]
+        reach4 = 4.0 * own.reach2(P[i])
         c, k = np.nonzero((d2[i[:, None], cand[at]] <= reach4[:, None]) & ~used[at])
         ci, j = i[c], cand[at[c], k]
         ax, ay, b = _halfplanes(P, d2, ci, j)
@@ -454,9 +455,7 @@ def _refine(cells: Cells, P: np.ndarray, d2: np.ndarray, rows: np.ndarray, cand:
         cells = _clip_cells(cells, P, d2, i[c], cand[at[c], k])
         used[at[c], k] = True
         at = at[c]
-    X, Y, cnt = cells.x[rows], cells.y[rows], cells.count[rows]
-    valid = np.arange(X.shape[1]) < cnt[:, None]
-    reach4 = 4.0 * np.where(valid, (X - P[rows, :1]) ** 2 + (Y - P[rows, 1:]) ** 2, -np.inf).max(axis=1)
+    reach4 = 4.0 * Cells(cells.x[rows], cells.y[rows], cells.count[rows]).reach2(P[rows])
     return cells, rows[reach4 >= beyond]
 
 
