@@ -12,7 +12,9 @@ the limits come out exactly (w_i = 1 where f_i = 0 and 0 for the others, for alp
 
 alpha = -inf (Voronoi, Cortes et al.) is computed on exact polygons: each cell is Q clipped by
 bisector half-planes; for uniform phi its mass, centroid and second moment are closed-form
-polygon moments, otherwise a Gauss rule on the polygon. The potential field (8)-(10) needs no
+polygon moments, otherwise a Gauss rule on the polygon. A robot clips its one cell in plain
+floats (``voronoi_cell``); H_V, the drawing and the full-knowledge reference take every cell at
+once in numpy (``tessellate``, ``cells_integrals``), the same cells to rounding. The potential field (8)-(10) needs no
 integral at all.
 
 The same functions serve a robot process (``robot_control``: its own state and the neighbours it
