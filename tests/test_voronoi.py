@@ -122,3 +122,15 @@ def test_many_robots_in_a_corner_still_tile():
     assert sum(C.polygon_moments(c)[0] for c in cells) == pytest.approx(1.0, abs=1e-12)
     for c, alone in zip(cells, _one_at_a_time(P)):
         assert C.polygon_moments(c)[0] == pytest.approx(C.polygon_moments(alone)[0], abs=1e-12)
+
+
+def test_robots_a_hair_apart_next_to_a_third_leave_no_sliver_unowned():
+    """Robots 1e-13 apart used to count as one point (squared distance under 1e-24): the first
+    took the cell as if the other were not there, the second got none, yet the third robot's
+    cell was still bounded by both bisectors, so 5e-8 of Q belonged to no cell. They now have a
+    bisector like any two robots."""
+    P = np.array([[0.0, 1e-6], [1e-13, 1e-6], [0.0, 0.0]])
+    cells = C.voronoi_cells(P)
+    assert sum(C.polygon_moments(c)[0] for c in cells) == pytest.approx(1.0, abs=1e-15)
+    # robot 2 keeps what is below its bisector with robot 1, y = 5e-7 - 1e-7 x: area 4.5e-7
+    assert C.polygon_moments(cells[2])[0] == pytest.approx(4.5e-7, rel=1e-9)
