@@ -42,7 +42,12 @@ class RobotLogic:
         self.u = np.zeros(2)
         self.residual = math.nan  # distance to the point the law drives it to, at the last step
         self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
-        self.neighbours: dict[int, tuple[int, float, np.ndarray]] = {}  # id -> seq, heard at, pos
+        # The neighbour table, indexed by robot id: newest seq taken in (-1: none), when, where.
+        # Arrays rather than a dict so that a tick's poses go in, and stale ones out, in a few
+        # numpy operations however large the swarm (the simulator hands a tick over in bulk).
+        self._nb_seq = np.full(n, -1, dtype=np.int64)
+        self._nb_heard = np.zeros(n)
+        self._nb_pos = np.zeros((n, 2))
         self.seq = 0
         self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
                        "nonfinite_control": 0}
@@ -79,11 +84,25 @@ class RobotLogic:
         self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
 
     def take(self, now: float) -> None:
-        """Move what the network model releases by ``now`` into the neighbour table."""
-        for d in self.receiver.release(now):
-            old = self.neighbours.get(d.sender)
-            if old is None or d.seq > old[0]:
-                self.neighbours[d.sender] = (d.seq, now, np.array(d.position))
+        """Move what the network model releases by ``now`` into the neighbour table (a pose
+        older than the one already there is ignored)."""
+        for d in self.receiver.release(now, self.pos):
+            if d.seq > self._nb_seq[d.sender]:
+                self._nb_seq[d.sender] = d.seq
+                self._nb_heard[d.sender] = now
+                self._nb_pos[d.sender] = d.position
+        for b in self.receiver.release_bulk(now):
+            newer = b.seqs > self._nb_seq[b.senders]
+            ids = b.senders[newer]
+            self._nb_seq[ids] = b.seqs[newer]
+            self._nb_heard[ids] = now
+            self._nb_pos[ids] = b.positions[newer]
+
+    @property
+    def neighbours(self) -> dict[int, tuple[int, float, np.ndarray]]:
+        """The neighbour table: id -> (seq, heard at, position), in id order."""
+        return {int(j): (int(self._nb_seq[j]), float(self._nb_heard[j]), self._nb_pos[j].copy())
+                for j in np.flatnonzero(self._nb_seq >= 0)}
 
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""
@@ -100,13 +119,11 @@ class RobotLogic:
         """Forget stale neighbours; unless idle or frozen, compute the control from the
         neighbours heard and move for ``dt`` seconds, never past the law's target point."""
         self.seq += 1
-        stale = [j for j, (_, heard, _) in self.neighbours.items()
-                 if now - heard > self.cfg.network.staleness_s]
-        for j in stale:
-            del self.neighbours[j]
+        known = self._nb_seq >= 0
+        self._nb_seq[known & (now - self._nb_heard > self.cfg.network.staleness_s)] = -1
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
-        others = np.array([p for _, _, p in self.neighbours.values()]).reshape(-1, 2)
+        others = self._nb_pos[self._nb_seq >= 0]  # in id order
         ctl = control.robot_control(self.pos, others, self.law, self.grid)
         if not np.isfinite(ctl.u).all():
             self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever
@@ -133,4 +150,4 @@ class RobotLogic:
 
     def used(self) -> list[int]:
         """The neighbours the next control step will use."""
-        return sorted(self.neighbours)
+        return np.flatnonzero(self._nb_seq >= 0).tolist()

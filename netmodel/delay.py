@@ -9,7 +9,8 @@ class states its exact mean (``mean``) so measured delays can be checked against
 
 All values are seconds; the config speaks milliseconds and :func:`delay_from_config` converts.
 The models are stateless and take the generator as an argument, so one instance serves every
-link of a receiver while each link draws from its own stream.
+link of a receiver while each link draws from its own delay stream. A :class:`Constant` delay
+draws nothing, and the receiver then does not even make that stream.
 """
 
 from __future__ import annotations

@@ -19,12 +19,39 @@ Time is always an argument (``now``, seconds, on the same clock as ``sent_at``);
 reads a clock or imports zenoh, so the multi-process emulator and a simulated-clock backend run
 the same code.
 
-Randomness: one ``np.random.Generator`` per link (receiver, sender), made lazily from
-``SeedSequence(seed, spawn_key=(robot_id, sender))``. In a multi-process run the interleaving of
-messages from different senders is a scheduling accident; with one stream per link, a link's
-trace of losses and delays depends only on the seed and on that link's own messages, not on that
-interleaving, nor on how many other robots there are. Loss and delay draws of a link come from
-its one generator.
+Randomness: each link (receiver, sender) has two ``np.random.Generator`` streams, one for loss
+and one for delay, made lazily from ``SeedSequence(seed, spawn_key=(robot_id, sender, 0))`` and
+``(robot_id, sender, 1)``. In a multi-process run the interleaving of messages from different
+senders is a scheduling accident; with streams per link, a link's trace of losses and delays
+depends only on the seed and on that link's own messages, not on that interleaving, nor on how
+many other robots there are. The delay is drawn for every message the topology admits, lost or
+not, before the loss decision, so what lines up across the cells of a sweep is:
+
+* the delay drawn for a link's k-th admitted message is the same whatever the loss setting
+  (model and probability), so a loss sweep compares the same delays, only some of them unused;
+* the loss draw of a link's k-th admitted message is the same whatever the delay setting, and
+  with Bernoulli loss the messages lost at p are among those lost at any p' > p (the k-th is lost
+  iff its uniform is below p).
+
+"The k-th admitted message" is the same message in two cells only as long as the topology admits
+the same messages in both; with a range limit the robots' paths, and so the admitted messages,
+part as soon as the cells differ. A draw that cannot change anything is not made: a loss model
+that never drops (``lossless``) draws nothing, nor does a constant delay. A link with neither
+never creates a generator, which keeps a receiver of a large swarm on an ideal link cheap.
+
+Under ``knn`` the topology is a robot's own choice among the poses it has taken in, not a radio:
+the decision is made when a message is released (it has crossed the channel, loss and delay),
+ranking the sender's position in that message against the latest released position of every
+other robot. A robot ranks only by what it actually received: a lost message, or one still in
+the delay queue, tells it nothing. Such a refusal counts as ``dropped_range`` at release, and a
+lost message under ``knn`` is counted as lost whatever its rank.
+
+A driver that has every robot's pose at once (the simulator) may skip the per-message calls:
+:meth:`Receiver.out_of_range` counts poses it found out of range with a vectorised test, and on
+a :attr:`Receiver.deterministic` receiver :meth:`Receiver.hand_over` queues a tick's admitted
+poses as one :class:`Batch`, released by :meth:`Receiver.release_bulk`. Counters and release
+times are exactly those of the per-message path (delay sums are kept in integer nanoseconds so
+that a batch adds what its messages would one by one).
 
 Out-of-order deliveries (possible with jitter and ``reorder = True``) are delivered anyway and
 counted as ``reordered``: the consumer keeps the newest pose per sender by ``seq``, so an old pose
@@ -36,6 +63,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -43,7 +71,7 @@ from typing import Literal
 import numpy as np
 
 from swarm_emulator.netmodel.settings import NetworkConfig
-from swarm_emulator.netmodel.delay import delay_from_config
+from swarm_emulator.netmodel.delay import Constant, delay_from_config
 from swarm_emulator.netmodel.loss import LossModel, loss_from_config
 from swarm_emulator.netmodel.topology import KNearest, Point, distance, topology_from_config
 
@@ -61,13 +89,26 @@ class Delivered:
     release_time: float
 
 
+@dataclass(frozen=True, slots=True)
+class Batch:
+    """Poses handed over in bulk (:meth:`Receiver.hand_over`), released together: one per
+    sender, all sent at ``sent_at``."""
+
+    senders: np.ndarray  # int ids
+    seqs: np.ndarray
+    positions: np.ndarray  # (len(senders), 2)
+    sent_at: float
+    release_time: float
+
+
 @dataclass(slots=True)
 class _Link:
-    rng: np.random.Generator
     loss: LossModel
+    loss_rng: np.random.Generator | None = None  # made on the first draw
+    delay_rng: np.random.Generator | None = None
     last_release: float = -math.inf  # for reorder = False
-    offered_seq: int = -1  # newest seq offered, guards ``known`` against late old poses
-    released_seq: int = -1  # newest seq released, for the ``reordered`` count
+    known_seq: int = -1  # newest seq released, guards ``known`` against late old poses (knn)
+    released_seq: int = -1  # newest seq delivered, for the ``reordered`` count
 
 
 class Receiver:
@@ -81,12 +122,20 @@ class Receiver:
         self.seed = seed
         self.net = net
         self._topology = topology_from_config(net)
+        self._knn = isinstance(self._topology, KNearest)
         self._new_loss = loss_from_config(net)
+        self._lossless = self._new_loss().lossless
         self._delay = delay_from_config(net)
+        self._fixed_delay = self._delay.latency if isinstance(self._delay, Constant) else None
+        # No loss, one fixed delay and a topology that needs no ranking: every admitted message
+        # is released at sent_at + latency, so poses may be handed over in bulk (hand_over).
+        self.deterministic = self._lossless and self._fixed_delay is not None and not self._knn
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
         self._tiebreak = itertools.count()
-        # Latest position heard from each sender, and when; kept only for k-nearest, the one
+        self._batches: deque[Batch] = deque()  # release times non-decreasing (one fixed delay)
+        self._batched = 0  # messages in _batches
+        # Latest released position of each sender, and when; kept only for k-nearest, the one
         # topology that reads it. A robot not heard for staleness_s stops competing for the k
         # slots (a crashed robot must not hold one forever); pruning runs every staleness_s / 8
         # of ``now`` rather than on every message, which would add O(n) per message.
@@ -97,47 +146,51 @@ class Receiver:
         self._received = self._delivered = self._dropped_loss = self._dropped_range = 0
         self._reordered = 0
         self._delay_n = 0
-        self._delay_sum = self._delay_sumsq = 0.0
+        # Delay sums in integer nanoseconds: exact, so they do not depend on the order or the
+        # grouping of the additions, and a batch adds exactly what its messages one by one would.
+        self._delay_sum_ns = self._delay_sumsq_ns = 0
         self._delay_min, self._delay_max = math.inf, -math.inf
         self._hist: dict[str, int] = {}  # HIST_PREFIX + bin -> count of measured delays
 
     def _link(self, sender: int) -> _Link:
         link = self._links.get(sender)
         if link is None:
-            seq = np.random.SeedSequence(self.seed, spawn_key=(self.robot_id, sender))
-            link = self._links[sender] = _Link(np.random.default_rng(seq), self._new_loss())
+            link = self._links[sender] = _Link(self._new_loss())
         return link
 
-    def _remember(self, sender: int, seq: int, pos: tuple[float, float], link: _Link,
-                  now: float) -> None:
-        if seq > link.offered_seq:
-            link.offered_seq = seq
-            self._known[sender] = pos
-            self._heard[sender] = now
-        if now >= self._next_prune:
-            self._next_prune = now + self._prune_every
-            for j in [j for j, t in self._heard.items() if now - t > self.net.staleness_s]:
-                del self._known[j], self._heard[j]
+    def _stream(self, sender: int, which: int) -> np.random.Generator:
+        """Link ``sender``'s loss (0) or delay (1) stream."""
+        seq = np.random.SeedSequence(self.seed, spawn_key=(self.robot_id, sender, which))
+        return np.random.default_rng(seq)
 
     def offer(self, sender: int, seq: int, sent_at: float, sender_pos: Point, own_pos: Point,
               now: float) -> Decision:
-        """Decide the fate of one heard pose: "self", "range", "loss" or "queued"."""
+        """Decide the fate of one heard pose: "self", "range", "loss" or "queued" (under knn the
+        rank is decided at release, so never "range" here)."""
         if sender == self.robot_id:
             return "self"
         if not 0 <= sender < self.n_robots:
             raise ValueError(f"sender id {sender} outside [0, {self.n_robots})")
         self._received += 1
         pos = (float(sender_pos[0]), float(sender_pos[1]))
-        link = self._link(sender)
-        if isinstance(self._topology, KNearest):
-            self._remember(sender, seq, pos, link, now)
-        if not self._topology.admits(self.robot_id, sender, own_pos, pos, self._known):
+        if not self._knn and not self._topology.admits(self.robot_id, sender, own_pos, pos, {}):
             self._dropped_range += 1
             return "range"
-        if link.loss.drops(link.rng, distance(own_pos, pos)):
-            self._dropped_loss += 1
-            return "loss"
-        release = sent_at + self._delay.sample(link.rng)
+        link = self._link(sender)
+        # The delay first, lost or not, so that delay draws line up across loss settings.
+        if self._fixed_delay is not None:
+            delay = self._fixed_delay
+        else:
+            if link.delay_rng is None:
+                link.delay_rng = self._stream(sender, 1)
+            delay = self._delay.sample(link.delay_rng)
+        if not self._lossless:
+            if link.loss_rng is None:
+                link.loss_rng = self._stream(sender, 0)
+            if link.loss.drops(link.loss_rng, distance(own_pos, pos)):
+                self._dropped_loss += 1
+                return "loss"
+        release = sent_at + delay
         if not self.net.reorder:
             release = max(release, link.last_release)
             link.last_release = release
@@ -145,36 +198,105 @@ class Receiver:
         heapq.heappush(self._heap, (release, next(self._tiebreak), msg))
         return "queued"
 
-    def release(self, now: float) -> list[Delivered]:
-        """Pop every message due by ``now``, in release order, and record its measured delay.
+    def out_of_range(self, count: int) -> None:
+        """Count ``count`` heard poses the caller found out of range itself (a vectorised range
+        test over the whole swarm): what ``count`` offers answered "range" would have counted,
+        with no draw, as an out-of-range offer makes none."""
+        self._received += count
+        self._dropped_range += count
+
+    def hand_over(self, senders: np.ndarray, seqs: np.ndarray, sent_at: float,
+                  positions: np.ndarray) -> None:
+        """Offer, at once, poses all sent at ``sent_at`` by distinct ``senders`` (never this
+        robot) that the topology admits, on a :attr:`deterministic` receiver: the same counts and
+        releases as one :meth:`offer` each, without a heap entry per message."""
+        if not self.deterministic:
+            raise ValueError("hand_over needs a deterministic receiver (no loss, a fixed delay, "
+                             "no knn)")
+        k = len(senders)
+        if k == 0:
+            return
+        self._received += k
+        release = sent_at + self._fixed_delay
+        self._batches.append(Batch(senders, seqs, positions, sent_at, release))
+        self._batched += k
+
+    def _count_delay(self, d: float, k: int = 1) -> None:
+        """Record ``k`` measured delays of ``d`` seconds."""
+        ns = round(d * 1e9) if math.isfinite(d) else d  # release(inf) in tests: the sums go inf
+        self._delay_n += k
+        self._delay_sum_ns += k * ns
+        self._delay_sumsq_ns += k * ns * ns
+        self._delay_min = min(self._delay_min, d)
+        self._delay_max = max(self._delay_max, d)
+        key = f"{HIST_PREFIX}{delay_bin(d)}"
+        self._hist[key] = self._hist.get(key, 0) + k
+
+    def _rank(self, due: list[Delivered], own_pos: Point | None, now: float) -> list[Delivered]:
+        """knn: learn the released positions, then keep the messages whose sender is among the
+        k nearest by them (the sender ranked by the position in its own message)."""
+        if own_pos is None:
+            raise ValueError("release: knn ranks by the receiver's own position, pass own_pos")
+        for msg in due:
+            link = self._links[msg.sender]
+            if msg.seq > link.known_seq:
+                link.known_seq = msg.seq
+                self._known[msg.sender] = msg.position
+                self._heard[msg.sender] = now
+        if now >= self._next_prune:
+            self._next_prune = now + self._prune_every
+            for j in [j for j, t in self._heard.items() if now - t > self.net.staleness_s]:
+                del self._known[j], self._heard[j]
+        kept = [m for m in due
+                if self._topology.admits(self.robot_id, m.sender, own_pos, m.position, self._known)]
+        self._dropped_range += len(due) - len(kept)
+        return kept
+
+    def release(self, now: float, own_pos: Point | None = None) -> list[Delivered]:
+        """Pop every message due by ``now``, in release order, and record its measured delay
+        (``own_pos``, the receiver's true position, is needed under knn, which ranks then).
 
         The measured delay is ``now - sent_at``: what the control loop actually sees, including
-        the granularity of its polling, not the sampled target.
+        the granularity of its polling, not the sampled target. Poses handed over in bulk come
+        out of :meth:`release_bulk` instead.
         """
-        out: list[Delivered] = []
         heap = self._heap
+        due: list[Delivered] = []
         while heap and heap[0][0] <= now:
-            msg = heapq.heappop(heap)[2]
+            due.append(heapq.heappop(heap)[2])
+        if self._knn and due:
+            due = self._rank(due, own_pos, now)
+        for msg in due:
             link = self._links[msg.sender]
             if msg.seq <= link.released_seq:
                 self._reordered += 1
             else:
                 link.released_seq = msg.seq
-            d = now - msg.sent_at
-            self._delay_n += 1
-            self._delay_sum += d
-            self._delay_sumsq += d * d
-            self._delay_min = min(self._delay_min, d)
-            self._delay_max = max(self._delay_max, d)
-            key = f"{HIST_PREFIX}{delay_bin(d)}"
-            self._hist[key] = self._hist.get(key, 0) + 1
-            out.append(msg)
-        self._delivered += len(out)
+            self._count_delay(now - msg.sent_at)
+        self._delivered += len(due)
+        return due
+
+    def release_bulk(self, now: float) -> list[Batch]:
+        """Pop every batch of :meth:`hand_over` due by ``now``, counted as :meth:`release`
+        counts its messages (a batch is one link's message per sender, released in send order,
+        so none is reordered)."""
+        out: list[Batch] = []
+        batches = self._batches
+        while batches and batches[0].release_time <= now:
+            b = batches.popleft()
+            k = len(b.senders)
+            self._batched -= k
+            self._delivered += k
+            self._count_delay(now - b.sent_at, k)
+            out.append(b)
         return out
 
     def next_release(self) -> float | None:
         """Release time of the earliest queued message (for an event-driven clock), or None."""
-        return self._heap[0][0] if self._heap else None
+        times = [self._heap[0][0]] if self._heap else []
+        if self._batches:
+            times.append(self._batches[0].release_time)
+        return min(times, default=None)
 
     def counters(self) -> dict[str, int | float]:
         """Counts since creation; received == delivered + dropped_loss + dropped_range + queued.
@@ -188,11 +310,11 @@ class Receiver:
             "delivered": self._delivered,
             "dropped_loss": self._dropped_loss,
             "dropped_range": self._dropped_range,
-            "queued": len(self._heap),
+            "queued": len(self._heap) + self._batched,
             "reordered": self._reordered,
             "delay_n": self._delay_n,
-            "delay_sum": self._delay_sum,
-            "delay_sumsq": self._delay_sumsq,
+            "delay_sum": self._delay_sum_ns / 1e9,
+            "delay_sumsq": self._delay_sumsq_ns / 1e18,
             "delay_min": 0.0 if empty else self._delay_min,
             "delay_max": 0.0 if empty else self._delay_max,
             **self._hist,

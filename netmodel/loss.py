@@ -5,10 +5,12 @@ Each model is one small class with ``drops(rng, distance) -> bool``. Models may 
 instance per link through the zero-argument factory returned by :func:`loss_from_config`; a
 burst on one link then says nothing about another link, as with independent radio channels.
 
-The random generator is passed in rather than owned, so that the receiver controls seeding (one
-stream per link, see :mod:`netmodel.link`). Every model draws exactly one uniform number per
-message, whatever its parameters (even at p = 0), so the stream a link consumes does not depend
-on the loss setting: the delay draws that follow stay aligned across cells of a loss sweep.
+The random generator is passed in rather than owned, so that the receiver controls seeding (a
+loss stream per link, apart from its delay stream, see :mod:`netmodel.link`). Every model draws
+exactly one uniform number per message it decides, whatever its parameters, so with Bernoulli
+loss the k-th message of a link is lost at p iff its uniform is below p: the messages lost at p
+are among those lost at any larger p. A model whose ``lossless`` is true can never drop, and the
+receiver then does not call it at all (no draw, no generator).
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ from swarm_emulator.netmodel.settings import NetworkConfig
 
 
 class LossModel(Protocol):
+    @property
+    def lossless(self) -> bool: ...
+
     def drops(self, rng: np.random.Generator, distance: float) -> bool: ...
 
 
@@ -32,6 +37,10 @@ class Bernoulli:
     """Each message is lost independently with probability ``p``."""
 
     p: float
+
+    @property
+    def lossless(self) -> bool:
+        return self.p == 0
 
     def drops(self, rng: np.random.Generator, distance: float) -> bool:
         return bool(rng.random() < self.p)
@@ -68,6 +77,10 @@ class GilbertElliott:
                 f" (got {self.b}): good runs cannot be shorter than one message")
 
     @property
+    def lossless(self) -> bool:
+        return self.p == 0  # then q = 0 and the chain starts good: it never leaves it
+
+    @property
     def p_bad_to_good(self) -> float:
         return 1.0 / self.b
 
@@ -96,6 +109,10 @@ class Distance:
 
     p: float
     scale: float
+
+    @property
+    def lossless(self) -> bool:
+        return False  # p(d) > 0 at any d > 0
 
     def probability(self, distance: float) -> float:
         return 1.0 - (1.0 - self.p) * math.exp(-distance / self.scale)

@@ -10,9 +10,10 @@ The method gets everything a topology might need and nothing more:
 * the receiver's own *true* position (it knows where it is),
 * the sender's position *as carried in the message* (that is what a radio range would act on,
   and it is all a real receiver could know about the sender),
-* ``known``: the latest position the receiver has seen for every sender, used by k-nearest to
-  rank the candidates. Only the receiver's knowledge is used, never ground truth, so k-nearest
-  behaves as a real robot's logical neighbour selection would, stale beliefs included.
+* ``known``: the latest position the receiver has taken in from every sender (released by its
+  network model: neither lost nor still delayed), used by k-nearest to rank the candidates. Only
+  the receiver's knowledge is used, never ground truth, so k-nearest behaves as a real robot's
+  logical neighbour selection would, stale beliefs included.
 
 Positions are any indexable pair of floats (``np.ndarray`` of shape (2,) or a tuple); distances
 use :func:`math.hypot`, which for two coordinates is much cheaper than a numpy call.

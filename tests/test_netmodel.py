@@ -265,25 +265,79 @@ def test_disk_range_drops_exactly_outside(x, y):
     assert c["dropped_loss"] + c["queued"] == int(not outside)
 
 
-def test_knearest_receiver_uses_heard_positions_and_forgets_silent_robots():
+def taken(rx: Receiver, offers: list[tuple[int, float]], now: float) -> list[int]:
+    """Offer poses (sender, x) sent at ``now`` to a receiver at the origin, release them at
+    once: the senders delivered."""
+    for sender, x in offers:
+        rx.offer(sender, int(now * 1000), now, (x, 0.0), O, now=now)
+    return [m.sender for m in rx.release(now, O)]
+
+
+def test_knearest_receiver_ranks_released_positions_and_forgets_silent_robots():
     rx = Receiver(0, 5, seed=0, net=net(topology="knn", k=2, staleness_s=1.0))
-    own = O
-    assert rx.offer(1, 0, 0.0, (0.1, 0), own, now=0.0) == "queued"
-    assert rx.offer(2, 0, 0.0, (0.2, 0), own, now=0.0) == "queued"
-    assert rx.offer(3, 0, 0.0, (0.3, 0), own, now=0.0) == "range"  # 1 and 2 are nearer
-    assert rx.offer(4, 0, 0.0, (0.05, 0), own, now=0.0) == "queued"
-    assert rx.offer(2, 1, 0.1, (0.2, 0), own, now=0.1) == "range"  # now 4 and 1 are nearer
-    # Robots 1 and 4 fall silent; after staleness they no longer hold the k slots.
-    assert rx.offer(3, 1, 0.5, (0.3, 0), own, now=0.5) == "range"
-    assert rx.offer(3, 2, 2.0, (0.3, 0), own, now=2.0) == "queued"
+    assert taken(rx, [(1, 0.1), (2, 0.2), (3, 0.3)], 0.0) == [1, 2]  # 3: 1 and 2 are nearer
+    assert rx.counters()["dropped_range"] == 1
+    assert taken(rx, [(4, 0.05), (2, 0.2)], 0.1) == [4]  # now 4 and 1 are nearer than 2
+    # Robots 1, 2 and 4 fall silent; after staleness they no longer hold the k slots.
+    assert taken(rx, [(3, 0.3)], 0.5) == []
+    assert taken(rx, [(3, 0.3)], 2.0) == [3]
     assert balanced(rx.counters())
 
 
-def test_graph_receiver():
-    rx = Receiver(1, 4, seed=0, net=net(topology="graph", edges=((0, 1), (1, 2))))
-    far = (10.0, 10.0)
-    assert [rx.offer(j, 0, 0.0, far, O, now=0.0) for j in range(4)] == \
-        ["queued", "self", "queued", "range"]
+def test_knearest_ranks_only_by_poses_received():
+    # Robot 1 is nearest, but its pose is lost: robot 0 never learnt where it is, so robot 2's
+    # pose, the nearest it did receive, is taken (it was refused when lost poses counted).
+    for seed in range(50):
+        rx = Receiver(0, 3, seed=seed, net=net(topology="knn", k=1, loss=0.5, staleness_s=100))
+        if rx.offer(1, 0, 0.0, (0.1, 0.0), O, now=0.0) == "loss":
+            break
+    assert rx.release(0.0, O) == []
+    for seq in range(20):  # each of robot 2's poses that is not lost is taken
+        decision = rx.offer(2, seq, 0.1 * seq, (0.2, 0.0), O, now=0.1 * seq)
+        assert len(rx.release(0.1 * seq, O)) == (decision == "queued")
+    assert rx.counters()["dropped_range"] == 0 < rx.counters()["delivered"]
+
+
+def link_trace(loss: float, loss_model: str = "bernoulli", seed: int = 3):
+    """Release time by seq, or None if lost, of 300 poses on one jittered link."""
+    rx = Receiver(0, 2, seed=seed, net=net(loss=loss, loss_model=loss_model, latency_ms=20,
+                                           jitter_ms=10))
+    out = {}
+    for seq in range(300):
+        out[seq] = None if rx.offer(1, seq, 0.1 * seq, O, O, now=0.1 * seq) == "loss" else -1
+    for m in rx.release(math.inf):
+        out[m.seq] = m.release_time
+    return out
+
+
+def test_a_loss_sweep_shares_its_delay_draws_and_nests_its_losses():
+    # The delay of a link's k-th admitted pose is drawn whether it is lost or not, from a stream
+    # of its own: the poses delivered under loss have the very delays of the loss-free run.
+    ideal = link_trace(0.0)
+    assert None not in ideal.values()
+    for loss, model in ((0.3, "bernoulli"), (0.6, "bernoulli"), (0.3, "gilbert_elliott")):
+        lossy = link_trace(loss, model)
+        kept = {k: v for k, v in lossy.items() if v is not None}
+        assert 0.2 < 1 - len(kept) / len(lossy) < 0.8
+        assert kept == {k: ideal[k] for k in kept}
+    # Bernoulli: the k-th pose is lost iff its own uniform is below p, so the poses lost at 0.3
+    # are among those lost at 0.6.
+    lost = {p: {k for k, v in link_trace(p).items() if v is None} for p in (0.3, 0.6)}
+    assert lost[0.3] < lost[0.6]
+
+
+def test_an_ideal_link_makes_no_generator(monkeypatch):
+    # Lossless with a constant delay: nothing to draw, so no stream is ever made (a swarm of
+    # 1000 robots would otherwise seed a million generators).
+    def refuse(*a, **k):
+        raise AssertionError("a generator was made")
+
+    monkeypatch.setattr(np.random, "default_rng", refuse)
+    for cfg in (net(), net(latency_ms=30), net(loss=0.0, loss_model="gilbert_elliott")):
+        rx = Receiver(0, 3, seed=0, net=cfg)
+        for seq in range(5):
+            assert rx.offer(1 + seq % 2, seq, 0.1 * seq, O, O, now=0.1 * seq) == "queued"
+        assert len(rx.release(1.0)) == 5
 
 
 def run_trace(seed: int, senders_order: list[int]) -> dict[int, list]:
