@@ -23,6 +23,14 @@ from the robot's report at that tick. Before t = 0 the robots publish while idle
 the network needs to fill their neighbour tables (as robot processes do while the supervisor
 waits for all of them).
 
+Delivery is vectorised (``bulk``, the default): the topology is decided for every pair of robots
+at once (``netmodel.topology.admit_matrix``), out-of-range poses are counted without a call per
+message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a tick's admitted
+poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
+Every other pose is offered one by one, as a robot process does. Both paths give the same run
+directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
+calls per tick.
+
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
 run directory, byte for byte, except ``recording.rrd`` (rerun draws its chunk ids at random).
@@ -33,11 +41,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
+from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (EventLog, FailureBook, RunRecords, message_fields,
                                                run_summary, write_json)
@@ -47,15 +58,18 @@ from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
 
 
-def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
-    """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote."""
+def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True) -> dict:
+    """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote.
+
+    ``bulk = False`` offers every pose to every receiver one by one, as robot processes do; the
+    default takes the same decisions in bulk (module docstring), with the same run directory."""
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
     records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
     try:
-        summary = _Simulation(cfg, records, events).run()
+        summary = _Simulation(cfg, records, events, bulk).run()
     finally:
         records.close()
         events.close()
@@ -64,8 +78,10 @@ def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
 
 
 class _Simulation:
-    def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog):
-        self.cfg, self.records, self.events = cfg, records, events
+    def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog,
+                 bulk: bool = True):
+        self.cfg, self.records, self.events, self.bulk = cfg, records, events, bulk
+        self.topology = topology_from_config(cfg.network)
         grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.dt = 1.0 / cfg.control.rate_hz
         self.poll = cfg.network.poll_ms / 1e3
@@ -131,12 +147,41 @@ class _Simulation:
             robot.tick(t, self.dt)
             if robot.mode in ("frozen", "silent"):
                 self.book.detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
-        for i, robot in self.robots.items():
-            if (pose := robot.pose(t)) is None:
-                continue
+        poses = [p for robot in self.robots.values() if (p := robot.pose(t)) is not None]
+        if self.bulk:
+            self._deliver(poses, t)
+            return
+        for pose in poses:
             for r, other in self.robots.items():
-                if r != i:
+                if r != pose.id:
                     other.hear(pose, t)
+
+    def _deliver(self, poses: list, t: float) -> None:
+        """Hand a tick's poses to every robot's receiver, the topology decided for all pairs at
+        once: out-of-range poses are only counted, and a deterministic receiver takes the rest
+        as one batch; otherwise each admitted pose is heard on its own, in publishing order."""
+        if not poses:
+            return
+        robots = list(self.robots.values())
+        ids = np.array([p.id for p in poses])
+        seqs = np.array([p.seq for p in poses])
+        where = np.array([p.p for p in poses], dtype=float).reshape(-1, 2)
+        own = np.array([r.pos for r in robots], dtype=float).reshape(-1, 2)
+        admits = admit_matrix(self.topology, np.array([r.id for r in robots]), ids, own, where)
+        for row, robot in enumerate(robots):
+            others = ids != robot.id
+            if admits is None:  # decided per message (knn)
+                for j in np.flatnonzero(others):
+                    robot.hear(poses[j], t)
+                continue
+            ok = admits[row] & others
+            rx = robot.receiver
+            rx.out_of_range(int(others.sum()) - int(ok.sum()))
+            if rx.deterministic:
+                rx.hand_over(ids[ok], seqs[ok], t, where[ok])
+            else:
+                for j in np.flatnonzero(ok):
+                    robot.hear(poses[j], t)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
@@ -144,7 +189,9 @@ class _Simulation:
         previous = t - self.dt
         while (due := robot.receiver.next_release()) is not None and due <= t + EPS:
             polls = max(1, math.ceil((due - previous) / self.poll - EPS))
-            robot.take(min(previous + polls * self.poll, t))
+            # never before ``due``: the EPS slack may put the poll a rounding error ahead of it,
+            # and a take that releases nothing would loop here for ever (a latency of 150 ms did)
+            robot.take(max(due, min(previous + polls * self.poll, t)))
 
     # ---- the supervisor -------------------------------------------------------------------
 

@@ -17,6 +17,9 @@ The method gets everything a topology might need and nothing more:
 
 Positions are any indexable pair of floats (``np.ndarray`` of shape (2,) or a tuple); distances
 use :func:`math.hypot`, which for two coordinates is much cheaper than a numpy call.
+
+:func:`admit_matrix` takes the same decisions for a whole swarm at once (a driver that holds
+every pose, the simulator), with exactly the per-message answers.
 """
 
 from __future__ import annotations
@@ -106,6 +109,38 @@ class Graph:
     def admits(self, receiver: int, sender: int, receiver_pos: Point, sender_pos: Point,
                known: Mapping[int, Point]) -> bool:
         return (min(receiver, sender), max(receiver, sender)) in self.edges
+
+
+def admit_matrix(topology: Topology, receivers: np.ndarray, senders: np.ndarray,
+                 receiver_pos: np.ndarray, sender_pos: np.ndarray) -> np.ndarray | None:
+    """``A[r, s]``: does receiver ``receivers[r]`` at ``receiver_pos[r]`` admit sender
+    ``senders[s]`` whose message carries ``sender_pos[s]``, for every pair at once (the
+    receiver's own pose included; the caller leaves it out). ``None`` for a topology decided per
+    message (k-nearest ranks what each receiver has taken in).
+
+    The disk uses ``np.hypot``, which may differ from :func:`math.hypot` in the last bit, so the
+    pairs within 1e-12 of the range are decided again by :func:`distance`: the matrix is then the
+    per-message answer exactly.
+    """
+    shape = (len(receivers), len(senders))
+    if isinstance(topology, Full) or (isinstance(topology, Disk) and topology.range is None):
+        return np.ones(shape, dtype=bool)
+    if isinstance(topology, Disk):
+        r = topology.range
+        d = np.hypot(receiver_pos[:, None, 0] - sender_pos[None, :, 0],
+                     receiver_pos[:, None, 1] - sender_pos[None, :, 1])
+        out = d <= r
+        for a, b in np.argwhere(np.abs(d - r) <= 1e-12 * max(1.0, r)):
+            out[a, b] = distance(receiver_pos[a], sender_pos[b]) <= r
+        return out
+    if isinstance(topology, Graph):
+        size = int(max(receivers.max(initial=0), senders.max(initial=0))) + 1
+        adj = np.zeros((size, size), dtype=bool)
+        for a, b in topology.edges:
+            if a < size and b < size:
+                adj[a, b] = adj[b, a] = True
+        return adj[np.ix_(receivers, senders)]
+    return None
 
 
 def topology_from_config(net: NetworkConfig) -> Topology:

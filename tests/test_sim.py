@@ -228,3 +228,24 @@ def test_cli_errors_are_one_line_and_name_the_key(tmp_path):
     assert r.returncode == 2 and "not an empty directory" in r.stderr
     assert (tmp_path / "used" / "x").read_text() == "keep me"
 
+
+
+@pytest.mark.parametrize("network", [
+    ["network.range=0.3"],  # ideal: batches, out-of-range counted in bulk
+    ['network.topology="full"', "network.latency_ms=150"],  # batches two ticks deep
+    ["network.range=0.4", "network.loss=0.3", "network.latency_ms=20", "network.jitter_ms=10"],
+    ['network.topology="graph"', "network.edges=[[0, 1], [1, 2], [2, 3], [3, 0], [4, 5]]"],
+], ids=["ideal-range", "latency", "lossy-range", "graph"])
+def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, network):
+    # The simulator's vectorised delivery (range for all pairs at once, batches on a
+    # deterministic link) against every pose offered to every receiver one by one, as robot
+    # processes do: the same rows, byte for byte (a crash included, so that robots leave).
+    cfg = C.load(None, ["swarm.n_robots=6", "run.duration_s=2.5", *network,
+                        'failures=[{at_s = 1.0, robots = [2], mode = "crash"}]'])
+    for name, bulk in (("bulk", True), ("each", False)):
+        (tmp_path / name).mkdir()
+        simulate(cfg, tmp_path / name, bulk=bulk)
+    for f in ("metrics.csv", "trajectories.csv", "summary.json", "events.jsonl"):
+        assert (tmp_path / "bulk" / f).read_bytes() == (tmp_path / "each" / f).read_bytes(), f
+    s = read_summary(tmp_path / "bulk")
+    assert s["delivered"] > 0 and (s["dropped_range"] > 0) == ("full" not in network[0])
