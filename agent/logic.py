@@ -48,6 +48,8 @@ class RobotLogic:
         self._nb_seq = np.full(n, -1, dtype=np.int64)
         self._nb_heard = np.zeros(n)
         self._nb_pos = np.zeros((n, 2))
+        self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
+        # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
         self.seq = 0
         self.counts = {"sent": 0, "malformed_pose": 0, "malformed_cmd": 0, "late_ticks": 0,
                        "nonfinite_control": 0}
@@ -92,11 +94,11 @@ class RobotLogic:
                 self._nb_heard[d.sender] = now
                 self._nb_pos[d.sender] = d.position
         for b in self.receiver.release_bulk(now):
-            newer = b.seqs > self._nb_seq[b.senders]
-            ids = b.senders[newer]
-            self._nb_seq[ids] = b.seqs[newer]
-            self._nb_heard[ids] = now
-            self._nb_pos[ids] = b.positions[newer]
+            # no seq test: a batch is released after every earlier one (one fixed delay), and
+            # a robot's seq grows at each tick, so each pose in it is its sender's newest
+            self._nb_seq[b.senders] = b.seqs
+            self._nb_heard[b.senders] = now
+            self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
 
     @property
     def neighbours(self) -> dict[int, tuple[int, float, np.ndarray]]:
@@ -123,7 +125,7 @@ class RobotLogic:
         self._nb_seq[known & (now - self._nb_heard > self.cfg.network.staleness_s)] = -1
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
-        others = self._nb_pos[self._nb_seq >= 0]  # in id order
+        others = self._nb_xy[self._nb_seq >= 0].view(float).reshape(-1, 2)  # in id order
         ctl = control.robot_control(self.pos, others, self.law, self.grid)
         if not np.isfinite(ctl.u).all():
             self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever

@@ -166,21 +166,32 @@ class _Simulation:
         ids = np.array([p.id for p in poses])
         seqs = np.array([p.seq for p in poses])
         where = np.array([p.p for p in poses], dtype=float).reshape(-1, 2)
+        xy = where.view(np.complex128).reshape(-1)  # a pose per element: fast to index
         own = np.array([r.pos for r in robots], dtype=float).reshape(-1, 2)
-        admits = admit_matrix(self.topology, np.array([r.id for r in robots]), ids, own, where)
+        receivers = np.array([r.id for r in robots])
+        admits = admit_matrix(self.topology, receivers, ids, own, where)
+        # a robot does not hear itself: find each receiver's own pose among the senders
+        column = np.full(self.cfg.swarm.n_robots, -1)
+        column[ids] = np.arange(len(ids))
+        own_col = column[receivers]
+        others = len(ids) - (own_col >= 0)
+        if admits is None:  # decided per message (knn)
+            for row, robot in enumerate(robots):
+                for j in range(len(poses)):
+                    if j != own_col[row]:
+                        robot.hear(poses[j], t)
+            return
+        publishing = np.flatnonzero(own_col >= 0)
+        admits[publishing, own_col[publishing]] = False
+        refused = others - admits.sum(axis=1)
         for row, robot in enumerate(robots):
-            others = ids != robot.id
-            if admits is None:  # decided per message (knn)
-                for j in np.flatnonzero(others):
-                    robot.hear(poses[j], t)
-                continue
-            ok = admits[row] & others
             rx = robot.receiver
-            rx.out_of_range(int(others.sum()) - int(ok.sum()))
+            rx.out_of_range(int(refused[row]))
+            ok = np.flatnonzero(admits[row])
             if rx.deterministic:
-                rx.hand_over(ids[ok], seqs[ok], t, where[ok])
+                rx.hand_over(ids[ok], seqs[ok], t, xy[ok].view(float).reshape(-1, 2))
             else:
-                for j in np.flatnonzero(ok):
+                for j in ok:
                     robot.hear(poses[j], t)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:

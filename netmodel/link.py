@@ -293,10 +293,10 @@ class Receiver:
 
     def next_release(self) -> float | None:
         """Release time of the earliest queued message (for an event-driven clock), or None."""
-        times = [self._heap[0][0]] if self._heap else []
-        if self._batches:
-            times.append(self._batches[0].release_time)
-        return min(times, default=None)
+        if not self._batches:
+            return self._heap[0][0] if self._heap else None
+        first = self._batches[0].release_time
+        return min(first, self._heap[0][0]) if self._heap else first
 
     def counters(self) -> dict[str, int | float]:
         """Counts since creation; received == delivered + dropped_loss + dropped_range + queued.

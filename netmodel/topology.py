@@ -118,20 +118,23 @@ def admit_matrix(topology: Topology, receivers: np.ndarray, senders: np.ndarray,
     receiver's own pose included; the caller leaves it out). ``None`` for a topology decided per
     message (k-nearest ranks what each receiver has taken in).
 
-    The disk uses ``np.hypot``, which may differ from :func:`math.hypot` in the last bit, so the
-    pairs within 1e-12 of the range are decided again by :func:`distance`: the matrix is then the
-    per-message answer exactly.
+    The disk compares squared distances (ten times cheaper than ``np.hypot`` over a swarm), which
+    differ from :func:`math.hypot`'s in the last bits, so the pairs within 1e-9 relative of the
+    range are decided again by :func:`distance`: the matrix is then the per-message answer
+    exactly.
     """
     shape = (len(receivers), len(senders))
     if isinstance(topology, Full) or (isinstance(topology, Disk) and topology.range is None):
         return np.ones(shape, dtype=bool)
     if isinstance(topology, Disk):
-        r = topology.range
-        d = np.hypot(receiver_pos[:, None, 0] - sender_pos[None, :, 0],
-                     receiver_pos[:, None, 1] - sender_pos[None, :, 1])
-        out = d <= r
-        for a, b in np.argwhere(np.abs(d - r) <= 1e-12 * max(1.0, r)):
-            out[a, b] = distance(receiver_pos[a], sender_pos[b]) <= r
+        r2 = topology.range ** 2
+        d2 = np.subtract.outer(receiver_pos[:, 0], sender_pos[:, 0]) ** 2
+        d2 += np.subtract.outer(receiver_pos[:, 1], sender_pos[:, 1]) ** 2
+        out = d2 <= r2
+        # squared distances are a few ulps from hypot's: decide the pairs near the edge again
+        edge = (d2 > r2 * (1 - 1e-9)) & (d2 < r2 * (1 + 1e-9))
+        for a, b in np.argwhere(edge):
+            out[a, b] = distance(receiver_pos[a], sender_pos[b]) <= topology.range
         return out
     if isinstance(topology, Graph):
         size = int(max(receivers.max(initial=0), senders.max(initial=0))) + 1

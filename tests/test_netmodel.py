@@ -416,3 +416,20 @@ def test_delay_percentiles_from_the_histogram_match_the_delays_to_half_a_bin():
         half_bin = 0.05e-3 if exact < 0.1 else 0.5e-3
         assert abs(delay_percentile(merged, q) - exact) <= half_bin + 1e-12
     assert np.isnan(delay_percentile(Receiver(0, 3, 0, NetworkConfig()).counters(), 0.5))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), r=st.floats(0.01, 1.5))
+def test_admit_matrix_is_the_per_message_answer(seed, r):
+    from swarm_emulator.netmodel.topology import admit_matrix
+
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(0, 1, (30, 2))
+    P[1] = P[0] + (r, 0.0)  # a pair exactly at the range, and one a hair beyond
+    P[3] = P[2] + (0.0, np.nextafter(r, 2.0))
+    ids = np.arange(30)
+    for top in (Disk(r), Disk(None), Full(), Graph([(0, 1), (5, 2), (29, 3)])):
+        A = admit_matrix(top, ids, ids[::-1], P, P[::-1])
+        expected = [[top.admits(i, j, P[i], P[j], {}) for j in ids[::-1]] for i in ids]
+        assert (A == np.array(expected)).all()
+    assert admit_matrix(KNearest(2), ids, ids, P, P) is None
