@@ -46,7 +46,7 @@ class RobotLogic:
         # Arrays rather than a dict so that a tick's poses go in, and stale ones out, in a few
         # numpy operations however large the swarm (the simulator hands a tick over in bulk).
         self._nb_seq = np.full(n, -1, dtype=np.int64)
-        self._nb_heard = np.zeros(n)
+        self._nb_heard = np.full(n, -np.inf)  # -inf: never heard, so always "stale"
         self._nb_pos = np.zeros((n, 2))
         self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
         # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
@@ -121,8 +121,7 @@ class RobotLogic:
         """Forget stale neighbours; unless idle or frozen, compute the control from the
         neighbours heard and move for ``dt`` seconds, never past the law's target point."""
         self.seq += 1
-        known = self._nb_seq >= 0
-        self._nb_seq[known & (now - self._nb_heard > self.cfg.network.staleness_s)] = -1
+        self._nb_seq[now - self._nb_heard > self.cfg.network.staleness_s] = -1
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         others = self._nb_xy[self._nb_seq >= 0].view(float).reshape(-1, 2)  # in id order
