@@ -216,28 +216,35 @@ def test_k_nearest_neighbours_with_bursty_loss(tmp_path):
     rows = csvrows(out / "trajectories.csv")
     at = {(r["t"], int(r["id"])): np.array([float(r["x"]), float(r["y"])]) for r in rows}
     # A robot admits a pose only if its sender is among the k nearest of the positions it has
-    # heard. Until it has heard everyone (within a control period of the start, all robots
+    # received. Until it has heard everyone (within a control period of the start, all robots
     # sending from before it) it may admit a farther one, which it then forgets at its first
-    # tick staleness_s later (+ one sample period of headroom for the telemetry's hop).
+    # tick staleness_s later (+ one sample period of headroom for the telemetry's hop). Later,
+    # a burst of losses longer than staleness_s makes it forget a nearer robot (it ranks only
+    # what it received), and it may then admit a farther one, kept for staleness_s: so a
+    # farther robot is used only within that long after a row where a nearest one was missing.
     settled = stale + 2 / cfg.control.rate_hz + 1 / cfg.run.metrics_hz
     checked = {i: 0 for i in range(4)}
+    missing_at: dict[int, list[float]] = {i: [] for i in range(4)}
     for r in rows:
         i, t = int(r["id"]), float(r["t"])
-        if t <= settled:
-            continue
         d = {j: np.linalg.norm(at[(r["t"], j)] - at[(r["t"], i)]) for j in range(4) if j != i}
         nearest = set(sorted(d, key=d.get)[:k])
         used = {int(j) for j in r["neighbors"].split()}
-        assert used <= nearest, (r, nearest)
-        checked[i] += len(used) == k
+        if not nearest <= used:
+            missing_at[i].append(t)
+        if t <= settled:
+            continue
+        assert used <= nearest or any(t - settled <= m <= t for m in missing_at[i]), (r, nearest)
+        checked[i] += used == nearest
     assert all(checked.values()), checked  # every robot did use its k nearest
-    # the others were refused by the topology, before any loss draw
+    # the others were refused by the topology (after the channel: knn ranks what was received)
     assert s["dropped_range"] > 0
     # Gilbert-Elliott: each link's losses are a two-state Markov chain started stationary, so the
     # mean loss is exactly `loss`; its count over n decisions has variance at most
     # n p (1 - p) (1 + lam) / (1 - lam), lam = 1 - q - r the chain's eigenvalue (see
-    # test_netmodel), here 4.6 times the Bernoulli variance
-    decided = s["received"] - s["dropped_range"]
+    # test_netmodel), here 4.6 times the Bernoulli variance. Under knn every pose received
+    # meets the channel first, so all of them are loss decisions.
+    decided = s["received"]
     r_ = 1 / burst
     q_ = loss * r_ / (1 - loss)
     lam = 1 - q_ - r_
