@@ -2,7 +2,7 @@
 network model as ``swarm run``.
 
 Each robot is an ``agent.logic.RobotLogic``, the code a robot process runs, with its own
-``netmodel`` receiver (topology, loss, delay and jitter, reordering, one seeded stream per link),
+``netmodel`` receiver (topology, loss, delay and jitter, reordering, seeded loss and delay streams per link),
 neighbour table and staleness; only the transport differs: a published pose is handed to every
 other robot's receiver at once instead of through zenoh and a router. Time advances by events:
 
@@ -29,7 +29,8 @@ message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a t
 poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
 Every other pose is offered one by one, as a robot process does. Both paths give the same run
 directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
-calls per tick.
+calls per tick. ``benchmarks/bench_sim_network.py`` prints where a tick's time goes (network,
+control step, supervisor sample) for a swarm of any size.
 
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
