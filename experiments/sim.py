@@ -4,7 +4,8 @@ network model as ``swarm run``.
 Each robot is an ``agent.logic.RobotLogic``, the code a robot process runs, with its own
 ``netmodel`` receiver (topology, loss, delay and jitter, reordering, seeded loss and delay
 streams per link), neighbour table and staleness; only the transport differs: a published pose
-is handed to every other robot's receiver at once instead of through zenoh and a router. Time advances by events:
+is handed to every other robot's receiver at once instead of through zenoh and a router. Time
+advances by events:
 
 * the supervisor's samples at multiples of ``1 / run.metrics_hz``: failures whose time has come
   are injected, H_alpha, positions, neighbour sets and counters recorded, convergence judged
