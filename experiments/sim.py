@@ -2,9 +2,10 @@
 network model as ``swarm run``.
 
 Each robot is an ``agent.logic.RobotLogic``, the code a robot process runs, with its own
-``netmodel`` receiver (topology, loss, delay and jitter, reordering, one seeded stream per link),
-neighbour table and staleness; only the transport differs: a published pose is handed to every
-other robot's receiver at once instead of through zenoh and a router. Time advances by events:
+``netmodel`` receiver (topology, loss, delay and jitter, reordering, seeded loss and delay
+streams per link), neighbour table and staleness; only the transport differs: a published pose
+is handed to every other robot's receiver at once instead of through zenoh and a router. Time
+advances by events:
 
 * the supervisor's samples at multiples of ``1 / run.metrics_hz``: failures whose time has come
   are injected, H_alpha, positions, neighbour sets and counters recorded, convergence judged
@@ -23,6 +24,15 @@ from the robot's report at that tick. Before t = 0 the robots publish while idle
 the network needs to fill their neighbour tables (as robot processes do while the supervisor
 waits for all of them).
 
+Delivery is vectorised (``bulk``, the default): the topology is decided for every pair of robots
+at once (``netmodel.topology.admit_matrix``), out-of-range poses are counted without a call per
+message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a tick's admitted
+poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
+Every other pose is offered one by one, as a robot process does. Both paths give the same run
+directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
+calls per tick. ``benchmarks/bench_sim_network.py`` prints where a tick's time goes (network,
+control step, supervisor sample) for a swarm of any size.
+
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
 run directory, byte for byte, except ``recording.rrd`` (rerun draws its chunk ids at random).
@@ -33,11 +43,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
+from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (EventLog, FailureBook, RunRecords, message_fields,
                                                run_summary, write_json)
@@ -47,15 +60,18 @@ from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
 
 
-def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
-    """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote."""
+def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True) -> dict:
+    """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote.
+
+    ``bulk = False`` offers every pose to every receiver one by one, as robot processes do; the
+    default takes the same decisions in bulk (module docstring), with the same run directory."""
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
     records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
     try:
-        summary = _Simulation(cfg, records, events).run()
+        summary = _Simulation(cfg, records, events, bulk).run()
     finally:
         records.close()
         events.close()
@@ -64,8 +80,10 @@ def simulate(cfg: config_mod.Config, run_dir: Path) -> dict:
 
 
 class _Simulation:
-    def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog):
-        self.cfg, self.records, self.events = cfg, records, events
+    def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog,
+                 bulk: bool = True):
+        self.cfg, self.records, self.events, self.bulk = cfg, records, events, bulk
+        self.topology = topology_from_config(cfg.network)
         grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.dt = 1.0 / cfg.control.rate_hz
         self.poll = cfg.network.poll_ms / 1e3
@@ -131,12 +149,52 @@ class _Simulation:
             robot.tick(t, self.dt)
             if robot.mode in ("frozen", "silent"):
                 self.book.detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
-        for i, robot in self.robots.items():
-            if (pose := robot.pose(t)) is None:
-                continue
+        poses = [p for robot in self.robots.values() if (p := robot.pose(t)) is not None]
+        if self.bulk:
+            self._deliver(poses, t)
+            return
+        for pose in poses:
             for r, other in self.robots.items():
-                if r != i:
+                if r != pose.id:
                     other.hear(pose, t)
+
+    def _deliver(self, poses: list, t: float) -> None:
+        """Hand a tick's poses to every robot's receiver, the topology decided for all pairs at
+        once: out-of-range poses are only counted, and a deterministic receiver takes the rest
+        as one batch; otherwise each admitted pose is heard on its own, in publishing order."""
+        if not poses:
+            return
+        robots = list(self.robots.values())
+        ids = np.array([p.id for p in poses])
+        seqs = np.array([p.seq for p in poses])
+        where = np.array([p.p for p in poses], dtype=float).reshape(-1, 2)
+        xy = where.view(np.complex128).reshape(-1)  # a pose per element: fast to index
+        own = np.array([r.pos for r in robots], dtype=float).reshape(-1, 2)
+        receivers = np.array([r.id for r in robots])
+        admits = admit_matrix(self.topology, receivers, ids, own, where)
+        # a robot does not hear itself: find each receiver's own pose among the senders
+        column = np.full(self.cfg.swarm.n_robots, -1)
+        column[ids] = np.arange(len(ids))
+        own_col = column[receivers]
+        others = len(ids) - (own_col >= 0)
+        if admits is None:  # decided per message (knn)
+            for row, robot in enumerate(robots):
+                for j in range(len(poses)):
+                    if j != own_col[row]:
+                        robot.hear(poses[j], t)
+            return
+        publishing = np.flatnonzero(own_col >= 0)
+        admits[publishing, own_col[publishing]] = False
+        refused = others - admits.sum(axis=1)
+        for row, robot in enumerate(robots):
+            rx = robot.receiver
+            rx.out_of_range(int(refused[row]))
+            ok = np.flatnonzero(admits[row])
+            if rx.deterministic:
+                rx.hand_over(ids[ok], seqs[ok], t, xy[ok].view(float).reshape(-1, 2))
+            else:
+                for j in ok:
+                    robot.hear(poses[j], t)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
@@ -144,7 +202,9 @@ class _Simulation:
         previous = t - self.dt
         while (due := robot.receiver.next_release()) is not None and due <= t + EPS:
             polls = max(1, math.ceil((due - previous) / self.poll - EPS))
-            robot.take(min(previous + polls * self.poll, t))
+            # never before ``due``: the EPS slack may put the poll a rounding error ahead of it,
+            # and a take that releases nothing would loop here for ever (a latency of 150 ms did)
+            robot.take(max(due, min(previous + polls * self.poll, t)))
 
     # ---- the supervisor -------------------------------------------------------------------
 

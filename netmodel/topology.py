@@ -10,12 +10,16 @@ The method gets everything a topology might need and nothing more:
 * the receiver's own *true* position (it knows where it is),
 * the sender's position *as carried in the message* (that is what a radio range would act on,
   and it is all a real receiver could know about the sender),
-* ``known``: the latest position the receiver has seen for every sender, used by k-nearest to
-  rank the candidates. Only the receiver's knowledge is used, never ground truth, so k-nearest
-  behaves as a real robot's logical neighbour selection would, stale beliefs included.
+* ``known``: the latest position the receiver has taken in from every sender (released by its
+  network model: neither lost nor still delayed), used by k-nearest to rank the candidates. Only
+  the receiver's knowledge is used, never ground truth, so k-nearest behaves as a real robot's
+  logical neighbour selection would, stale beliefs included.
 
 Positions are any indexable pair of floats (``np.ndarray`` of shape (2,) or a tuple); distances
 use :func:`math.hypot`, which for two coordinates is much cheaper than a numpy call.
+
+:func:`admit_matrix` takes the same decisions for a whole swarm at once (a driver that holds
+every pose, the simulator), with exactly the per-message answers.
 """
 
 from __future__ import annotations
@@ -105,6 +109,41 @@ class Graph:
     def admits(self, receiver: int, sender: int, receiver_pos: Point, sender_pos: Point,
                known: Mapping[int, Point]) -> bool:
         return (min(receiver, sender), max(receiver, sender)) in self.edges
+
+
+def admit_matrix(topology: Topology, receivers: np.ndarray, senders: np.ndarray,
+                 receiver_pos: np.ndarray, sender_pos: np.ndarray) -> np.ndarray | None:
+    """``A[r, s]``: does receiver ``receivers[r]`` at ``receiver_pos[r]`` admit sender
+    ``senders[s]`` whose message carries ``sender_pos[s]``, for every pair at once (the
+    receiver's own pose included; the caller leaves it out). ``None`` for a topology decided per
+    message (k-nearest ranks what each receiver has taken in).
+
+    The disk compares squared distances (ten times cheaper than ``np.hypot`` over a swarm), which
+    differ from :func:`math.hypot`'s in the last bits, so the pairs within 1e-9 relative of the
+    range are decided again by :func:`distance`: the matrix is then the per-message answer
+    exactly.
+    """
+    shape = (len(receivers), len(senders))
+    if isinstance(topology, Full) or (isinstance(topology, Disk) and topology.range is None):
+        return np.ones(shape, dtype=bool)
+    if isinstance(topology, Disk):
+        r2 = topology.range ** 2
+        d2 = np.subtract.outer(receiver_pos[:, 0], sender_pos[:, 0]) ** 2
+        d2 += np.subtract.outer(receiver_pos[:, 1], sender_pos[:, 1]) ** 2
+        out = d2 <= r2
+        # squared distances are a few ulps from hypot's: decide the pairs near the edge again
+        edge = (d2 > r2 * (1 - 1e-9)) & (d2 < r2 * (1 + 1e-9))
+        for a, b in np.argwhere(edge):
+            out[a, b] = distance(receiver_pos[a], sender_pos[b]) <= topology.range
+        return out
+    if isinstance(topology, Graph):
+        size = int(max(receivers.max(initial=0), senders.max(initial=0))) + 1
+        adj = np.zeros((size, size), dtype=bool)
+        for a, b in topology.edges:
+            if a < size and b < size:
+                adj[a, b] = adj[b, a] = True
+        return adj[np.ix_(receivers, senders)]
+    return None
 
 
 def topology_from_config(net: NetworkConfig) -> Topology:

@@ -215,3 +215,25 @@ def test_first_ticks_fall_in_phase_slots_of_the_wall_clock_grid():
         phase = (wall + first - mono) % period  # on the wall clock
         assert phase == pytest.approx((i % PHASE_SLOTS) * period / PHASE_SLOTS, abs=1e-9) or \
             phase == pytest.approx(period, abs=1e-9) and i % PHASE_SLOTS == 0
+
+
+def test_robots_on_one_point_split_their_cell_by_id_as_the_reference_does():
+    """Two robots at one point (and a third elsewhere): each robot's own step, from the poses it
+    heard, is the full-knowledge control, so the twins move apart instead of together."""
+    start = [[0.4, 0.4], [0.4, 0.4], [0.8, 0.7]]  # the config refuses such a start: met later
+    cfg = C.load(None, ["swarm.n_robots=3", 'control.law="voronoi"'])
+    robots = [RobotLogic(cfg, i, 0.0) for i in range(3)]
+    for r in robots:
+        r.pos = np.array(start[r.id])
+    for r in robots:
+        r.obey({"cmd": "start", "t": 0.0}, 0.0)
+        for j, other in enumerate(robots):
+            if j != r.id:
+                r.hear(wire.Pose(j, 1, 0.0, tuple(other.pos)), 0.0)
+        r.take(0.0)
+    for r in robots:  # after everyone heard everyone's start
+        r.tick(0.0, 0.1)
+    ref = control.full_knowledge_controls(np.array(start), robots[0].law, robots[0].grid)
+    for r, c in zip(robots, ref):
+        np.testing.assert_allclose(r.u, c.u, atol=1e-12)
+    assert robots[0].u[1] < 0 < robots[1].u[1]  # the lower id below, the higher above
