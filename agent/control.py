@@ -386,8 +386,14 @@ def voronoi_cells(P: np.ndarray) -> list[np.ndarray]:
     return tessellate(P).polygons()
 
 
+_last_tessellation: tuple[bytes, Cells] | None = None
+
+
 def tessellate(P: np.ndarray) -> Cells:
     """:func:`voronoi_cells` as :class:`Cells`, exact, for every cell at once.
+
+    The last configuration's cells are kept (read-only), so the cost a supervisor samples and
+    the steps the simulator then gives its robots at the same instant share one tessellation.
 
     Every cell is Q clipped by the bisectors of its NEAREST nearest robots in distance order,
     as :func:`voronoi_cell` would start. Then, until no cell changes, each open cell is clipped
@@ -398,7 +404,19 @@ def tessellate(P: np.ndarray) -> Cells:
     from each cell's KNOWN nearest (one argpartition of the n x n distances, no full sort) and
     from all robots for the few cells whose radius reaches past them. Memory: n^2 floats, fine
     for a few thousand robots. Measured in ``benchmarks/bench_geometry.py``."""
+    global _last_tessellation
     P = np.asarray(P, float).reshape(-1, 2)
+    key = P.tobytes()
+    if _last_tessellation is not None and _last_tessellation[0] == key:
+        return _last_tessellation[1]
+    cells = _tessellate(P)
+    for a in (cells.x, cells.y, cells.count):
+        a.flags.writeable = False
+    _last_tessellation = key, cells
+    return cells
+
+
+def _tessellate(P: np.ndarray) -> Cells:
     n = len(P)
     x, y = np.ascontiguousarray(P[:, 0]), np.ascontiguousarray(P[:, 1])
     d2 = x[None, :] - x[:, None]  # [i, j]: p_j - p_i, as voronoi_cell's others - p

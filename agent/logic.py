@@ -15,6 +15,7 @@ travel (zenoh and a router, or a direct hand-over) and what time it is.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,6 +26,8 @@ from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import Receiver
 
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
+# (robot id, neighbour ids, their positions) -> that view's control, if the driver has it
+ViewControl = Callable[[int, np.ndarray, np.ndarray], control.Control | None]
 
 
 class RobotLogic:
@@ -118,9 +121,14 @@ class RobotLogic:
 
     # ---- the control tick -----------------------------------------------------------------
 
-    def tick(self, now: float, dt: float) -> None:
+    def tick(self, now: float, dt: float, view: ViewControl | None = None) -> None:
         """Forget stale neighbours; unless idle or frozen, compute the control from the
-        neighbours heard and move for ``dt`` seconds, never past the law's target point."""
+        neighbours heard and move for ``dt`` seconds, never past the law's target point.
+
+        ``view``: a driver that has computed the controls of many robots at once (the
+        simulator, from one tessellation) offers them here; it is asked with this robot's id and
+        exact view (neighbour ids and positions, in id order) and answers the control of that
+        view, or None when it has not computed it."""
         self.seq += 1
         self.counts["ticks"] += 1
         self._nb_seq[now - self._nb_heard > self.cfg.network.staleness_s] = -1
@@ -130,7 +138,9 @@ class RobotLogic:
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
         # how many of them have lower ids: a robot standing on another splits their cell by id
         before = int(np.count_nonzero(known[: self.id]))
-        ctl = control.robot_control(self.pos, others, self.law, self.grid, before)
+        ctl = None if view is None else view(self.id, np.flatnonzero(known), others)
+        if ctl is None:
+            ctl = control.robot_control(self.pos, others, self.law, self.grid, before)
         if not np.isfinite(ctl.u).all():
             self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever
             return

@@ -47,7 +47,7 @@ import numpy as np
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
-from swarm_emulator.agent.logic import RobotLogic
+from swarm_emulator.agent.logic import RobotLogic, ViewControl
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
@@ -60,18 +60,21 @@ from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
 
 
-def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True) -> dict:
+def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch: bool = True) -> dict:
     """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote.
 
     ``bulk = False`` offers every pose to every receiver one by one, as robot processes do; the
-    default takes the same decisions in bulk (module docstring), with the same run directory."""
+    default takes the same decisions in bulk (module docstring), with the same run directory.
+    ``batch = False`` has every robot compute its own step, as robot processes do; the default
+    gives the Voronoi steps of robots that know the whole swarm from one tessellation
+    (``_full_views``), the same to rounding."""
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
     records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
     try:
-        summary = _Simulation(cfg, records, events, bulk).run()
+        summary = _Simulation(cfg, records, events, bulk, batch).run()
     finally:
         records.close()
         events.close()
@@ -81,10 +84,11 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True) -> dic
 
 class _Simulation:
     def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog,
-                 bulk: bool = True):
-        self.cfg, self.records, self.events, self.bulk = cfg, records, events, bulk
+                 bulk: bool = True, batch: bool = True):
+        self.cfg, self.records, self.events, self.bulk, self.batch = cfg, records, events, bulk, batch
+        self.law = control.law_from_config(cfg.control)
         self.topology = topology_from_config(cfg.network)
-        grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+        self.grid = grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.dt = 1.0 / cfg.control.rate_hz
         self.poll = cfg.network.poll_ms / 1e3
         net = cfg.network
@@ -97,7 +101,7 @@ class _Simulation:
         self.book = FailureBook(events)
         self.pending = sorted(cfg.failures, key=lambda f: f.at_s)
         self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        self.sampler = Sampler(control.law_from_config(cfg.control), grid, records)
+        self.sampler = Sampler(self.law, grid, records)
         self.ticks = 0
 
     def run(self) -> dict:
@@ -133,6 +137,7 @@ class _Simulation:
         """Every robot takes in, obeys, steps; then every robot publishes."""
         if started:
             self.ticks += 1
+        view = self._full_views() if self.batch else None
         for i, robot in list(self.robots.items()):
             self._take_polled(robot, t)
             for cmd in self.commands[i]:
@@ -146,7 +151,7 @@ class _Simulation:
             self.commands[i].clear()
             if i not in self.robots:
                 continue
-            robot.tick(t, self.dt)
+            robot.tick(t, self.dt, view)
             if robot.mode in ("frozen", "silent"):
                 self.book.detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
         poses = [p for robot in self.robots.values() if (p := robot.pose(t)) is not None]
@@ -157,6 +162,30 @@ class _Simulation:
             for r, other in self.robots.items():
                 if r != pose.id:
                     other.hear(pose, t)
+
+    def _full_views(self) -> ViewControl | None:
+        """For the Voronoi law: the controls of every robot that knows every other robot where
+        it is now (as on the full topology with an ideal link), from one tessellation of the
+        swarm instead of a cell per robot. A robot whose view differs in any robot or position
+        computes its own step (None)."""
+        if not self.law.voronoi or len(self.robots) < 2:
+            return None
+        ids = np.fromiter(self.robots, int, len(self.robots))  # in id order
+        P = np.array([r.pos for r in self.robots.values()], float)
+        index = np.full(self.cfg.swarm.n_robots, -1)
+        index[ids] = np.arange(len(ids))
+        controls: list[control.Control] = []
+
+        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
+            k = index[i]
+            if len(heard) != len(ids) - 1 or not (np.array_equal(heard, np.delete(ids, k))
+                                                  and np.array_equal(others, np.delete(P, k, 0))):
+                return None
+            if not controls:
+                controls.extend(control.full_knowledge_controls(P, self.law, self.grid))
+            return controls[k]
+
+        return lookup
 
     def _deliver(self, poses: list, t: float) -> None:
         """Hand a tick's poses to every robot's receiver, the topology decided for all pairs at

@@ -249,3 +249,25 @@ def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, n
         assert (tmp_path / "bulk" / f).read_bytes() == (tmp_path / "each" / f).read_bytes(), f
     s = read_summary(tmp_path / "bulk")
     assert s["delivered"] > 0 and (s["dropped_range"] > 0) == ("full" not in network[0])
+
+
+def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path):
+    # Robots that know the whole swarm where it is take their Voronoi step from one shared
+    # tessellation; every robot computing its own cell gives the same run to rounding. A crash
+    # is included: for a tick the survivors still know the crashed robots' last poses, and
+    # after staleness_s their views are again the whole (smaller) swarm.
+    cfg = C.load(None, ["swarm.n_robots=12", 'control.law="voronoi"', "control.gain=4",
+                        "run.duration_s=3", "run.tolerance=1e-12",
+                        'failures=[{at_s = 1.0, robots = [2, 7], mode = "crash"}]'])
+    runs = {}
+    for name, batch in (("batch", True), ("each", False)):
+        (tmp_path / name).mkdir()
+        runs[name] = simulate(cfg, tmp_path / name, batch=batch)
+    a, b = (read_trajectories(tmp_path / name / "trajectories.csv") for name in ("batch", "each"))
+    assert a.keys() == b.keys()
+    moved = 0.0
+    for i in a:
+        np.testing.assert_allclose(a[i], b[i], rtol=0, atol=1e-12)
+        moved = max(moved, float(np.abs(a[i][-1, 1:] - a[i][0, 1:]).max()))
+    assert moved > 0.01  # they did move
+    assert runs["batch"]["H_final"] == pytest.approx(runs["each"]["H_final"], rel=1e-12)
