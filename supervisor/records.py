@@ -342,8 +342,13 @@ class Recording:
 
     def _log_trails(self, t: float, ids: list[int]) -> None:
         self._rec.set_time("t", duration=t)
-        self._rec.log("world/trails", self._rr.LineStrips2D([np.array(self._trails[i]) for i in ids],
-                                                            radii=0.003, class_ids=np.asarray(ids, np.uint16)))
+        trails = [self._trails[i] for i in ids]
+        if len({len(x) for x in trails}) == 1:  # robots sampled together: one (n, k, 2) array,
+            trails = np.array(trails, np.float32)  # which rerun takes 100x faster than a list
+        else:
+            trails = [np.array(x) for x in trails]
+        self._rec.log("world/trails", self._rr.LineStrips2D(trails, radii=0.003,
+                                                            class_ids=np.asarray(ids, np.uint16)))
 
     def log_event(self, t: float, text: str) -> None:
         self._rec.set_time("t", duration=t)
@@ -370,6 +375,16 @@ class RunRecords:
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
         self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
+        self._listings: dict[int, tuple[tuple[int, ...], str]] = {}
+
+    def _listing(self, i: int, neighbors: list[int]) -> str:
+        """Robot i's neighbours as the trajectory row writes them; a set that did not change
+        since the previous sample (most of them) is not formatted again."""
+        key = tuple(neighbors)
+        last = self._listings.get(i)
+        if last is None or last[0] != key:
+            last = self._listings[i] = key, " ".join(map(str, key))
+        return last[1]
 
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
                neighbors: dict[int, list[int]], residual: float = math.nan,
@@ -386,7 +401,7 @@ class RunRecords:
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
         for i, p in positions.items():  # one sample's rows, flushed together
             self.trajectories.row(flush=False, t=t, id=i, x=float(p[0]), y=float(p[1]),
-                                  neighbors=" ".join(map(str, neighbors[i])))
+                                  neighbors=self._listing(i, neighbors[i]))
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 

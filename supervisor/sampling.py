@@ -12,6 +12,9 @@ from swarm_emulator.agent.density import Grid
 from swarm_emulator.supervisor.records import RunRecords
 
 DRAW_EVERY_S = 0.5  # the tessellation and the links are for the viewer: twice a second is plenty
+# Links are drawn only up to this many: a full topology of 100 robots has 9900, which is a grey
+# square in the viewer and most of a sample's time; neighbour sets stay in trajectories.csv.
+MAX_LINKS = 4000
 
 
 class Sampler:
@@ -47,6 +50,10 @@ class Sampler:
         self._prev.update(now)
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=max(residuals.values(), default=math.nan), counters=counters,
-                            cells=cells,
-                            edges=[(i, j) for i in ids for j in neighbors[i] if j in positions]
-                            if draw else None)
+                            cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)
+
+    @staticmethod
+    def _links(ids: list[int], positions: dict, neighbors: dict[int, list[int]]) -> list | None:
+        if sum(len(neighbors[i]) for i in ids) > MAX_LINKS:
+            return None
+        return [(i, j) for i in ids for j in neighbors[i] if j in positions]
