@@ -5,6 +5,9 @@ has loaded zenoh) in its own session, so it can be ended by its process group, a
 processes this runner started are ever signalled. The runner itself opens no zenoh session: it
 follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
 
+Every process's pid is in the run directory's ``pids.json`` as soon as it is started (the
+runner's own included), so whoever kills the runner can check that nothing was left behind.
+
 The run fails (non-zero exit, a one-line reason naming the process) when the router, the
 supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it cleanly.
 """
@@ -23,9 +26,10 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm_emulator.agent.robot import EXIT_WATCHDOG
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel import session
-from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary
+from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary, write_json
 
 
 
@@ -170,6 +174,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         if connect is None:
             children.append(start_local_router(run_dir))
             endpoint = children[0].endpoint
+            _record_pids(run_dir, children)
         else:
             endpoint = session.check_endpoint(connect)
         conf = str(run_dir / "config.toml")
@@ -178,19 +183,26 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                                                  "--launched-at", repr(launched_at)),
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
+        _record_pids(run_dir, children)
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
                                                       "--connect", endpoint, "--config", conf),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
+            _record_pids(run_dir, children)
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
         while supervisor.proc.poll() is None:
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
             if time.monotonic() - started > limit:
                 raise RunError(f"supervisor did not finish within {limit:g} s")
-            _check_children(children, run_dir)
+            try:
+                _check_children(children, run_dir)
+            except RunError:
+                if not _supervisor_gives_up(supervisor, robots):
+                    raise
+                break  # its reason is reported below
             if progress:
                 progress.show(run_dir, started)
             time.sleep(0.1)
@@ -206,6 +218,22 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         # the router last, so the others can still say goodbye through it
         stop_all([c for c in children if c.name != "router"])
         stop_all([c for c in children if c.name == "router"])
+
+
+def _record_pids(run_dir: Path, children: list[Child]) -> None:
+    write_json(run_dir / "pids.json", {"runner": os.getpid(), **{c.name: c.proc.pid for c in children}})
+
+
+def _supervisor_gives_up(supervisor: Child, robots: list[Child], grace: float = 2.0) -> bool:
+    """Robots exit by their watchdog when the supervisor fell silent to them (its router gone,
+    say); the supervisor then gives up too, within a tick or two, and its reason is the one
+    to report. Whether it did (non-zero exit within ``grace``) after such a robot exit."""
+    if not any(c.proc.poll() == EXIT_WATCHDOG for c in robots):
+        return False
+    try:
+        return supervisor.proc.wait(timeout=grace) != 0
+    except subprocess.TimeoutExpired:
+        return False
 
 
 def _check_children(children: list[Child], run_dir: Path) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 from swarm_emulator.agent.settings import Deployment
-from swarm_emulator.netmodel.settings import require
+from swarm_emulator.netmodel.settings import NetworkConfig, require
 
 # crash: SIGKILL; stop: a clean exit; freeze: stops moving, keeps talking; silent: keeps moving,
 # stops talking to the other robots
@@ -71,3 +71,5 @@ class SupervisedScenario(Deployment, Protocol):
     def run(self) -> RunConfig: ...
     @property
     def failures(self) -> tuple[Failure, ...]: ...
+    @property
+    def network(self) -> NetworkConfig: ...  # staleness_s: a robot silent this long is lost

@@ -9,6 +9,15 @@ model) and liveliness, and
 * injects the config's failures at their times and records when each was detected: crash
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
   liveliness DELETE, freeze and silent by the robot's telemetry (its reported mode);
+* tells a robot that died unasked (its token gone, or its telemetry silent for
+  ``network.staleness_s``: a SIGSTOPped robot keeps its token until its zenoh lease runs out)
+  from one that comes back (``robot_lost``, then ``robot_rejoined``, in events.jsonl);
+* rides out a router outage: when zenoh drops every token because this session lost its
+  router (the session then lists no router), nobody is lost; it stops sampling (a gap in
+  metrics.csv), injecting and judging, waits up to ``run.watchdog_s`` for the router and every
+  robot to be back (clients reconnect by themselves and re-declare their tokens), records
+  ``outage_start``, ``router_back`` and ``outage_end``, and carries on; if the router is not
+  back in time the run fails with one line naming it;
 * decides convergence with the rule ``swarm sim`` uses (``supervisor.convergence``: every robot
   within ``run.tolerance`` of the point its law drives it to, by its own report), stops the
   robots and writes the run directory (metrics.csv, trajectories.csv, events.jsonl,
@@ -21,6 +30,7 @@ import math
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +53,14 @@ class RunFailed(RuntimeError):
     """The run could not go on; the message says why in one line."""
 
 
+@dataclass
+class Outage:
+    """This session lost its router: every token went at once, and no robot is to blame."""
+    t_start: float
+    robots: frozenset[int]  # up when it began: the ones to wait for
+    t_router_back: float | None = None
+
+
 def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
          launched_at: float | None = None) -> int:
     """Supervise run ``run``; ``launched_at`` (Unix time) is when the whole run was launched,
@@ -57,7 +75,7 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
         return EXIT_FAILED
     try:
         with z:
-            return Supervisor(cfg, run, z, run_dir, stopping, launched_at).run()
+            return Supervisor(cfg, run, z, run_dir, stopping, launched_at, ", ".join(connect)).run()
     except RunFailed as exc:
         print(f"supervisor: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -65,9 +83,9 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
 
 class Supervisor:
     def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path,
-                 stopping: threading.Event, launched_at: float):
+                 stopping: threading.Event, launched_at: float, router: str = "its router"):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
-        self.launched_at = launched_at
+        self.launched_at, self.router = launched_at, router
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
         self.law = control.law_from_config(cfg.control)
@@ -75,7 +93,11 @@ class Supervisor:
         self.alive: set[int] = set()
         self.truth: dict[int, wire.Truth] = {}
         self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
-        self.lost: set[int] = set()  # robots whose token vanished without an injected failure
+        self.lost: set[int] = set()  # robots that went (token or telemetry) without an injected failure
+        self.down: dict[int, float] = {}  # lost and not back yet -> when it went (Unix time)
+        self.rejoined: list[int] = []
+        self.heard: dict[int, float] = {}  # robot -> when its latest telemetry came in
+        self.outage: Outage | None = None
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.malformed_truth = 0
         self.last_truth = time.time()
@@ -141,12 +163,14 @@ class Supervisor:
                 t = now - self.t0
                 self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))  # the heartbeat
                 self._drain(now)
-                self._inject_due(t, records.recording)
-                self._check_telemetry(now)
-                residuals = self._sample(t)
-                if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
-                    converged = True
-                    break
+                if not self._ride_out(now):  # while the router is gone: no samples, no verdicts
+                    self._inject_due(t, records.recording)
+                    self._check_telemetry(now)
+                    self._check_robots(now)
+                    residuals = self._sample(t)
+                    if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
+                        converged = True
+                        break
                 if self._should_end(t):
                     break
                 # the next tick on the schedule; one that is already past is skipped, not
@@ -176,10 +200,75 @@ class Supervisor:
             raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
                             "(is the router still up?)")
 
+    def _up(self) -> set[int]:
+        """The robots holding a token and not lost for silence."""
+        return self.alive - self.down.keys()
+
+    def _check_robots(self, now: float) -> None:
+        """A robot with a token but no telemetry for ``network.staleness_s`` (stopped, say) is
+        lost, as its neighbours forget it then; one lost that holds a token and talks again
+        has rejoined (its neighbours re-admit it at its next pose)."""
+        if self.stopping_robots:
+            return
+        stale, t = self.cfg.network.staleness_s, self._t(now)
+        for i in sorted(self.alive):
+            quiet = now - self.heard.get(i, self.t0)
+            if i in self.down:
+                if quiet < stale and self.heard.get(i, -math.inf) > self.down[i]:
+                    del self.down[i]
+                    self.rejoined.append(i)
+                    self.events.write("robot_rejoined", t, robot=i)
+            elif quiet > stale and i not in self.book.awaiting:
+                self._lose(i, now, "telemetry", silent_s=round(quiet, 6))
+
+    def _lose(self, i: int, now: float, by: str, **fields) -> None:
+        self.lost.add(i)
+        self.down[i] = now
+        self.events.write("robot_lost", self._t(now), robot=i, by=by, **fields)
+
+    def _ride_out(self, now: float) -> bool:
+        """During a router outage: note the router's return, end the outage once every robot
+        is back, give up after ``run.watchdog_s`` (the robots' watchdogs end them then, as
+        nobody reaches them). Whether the outage goes on."""
+        o = self.outage
+        if o is None:
+            return False
+        t = self._t(now)
+        if o.t_router_back is None and self.z.info.routers_zid():
+            o.t_router_back = t
+            self.events.write("router_back", t, down_s=round(t - o.t_start, 6))
+        missing = o.robots - self.alive
+        if o.t_router_back is not None and not missing:
+            self._outage_over(now)
+            return False
+        if t - o.t_start <= self.cfg.run.watchdog_s:
+            return True
+        if o.t_router_back is None:
+            raise RunFailed(f"lost the router at {self.router} and it was not back within "
+                            f"run.watchdog_s = {self.cfg.run.watchdog_s:g} s")
+        self._outage_over(now)
+        for i in sorted(missing):  # the router came back, these robots did not
+            if not self.book.detected(i, t, "liveliness", ("crash", "stop")):
+                self._lose(i, now, "outage")
+        return False
+
+    def _outage_over(self, now: float) -> None:
+        o, t = self.outage, self._t(now)
+        back = sorted(o.robots & self.alive)
+        self.events.write("outage_end", t, robots=back, missing=sorted(o.robots - self.alive),
+                          outage_s=round(t - o.t_start, 6))
+        self.outage = None
+        # their telemetry is on its way again: silence is counted from now, and convergence
+        # is judged afresh
+        for i in back:
+            self.heard[i] = max(self.heard.get(i, now), now)
+        self.last_truth = now
+        self.conv = self._new_convergence()
+
     def _sample(self, t: float) -> dict[int, float]:
-        """Record the alive robots' true state; returns the residuals convergence is judged on
+        """Record the up robots' true state; returns the residuals convergence is judged on
         (a frozen robot cannot move: it is left out)."""
-        pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
+        pos = {i: np.array(self.truth[i].p) for i in sorted(self._up()) if i in self.truth}
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
                             merge_counters(self.counters.values()),
@@ -187,11 +276,12 @@ class Supervisor:
         return residuals
 
     def _should_end(self, t: float) -> bool:
-        """Out of time, out of robots or stopped; losing every robot unasked is a failure."""
-        if not self.alive and self.lost:
-            raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
-                            "failure (is the router still up?)")
-        return t >= self.cfg.run.duration_s or not self.alive or self.stopping.is_set()
+        """Out of time, out of robots or stopped; losing every robot unasked is a failure
+        (during a router outage nobody is lost)."""
+        up = self._up()
+        if self.outage is None and not up and self.lost:
+            raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected failure")
+        return t >= self.cfg.run.duration_s or (self.outage is None and not up) or self.stopping.is_set()
 
     def _write_summary(self, converged: bool, failed: str | None) -> None:
         t_end = time.time() - self.t0
@@ -201,11 +291,12 @@ class Supervisor:
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
-            {i: self.truth[i].p for i in self.alive},
+            {i: self.truth[i].p for i in self._up() if i in self.truth},
             **message_fields(totals),
             malformed_truth=self.malformed_truth,
             **self.book.summary(),
             lost=sorted(self.lost),
+            rejoined=self.rejoined,
             interrupted=self.stopping.is_set(),
             failed=failed,
             startup_s=self.t0 - self.launched_at)
@@ -225,7 +316,14 @@ class Supervisor:
                 self.alive.add(i)
             else:
                 self.alive.discard(i)
-                self._detected(i, now, "liveliness", expected=("crash", "stop"))
+                if self.outage is None and self.t0 is not None and not self.stopping_robots \
+                        and not self.z.info.routers_zid():
+                    # zenoh drops every token when this session loses its router, and by then
+                    # the session lists no router (measured: docs/reliability.md)
+                    self.outage = Outage(self._t(now), frozenset((self.alive | {i}) - self.down.keys()))
+                    self.events.write("outage_start", self.outage.t_start, robots=sorted(self.outage.robots))
+                if self.outage is None:
+                    self._detected(i, now, "liveliness", expected=("crash", "stop"))
         while (s := self.truth_sub.try_recv()) is not None:
             m = wire.decode_truth(s.payload.to_bytes(), self.n)
             if m is None or m.id != session.key_id(s.key_expr):
@@ -235,7 +333,7 @@ class Supervisor:
             if old is None or m.seq > old.seq:
                 self.truth[m.id] = m
                 self.counters[m.id] = m.counters
-                self.last_truth = now
+                self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
 
@@ -256,6 +354,6 @@ class Supervisor:
         if self.book.detected(i, t, by, expected):
             return
         if by == "liveliness" and self.t0 is not None and not self.stopping_robots \
-                and not self.stopping.is_set():  # whoever stops us (the runner) stops them too
-            self.lost.add(i)
-            self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
+                and not self.stopping.is_set() and i not in self.down:
+            # not a failure we injected (whoever stops us, the runner, stops them too)
+            self._lose(i, now, by)

@@ -553,17 +553,20 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
         assert not thread.is_alive()
     finally:
         runner.stop_all([router])
-    # Zenoh drops every robot's token at the supervisor as soon as its router is gone, long
-    # before the robots' watchdogs (run.watchdog_s) fire: the supervisor gives up first
-    lost_all = "lost all robots, 3 of them without an injected failure (is the router still up?)"
-    assert error.get("e") == f"supervisor exited with status 1: supervisor: {lost_all}", error
+    # Zenoh drops every robot's token at the supervisor as soon as its router is gone: an outage,
+    # not three deaths. The supervisor waits run.watchdog_s for the router (as long as the
+    # robots' watchdogs wait for it), then gives up naming the router; the runner reports the
+    # supervisor's reason, not the robots that exited by their watchdogs meanwhile
+    gone = f"lost the router at {router.endpoint} and it was not back within run.watchdog_s = 1.5 s"
+    assert error.get("e") == f"supervisor exited with status 1: supervisor: {gone}", error
     # what was measured is kept, and the summary says why the run failed
     s = read_summary(out)
-    assert (s["failed"], s["interrupted"], s["converged"], s["lost"]) == (lost_all, False, False, [0, 1, 2])
-    assert len(read_metrics(out / "metrics.csv")["t"]) > 3
+    assert (s["failed"], s["interrupted"], s["converged"], s["lost"]) == (gone, False, False, [])
     events = read_events(out / "events.jsonl")
-    assert [e["event"] for e in events] == ["run_start", *["robot_lost"] * 3, "run_end"]
-    assert events[-1]["failed"] == lost_all
+    assert [e["event"] for e in events] == ["run_start", "outage_start", "run_end"]
+    t = read_metrics(out / "metrics.csv")["t"]  # the rows before the outage; none during it
+    assert len(t) >= 3 and (t <= events[1]["t"] + 1e-6).all()
+    assert events[1]["robots"] == [0, 1, 2] and events[-1]["failed"] == gone
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
