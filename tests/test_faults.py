@@ -1,0 +1,241 @@
+"""Faults with real processes on loopback: robots killed or stopped, the supervisor or the runner
+killed, the router restarted under a running swarm, two runs sharing one router.
+
+Small swarms and short runs; every wait is on an event (a line in events.jsonl or metrics.csv, a
+process exit), never a fixed sleep, except the kill schedule of the random-crash test, which is
+the fault itself. docs/reliability.md collects what these tests promise and what was measured.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.netmodel import session
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
+from helpers import swarm_cli
+from test_emulator import (NEVER_CONVERGES, csvrows, no_process_left_behind,  # noqa: F401 (fixture)
+                           run_in_background, run_started, spawn, wait_for)
+
+pytestmark = pytest.mark.integration
+
+
+class ByHand:
+    """A router, a supervisor and robots started as separate CLI processes (no runner, so a
+    robot that dies does not end the run); ``close`` ends whatever is left."""
+
+    def __init__(self, tmp_path, overrides, run="faults"):
+        self.cfg = C.load(None, overrides)
+        conf = tmp_path / "config.toml"
+        C.save(self.cfg, conf)
+        self.router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
+        self.out = tmp_path / "run"
+        common = ["--run", run, "--connect", self.router.endpoint, "--config", str(conf)]
+        self.sup = spawn("supervisor", *common, "--out", str(self.out))
+        self.robots = [spawn("agent", "--id", str(i), *common, stderr=subprocess.PIPE)
+                       for i in range(self.cfg.swarm.n_robots)]
+
+    def events(self, name):
+        return [e for e in read_events(self.out / "events.jsonl") if e["event"] == name]
+
+    def close(self):
+        runner.stop_all([self.router, *(runner.Child("p", p, self.out) for p in (self.sup, *self.robots))])
+
+
+@pytest.fixture
+def by_hand(tmp_path):
+    made = []
+    yield lambda overrides: made.append(ByHand(tmp_path, overrides)) or made[-1]
+    for h in made:
+        h.close()
+
+
+def unix(events, t):
+    """The Unix time of run time ``t`` (t0 is in the run_start event)."""
+    return events[0]["t0_unix"] + t
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_robots_killed_at_random_times_are_all_detected_as_lost(by_hand, seed):
+    n = 5
+    run = by_hand([f"swarm.n_robots={n}", "run.duration_s=4", NEVER_CONVERGES, f"swarm.seed={seed}"])
+    rng = np.random.default_rng(seed)
+    victims = sorted(int(i) for i in rng.choice(n, size=round(0.3 * n), replace=False))
+    wait_for(run_started(run.out, rows=1), 60, "the run to start")
+    t0, killed = read_events(run.out / "events.jsonl")[0]["t0_unix"], {}
+    for i, at in sorted(zip(victims, rng.uniform(0.2, 2.0, len(victims))), key=lambda x: x[1]):
+        time.sleep(max(0.0, t0 + at - time.time()))  # the fault's own schedule, not a wait
+        run.robots[i].send_signal(signal.SIGKILL)
+        killed[i] = time.time()
+    assert run.sup.wait(timeout=60) == 0  # survivors are left: the run goes on to its end
+    codes = [r.wait(timeout=30) for r in run.robots]
+    assert codes == [-signal.SIGKILL if i in killed else 0 for i in range(n)]
+    s = read_summary(run.out)
+    assert (s["lost"], s["alive"], s["failed"]) == (victims, sorted(set(range(n)) - set(victims)), None)
+    events = read_events(run.out / "events.jsonl")
+    lost = {e["robot"]: e for e in events if e["event"] == "robot_lost"}
+    assert sorted(lost) == victims and {e["by"] for e in lost.values()} == {"liveliness"}
+    latency = {i: unix(events, lost[i]["t"]) - killed[i] for i in victims}
+    assert all(x >= 0 for x in latency.values()), latency
+    print(f"seed {seed}: detection latency after SIGKILL (ms): "
+          + ", ".join(f"robot {i} {1e3 * x:.1f}" for i, x in latency.items()))
+    m = read_metrics(run.out / "metrics.csv")
+    gone = (m["t"][:, None] >= np.array([lost[i]["t"] for i in victims])[None, :] - 1e-6).sum(axis=1)
+    assert (m["n_alive"] == n - gone).all()
+
+
+def test_a_stopped_robot_is_lost_then_rejoins(by_hand):
+    stale = 0.5
+    run = by_hand(["swarm.n_robots=3", "run.duration_s=5", NEVER_CONVERGES, f"network.staleness_s={stale}"])
+    wait_for(run_started(run.out), 60, "the run to start")
+    run.robots[1].send_signal(signal.SIGSTOP)
+
+    def forgotten():  # a row of another robot, after the loss, without robot 1 (all fields read)
+        lost = run.events("robot_lost")
+        return lost and any(r["neighbors"] is not None and "1" not in r["neighbors"].split()
+                            for r in csvrows(run.out / "trajectories.csv")
+                            if r["id"] != "1" and r["t"] and float(r["t"]) > lost[0]["t"])
+
+    try:
+        wait_for(forgotten, 30, "the stopped robot to be lost and forgotten")
+    finally:
+        run.robots[1].send_signal(signal.SIGCONT)
+    wait_for(lambda: run.events("robot_rejoined"), 30, "the robot to rejoin")
+    assert run.sup.wait(timeout=60) == 0
+    assert [r.wait(timeout=30) for r in run.robots] == [0, 0, 0]  # its watchdog did not fire
+    events = read_events(run.out / "events.jsonl")
+    assert [e["event"] for e in events] == ["run_start", "robot_lost", "robot_rejoined", "run_end"]
+    lost, back = events[1], events[2]
+    assert (lost["robot"], lost["by"], back["robot"]) == (1, "telemetry", 1)
+    assert lost["silent_s"] > stale
+    s = read_summary(run.out)
+    assert (s["lost"], s["rejoined"], s["alive"], s["failed"]) == ([1], [1], [0, 1, 2], None)
+    m = read_metrics(run.out / "metrics.csv")
+    out = (m["t"] >= lost["t"] - 1e-6) & (m["t"] < back["t"] - 1e-6)
+    assert out.any() and (m["n_alive"] == np.where(out, 2, 3)).all()
+    # the others forgot it (staleness) and re-admitted it once it talked again
+    rows = csvrows(run.out / "trajectories.csv")
+    others = [r for r in rows if r["id"] != "1"]
+    assert any("1" not in r["neighbors"].split() for r in others if lost["t"] < float(r["t"]) < back["t"])
+    assert any("1" in r["neighbors"].split() for r in others if float(r["t"]) > back["t"])
+
+
+def test_a_killed_supervisor_leaves_files_that_parse_and_robots_that_exit(by_hand):
+    run = by_hand(["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
+    wait_for(run_started(run.out, rows=5), 60, "the run to start")
+    run.sup.send_signal(signal.SIGKILL)
+    assert run.sup.wait(timeout=10) == -signal.SIGKILL
+    assert [r.wait(timeout=20) for r in run.robots] == [3, 3, 3]  # agent.robot.EXIT_WATCHDOG
+    assert all(b"no word from the supervisor" in r.stderr.read() for r in run.robots)
+    # every line written before the kill is whole: the readers parse them all
+    m = read_metrics(run.out / "metrics.csv")
+    assert len(m["t"]) > 5 and np.isfinite(m["t"]).all() and np.isfinite(m["H_alpha"]).all()
+    assert (np.diff(m["t"]) > 0).all() and (m["n_alive"] == 3).all()
+    traj = read_trajectories(run.out / "trajectories.csv")
+    assert sorted(traj) == [0, 1, 2] and all(np.isfinite(a).all() for a in traj.values())
+    lines = (run.out / "events.jsonl").read_text().splitlines()
+    assert [json.loads(x)["event"] for x in lines] == ["run_start"]
+    assert not (run.out / "summary.json").exists()
+
+
+def test_a_killed_runner_leaves_no_process(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(swarm_cli("run", "--out", str(out), "--set", "swarm.n_robots=3",
+                                      "--set", "run.watchdog_s=1.5", "--set", NEVER_CONVERGES),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(run_started(out, rows=1), 60, "the run to start")
+        pids = json.loads((out / "pids.json").read_text())
+        assert pids["runner"] == proc.pid
+        assert sorted(pids) == sorted(["runner", "router", "supervisor", "robot 0", "robot 1", "robot 2"])
+        # psutil.Process remembers each one's start time, so a recycled pid is not mistaken for it
+        family = [psutil.Process(pid) for name, pid in pids.items() if name != "runner"]
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+        # the router sees its stdin close, the supervisor loses it, the robots their watchdogs
+        gone, alive = psutil.wait_procs(family, timeout=30)
+        assert not alive, [(p.pid, p.cmdline()) for p in alive]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
+    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
+    sizes, durations = {"a": 3, "b": 4}, {"a": 2.0, "b": 4.0}
+    try:
+        threads = {}
+        for run_id in sizes:
+            cfg = C.load(None, [f"swarm.n_robots={sizes[run_id]}", f"run.duration_s={durations[run_id]}",
+                                NEVER_CONVERGES])
+            threads[run_id] = run_in_background(cfg, tmp_path / run_id, connect=router.endpoint,
+                                                run_id=run_id)
+        for thread, error in threads.values():
+            thread.join(timeout=120)
+            assert not thread.is_alive() and not error, error
+    finally:
+        runner.stop_all([router])
+    for run_id, n in sizes.items():
+        s = read_summary(tmp_path / run_id)
+        assert s["alive"] == list(range(n)) and (s["lost"], s["failed"]) == ([], None)
+        # robot 3 of run b would be an id run a's robots refuse, and any pose of the other run
+        # would be heard on top of the n - 1 copies of each own pose (no loss, full topology)
+        assert s["malformed"] == 0 and s["malformed_truth"] == 0
+        assert 0 < s["received"] <= (n - 1) * s["sent"]
+        # run a's stop command did not stop run b: b ran its whole duration
+        assert s["t_end"] >= durations[run_id]
+        assert [e["event"] for e in read_events(tmp_path / run_id / "events.jsonl")] == ["run_start", "run_end"]
+        for r in csvrows(tmp_path / run_id / "trajectories.csv"):
+            assert all(int(j) < n for j in r["neighbors"].split())
+
+
+def test_a_router_restart_is_ridden_out(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+    router = runner.start_router(tmp_path, endpoint)
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=8", NEVER_CONVERGES])
+    out = tmp_path / "emu"
+    thread, error = run_in_background(cfg, out, connect=endpoint)
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        killed = time.time()
+        router.proc.kill()
+        router.proc.wait()
+        wait_for(lambda: any(e["event"] == "outage_start" for e in read_events(out / "events.jsonl")),
+                 30, "the supervisor to see the outage")
+        router = runner.start_router(tmp_path, endpoint)  # the same port
+        restarted = time.time()
+        thread.join(timeout=120)
+        assert not thread.is_alive()
+    finally:
+        runner.stop_all([router])
+    assert not error, error  # nobody failed: no robot exited by its watchdog either
+    s = read_summary(out)
+    assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False)
+    events = read_events(out / "events.jsonl")
+    assert [e["event"] for e in events] == ["run_start", "outage_start", "router_back", "outage_end", "run_end"]
+    start, back, end = events[1:4]
+    assert start["robots"] == end["robots"] == [0, 1, 2] and end["missing"] == []
+    assert killed <= unix(events, start["t"]) <= unix(events, back["t"]) <= unix(events, end["t"])
+    assert end["outage_s"] == pytest.approx(end["t"] - start["t"], abs=2e-6)
+    assert end["outage_s"] < cfg.run.watchdog_s
+    print(f"outage: seen {1e3 * (unix(events, start['t']) - killed):.1f} ms after the kill; router "
+          f"restarted {restarted - killed:.2f} s after it; robots back {end['t'] - back['t']:.2f} s "
+          f"after the session saw the router; outage {end['outage_s']:.2f} s")
+    # metrics.csv has a gap: no sample while the router was out, all three robots before and after
+    m = read_metrics(out / "metrics.csv")
+    # (events carry t rounded to 1e-6; the first sample after shares outage_end's clock reading)
+    assert not ((m["t"] > start["t"] + 1e-6) & (m["t"] < end["t"] - 1e-6)).any()
+    assert (m["t"] > end["t"]).sum() > 5 and (m["n_alive"] == 3).all()
+    # the robots kept their state: across the gap each moved no faster than its speed limit
+    traj = read_trajectories(out / "trajectories.csv")
+    for i, a in traj.items():
+        before, after = a[a[:, 0] <= start["t"]][-1], a[a[:, 0] >= end["t"]][0]
+        assert np.linalg.norm(after[1:] - before[1:]) <= cfg.control.max_speed * (after[0] - before[0]) + 1e-9
