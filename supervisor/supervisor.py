@@ -13,11 +13,13 @@ model) and liveliness, and
   ``network.staleness_s``: a SIGSTOPped robot keeps its token until its zenoh lease runs out)
   from one that comes back (``robot_lost``, then ``robot_rejoined``, in events.jsonl);
 * rides out a router outage: when zenoh drops every token because this session lost its
-  router (the session then lists no router), nobody is lost; it stops sampling (a gap in
-  metrics.csv), injecting and judging, waits up to ``run.watchdog_s`` for the router and every
-  robot to be back (clients reconnect by themselves and re-declare their tokens), records
-  ``outage_start``, ``router_back`` and ``outage_end``, and carries on; if the router is not
-  back in time the run fails with one line naming it;
+  router (the session then lists no router), or every robot falls silent at once with its
+  token still up (a router that stopped routing: hung, or shutting down), nobody is lost; it
+  stops sampling (a gap in metrics.csv), injecting and judging, waits up to ``run.watchdog_s``
+  (as long as the robots' watchdogs wait for its heartbeat) for the router and every robot to
+  be back (clients reconnect by themselves and re-declare their tokens), records
+  ``outage_start``, ``router_back`` and ``outage_end``, and carries on; a robot that is not back
+  by then is lost; if none is, the run fails with one line naming the router;
 * decides convergence with the rule ``swarm sim`` uses (``supervisor.convergence``: every robot
   within ``run.tolerance`` of the point its law drives it to, by its own report), stops the
   robots and writes the run directory (metrics.csv, trajectories.csv, events.jsonl,
@@ -55,10 +57,12 @@ class RunFailed(RuntimeError):
 
 @dataclass
 class Outage:
-    """This session lost its router: every token went at once, and no robot is to blame."""
+    """Nothing comes through the router: this session lost it (every token went at once), or
+    every robot fell silent at once. No robot is to blame."""
     t_start: float
+    since: float  # Unix time: a robot is back when it holds a token and was heard after this
     robots: frozenset[int]  # up when it began: the ones to wait for
-    t_router_back: float | None = None
+    router_gone: bool  # the session lists no router (until it is back)
 
 
 def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
@@ -163,10 +167,10 @@ class Supervisor:
                 t = now - self.t0
                 self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))  # the heartbeat
                 self._drain(now)
+                self._check_robots(now)
                 if not self._ride_out(now):  # while the router is gone: no samples, no verdicts
                     self._inject_due(t, records.recording)
                     self._check_telemetry(now)
-                    self._check_robots(now)
                     residuals = self._sample(t)
                     if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
                         converged = True
@@ -208,9 +212,15 @@ class Supervisor:
         """A robot with a token but no telemetry for ``network.staleness_s`` (stopped, say) is
         lost, as its neighbours forget it then; one lost that holds a token and talks again
         has rejoined (its neighbours re-admit it at its next pose)."""
-        if self.stopping_robots:
+        if self.stopping_robots or self.outage is not None:
             return
         stale, t = self.cfg.network.staleness_s, self._t(now)
+        up = self._up() - self.book.awaiting.keys()
+        if len(up) > 1 and all(now - self.heard.get(i, self.t0) > stale for i in up):
+            # it is not them, it is the router; the outage began at the last word heard
+            self._outage_begins(now, up, router_gone=False,
+                                silent_since=round(self._t(max(self.heard[i] for i in up)), 6))
+            return
         for i in sorted(self.alive):
             quiet = now - self.heard.get(i, self.t0)
             if i in self.down:
@@ -226,6 +236,14 @@ class Supervisor:
         self.down[i] = now
         self.events.write("robot_lost", self._t(now), robot=i, by=by, **fields)
 
+    def _outage_begins(self, now: float, robots: set[int], router_gone: bool, **fields) -> None:
+        self.outage = Outage(self._t(now), now, frozenset(robots), router_gone)
+        self.events.write("outage_start", self.outage.t_start, robots=sorted(robots),
+                          by="tokens" if router_gone else "silence", **fields)
+
+    def _back(self, o: Outage) -> set[int]:
+        return {i for i in o.robots if i in self.alive and self.heard.get(i, -math.inf) > o.since}
+
     def _ride_out(self, now: float) -> bool:
         """During a router outage: note the router's return, end the outage once every robot
         is back, give up after ``run.watchdog_s`` (the robots' watchdogs end them then, as
@@ -234,28 +252,30 @@ class Supervisor:
         if o is None:
             return False
         t = self._t(now)
-        if o.t_router_back is None and self.z.info.routers_zid():
-            o.t_router_back = t
+        if o.router_gone and self.z.info.routers_zid():
+            o.router_gone = False
             self.events.write("router_back", t, down_s=round(t - o.t_start, 6))
-        missing = o.robots - self.alive
-        if o.t_router_back is not None and not missing:
-            self._outage_over(now)
+        back = self._back(o)
+        if not o.router_gone and back == o.robots:
+            self._outage_over(now, back)
             return False
         if t - o.t_start <= self.cfg.run.watchdog_s:
             return True
-        if o.t_router_back is None:
-            raise RunFailed(f"lost the router at {self.router} and it was not back within "
-                            f"run.watchdog_s = {self.cfg.run.watchdog_s:g} s")
-        self._outage_over(now)
-        for i in sorted(missing):  # the router came back, these robots did not
+        limit = f"run.watchdog_s = {self.cfg.run.watchdog_s:g} s"
+        if o.router_gone:
+            raise RunFailed(f"lost the router at {self.router} and it was not back within {limit}")
+        if not back:
+            raise RunFailed(f"heard no robot through the router at {self.router} for {limit}")
+        self._outage_over(now, back)
+        for i in sorted(o.robots - back):  # the router came back, these robots did not
             if not self.book.detected(i, t, "liveliness", ("crash", "stop")):
                 self._lose(i, now, "outage")
         return False
 
-    def _outage_over(self, now: float) -> None:
+    def _outage_over(self, now: float, back: set[int]) -> None:
         o, t = self.outage, self._t(now)
-        back = sorted(o.robots & self.alive)
-        self.events.write("outage_end", t, robots=back, missing=sorted(o.robots - self.alive),
+        back = sorted(back)
+        self.events.write("outage_end", t, robots=back, missing=sorted(o.robots - set(back)),
                           outage_s=round(t - o.t_start, 6))
         self.outage = None
         # their telemetry is on its way again: silence is counted from now, and convergence
@@ -320,8 +340,7 @@ class Supervisor:
                         and not self.z.info.routers_zid():
                     # zenoh drops every token when this session loses its router, and by then
                     # the session lists no router (measured: docs/reliability.md)
-                    self.outage = Outage(self._t(now), frozenset((self.alive | {i}) - self.down.keys()))
-                    self.events.write("outage_start", self.outage.t_start, robots=sorted(self.outage.robots))
+                    self._outage_begins(now, (self.alive | {i}) - self.down.keys(), router_gone=True)
                 if self.outage is None:
                     self._detected(i, now, "liveliness", expected=("crash", "stop"))
         while (s := self.truth_sub.try_recv()) is not None:

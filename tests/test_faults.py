@@ -197,7 +197,11 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
             assert all(int(j) < n for j in r["neighbors"].split())
 
 
-def test_a_router_restart_is_ridden_out(tmp_path):
+def ride_out(tmp_path, fault, cure, by):
+    """A 3-robot run on a router we control: ``fault(router)`` once the run is going, ``cure``
+    (which returns the router now in use) once the supervisor has seen the outage (by
+    ``by``); the run must carry on. Returns the config, the run directory, the events of the
+    outage (start, [router_back,] end) and when the fault and the cure were applied."""
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
     router = runner.start_router(tmp_path, endpoint)
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=8", NEVER_CONVERGES])
@@ -205,37 +209,68 @@ def test_a_router_restart_is_ridden_out(tmp_path):
     thread, error = run_in_background(cfg, out, connect=endpoint)
     try:
         wait_for(run_started(out), 60, "the run to start")
-        killed = time.time()
-        router.proc.kill()
-        router.proc.wait()
+        broken = time.time()
+        fault(router)
         wait_for(lambda: any(e["event"] == "outage_start" for e in read_events(out / "events.jsonl")),
                  30, "the supervisor to see the outage")
-        router = runner.start_router(tmp_path, endpoint)  # the same port
-        restarted = time.time()
+        router = cure(router, endpoint)
+        cured = time.time()
         thread.join(timeout=120)
         assert not thread.is_alive()
     finally:
+        if router.proc.poll() is None:
+            router.proc.send_signal(signal.SIGCONT)
         runner.stop_all([router])
     assert not error, error  # nobody failed: no robot exited by its watchdog either
     s = read_summary(out)
     assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False)
     events = read_events(out / "events.jsonl")
-    assert [e["event"] for e in events] == ["run_start", "outage_start", "router_back", "outage_end", "run_end"]
-    start, back, end = events[1:4]
+    outage = events[1:-1]
+    assert [e["event"] for e in events] == ["run_start", *[e["event"] for e in outage], "run_end"]
+    start, end = outage[0], outage[-1]
+    assert (start["event"], start["by"], end["event"]) == ("outage_start", by, "outage_end")
     assert start["robots"] == end["robots"] == [0, 1, 2] and end["missing"] == []
-    assert killed <= unix(events, start["t"]) <= unix(events, back["t"]) <= unix(events, end["t"])
+    assert broken <= unix(events, start["t"]) <= unix(events, end["t"])
     assert end["outage_s"] == pytest.approx(end["t"] - start["t"], abs=2e-6)
     assert end["outage_s"] < cfg.run.watchdog_s
-    print(f"outage: seen {1e3 * (unix(events, start['t']) - killed):.1f} ms after the kill; router "
-          f"restarted {restarted - killed:.2f} s after it; robots back {end['t'] - back['t']:.2f} s "
-          f"after the session saw the router; outage {end['outage_s']:.2f} s")
+    print(f"outage by {by}: seen {1e3 * (unix(events, start['t']) - broken):.1f} ms after the fault; "
+          f"cured {cured - broken:.2f} s after it; robots back {unix(events, end['t']) - cured:.2f} s "
+          f"after the cure; outage {end['outage_s']:.2f} s")
     # metrics.csv has a gap: no sample while the router was out, all three robots before and after
-    m = read_metrics(out / "metrics.csv")
     # (events carry t rounded to 1e-6; the first sample after shares outage_end's clock reading)
+    m = read_metrics(out / "metrics.csv")
     assert not ((m["t"] > start["t"] + 1e-6) & (m["t"] < end["t"] - 1e-6)).any()
     assert (m["t"] > end["t"]).sum() > 5 and (m["n_alive"] == 3).all()
-    # the robots kept their state: across the gap each moved no faster than its speed limit
+    # The robots kept their state: from the last sample before the fault to the first after the
+    # outage each moved no faster than its speed limit. A sample holds a report up to a control
+    # period old (+ one sample period of headroom for the hop, which the code does not bound).
     traj = read_trajectories(out / "trajectories.csv")
+    headroom = 1 / cfg.control.rate_hz + 1 / cfg.run.metrics_hz
     for i, a in traj.items():
-        before, after = a[a[:, 0] <= start["t"]][-1], a[a[:, 0] >= end["t"]][0]
-        assert np.linalg.norm(after[1:] - before[1:]) <= cfg.control.max_speed * (after[0] - before[0]) + 1e-9
+        before, after = a[a[:, 0] <= broken - events[0]["t0_unix"]][-1], a[a[:, 0] >= end["t"]][0]
+        moved = np.linalg.norm(after[1:] - before[1:])
+        assert moved <= cfg.control.max_speed * (after[0] - before[0] + headroom), (i, before, after)
+    return outage
+
+
+def test_a_router_restart_is_ridden_out(tmp_path):
+    def kill(router):
+        router.proc.kill()
+        router.proc.wait()
+
+    outage = ride_out(tmp_path, kill, lambda _, endpoint: runner.start_router(tmp_path, endpoint), "tokens")
+    # zenoh dropped every token; the session saw the router again, then every robot was back
+    assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
+
+
+def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path):
+    """A SIGSTOPped router keeps its TCP links (and so every token, until zenoh's lease runs
+    out, about 10 s): the robots all fall silent at once, which is the router's doing."""
+    def cont(router, _):
+        router.proc.send_signal(signal.SIGCONT)
+        return router
+
+    outage = ride_out(tmp_path, lambda router: router.proc.send_signal(signal.SIGSTOP), cont, "silence")
+    assert [e["event"] for e in outage] == ["outage_start", "outage_end"]
+    # found once every robot had been silent for network.staleness_s
+    assert outage[0]["t"] - outage[0]["silent_since"] >= 1.0
