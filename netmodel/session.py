@@ -4,7 +4,10 @@ Settings the middleware's measured behaviour calls for (docs/middleware.md says 
 measured and how to re-check it): multicast scouting and gossip off
 (otherwise peers find each other over the machine's real interface), shared memory off (it leaves
 files in /dev/shm), loopback unless asked otherwise, and a connect timeout so that a client
-started a moment before its router waits for it instead of failing at once.
+started a moment before its router waits for it instead of failing at once, and retries every
+0.5 s at most, so a client that lost its router is back within about that of the router's
+return (zenoh's default backs off to 4 s: attempts 1, 3, 7 s after the loss, which a
+run.watchdog_s of 5 s does not outlast).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if mode != "router":
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
+        conf.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}))
     return conf
 
 

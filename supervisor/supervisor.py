@@ -4,7 +4,8 @@ It sees ground truth (each robot's true state on ``truth/<id>``, which bypasses 
 model) and liveliness, and
 
 * waits until every robot is up, then starts them all at one instant t0 (its "start" command,
-  repeated every tick, is also the heartbeat the robots' watchdogs listen for);
+  repeated every metrics period by a thread of its own, is also the heartbeat the robots'
+  watchdogs listen for: a slow sample must not silence it);
 * samples H_alpha of the alive robots at ``run.metrics_hz`` with the same code as the robots;
 * injects the config's failures at their times and records when each was detected: crash
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
@@ -161,11 +162,14 @@ class Supervisor:
         self.conv = self._new_convergence()
         period = 1.0 / self.cfg.run.metrics_hz
         converged, failed, tick = False, None, 0
+        beating = threading.Event()
+        self.cmd_pub.put(wire.encode_command("start", self.t0, t0=self.t0))
+        beat = threading.Thread(target=self._beat, args=(period, beating), daemon=True)
+        beat.start()
         try:
             while True:
                 now = time.time()
                 t = now - self.t0
-                self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))  # the heartbeat
                 self._drain(now)
                 self._check_robots(now)
                 if not self._ride_out(now):  # while the router is gone: no samples, no verdicts
@@ -184,11 +188,20 @@ class Supervisor:
         except RunFailed as exc:
             failed = str(exc)  # still write what was measured, and say why it ended
         finally:
+            beating.set()
+            beat.join()
             records.close()
         self._write_summary(converged, failed)
         if failed:
             raise RunFailed(failed)
         return 0
+
+    def _beat(self, period: float, done: threading.Event) -> None:
+        """The start command every ``period`` until ``done``: the robots' heartbeat. In a
+        thread, because one sample of 30 robots' H_alpha took 0.2-0.8 s on a busy 2-core
+        machine and a soak run's loop once stalled 6 s, past every robot's watchdog."""
+        while not done.wait(period):
+            self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
 
     def _new_convergence(self) -> Convergence:
         return Convergence(self.cfg.run.tolerance, self.cfg.run.settle_s)
@@ -216,10 +229,13 @@ class Supervisor:
             return
         stale, t = self.cfg.network.staleness_s, self._t(now)
         up = self._up() - self.book.awaiting.keys()
-        if len(up) > 1 and all(now - self.heard.get(i, self.t0) > stale for i in up):
-            # it is not them, it is the router; the outage began at the last word heard
+        silent = {i for i in up if now - self.heard.get(i, self.t0) > stale}
+        if len(silent) > 1 and 2 * len(silent) > len(up):
+            # Most of them at once: not them but the router (stopped routing) or the machine
+            # (a soak on a loaded 2-core machine saw 29 of 30 robots silent 1.3 s together).
+            # Wait for all of them; the outage began at the last word heard from the silent.
             self._outage_begins(now, up, router_gone=False,
-                                silent_since=round(self._t(max(self.heard[i] for i in up)), 6))
+                                silent_since=round(self._t(max(self.heard.get(i, self.t0) for i in silent)), 6))
             return
         for i in sorted(self.alive):
             quiet = now - self.heard.get(i, self.t0)

@@ -197,14 +197,14 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
             assert all(int(j) < n for j in r["neighbors"].split())
 
 
-def ride_out(tmp_path, fault, cure, by):
+def ride_out(tmp_path, fault, cure, by, overrides=()):
     """A 3-robot run on a router we control: ``fault(router)`` once the run is going, ``cure``
     (which returns the router now in use) once the supervisor has seen the outage (by
     ``by``); the run must carry on. Returns the config, the run directory, the events of the
     outage (start, [router_back,] end) and when the fault and the cure were applied."""
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
     router = runner.start_router(tmp_path, endpoint)
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=8", NEVER_CONVERGES])
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=8", NEVER_CONVERGES, *overrides])
     out = tmp_path / "emu"
     thread, error = run_in_background(cfg, out, connect=endpoint)
     try:
@@ -253,14 +253,28 @@ def ride_out(tmp_path, fault, cure, by):
     return outage
 
 
-def test_a_router_restart_is_ridden_out(tmp_path):
-    def kill(router):
-        router.proc.kill()
-        router.proc.wait()
+def kill(router):
+    router.proc.kill()
+    router.proc.wait()
 
+
+def test_a_router_restart_is_ridden_out(tmp_path):
     outage = ride_out(tmp_path, kill, lambda _, endpoint: runner.start_router(tmp_path, endpoint), "tokens")
     # zenoh dropped every token; the session saw the router again, then every robot was back
     assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
+
+
+def test_a_router_gone_for_seconds_is_ridden_out(tmp_path):
+    """Gone 3.2 s, back some 0.7 s later (its start-up): with zenoh's default retry the clients
+    would try again only 7 s after the loss, past run.watchdog_s = 6 s; they retry every 0.5 s."""
+    def later(_, endpoint):
+        time.sleep(3.2)  # the outage's length: the fault itself, not a wait
+        return runner.start_router(tmp_path, endpoint)
+
+    # slow robots: alone for seconds, fast ones would all reach the one point they then share
+    outage = ride_out(tmp_path, kill, later, "tokens", ["run.watchdog_s=6", "control.max_speed=0.02"])
+    assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
+    assert outage[-1]["outage_s"] > 3.2
 
 
 def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path):
