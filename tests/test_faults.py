@@ -131,8 +131,11 @@ def test_a_killed_supervisor_leaves_files_that_parse_and_robots_that_exit(by_han
     run = by_hand(["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
     wait_for(run_started(run.out, rows=5), 60, "the run to start")
     run.sup.send_signal(signal.SIGKILL)
+    killed = time.time()
     assert run.sup.wait(timeout=10) == -signal.SIGKILL
     assert [r.wait(timeout=20) for r in run.robots] == [3, 3, 3]  # agent.robot.EXIT_WATCHDOG
+    print(f"robots exited by their watchdog (run.watchdog_s = 1.5 s) {time.time() - killed:.2f} s "
+          "after the supervisor's SIGKILL")
     assert all(b"no word from the supervisor" in r.stderr.read() for r in run.robots)
     # every line written before the kill is whole: the readers parse them all
     m = read_metrics(run.out / "metrics.csv")
@@ -158,10 +161,13 @@ def test_a_killed_runner_leaves_no_process(tmp_path):
         # psutil.Process remembers each one's start time, so a recycled pid is not mistaken for it
         family = [psutil.Process(pid) for name, pid in pids.items() if name != "runner"]
         proc.send_signal(signal.SIGKILL)
+        killed = time.time()
         assert proc.wait(timeout=30) == -signal.SIGKILL
         # the router sees its stdin close, the supervisor loses it, the robots their watchdogs
         gone, alive = psutil.wait_procs(family, timeout=30)
         assert not alive, [(p.pid, p.cmdline()) for p in alive]
+        print(f"all {len(family)} recorded processes gone {time.time() - killed:.2f} s after the "
+              "runner's SIGKILL (run.watchdog_s = 1.5 s)")
     finally:
         if proc.poll() is None:
             proc.kill()
