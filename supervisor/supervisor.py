@@ -114,7 +114,8 @@ class Supervisor:
         keys, z = self.keys, self.z
         self.live_sub = z.liveliness().declare_subscriber(
             keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)
-        self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(16 * self.n + 64))
+        self.truth_room = 16 * self.n + 64
+        self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(self.truth_room))
         self.cmd_pub = z.declare_publisher(keys.cmd_all)
         token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
@@ -359,7 +360,12 @@ class Supervisor:
                     self._outage_begins(now, (self.alive | {i}) - self.down.keys(), router_gone=True)
                 if self.outage is None:
                     self._detected(i, now, "liveliness", expected=("crash", "stop"))
-        while (s := self.truth_sub.try_recv()) is not None:
+        # At most a ring's worth per call: 30 robots send 300 a second, and on a loaded machine
+        # a soak's supervisor decoded them no faster than they came, so an unbounded drain never
+        # returned (3 minutes without a sample); the ring keeps the newest, which is what counts.
+        budget = self.truth_room
+        while budget and (s := self.truth_sub.try_recv()) is not None:
+            budget -= 1
             m = wire.decode_truth(s.payload.to_bytes(), self.n)
             if m is None or m.id != session.key_id(s.key_expr):
                 self.malformed_truth += 1

@@ -107,6 +107,7 @@ def test_a_stopped_robot_is_lost_then_rejoins(by_hand):
         wait_for(forgotten, 30, "the stopped robot to be lost and forgotten")
     finally:
         run.robots[1].send_signal(signal.SIGCONT)
+        resumed = time.time()
     wait_for(lambda: run.events("robot_rejoined"), 30, "the robot to rejoin")
     assert run.sup.wait(timeout=60) == 0
     assert [r.wait(timeout=30) for r in run.robots] == [0, 0, 0]  # its watchdog did not fire
@@ -115,6 +116,8 @@ def test_a_stopped_robot_is_lost_then_rejoins(by_hand):
     lost, back = events[1], events[2]
     assert (lost["robot"], lost["by"], back["robot"]) == (1, "telemetry", 1)
     assert lost["silent_s"] > stale
+    print(f"stopped robot lost after {lost['silent_s']:.2f} s of silence (staleness {stale} s); "
+          f"rejoined {unix(events, back['t']) - resumed:.3f} s after SIGCONT")
     s = read_summary(run.out)
     assert (s["lost"], s["rejoined"], s["alive"], s["failed"]) == ([1], [1], [0, 1, 2], None)
     m = read_metrics(run.out / "metrics.csv")
@@ -294,3 +297,4 @@ def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path):
     assert [e["event"] for e in outage] == ["outage_start", "outage_end"]
     # found once every robot had been silent for network.staleness_s
     assert outage[0]["t"] - outage[0]["silent_since"] >= 1.0
+
