@@ -1,13 +1,14 @@
 """Faults with real processes on loopback: robots killed or stopped, the supervisor or the runner
-killed, the router restarted under a running swarm, two runs sharing one router.
+killed, the router restarted (at once, or seconds later) or hung under a running swarm, two runs
+sharing one router.
 
 Small swarms and short runs; every wait is on an event (a line in events.jsonl or metrics.csv, a
-process exit), never a fixed sleep, except the kill schedule of the random-crash test, which is
-the fault itself. docs/reliability.md collects what these tests promise and what was measured.
+process exit), never a fixed sleep, except the kill schedule of the random-crash test and the
+length of one router outage, which are the faults themselves. docs/reliability.md collects
+what these tests promise and what was measured.
 """
 
 import json
-import os
 import signal
 import subprocess
 import time
