@@ -233,8 +233,8 @@ def ride_out(tmp_path, fault, cure, by, overrides=()):
         runner.stop_all([router])
     assert not error, error  # nobody failed: no robot exited by its watchdog either
     s = read_summary(out)
-    assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False)
     events = read_events(out / "events.jsonl")
+    assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False), events
     outage = events[1:-1]
     assert [e["event"] for e in events] == ["run_start", *[e["event"] for e in outage], "run_end"]
     start, end = outage[0], outage[-1]
@@ -275,16 +275,17 @@ def test_a_router_restart_is_ridden_out(tmp_path):
 
 
 def test_a_router_gone_for_seconds_is_ridden_out(tmp_path):
-    """Gone 3.2 s, back some 0.7 s later (its start-up): with zenoh's default retry the clients
-    would try again only 7 s after the loss, past run.watchdog_s = 6 s; they retry every 0.5 s."""
+    """Gone 2.8 s, and back 0.7 s (idle) to 2 s (loaded machine) later, its start-up: after
+    zenoh's default retries 1 and 3 s after the loss the next is 7 s after it, past
+    run.watchdog_s = 6.5 s; our clients retry every 0.5 s at most."""
     def later(_, endpoint):
-        time.sleep(3.2)  # the outage's length: the fault itself, not a wait
+        time.sleep(2.8)  # the outage's length: the fault itself, not a wait
         return runner.start_router(tmp_path, endpoint)
 
     # slow robots: alone for seconds, fast ones would all reach the one point they then share
-    outage = ride_out(tmp_path, kill, later, "tokens", ["run.watchdog_s=6", "control.max_speed=0.02"])
+    outage = ride_out(tmp_path, kill, later, "tokens", ["run.watchdog_s=6.5", "control.max_speed=0.02"])
     assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
-    assert outage[-1]["outage_s"] > 3.2
+    assert outage[-1]["outage_s"] > 2.8
 
 
 def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path):
