@@ -66,7 +66,7 @@ def unix(events, t):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_robots_killed_at_random_times_are_all_detected_as_lost(by_hand, seed):
     n = 5
-    run = by_hand([f"swarm.n_robots={n}", "run.duration_s=4", NEVER_CONVERGES, f"swarm.seed={seed}"])
+    run = by_hand([f"swarm.n_robots={n}", "run.duration_s=3", NEVER_CONVERGES, f"swarm.seed={seed}"])
     rng = np.random.default_rng(seed)
     victims = sorted(int(i) for i in rng.choice(n, size=round(0.3 * n), replace=False))
     wait_for(run_started(run.out, rows=1), 60, "the run to start")
@@ -214,7 +214,7 @@ def ride_out(tmp_path, fault, cure, by, overrides=()):
     outage (start, [router_back,] end) and when the fault and the cure were applied."""
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
     router = runner.start_router(tmp_path, endpoint)
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=8", NEVER_CONVERGES, *overrides])
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=6", NEVER_CONVERGES, *overrides])
     out = tmp_path / "emu"
     thread, error = run_in_background(cfg, out, connect=endpoint)
     try:
