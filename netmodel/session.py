@@ -7,7 +7,7 @@ files in /dev/shm), loopback unless asked otherwise, and a connect timeout so th
 started a moment before its router waits for it instead of failing at once, and retries every
 0.5 s at most, so a client that lost its router is back within about that of the router's
 return (zenoh's default backs off to 4 s: attempts 1, 3, 7 s after the loss, which a
-run.watchdog_s of 5 s does not outlast).
+run.watchdog_s of 5 s does not outlast; measured in docs/reliability.md).
 """
 
 from __future__ import annotations
