@@ -66,7 +66,7 @@ def unix(events, t):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_random_robots_killed_at_random_times_are_all_detected_as_lost(by_hand, seed):
     n = 5
-    run = by_hand([f"swarm.n_robots={n}", "run.duration_s=3", NEVER_CONVERGES, f"swarm.seed={seed}"])
+    run = by_hand([f"swarm.n_robots={n}", "run.duration_s=4", NEVER_CONVERGES, f"swarm.seed={seed}"])
     rng = np.random.default_rng(seed)
     victims = sorted(int(i) for i in rng.choice(n, size=round(0.3 * n), replace=False))
     wait_for(run_started(run.out, rows=1), 60, "the run to start")
@@ -75,6 +75,7 @@ def test_random_robots_killed_at_random_times_are_all_detected_as_lost(by_hand, 
         time.sleep(max(0.0, t0 + at - time.time()))  # the fault's own schedule, not a wait
         run.robots[i].send_signal(signal.SIGKILL)
         killed[i] = time.time()
+    # (2 s of the 4 s run are left for the detections, should this process have run late)
     assert run.sup.wait(timeout=60) == 0  # survivors are left: the run goes on to its end
     codes = [r.wait(timeout=30) for r in run.robots]
     assert codes == [-signal.SIGKILL if i in killed else 0 for i in range(n)]
