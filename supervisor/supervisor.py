@@ -14,7 +14,7 @@ model) and liveliness, and
   ``network.staleness_s``: a SIGSTOPped robot keeps its token until its zenoh lease runs out)
   from one that comes back (``robot_lost``, then ``robot_rejoined``, in events.jsonl);
 * rides out a router outage: when zenoh drops every token because this session lost its
-  router (the session then lists no router), or every robot falls silent at once with its
+  router (the session lists no router at once or within ``VANISH_GRACE_S``), or every robot falls silent at once with its
   token still up (a router that stopped routing: hung, or shutting down), nobody is lost; it
   stops sampling (a gap in metrics.csv), injecting and judging, waits up to ``run.watchdog_s``
   (as long as the robots' watchdogs wait for its heartbeat) for the router and every robot to
@@ -50,6 +50,10 @@ from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
 EXIT_FAILED = 1
+# How long a vanished token waits for the session to say whether its router went too: zenoh
+# drops the tokens and the router's transport on one event, but in either order (a supervisor
+# once drained all three DELETEs of a killed router while its session still listed it)
+VANISH_GRACE_S = 0.1
 
 
 class RunFailed(RuntimeError):
@@ -103,6 +107,7 @@ class Supervisor:
         self.rejoined: list[int] = []
         self.heard: dict[int, float] = {}  # robot -> when its latest telemetry came in
         self.outage: Outage | None = None
+        self.vanished: dict[int, float] = {}  # token gone, cause not yet known -> when
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.malformed_truth = 0
         self.last_truth = time.time()
@@ -316,9 +321,10 @@ class Supervisor:
         """Out of time, out of robots or stopped; losing every robot unasked is a failure
         (during a router outage nobody is lost)."""
         up = self._up()
-        if self.outage is None and not up and self.lost:
+        settled = self.outage is None and not self.vanished
+        if settled and not up and self.lost:
             raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected failure")
-        return t >= self.cfg.run.duration_s or (self.outage is None and not up) or self.stopping.is_set()
+        return t >= self.cfg.run.duration_s or (settled and not up) or self.stopping.is_set()
 
     def _write_summary(self, converged: bool, failed: str | None) -> None:
         t_end = time.time() - self.t0
@@ -353,13 +359,11 @@ class Supervisor:
                 self.alive.add(i)
             else:
                 self.alive.discard(i)
-                if self.outage is None and self.t0 is not None and not self.stopping_robots \
-                        and not self.z.info.routers_zid():
-                    # zenoh drops every token when this session loses its router, and by then
-                    # the session lists no router (measured: docs/reliability.md)
-                    self._outage_begins(now, (self.alive | {i}) - self.down.keys(), router_gone=True)
-                if self.outage is None:
+                if self.outage is None and self.t0 is not None and not self.stopping_robots:
+                    self.vanished[i] = now  # a death, or the router's: _settle decides
+                elif self.outage is None:
                     self._detected(i, now, "liveliness", expected=("crash", "stop"))
+        self._settle(now)
         # At most a ring's worth per call: 30 robots send 300 a second, and on a loaded machine
         # a soak's supervisor decoded them no faster than they came, so an unbounded drain never
         # returned (3 minutes without a sample); the ring keeps the newest, which is what counts.
@@ -377,6 +381,24 @@ class Supervisor:
                 self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
+
+    def _settle(self, now: float) -> None:
+        """Tokens that vanished: all of them the router's if this session lists no router
+        within VANISH_GRACE_S (zenoh drops every token when the session loses its router;
+        measured in docs/reliability.md), otherwise each a robot's death, timed when its
+        DELETE came in."""
+        if not self.vanished:
+            return
+        if self.outage is None and not self.z.info.routers_zid():
+            self._outage_begins(min(self.vanished.values()),
+                                (self.alive | self.vanished.keys()) - self.down.keys(), router_gone=True)
+        if self.outage is not None:
+            self.vanished.clear()
+            return
+        for i, at in sorted(self.vanished.items()):
+            if now - at >= VANISH_GRACE_S:
+                del self.vanished[i]
+                self._detected(i, at, "liveliness", expected=("crash", "stop"))
 
     def _wait_until(self, deadline: float, stop_early: bool = True) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
