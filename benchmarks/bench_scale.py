@@ -6,7 +6,7 @@
 Each cell is a real ``swarm run`` (its own router, the supervisor, one process per robot, all on
 127.0.0.1) of the Voronoi law on a uniform density at gain 4, 10 Hz, ideal link, for
 ``--duration`` seconds of run time (``run.tolerance = 1e-12``, so no run ends early by
-converging). While it runs, every process the runner started (``logs/processes.jsonl``) is
+converging). While it runs, every process the runner started (``pids.json``) is
 sampled from ``/proc`` once a second; CPU is taken over the run's second half, when start-up is
 long over. Per cell it prints
 
@@ -68,7 +68,7 @@ def _rss_mb(pid: int) -> float | None:
 
 
 class ProcSampler(threading.Thread):
-    """Samples CPU and RSS of the processes listed in ``logs/processes.jsonl`` once a second."""
+    """Samples CPU and RSS of the processes listed in the run's ``pids.json`` once a second."""
 
     def __init__(self, run_dir: Path):
         super().__init__(daemon=True)
@@ -77,10 +77,9 @@ class ProcSampler(threading.Thread):
 
     def _processes(self) -> dict[str, int]:
         try:
-            lines = (self.run_dir / "logs" / "processes.jsonl").read_text().splitlines()
-        except OSError:
+            return json.loads((self.run_dir / "pids.json").read_text())
+        except (OSError, ValueError):  # not written yet, or being rewritten
             return {}
-        return {(m := json.loads(x))["name"]: m["pid"] for x in lines if x.strip()}
 
     def run(self) -> None:
         while not self.done.wait(1.0):

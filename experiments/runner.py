@@ -8,6 +8,9 @@ follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
 With ``secure`` the run's router admits only the run's own processes, each as its own user
 and allowed only its own keys (``netmodel.security``); the secrets live in ``RUN_DIR/secrets``.
 
+Every process's pid is in the run directory's ``pids.json`` as soon as it is started (the
+runner's own included), so whoever kills the runner can check that nothing was left behind.
+
 The run fails (non-zero exit, a one-line reason naming the process) when the router, the
 supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it cleanly.
 """
@@ -28,9 +31,10 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm_emulator.agent.robot import EXIT_WATCHDOG
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel import security, session
-from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary
+from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary, write_json
 
 
 
@@ -51,13 +55,9 @@ def _swarm(*args: str) -> list[str]:
 
 
 def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> Child:
-    """Start one child in its own session, logging to ``log``, and note its pid in
-    ``logs/processes.jsonl`` next to it (what a benchmark samples, and what a check for
-    orphans looks for: every process a run started, by pid)."""
+    """Start one child in its own session, logging to ``log``."""
     with open(log, "wb") as fh:
         proc = subprocess.Popen(argv, stdout=fh, stderr=fh, stdin=stdin, start_new_session=True)
-    with open(log.parent / "processes.jsonl", "a") as fh:
-        fh.write(json.dumps({"name": name, "pid": proc.pid, "log": log.name}) + "\n")
     return Child(name, proc, log)
 
 
@@ -218,6 +218,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             for k in range(1, routers):
                 children.append(start_local_router(run_dir, mesh=(children[0].endpoint,), name=f"router {k}"))
             endpoints = [c.endpoint for c in children]
+            _record_pids(run_dir, children)
         else:
             endpoints = [session.check_endpoint(connect)]
         endpoint = endpoints[0]
@@ -228,6 +229,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                                                  *login(security.SUPERVISOR)),
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
+        _record_pids(run_dir, children)
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
@@ -235,13 +237,19 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                                                       "--config", conf, *login(security.robot_user(i))),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
+            _record_pids(run_dir, children)
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
         while supervisor.proc.poll() is None:
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
             if time.monotonic() - started > limit:
                 raise RunError(f"supervisor did not finish within {limit:g} s")
-            _check_children(children, run_dir)
+            try:
+                _check_children(children, run_dir)
+            except RunError:
+                if not _supervisor_gives_up(supervisor, robots):
+                    raise
+                break  # its reason is reported below
             if progress:
                 progress.show(run_dir, started)
             time.sleep(0.1)
@@ -257,6 +265,22 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         # the routers last, so the others can still say goodbye through them
         stop_all([c for c in children if not c.name.startswith("router")])
         stop_all([c for c in children if c.name.startswith("router")])
+
+
+def _record_pids(run_dir: Path, children: list[Child]) -> None:
+    write_json(run_dir / "pids.json", {"runner": os.getpid(), **{c.name: c.proc.pid for c in children}})
+
+
+def _supervisor_gives_up(supervisor: Child, robots: list[Child], grace: float = 2.0) -> bool:
+    """Robots exit by their watchdog when the supervisor fell silent to them (its router gone,
+    say); the supervisor then gives up too, within a tick or two, and its reason is the one
+    to report. Whether it did (non-zero exit within ``grace``) after such a robot exit."""
+    if not any(c.proc.poll() == EXIT_WATCHDOG for c in robots):
+        return False
+    try:
+        return supervisor.proc.wait(timeout=grace) != 0
+    except subprocess.TimeoutExpired:
+        return False
 
 
 def _check_children(children: list[Child], run_dir: Path) -> None:

@@ -4,11 +4,23 @@ It sees ground truth (each robot's true state on ``truth/<id>``, which bypasses 
 model) and liveliness, and
 
 * waits until every robot is up, then starts them all at one instant t0 (its "start" command,
-  repeated every tick, is also the heartbeat the robots' watchdogs listen for);
+  repeated every metrics period by a thread of its own, is also the heartbeat the robots'
+  watchdogs listen for: a slow sample must not silence it);
 * samples H_alpha of the alive robots at ``run.metrics_hz`` with the same code as the robots;
 * injects the config's failures at their times and records when each was detected: crash
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
   liveliness DELETE, freeze and silent by the robot's telemetry (its reported mode);
+* tells a robot that died unasked (its token gone, or its telemetry silent for
+  ``network.staleness_s``: a SIGSTOPped robot keeps its token until its zenoh lease runs out)
+  from one that comes back (``robot_lost``, then ``robot_rejoined``, in events.jsonl);
+* rides out a router outage: when zenoh drops every token because this session lost its
+  router (the session lists no router at once or within ``VANISH_GRACE_S``), or every robot falls silent at once with its
+  token still up (a router that stopped routing: hung, or shutting down), nobody is lost; it
+  stops sampling (a gap in metrics.csv), injecting and judging, waits up to ``run.watchdog_s``
+  (as long as the robots' watchdogs wait for its heartbeat) for the router and every robot to
+  be back (clients reconnect by themselves and re-declare their tokens), records
+  ``outage_start``, ``router_back`` and ``outage_end``, and carries on; a robot that is not back
+  by then is lost; if none is, the run fails with one line naming the router;
 * decides convergence with the rule ``swarm sim`` uses (``supervisor.convergence``: every robot
   within ``run.tolerance`` of the point its law drives it to, by its own report), stops the
   robots and writes the run directory (metrics.csv, trajectories.csv, events.jsonl,
@@ -21,6 +33,7 @@ import math
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,10 +51,24 @@ from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
 EXIT_FAILED = 1
+# How long a vanished token waits for the session to say whether its router went too: zenoh
+# drops the tokens and the router's transport on one event, but in either order (a supervisor
+# once drained all three DELETEs of a killed router while its session still listed it)
+VANISH_GRACE_S = 0.1
 
 
 class RunFailed(RuntimeError):
     """The run could not go on; the message says why in one line."""
+
+
+@dataclass
+class Outage:
+    """Nothing comes through the router: this session lost it (every token went at once), or
+    every robot fell silent at once. No robot is to blame."""
+    t_start: float
+    since: float  # Unix time: a robot is back when it holds a token and was heard after this
+    robots: frozenset[int]  # up when it began: the ones to wait for
+    router_gone: bool  # the session lists no router (until it is back)
 
 
 def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
@@ -59,7 +86,7 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
         return EXIT_FAILED
     try:
         with z:
-            return Supervisor(cfg, run, z, run_dir, stopping, launched_at).run()
+            return Supervisor(cfg, run, z, run_dir, stopping, launched_at, ", ".join(connect)).run()
     except RunFailed as exc:
         print(f"supervisor: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -67,9 +94,9 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
 
 class Supervisor:
     def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path,
-                 stopping: threading.Event, launched_at: float):
+                 stopping: threading.Event, launched_at: float, router: str = "its router"):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
-        self.launched_at = launched_at
+        self.launched_at, self.router = launched_at, router
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
         self.law = control.law_from_config(cfg.control)
@@ -77,7 +104,12 @@ class Supervisor:
         self.alive: set[int] = set()
         self.truth: dict[int, wire.Truth] = {}
         self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
-        self.lost: set[int] = set()  # robots whose token vanished without an injected failure
+        self.lost: set[int] = set()  # robots that went (token or telemetry) without an injected failure
+        self.down: dict[int, float] = {}  # lost and not back yet -> when it went (Unix time)
+        self.rejoined: list[int] = []
+        self.heard: dict[int, float] = {}  # robot -> when its latest telemetry came in
+        self.outage: Outage | None = None
+        self.vanished: dict[int, float] = {}  # token gone, cause not yet known -> when
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.refused_truth: dict[str, int] = {}  # refused_truth_<reason> -> count
         self.last_truth = time.time()
@@ -89,7 +121,8 @@ class Supervisor:
         keys, z = self.keys, self.z
         self.live_sub = z.liveliness().declare_subscriber(
             keys.robot_alive_all, zenoh.handlers.RingChannel(4 * self.n + 64), history=True)
-        self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(16 * self.n + 64))
+        self.truth_room = 16 * self.n + 64
+        self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(self.truth_room))
         self.cmd_pub = z.declare_publisher(keys.cmd_all, **session.COMMAND_QOS)
         token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
@@ -137,18 +170,23 @@ class Supervisor:
         self.conv = self._new_convergence()
         period = 1.0 / self.cfg.run.metrics_hz
         converged, failed, tick = False, None, 0
+        beating = threading.Event()
+        self.cmd_pub.put(wire.encode_command("start", self.t0, t0=self.t0))
+        beat = threading.Thread(target=self._beat, args=(period, beating), daemon=True)
+        beat.start()
         try:
             while True:
                 now = time.time()
                 t = now - self.t0
-                self.cmd_pub.put(wire.encode_command("start", now, t0=self.t0))  # the heartbeat
                 self._drain(now)
-                self._inject_due(t, records.recording)
-                self._check_telemetry(now)
-                residuals = self._sample(t)
-                if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
-                    converged = True
-                    break
+                self._check_robots(now)
+                if not self._ride_out(now):  # while the router is gone: no samples, no verdicts
+                    self._inject_due(t, records.recording)
+                    self._check_telemetry(now)
+                    residuals = self._sample(t)
+                    if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
+                        converged = True
+                        break
                 if self._should_end(t):
                     break
                 # the next tick on the schedule; one that is already past is skipped, not
@@ -158,11 +196,20 @@ class Supervisor:
         except RunFailed as exc:
             failed = str(exc)  # still write what was measured, and say why it ended
         finally:
+            beating.set()
+            beat.join()
             records.close()
         self._write_summary(converged, failed)
         if failed:
             raise RunFailed(failed)
         return 0
+
+    def _beat(self, period: float, done: threading.Event) -> None:
+        """The start command every ``period`` until ``done``: the robots' heartbeat. In a
+        thread, because one sample of 30 robots' H_alpha took 0.2-0.8 s on a busy 2-core
+        machine and a soak run's loop once stalled 6 s, past every robot's watchdog."""
+        while not done.wait(period):
+            self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
 
     def _new_convergence(self) -> Convergence:
         return Convergence(self.cfg.run.tolerance, self.cfg.run.settle_s)
@@ -178,10 +225,94 @@ class Supervisor:
             raise RunFailed(f"no telemetry from any robot for {now - self.last_truth:.1f} s "
                             "(is the router still up?)")
 
+    def _up(self) -> set[int]:
+        """The robots holding a token and not lost for silence."""
+        return self.alive - self.down.keys()
+
+    def _check_robots(self, now: float) -> None:
+        """A robot with a token but no telemetry for ``network.staleness_s`` (stopped, say) is
+        lost, as its neighbours forget it then; one lost that holds a token and talks again
+        has rejoined (its neighbours re-admit it at its next pose)."""
+        if self.stopping_robots or self.outage is not None:
+            return
+        stale, t = self.cfg.network.staleness_s, self._t(now)
+        up = self._up() - self.book.awaiting.keys()
+        silent = {i for i in up if now - self.heard.get(i, self.t0) > stale}
+        if len(silent) > 1 and 2 * len(silent) > len(up):
+            # Most of them at once: not them but the router (stopped routing) or the machine
+            # (a soak on a loaded 2-core machine saw 29 of 30 robots silent 1.3 s together).
+            # Wait for all of them; the outage began at the last word heard from the silent.
+            self._outage_begins(now, up, router_gone=False,
+                                silent_since=round(self._t(max(self.heard.get(i, self.t0) for i in silent)), 6))
+            return
+        for i in sorted(self.alive):
+            quiet = now - self.heard.get(i, self.t0)
+            if i in self.down:
+                if quiet < stale and self.heard.get(i, -math.inf) > self.down[i]:
+                    del self.down[i]
+                    self.rejoined.append(i)
+                    self.events.write("robot_rejoined", t, robot=i)
+            elif quiet > stale and i not in self.book.awaiting:
+                self._lose(i, now, "telemetry", silent_s=round(quiet, 6))
+
+    def _lose(self, i: int, now: float, by: str, **fields) -> None:
+        self.lost.add(i)
+        self.down[i] = now
+        self.events.write("robot_lost", self._t(now), robot=i, by=by, **fields)
+
+    def _outage_begins(self, now: float, robots: set[int], router_gone: bool, **fields) -> None:
+        self.outage = Outage(self._t(now), now, frozenset(robots), router_gone)
+        self.events.write("outage_start", self.outage.t_start, robots=sorted(robots),
+                          by="tokens" if router_gone else "silence", **fields)
+
+    def _back(self, o: Outage) -> set[int]:
+        return {i for i in o.robots if i in self.alive and self.heard.get(i, -math.inf) > o.since}
+
+    def _ride_out(self, now: float) -> bool:
+        """During a router outage: note the router's return, end the outage once every robot
+        is back, give up after ``run.watchdog_s`` (the robots' watchdogs end them then, as
+        nobody reaches them). Whether the outage goes on."""
+        o = self.outage
+        if o is None:
+            return False
+        t = self._t(now)
+        if o.router_gone and self.z.info.routers_zid():
+            o.router_gone = False
+            self.events.write("router_back", t, down_s=round(t - o.t_start, 6))
+        back = self._back(o)
+        if not o.router_gone and back == o.robots:
+            self._outage_over(now, back)
+            return False
+        if t - o.t_start <= self.cfg.run.watchdog_s:
+            return True
+        limit = f"run.watchdog_s = {self.cfg.run.watchdog_s:g} s"
+        if o.router_gone:
+            raise RunFailed(f"lost the router at {self.router} and it was not back within {limit}")
+        if not back:
+            raise RunFailed(f"heard no robot through the router at {self.router} for {limit}")
+        self._outage_over(now, back)
+        for i in sorted(o.robots - back):  # the router came back, these robots did not
+            if not self.book.detected(i, t, "liveliness", ("crash", "stop")):
+                self._lose(i, now, "outage")
+        return False
+
+    def _outage_over(self, now: float, back: set[int]) -> None:
+        o, t = self.outage, self._t(now)
+        back = sorted(back)
+        self.events.write("outage_end", t, robots=back, missing=sorted(o.robots - set(back)),
+                          outage_s=round(t - o.t_start, 6))
+        self.outage = None
+        # their telemetry is on its way again: silence is counted from now, and convergence
+        # is judged afresh
+        for i in back:
+            self.heard[i] = max(self.heard.get(i, now), now)
+        self.last_truth = now
+        self.conv = self._new_convergence()
+
     def _sample(self, t: float) -> dict[int, float]:
-        """Record the alive robots' true state; returns the residuals convergence is judged on
+        """Record the up robots' true state; returns the residuals convergence is judged on
         (a frozen robot cannot move: it is left out)."""
-        pos = {i: np.array(self.truth[i].p) for i in sorted(self.alive) if i in self.truth}
+        pos = {i: np.array(self.truth[i].p) for i in sorted(self._up()) if i in self.truth}
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
                             merge_counters(self.counters.values()),
@@ -189,11 +320,13 @@ class Supervisor:
         return residuals
 
     def _should_end(self, t: float) -> bool:
-        """Out of time, out of robots or stopped; losing every robot unasked is a failure."""
-        if not self.alive and self.lost:
-            raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected "
-                            "failure (is the router still up?)")
-        return t >= self.cfg.run.duration_s or not self.alive or self.stopping.is_set()
+        """Out of time, out of robots or stopped; losing every robot unasked is a failure
+        (during a router outage nobody is lost)."""
+        up = self._up()
+        settled = self.outage is None and not self.vanished
+        if settled and not up and self.lost:
+            raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected failure")
+        return t >= self.cfg.run.duration_s or (settled and not up) or self.stopping.is_set()
 
     def _write_summary(self, converged: bool, failed: str | None) -> None:
         t_end = time.time() - self.t0
@@ -203,11 +336,12 @@ class Supervisor:
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
-            {i: self.truth[i].p for i in self.alive},
+            {i: self.truth[i].p for i in self._up() if i in self.truth},
             **message_fields(totals),
             malformed_truth=sum(self.refused_truth.values()),
             **self.book.summary(),
             lost=sorted(self.lost),
+            rejoined=self.rejoined,
             interrupted=self.stopping.is_set(),
             failed=failed,
             startup_s=self.t0 - self.launched_at)
@@ -227,8 +361,17 @@ class Supervisor:
                 self.alive.add(i)
             else:
                 self.alive.discard(i)
-                self._detected(i, now, "liveliness", expected=("crash", "stop"))
-        while (s := self.truth_sub.try_recv()) is not None:
+                if self.outage is None and self.t0 is not None and not self.stopping_robots:
+                    self.vanished[i] = now  # a death, or the router's: _settle decides
+                elif self.outage is None:
+                    self._detected(i, now, "liveliness", expected=("crash", "stop"))
+        self._settle(now)
+        # At most a ring's worth per call: 30 robots send 300 a second, and on a loaded machine
+        # a soak's supervisor decoded them no faster than they came, so an unbounded drain never
+        # returned (3 minutes without a sample); the ring keeps the newest, which is what counts.
+        budget = self.truth_room
+        while budget and (s := self.truth_sub.try_recv()) is not None:
+            budget -= 1
             m = wire.parse_truth(s.payload.to_bytes(), self.n, key_id=session.key_id(s.key_expr))
             if not isinstance(m, wire.Refusal) and abs(now - m.t) > MAX_CLOCK_GAP_S:
                 m = wire.Refusal.CLOCK_GAP  # as a robot refuses such poses
@@ -241,9 +384,27 @@ class Supervisor:
                 self.truth[m.id] = m
                 if m.counters:  # robots send their counters only now and then (agent.robot)
                     self.counters[m.id] = m.counters
-                self.last_truth = now
+                self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
+
+    def _settle(self, now: float) -> None:
+        """Tokens that vanished: all of them the router's if this session lists no router
+        within VANISH_GRACE_S (zenoh drops every token when the session loses its router;
+        measured in docs/reliability.md), otherwise each a robot's death, timed when its
+        DELETE came in."""
+        if not self.vanished:
+            return
+        if self.outage is None and not self.z.info.routers_zid():
+            self._outage_begins(min(self.vanished.values()),
+                                (self.alive | self.vanished.keys()) - self.down.keys(), router_gone=True)
+        if self.outage is not None:
+            self.vanished.clear()
+            return
+        for i, at in sorted(self.vanished.items()):
+            if now - at >= VANISH_GRACE_S:
+                del self.vanished[i]
+                self._detected(i, at, "liveliness", expected=("crash", "stop"))
 
     def _wait_until(self, deadline: float, stop_early: bool = True) -> None:
         """Sleep to the next tick, draining every 5 ms so detections are timed to 5 ms, not
@@ -263,6 +424,6 @@ class Supervisor:
         if self.book.detected(i, t, by, expected):
             return
         if by == "liveliness" and self.t0 is not None and not self.stopping_robots \
-                and not self.stopping.is_set():  # whoever stops us (the runner) stops them too
-            self.lost.add(i)
-            self.events.write("robot_lost", t, robot=i, by=by)  # not a failure we injected
+                and not self.stopping.is_set() and i not in self.down:
+            # not a failure we injected (whoever stops us, the runner, stops them too)
+            self._lose(i, now, by)

@@ -25,8 +25,8 @@ def test_a_run_across_two_routers_matches_the_simulation_as_one_router_does(tmp_
     b = np.array([ref["final_positions"][str(i)] for i in range(9)])
     assert np.abs(a - b).max() < 0.02
     # two routers, the second linked to the first; robots on both used robots on the other
-    procs = [json.loads(x) for x in (tmp_path / "emu" / "logs" / "processes.jsonl").read_text().splitlines()]
-    assert [p["name"] for p in procs if p["name"].startswith("router")] == ["router", "router 1"]
+    procs = json.loads((tmp_path / "emu" / "pids.json").read_text())
+    assert [name for name in procs if name.startswith("router")] == ["router", "router 1"]
     first = (tmp_path / "emu" / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
     assert f"meshed with {first}" in (tmp_path / "emu" / "logs" / "router-1.log").read_text()
     with open(tmp_path / "emu" / "trajectories.csv", newline="") as fh:
