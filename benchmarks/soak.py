@@ -102,7 +102,8 @@ def main() -> None:
                 now = time.monotonic() - started
                 while (s := truth.try_recv()) is not None:
                     m = wire.decode_truth(s.payload.to_bytes(), args.robots)
-                    if m is not None and (m.id not in latest or m.seq > latest[m.id].seq):
+                    # robots send their counters once a second (agent.robot): keep the last
+                    if m is not None and m.counters and (m.id not in latest or m.seq > latest[m.id].seq):
                         latest[m.id] = m
                 for name, pid in pids.items():
                     got = proc_sample(pid)

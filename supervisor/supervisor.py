@@ -171,9 +171,7 @@ class Supervisor:
         period = 1.0 / self.cfg.run.metrics_hz
         converged, failed, tick = False, None, 0
         beating = threading.Event()
-        self.cmd_pub.put(wire.encode_command("start", self.t0, t0=self.t0))
         beat = threading.Thread(target=self._beat, args=(period, beating), daemon=True)
-        beat.start()
         try:
             while True:
                 now = time.time()
@@ -187,6 +185,9 @@ class Supervisor:
                     if self.conv.update(t, residuals) and not self.pending and not self.book.awaiting:
                         converged = True
                         break
+                if beat.ident is None:  # after the first sample: H_initial is the start's
+                    self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
+                    beat.start()
                 if self._should_end(t):
                     break
                 # the next tick on the schedule; one that is already past is skipped, not
@@ -197,7 +198,8 @@ class Supervisor:
             failed = str(exc)  # still write what was measured, and say why it ended
         finally:
             beating.set()
-            beat.join()
+            if beat.ident is not None:
+                beat.join()
             records.close()
         self._write_summary(converged, failed)
         if failed:
