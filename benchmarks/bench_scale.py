@@ -15,6 +15,9 @@ long over. Per cell it prints
 * CPU of a robot process (mean, in % of one core), its RSS, the supervisor's and the router's CPU,
 * the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive.
 
+Once a size fails for a topology, the larger sizes of that topology are not run (each would
+spend its start-up timeout collapsing); the ``--extra`` cells always are.
+
 With the floor on, each full-topology size is also measured with raw zenoh: as many bare client
 processes as robots, each putting a 40-byte payload at 10 Hz on its own key and subscribing to all
 (the same fan-out as a full topology), through the same Python router, timestamping arrivals in a
@@ -42,7 +45,7 @@ import msgpack
 from swarm_emulator.netmodel import session
 
 SCENARIO = ['control.law="voronoi"', "control.gain=4.0", 'environment.density="uniform"',
-            "run.tolerance=1e-12", "run.startup_timeout_s=120"]
+            "run.tolerance=1e-12", "run.startup_timeout_s=60"]
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -242,14 +245,22 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     cells = [(int(n), None if r == "full" else float(r))
              for r in args.ranges.split(",") for n in args.sizes.split(",")]
-    cells += [(int(x.split("@")[0]), float(x.split("@")[1])) for x in args.extra.split(",") if x]
+    extra = [(int(x.split("@")[0]), float(x.split("@")[1])) for x in args.extra.split(",") if x]
+    cells += extra
     floors = {} if args.no_floor else {
         n: floor_cell(out, n, args.floor_duration) for n in sorted({n for n, r in cells if r is None})}
     print("| robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "
           "| ratio | received per robot /s | robot CPU % (RSS MB) | supervisor CPU % | router CPU % | start-up s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    collapsed: dict[float | None, int] = {}  # topology -> the size at which it failed
     for n, rng in cells:
+        if rng in collapsed and n > collapsed[rng] and (n, rng) not in extra:
+            print(f"| {n} | {'full' if rng is None else f'range {rng:g}'} | not run: {collapsed[rng]} "
+                  "robots already failed | - | - | - | - | - | - | - | - | - |", flush=True)
+            continue
         r = emulator_cell(out, n, rng, args.duration)
+        if not r["completed"]:
+            collapsed.setdefault(rng, n)
         fl = floors.get(n) if rng is None else None
         ratio = r["delay_mean_ms"] / fl["mean_ms"] if fl and r["delay_mean_ms"] else None
         print(f"| {n} | {r['topology']} | {'yes' if r['completed'] else 'no: ' + str(r['failed'])} "
