@@ -24,22 +24,12 @@ from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
 from helpers import GRID3, binomial_interval, swarm_cli
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
 # Statistical checks hold at 99.9 % confidence each (two-sided normal quantile 3.29).
 CONFIDENCE, Z = 0.999, 3.29
 
 
-@pytest.fixture(autouse=True)
-def no_process_left_behind():
-    me = psutil.Process()
-    before = {p.pid for p in me.children(recursive=True)}
-    yield
-    left = [p for p in me.children(recursive=True) if p.pid not in before]
-    gone, alive = psutil.wait_procs(left, timeout=10)
-    for p in alive:
-        p.kill()
-    assert not alive, f"processes left behind: {[(p.pid, p.cmdline()) for p in alive]}"
 
 
 def emulate(tmp_path, overrides, **kw):

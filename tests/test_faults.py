@@ -22,10 +22,9 @@ from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
 from helpers import swarm_cli
-from test_emulator import (NEVER_CONVERGES, csvrows, no_process_left_behind,  # noqa: F401 (fixture)
-                           run_in_background, run_started, spawn, wait_for)
+from test_emulator import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
 
 class ByHand:

@@ -4,11 +4,14 @@ import csv
 import json
 
 import numpy as np
+import pytest
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.experiments.sim import simulate
 from helpers import GRID3
+
+pytestmark = pytest.mark.usefixtures("no_process_left_behind")
 
 
 def test_a_run_across_two_routers_matches_the_simulation_as_one_router_does(tmp_path):

@@ -13,7 +13,6 @@ import stat
 import subprocess
 import time
 
-import psutil
 import pytest
 import zenoh
 
@@ -24,18 +23,9 @@ from swarm_emulator.supervisor.records import read_events, read_summary
 from helpers import swarm_cli
 
 RUN = "sec"
+pytestmark = pytest.mark.usefixtures("no_process_left_behind")
 
 
-@pytest.fixture(autouse=True)
-def no_process_left_behind():
-    me = psutil.Process()
-    before = {p.pid for p in me.children(recursive=True)}
-    yield
-    left = [p for p in me.children(recursive=True) if p.pid not in before]
-    gone, alive = psutil.wait_procs(left, timeout=10)
-    for p in alive:
-        p.kill()
-    assert not alive, f"processes left behind: {[(p.pid, p.cmdline()) for p in alive]}"
 
 
 def allowed(acl: dict, user: str, flow: str, message: str, key: str) -> bool:
