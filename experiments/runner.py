@@ -17,7 +17,6 @@ supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it 
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re

@@ -114,7 +114,7 @@ import datetime as _dt
 import typing as _typing
 
 import tomli_w
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 KNOWN = {name: [f.name for f in _dc.fields(cls)] for name, cls in C.SECTIONS.items()}
