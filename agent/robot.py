@@ -15,7 +15,8 @@ At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
    drives it to, inside Q;
 4. publishes its pose to the other robots on its cell's key, and its true state to the
    supervisor on a key that bypasses the network model (with its counters once every
-   ``COUNTERS_EVERY_S`` and in its last report: they are most of a report's encoding cost).
+   ``COUNTERS_EVERY_S`` and in its last report: they are most of a report's encoding cost; a
+   robot that is killed takes its last second of counts with it).
 
 What the robot decides (steps 2 and 3, its mode, its watchdog) is
 :class:`agent.logic.RobotLogic`, which the simulator drives too; this module is its zenoh
@@ -67,9 +68,9 @@ def first_deadline(wall: float, mono: float, period: float, robot_id: int) -> fl
     phase slot ``robot_id % PHASE_SLOTS`` (slots PHASE_SLOTS apart within a period).
 
     Robots of one slot tick together, so their poses reach each receiver in bursts that zenoh
-    carries in few wake-ups; measured with 50 bare clients at 10 Hz, in-phase puts cost a third
-    of the CPU of evenly spread ones. More than one slot keeps the burst of control steps, and
-    with it the delay of the poses sent first, short (docs/benchmarks.md)."""
+    carries in fewer wake-ups. Measured with 30 robots (docs/benchmarks.md): 1.36 cores for the
+    whole run against 1.60 with evenly spread ticks, for a mean delay of 7.8 ms against 4.5 ms
+    (a receiver is busy in its own slot's burst). More than one slot keeps that burst short."""
     phase = (robot_id % PHASE_SLOTS) * period / PHASE_SLOTS
     wait = (phase - wall) % period
     return mono + (wait if wait > 1e-3 else wait + period)
