@@ -13,12 +13,23 @@ run.watchdog_s of 5 s does not outlast; measured in docs/reliability.md).
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import sys
 import threading
 
 import zenoh
+
+# zenoh's runtime in one worker thread: its receive, transmit and network tasks hand over to the
+# application's, so a message crosses fewer threads on its way to our ring channels. Measured
+# with the emulator on this 2-core machine (docs/benchmarks.md): 50 robots, full topology, mean
+# delay 13.6 against 19.7 ms, p99 34 against 119 ms, no late tick against 0.55 %, each robot
+# 3.2 % of a core against 3.5 %. zenoh reads the variable when a process first opens a session,
+# so it is set here, before; a ZENOH_RUNTIME the user set is left as it is.
+RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), " \
+          "net: (handover: app), app: (worker_threads: 1))"
+
 
 def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
            connect_timeout_s: float = 15.0, auth=None, passwords_file=None,
@@ -29,6 +40,7 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     Security (``netmodel.security``): a client logs in with ``auth`` (its ``.user`` and
     ``.password``); a router admits the users of ``passwords_file`` (``user:password`` lines)
     and enforces ``access_control``, the section of that name in zenoh's config."""
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -53,3 +53,4 @@ def test_pose_keys_carry_the_cell_and_end_in_the_robot_id():
     assert keys.pose(3, (2, 5)) == "swarm/r1/pose/2_5/3" and session.key_id(keys.pose(3, (2, 5))) == 3
     assert keys.pose_cell((2, 5)) == "swarm/r1/pose/2_5/*" and keys.pose_all == "swarm/r1/pose/*/*"
     assert np.all([session.key_id(keys.pose(i)) == i for i in range(5)])
+
