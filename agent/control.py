@@ -346,18 +346,6 @@ class Cells:
     y: np.ndarray
     count: np.ndarray
 
-    @classmethod
-    def of(cls, polys: list[np.ndarray]) -> Cells:
-        count = np.array([len(c) for c in polys], dtype=np.intp)
-        width = max(int(count.max(initial=0)), 1)
-        x, y = np.zeros((len(polys), width)), np.zeros((len(polys), width))
-        if count.sum():
-            flat = np.concatenate([np.asarray(c, float).reshape(-1, 2) for c in polys])
-            rows = np.repeat(np.arange(len(polys)), count)
-            cols = np.arange(len(flat)) - np.repeat(np.cumsum(count) - count, count)
-            x[rows, cols], y[rows, cols] = flat[:, 0], flat[:, 1]
-        return cls(x, y, count)
-
     def polygons(self) -> list[np.ndarray]:
         """The cells as :func:`voronoi_cell` gives them: vertex arrays (k, 2)."""
         return [np.column_stack([self.x[i, :k], self.y[i, :k]]) for i, k in enumerate(self.count.tolist())]
@@ -603,12 +591,11 @@ def cells_integrals(cells: Cells, P: np.ndarray, density: Density
     return mass, first, cost
 
 
-def voronoi_cost(P: np.ndarray, density: Density, cells: list[np.ndarray] | None = None) -> float:
-    """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (``voronoi_cells(P)``, made
-    here unless the caller has them already)."""
+def voronoi_cost(P: np.ndarray, density: Density) -> float:
+    """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (:func:`tessellate`, which
+    a caller drawing the same configuration's cells shares)."""
     P = np.asarray(P, float).reshape(-1, 2)
-    tiles = tessellate(P) if cells is None else Cells.of(cells)
-    return float(cells_integrals(tiles, P, density)[2].sum())
+    return float(cells_integrals(tessellate(P), P, density)[2].sum())
 
 
 # ---- potential field herding (8)-(10) -----------------------------------------------------
@@ -716,15 +703,15 @@ def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
     return np.array([c.u for c in full_knowledge_controls(P, law, grid)]).reshape(-1, 2)
 
 
-def cost(P: np.ndarray, law: Law, grid: Grid, cells: list[np.ndarray] | None = None) -> float:
-    """The cost the law descends: H_pot, H_V on polygons (``cells``: the tessellation of P, if
-    the caller has it), or H_alpha on the grid (NaN for no robots at all)."""
+def cost(P: np.ndarray, law: Law, grid: Grid) -> float:
+    """The cost the law descends: H_pot, H_V on polygons, or H_alpha on the grid (NaN for no
+    robots at all)."""
     if len(P) == 0:
         return math.nan
     if law.kind == "potential":
         return potential_cost(P)
     if law.voronoi:
-        return voronoi_cost(P, grid.density, cells)
+        return voronoi_cost(P, grid.density)
     return mixing_cost(P, grid, law.alpha, law.prior_w)
 
 

@@ -64,4 +64,6 @@ class CellGrid:
 
     def moved_out(self, centre, p) -> bool:
         """Whether a robot subscribed around ``centre`` and now at ``p`` must subscribe again."""
-        return centre is None or math.hypot(p[0] - centre[0], p[1] - centre[1]) > self.margin / 2
+        if centre is None:
+            return True
+        return self.partitioned and math.hypot(p[0] - centre[0], p[1] - centre[1]) > self.margin / 2

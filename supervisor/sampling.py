@@ -38,9 +38,9 @@ class Sampler:
         draw = len(P) > 0 and t >= self._next_draw
         if draw:
             self._next_draw = t + DRAW_EVERY_S
-        # one tessellation serves the drawing and, for the Voronoi law, the cost
+        self.H = control.cost(P, self.law, self.grid)
+        # the Voronoi cost's tessellation, kept by control.tessellate, serves the drawing too
         cells = control.voronoi_cells(P) if draw else None
-        self.H = control.cost(P, self.law, self.grid, cells)
         if math.isnan(self.H_initial):
             self.H_initial = self.H
         now = {i: ((stamps or {}).get(i, t), np.asarray(positions[i], float)) for i in ids}

@@ -39,6 +39,8 @@ def test_cells_are_at_most_half_the_range_and_hug_the_disc():
 def test_without_a_range_there_is_one_cell_and_tiny_ranges_are_capped():
     grid = CellGrid(None)
     assert not grid.partitioned and grid.cell((0.7, 0.2)) == (0, 0) and grid.cells_near((0.5, 0.5)) == {(0, 0)}
+    # subscribed once to every pose, a robot never needs to subscribe again
+    assert grid.moved_out(None, (0.5, 0.5)) and not grid.moved_out((0.5, 0.5), (0.9, 0.1))
     assert CellGrid(1e-4).m == MAX_CELLS
     assert CellGrid(3.0).m == 1  # a range that spans Q needs no partition
 
