@@ -12,6 +12,7 @@ import pytest
 
 from swarm_emulator.experiments import sweep as S
 from swarm_emulator.experiments.config import scenario_path
+from swarm_emulator.supervisor.records import read_summary
 from helpers import swarm_cli
 
 
@@ -181,7 +182,9 @@ def test_reproduce_draws_a_figure_from_its_runs(tmp_path):
     costs = rows(out / "costs.csv")
     assert [(c["figure"], c["scenario"], c["backend"], c["converged"]) for c in costs] == [
         ("fig7", "fig7_potential", "sim", "True")]
-    summary = (out / "fig7" / "fig7_potential" / "summary.json").read_text()
-    assert costs[0]["H_final"] in summary  # the table is the run's own number
+    # the table holds the run's own numbers, each in its own column (a float's repr, exactly)
+    summary = read_summary(out / "fig7" / "fig7_potential")
+    assert (float(costs[0]["H_initial"]), float(costs[0]["H_final"])) == (
+        summary["H_initial"], summary["H_final"])
     r = subprocess.run(swarm_cli("reproduce", "fig8"), capture_output=True, text=True)
     assert r.returncode == 2 and "invalid choice: 'fig8'" in r.stderr
