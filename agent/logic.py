@@ -104,12 +104,6 @@ class RobotLogic:
             self._nb_heard[b.senders] = now
             self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
 
-    @property
-    def neighbours(self) -> dict[int, tuple[int, float, np.ndarray]]:
-        """The neighbour table: id -> (seq, heard at, position), in id order."""
-        return {int(j): (int(self._nb_seq[j]), float(self._nb_heard[j]), self._nb_pos[j].copy())
-                for j in np.flatnonzero(self._nb_seq >= 0)}
-
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""
         run = self.cfg.run
