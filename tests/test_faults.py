@@ -203,7 +203,9 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
         # run a's stop command did not stop run b: b ran its whole duration
         assert s["t_end"] >= durations[run_id]
         assert [e["event"] for e in read_events(tmp_path / run_id / "events.jsonl")] == ["run_start", "run_end"]
-        for r in csvrows(tmp_path / run_id / "trajectories.csv"):
+        rows = csvrows(tmp_path / run_id / "trajectories.csv")
+        assert any(r["neighbors"] for r in rows)  # so the check below is not vacuous
+        for r in rows:
             assert all(int(j) < n for j in r["neighbors"].split())
 
 
@@ -255,6 +257,7 @@ def ride_out(tmp_path, fault, cure, by, overrides=()):
     # outage each moved no faster than its speed limit. A sample holds a report up to a control
     # period old (+ one sample period of headroom for the hop, which the code does not bound).
     traj = read_trajectories(out / "trajectories.csv")
+    assert sorted(traj) == [0, 1, 2]  # every robot's path is checked below
     headroom = 1 / cfg.control.rate_hz + 1 / cfg.run.metrics_hz
     for i, a in traj.items():
         before, after = a[a[:, 0] <= broken - events[0]["t0_unix"]][-1], a[a[:, 0] >= end["t"]][0]
