@@ -23,7 +23,7 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.settings import RobotScenario
 from swarm_emulator.netmodel import wire
-from swarm_emulator.netmodel.link import Receiver
+from swarm_emulator.netmodel.link import Batch, Receiver
 
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
 # (robot id, neighbour ids, their positions) -> that view's control, if the driver has it
@@ -77,10 +77,11 @@ class RobotLogic:
             self.mode = "silent"
         return None
 
-    def refuse(self, kind: str, reason: wire.Refusal) -> None:
-        """Count a message ("pose" or "cmd") the driver could not decode or trust, by reason."""
+    def refuse(self, kind: str, reason: wire.Refusal, count: int = 1) -> None:
+        """Count ``count`` messages ("pose" or "cmd") the driver could not decode or trust, by
+        reason."""
         key = wire.refusal_key(kind, reason)
-        self.counts[key] = self.counts.get(key, 0) + 1
+        self.counts[key] = self.counts.get(key, 0) + count
 
     def hear(self, pose: wire.Pose, now: float) -> None:
         """Offer a pose that reached this robot to its network model (range, loss, delay)."""
@@ -88,6 +89,15 @@ class RobotLogic:
             self.refuse("pose", wire.Refusal.CLOCK_GAP)
             return
         self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
+
+    def hear_batch(self, poses: wire.PoseBatch, now: float) -> None:
+        """:meth:`hear` for a relayed slot of poses (``netmodel.relay``), arrived at ``now``."""
+        gap = np.abs(now - poses.t) > MAX_CLOCK_GAP_S
+        if gap.any():
+            self.refuse("pose", wire.Refusal.CLOCK_GAP, int(gap.sum()))
+            keep = ~gap
+            poses = wire.PoseBatch(poses.ids[keep], poses.seqs[keep], poses.t[keep], poses.p[keep])
+        self.receiver.offer_batch(poses.ids, poses.seqs, poses.t, poses.p, self.pos, now)
 
     def take(self, now: float) -> None:
         """Move what the network model releases by ``now`` into the neighbour table (a pose
@@ -98,8 +108,9 @@ class RobotLogic:
                 self._nb_heard[d.sender] = now
                 self._nb_pos[d.sender] = d.position
         for b in self.receiver.release_bulk(now):
-            # no seq test: a batch is released after every earlier one (one fixed delay), and
-            # a robot's seq grows at each tick, so each pose in it is its sender's newest
+            newer = b.seqs > self._nb_seq[b.senders]  # one per sender in a batch
+            if not newer.all():
+                b = Batch(b.senders[newer], b.seqs[newer], b.positions[newer], 0.0, 0.0)
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
             self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)

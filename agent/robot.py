@@ -34,6 +34,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 import zenoh
@@ -48,9 +49,11 @@ PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadl
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 
 
-def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None) -> int:
+def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None,
+         relay: bool = False) -> int:
     """Run robot ``robot_id`` until stopped; returns the process exit status. ``auth``: its
-    credentials for a secured router (``netmodel.security``)."""
+    credentials for a secured router (``netmodel.security``); ``relay``: take the other robots'
+    poses from the run's relays (``netmodel.relay``) instead of from every robot's own key."""
     if not 0 <= robot_id < cfg.swarm.n_robots:
         print(f"robot {robot_id}: --id must be in [0, {cfg.swarm.n_robots})", file=sys.stderr)
         return 2
@@ -60,7 +63,7 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
     if z is None:
         return 1
     with z:
-        return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop).loop()
+        return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop, relay).loop()
 
 
 def first_deadline(wall: float, mono: float, period: float, robot_id: int) -> float:
@@ -90,8 +93,9 @@ def next_deadline(deadline: float, now: float, period: float) -> tuple[float, bo
 class Robot:
     """The zenoh driver of a :class:`RobotLogic`: wall clock, ring channels, liveliness."""
 
-    def __init__(self, logic: RobotLogic, keys: session.Keys, z: zenoh.Session, stop: threading.Event):
-        self.logic, self.keys, self.z, self.stop = logic, keys, z, stop
+    def __init__(self, logic: RobotLogic, keys: session.Keys, z: zenoh.Session, stop: threading.Event,
+                 relay: bool = False):
+        self.logic, self.keys, self.z, self.stop, self.relay = logic, keys, z, stop, relay
         self.id = logic.id
         net = logic.cfg.network
         self.cells = spatial.CellGrid(net.range if net.topology == "disk" else None)
@@ -100,14 +104,34 @@ class Robot:
         self.pose_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
         self._ring = max(256, 8 * logic.n)  # a few periods of every robot's poses
         self._counters_due = -math.inf
+        # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
+        # commands a period) and wakes the loop for a command; the loop sleeps until its tick.
+        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
+        self.orders: deque[bytes] = deque(maxlen=64)
+        self.wake = threading.Event()
+        self.relayed: zenoh.Subscriber | None = None
+
+    def _stamped(self, sample: zenoh.Sample) -> None:
+        self.batches.append((time.time(), sample.payload.to_bytes()))
+
+    def _ordered(self, sample: zenoh.Sample) -> None:
+        self.orders.append(sample.payload.to_bytes())
+        self.wake.set()
 
     def loop(self) -> int:
         keys, z, logic = self.keys, self.z, self.logic
         period = 1.0 / logic.cfg.control.rate_hz
         poll = logic.cfg.network.poll_ms / 1e3
-        self._subscribe_near()
-        self.cmds = [z.declare_subscriber(k, zenoh.handlers.RingChannel(64))
-                     for k in (keys.cmd(self.id), keys.cmd_all)]
+        if self.relay:
+            logic.receiver.stamped = True  # delays measured to arrival, not to the tick
+            self.relayed = z.declare_subscriber(
+                keys.relayed_all, zenoh.handlers.Callback(self._stamped, indirect=False))
+            self.cmds = [z.declare_subscriber(k, zenoh.handlers.Callback(self._ordered, indirect=False))
+                         for k in (keys.cmd(self.id), keys.cmd_all)]
+        else:
+            self._subscribe_near()
+            self.cmds = [z.declare_subscriber(k, zenoh.handlers.RingChannel(64))
+                         for k in (keys.cmd(self.id), keys.cmd_all)]
         self.truth_pub = z.declare_publisher(keys.truth(self.id))
         token = z.liveliness().declare_token(keys.robot_alive(self.id))  # last: alive means listening
         try:
@@ -118,6 +142,11 @@ class Robot:
                 # delivered (and its delay measured), and a command obeyed, to within poll_ms
                 # rather than a whole period.
                 while (left := deadline - time.monotonic()) > 0 and not self.stop.is_set():
+                    if self.relay:  # woken by a command, or at the tick
+                        if self.wake.wait(min(left, 0.1)):
+                            self.wake.clear()
+                            self._commands(time.time())
+                        continue
                     time.sleep(min(left, poll))
                     now = time.time()
                     self._commands(now)
@@ -141,14 +170,14 @@ class Robot:
             self._publish(final=True)  # the supervisor sees the clean exit in the telemetry too
         finally:
             for entity in (token, *self.pose_pubs.values(), self.truth_pub, *self.pose_subs.values(),
-                           *self.cmds):
+                           *self.cmds, *([self.relayed] if self.relayed else [])):
                 entity.undeclare()
         return 0
 
     def _subscribe_near(self) -> None:
         """Subscribe to the pose cells that can hold a neighbour (netmodel.spatial), again
         whenever the robot has moved far enough for that set to change."""
-        if not self.cells.moved_out(self._centre, self.logic.pos):
+        if self.relay or not self.cells.moved_out(self._centre, self.logic.pos):
             return
         self._centre = self.logic.pos.copy()
         want = self.cells.cells_near(self._centre) if self.cells.partitioned else {None}
@@ -158,21 +187,40 @@ class Robot:
             key = self.keys.pose_all if c is None else self.keys.pose_cell(c)
             self.pose_subs[c] = self.z.declare_subscriber(key, zenoh.handlers.RingChannel(self._ring))
 
-    def _commands(self, now: float) -> None:
+    def _orders(self):
+        """The command payloads that arrived since the last call."""
+        if self.relay:
+            while self.orders:
+                yield self.orders.popleft()
+            return
         for sub in self.cmds:
             while (sample := sub.try_recv()) is not None:
-                msg = wire.parse_command(sample.payload.to_bytes())
-                if isinstance(msg, wire.Refusal):
-                    self.logic.refuse("cmd", msg)
-                    continue
-                action = self.logic.obey(msg, now)
-                if action == "crash":
-                    os.kill(os.getpid(), signal.SIGKILL)  # an abrupt death, no clean-up at all
-                elif action == "stop":
-                    self.stop.set()
+                yield sample.payload.to_bytes()
+
+    def _commands(self, now: float) -> None:
+        for payload in self._orders():
+            msg = wire.parse_command(payload)
+            if isinstance(msg, wire.Refusal):
+                self.logic.refuse("cmd", msg)
+                continue
+            action = self.logic.obey(msg, now)
+            if action == "crash":
+                os.kill(os.getpid(), signal.SIGKILL)  # an abrupt death, no clean-up at all
+            elif action == "stop":
+                self.stop.set()
 
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
+        while self.relay and self.batches:
+            arrived, payload = self.batches.popleft()
+            got = wire.parse_poses(payload, self.logic.n)
+            if isinstance(got, wire.Refusal):
+                self.logic.refuse("pose", got)
+                continue
+            batch, refused = got
+            for reason, count in refused.items():
+                self.logic.refuse("pose", reason, count)
+            self.logic.hear_batch(batch, arrived)
         for sub in self.pose_subs.values():
             while (sample := sub.try_recv()) is not None:
                 pose = wire.parse_pose(sample.payload.to_bytes(), self.logic.n,

@@ -115,6 +115,9 @@ def _run(args) -> int:
                                          "--connect, start that router with --secure-dir instead")
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
+    if args.secure and args.relay:
+        raise config_mod.ConfigError("--relay with --secure: the run's access control has no "
+                                     "user for a relay yet")
     if args.secure and args.routers != 1:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
@@ -126,7 +129,7 @@ def _run(args) -> int:
     _interrupt_on_signals()
     try:
         summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
-                             routers=args.routers, secure=args.secure)
+                             routers=args.routers, secure=args.secure, relay=args.relay)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -270,7 +273,20 @@ def _agent(args) -> int:
 
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
-                      auth=_credentials(args.credentials, security.robot_user(args.id)))
+                      auth=_credentials(args.credentials, security.robot_user(args.id)),
+                      relay=args.relay)
+
+
+def _relay(args) -> int:
+    from swarm_emulator.netmodel import relay
+
+    cfg = config_mod.load(args.config)
+    k, sep, of = args.share.partition("/")
+    if not (sep and k.isdigit() and of.isdigit() and int(k) < int(of)):
+        raise config_mod.ConfigError(f"--share {args.share!r}: expected K/OF with 0 <= K < OF, e.g. 0/1")
+    return relay.main(cfg.swarm.n_robots, _run_id(args.run), [_endpoint(e) for e in args.connect],
+                      (int(k), int(of)), cfg.run.watchdog_s, cfg.run.startup_timeout_s,
+                      cfg.run.connect_timeout_s)
 
 
 def _supervisor(args) -> int:
@@ -318,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--secure", action="store_true",
                    help="start the router with fresh per-run credentials and an ACL (in "
                         "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
+    p.add_argument("--relay", action="store_true",
+                   help="a relay per router forwards each phase slot's poses as one message: "
+                        "far fewer deliveries, for swarms of 50 robots and more (docs/benchmarks.md)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")
@@ -355,10 +374,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots", type=int, metavar="N", help="with --run: the run's swarm.n_robots")
     p.set_defaults(func=_router)
 
+    p = sub.add_parser("relay", help="forward a run's poses in one message per phase slot "
+                                     "(swarm run --relay starts one per router)")
+    p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
+    p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                   help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--config", required=True, help="the run's resolved config.toml")
+    p.add_argument("--share", default="0/1", metavar="K/OF",
+                   help="forward only robots with id %% OF == K, those of router K of OF "
+                        "(default: %(default)s, every robot)")
+    p.set_defaults(func=_relay)
+
     for name, help_text in (("agent", "one robot process"), ("supervisor", "the supervisor process")):
         p = sub.add_parser(name, help=help_text)
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="robot id, 0 .. swarm.n_robots - 1")
+            p.add_argument("--relay", action="store_true",
+                           help="take the other robots' poses from the run's relays")
         p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
         p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")

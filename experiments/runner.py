@@ -181,7 +181,8 @@ class Progress:
 
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
-        stop: threading.Event | None = None, routers: int = 1, secure: bool = False) -> dict:
+        stop: threading.Event | None = None, routers: int = 1, secure: bool = False,
+        relay: bool = False) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
     Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
@@ -191,6 +192,10 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     ``secure``: write fresh credentials and the ACL of this run into ``run_dir/secrets`` and
     start the router with them, each process logging in as its own user (only with one router
     started here: not with ``connect``, and secured routers do not mesh yet).
+
+    ``relay``: a relay per router (``netmodel.relay``) forwards the poses of its router's robots
+    to all robots in one message per phase slot, and the robots take their neighbours' poses
+    from the relays.
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
@@ -222,6 +227,11 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             endpoints = [session.check_endpoint(connect)]
         endpoint = endpoints[0]
         conf = str(run_dir / "config.toml")
+        for k, ep in enumerate(endpoints if relay else []):
+            children.append(_spawn(f"relay {k}", _swarm("relay", "--run", run_id, "--connect", ep,
+                                                         "--config", conf, "--share", f"{k}/{len(endpoints)}"),
+                                   run_dir / "logs" / f"relay-{k}.log"))
+            _record_pids(run_dir, children)
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
                                                  "--config", conf, "--out", str(run_dir),
                                                  "--launched-at", repr(launched_at),
@@ -233,7 +243,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
             robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
                                                       "--connect", endpoints[i % len(endpoints)],
-                                                      "--config", conf, *login(security.robot_user(i))),
+                                                      "--config", conf, *login(security.robot_user(i)),
+                                                      *(["--relay"] if relay else [])),
                                  run_dir / "logs" / f"robot-{i}.log"))
             children.append(robots[-1])
             _record_pids(run_dir, children)

@@ -73,7 +73,8 @@ import numpy as np
 from swarm_emulator.netmodel.settings import NetworkConfig
 from swarm_emulator.netmodel.delay import Constant, delay_from_config
 from swarm_emulator.netmodel.loss import LossModel, loss_from_config
-from swarm_emulator.netmodel.topology import KNearest, Point, distance, topology_from_config
+from swarm_emulator.netmodel.topology import (KNearest, Point, admit_matrix, distance,
+                                              topology_from_config)
 
 Decision = Literal["self", "range", "loss", "queued"]
 
@@ -87,18 +88,22 @@ class Delivered:
     sent_at: float
     position: tuple[float, float]
     release_time: float
+    offered_at: float = -math.inf  # when it reached the receiver (the ``now`` of its offer)
 
 
 @dataclass(frozen=True, slots=True)
 class Batch:
-    """Poses handed over in bulk (:meth:`Receiver.hand_over`), released together: one per
-    sender, all sent at ``sent_at``."""
+    """Poses taken in bulk, one per sender: handed over by the simulator (:meth:`Receiver.
+    hand_over`, all sent at one ``sent_at`` and released together at ``release_time``) or
+    relayed (:meth:`Receiver.offer_batch`, ``sent_at`` an array and each pose released at its
+    own ``sent_at`` + the fixed delay; ``release_time`` is the earliest of those)."""
 
     senders: np.ndarray  # int ids
     seqs: np.ndarray
     positions: np.ndarray  # (len(senders), 2)
-    sent_at: float
+    sent_at: float | np.ndarray
     release_time: float
+    offered_at: float = -math.inf
 
 
 @dataclass(slots=True)
@@ -130,10 +135,15 @@ class Receiver:
         # No loss, one fixed delay and a topology that needs no ranking: every admitted message
         # is released at sent_at + latency, so poses may be handed over in bulk (hand_over).
         self.deterministic = self._lossless and self._fixed_delay is not None and not self._knn
+        # A driver that takes messages in as they arrive and offers each with its arrival time,
+        # but moves them to its control loop only at its ticks (agent.robot with a relay), sets
+        # this: delays are then measured to when a message became available (the later of its
+        # arrival and its release time) rather than to the take.
+        self.stamped = False
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
         self._tiebreak = itertools.count()
-        self._batches: deque[Batch] = deque()  # release times non-decreasing (one fixed delay)
+        self._batches: deque[Batch] = deque()  # hand_over's in release order (one fixed delay)
         self._batched = 0  # messages in _batches
         # Latest released position of each sender, and when; kept only for k-nearest, the one
         # topology that reads it. A robot not heard for staleness_s stops competing for the k
@@ -176,6 +186,11 @@ class Receiver:
         if not self._knn and not self._topology.admits(self.robot_id, sender, own_pos, pos, {}):
             self._dropped_range += 1
             return "range"
+        return self._admitted(sender, seq, sent_at, pos, own_pos, now)
+
+    def _admitted(self, sender: int, seq: int, sent_at: float, pos: Point, own_pos: Point,
+                  now: float) -> Decision:
+        """Loss and delay for a pose the topology admitted (or that knn ranks at release)."""
         link = self._link(sender)
         # The delay first, lost or not, so that delay draws line up across loss settings.
         if self._fixed_delay is not None:
@@ -194,7 +209,7 @@ class Receiver:
         if not self.net.reorder:
             release = max(release, link.last_release)
             link.last_release = release
-        msg = Delivered(sender, seq, sent_at, pos, release)
+        msg = Delivered(sender, seq, sent_at, pos, release, now)
         heapq.heappush(self._heap, (release, next(self._tiebreak), msg))
         return "queued"
 
@@ -204,6 +219,41 @@ class Receiver:
         with no draw, as an out-of-range offer makes none."""
         self._received += count
         self._dropped_range += count
+
+    def offer_batch(self, senders: np.ndarray, seqs: np.ndarray, sent_at: np.ndarray,
+                    positions: np.ndarray, own_pos: Point, now: float) -> None:
+        """:meth:`offer` for many poses at once (a relayed slot, ``netmodel.relay``): this
+        robot's own pose is skipped, the range is decided in one vectorised test, and on a
+        :attr:`deterministic` receiver the admitted poses are queued as one :class:`Batch`;
+        otherwise each goes on through the loss and delay of :meth:`offer`, in order. Senders
+        must be distinct (a relay sends a robot's pose once per slot)."""
+        mine = senders == self.robot_id
+        if mine.any():
+            keep = ~mine
+            senders, seqs, sent_at, positions = senders[keep], seqs[keep], sent_at[keep], positions[keep]
+        if len(senders) and senders.max() >= self.n_robots or len(senders) and senders.min() < 0:
+            raise ValueError(f"sender ids outside [0, {self.n_robots})")
+        self._received += len(senders)
+        if self._knn:
+            for j in range(len(senders)):
+                self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
+                               (float(positions[j, 0]), float(positions[j, 1])), own_pos, now)
+            return
+        admits = admit_matrix(self._topology, np.array([self.robot_id]), senders,
+                              np.asarray(own_pos, float).reshape(1, 2), positions)[0]
+        self._dropped_range += int(len(senders) - admits.sum())
+        if not admits.all():
+            senders, seqs, sent_at, positions = senders[admits], seqs[admits], sent_at[admits], positions[admits]
+        if not len(senders):
+            return
+        if self.deterministic:
+            self._batches.append(Batch(senders, seqs, positions, sent_at,
+                                       float(sent_at.min()) + self._fixed_delay, now))
+            self._batched += len(senders)
+            return
+        for j in range(len(senders)):
+            self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
+                           (float(positions[j, 0]), float(positions[j, 1])), own_pos, now)
 
     def hand_over(self, senders: np.ndarray, seqs: np.ndarray, sent_at: float,
                   positions: np.ndarray) -> None:
@@ -231,6 +281,23 @@ class Receiver:
         self._delay_max = max(self._delay_max, d)
         key = f"{HIST_PREFIX}{delay_bin(d)}"
         self._hist[key] = self._hist.get(key, 0) + k
+
+    def _count_delays(self, d: np.ndarray) -> None:
+        """Record the measured delays ``d`` (seconds), as many :meth:`_count_delay` calls would."""
+        if not len(d):
+            return
+        ns = np.round(d * 1e9).astype(np.int64)
+        self._delay_n += len(ns)
+        self._delay_sum_ns += int(ns.sum())
+        # squares in int64 while they fit (delays under 3 s), else in Python's exact ints
+        self._delay_sumsq_ns += int((ns * ns).sum()) if np.abs(ns).max() < 3_000_000_000 \
+            else sum(int(x) * int(x) for x in ns)
+        self._delay_min = min(self._delay_min, float(d.min()))
+        self._delay_max = max(self._delay_max, float(d.max()))
+        bins, counts = np.unique(delay_bins(d), return_counts=True)
+        for b, c in zip(bins.tolist(), counts.tolist()):
+            key = f"{HIST_PREFIX}{b}"
+            self._hist[key] = self._hist.get(key, 0) + c
 
     def _rank(self, due: list[Delivered], own_pos: Point | None, now: float) -> list[Delivered]:
         """knn: learn the released positions, then keep the messages whose sender is among the
@@ -272,31 +339,56 @@ class Receiver:
                 self._reordered += 1
             else:
                 link.released_seq = msg.seq
-            self._count_delay(now - msg.sent_at)
+            seen = max(msg.release_time, msg.offered_at) if self.stamped else now
+            self._count_delay(seen - msg.sent_at)
         self._delivered += len(due)
         return due
 
     def release_bulk(self, now: float) -> list[Batch]:
-        """Pop every batch of :meth:`hand_over` due by ``now``, counted as :meth:`release`
-        counts its messages (a batch is one link's message per sender, released in send order,
-        so none is reordered)."""
+        """Pop every batch of :meth:`hand_over` due by ``now``, and of a relayed batch
+        (:meth:`offer_batch`) the poses due by ``now``, counted as :meth:`release` counts its
+        messages (a batch is one link's message per sender, released in send order, so none is
+        reordered)."""
         out: list[Batch] = []
         batches = self._batches
-        while batches and batches[0].release_time <= now:
-            b = batches.popleft()
+        if not batches or batches[0].release_time > now and isinstance(batches[0].sent_at, float):
+            return out  # hand_over batches are in release order: nothing is due yet
+        later: deque[Batch] = deque()
+        for b in batches:
+            if b.release_time > now:
+                later.append(b)
+                continue
+            if isinstance(b.sent_at, float):  # handed over: released whole
+                k = len(b.senders)
+                self._batched -= k
+                self._delivered += k
+                self._count_delay(now - b.sent_at, k)
+                out.append(b)
+                continue
+            release = b.sent_at + self._fixed_delay
+            due = release <= now
+            if not due.all():  # the rest stays queued
+                rest = ~due
+                later.append(Batch(b.senders[rest], b.seqs[rest], b.positions[rest], b.sent_at[rest],
+                                   float(release[rest].min()), b.offered_at))
+                b = Batch(b.senders[due], b.seqs[due], b.positions[due], b.sent_at[due],
+                          b.release_time, b.offered_at)
+                release = release[due]
             k = len(b.senders)
             self._batched -= k
             self._delivered += k
-            self._count_delay(now - b.sent_at, k)
+            seen = np.maximum(release, b.offered_at) if self.stamped else now
+            self._count_delays(seen - b.sent_at)
             out.append(b)
+        self._batches = later
         return out
 
     def next_release(self) -> float | None:
         """Release time of the earliest queued message (for an event-driven clock), or None."""
-        if not self._batches:
-            return self._heap[0][0] if self._heap else None
-        first = self._batches[0].release_time
-        return min(first, self._heap[0][0]) if self._heap else first
+        times = [b.release_time for b in self._batches]
+        if self._heap:
+            times.append(self._heap[0][0])
+        return min(times, default=None)
 
     def counters(self) -> dict[str, int | float]:
         """Counts since creation; received == delivered + dropped_loss + dropped_range + queued.
@@ -352,6 +444,20 @@ def delay_bin(seconds: float) -> int:
             return first + int((ms - start) // width)
         first += count
     return first - 1  # beyond the last edge: the last bin
+
+
+def delay_bins(seconds: np.ndarray) -> np.ndarray:
+    """:func:`delay_bin` of every delay in ``seconds``."""
+    ms = np.maximum(0.0, seconds * 1e3)
+    out = np.full(len(ms), sum(count for _, _, count in _EDGES_MS) - 1)
+    first = 0
+    done = np.zeros(len(ms), dtype=bool)
+    for start, width, count in _EDGES_MS:
+        here = ~done & (ms < start + width * count)
+        out[here] = first + ((ms[here] - start) // width).astype(np.int64)
+        done |= here
+        first += count
+    return out
 
 
 def _bin_middle(k: int) -> float:

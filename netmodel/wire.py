@@ -6,7 +6,11 @@ Three message kinds travel over zenoh:
 * truth (robot -> supervisor, not through it): the pose plus ``u`` (commanded control), ``mode``,
   ``pid``, ``neighbors`` (ids used in this control step), ``residual`` (distance to the point its
   law drives it to; nil before its first step) and ``counters``;
-* command (supervisor -> robot): ``v, cmd, t`` plus free fields.
+* command (supervisor -> robot): ``v, cmd, t`` plus free fields;
+* poses (relay -> robots, ``netmodel.relay``): a phase slot's poses in one message, ``v, n`` and
+  the columns ``id`` (int32), ``seq`` (int64), ``t`` and ``p`` (float64, ``p`` as x, y pairs),
+  each the little-endian bytes of its array, so a robot decodes a whole slot in a few numpy
+  calls; and the relay's own ``counters`` (refusals by reason) to the supervisor.
 
 Every parser (``parse_pose``, ``parse_truth``, ``parse_command``) returns the message or the
 :class:`Refusal` that says why it was refused, and never raises on any input: a malformed,
@@ -29,6 +33,11 @@ any refusal, for callers that do not count. What is checked, in this order, and 
   clip every step to Q exactly (``agent.control.integrate``) and start in it, so the margin
   only forgives rounding by another implementation.
 
+A batch of poses is checked as a whole first (size, map, version, columns of ``n`` entries each)
+and refused whole as ``malformed`` if its shape is wrong; then entry by entry, in the same order
+as a single pose (``malformed`` for a negative seq or a non-finite number, ``foreign_id``,
+``outside_q``), dropping only the entries refused.
+
 ``clock_gap`` (a send time too far from the receiver's clock) is the receiver's to judge: the
 robot refuses such poses (``agent.logic``) and the supervisor such telemetry.
 
@@ -46,11 +55,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgpack
+import numpy as np
 
 SCHEMA = 1
 MAX_BYTES = 1024  # a pose is about 40 bytes
 TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
+MAX_BATCH = 4096  # poses in one relayed message
+BATCH_MAX_BYTES = 64 + MAX_BATCH * 36 + 64  # header, 4 + 8 + 8 + 16 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
 
@@ -251,3 +263,68 @@ def decode_command(payload: Any) -> dict[str, Any] | None:
     """The command map, or None if it is refused."""
     m = parse_command(payload)
     return None if isinstance(m, Refusal) else m
+
+
+# ---- a slot's poses in one message (netmodel.relay) ----------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class PoseBatch:
+    """Poses of several robots, as columns: ids, seqs, send times, positions (k x 2)."""
+
+    ids: np.ndarray
+    seqs: np.ndarray
+    t: np.ndarray
+    p: np.ndarray
+
+
+_COLUMNS = (("id", "<i4", 1), ("seq", "<i8", 1), ("t", "<f8", 1), ("p", "<f8", 2))
+
+
+def encode_poses(poses: Sequence[Pose]) -> bytes:
+    """One message of ``poses`` (at most MAX_BATCH)."""
+    if len(poses) > MAX_BATCH:
+        raise ValueError(f"{len(poses)} poses in one batch, at most {MAX_BATCH}")
+    cols = {"id": np.array([q.id for q in poses], "<i4"), "seq": np.array([q.seq for q in poses], "<i8"),
+            "t": np.array([q.t for q in poses], "<f8"), "p": np.array([q.p for q in poses], "<f8")}
+    return msgpack.packb({"v": SCHEMA, "n": len(poses), **{k: v.tobytes() for k, v in cols.items()}})
+
+
+def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, int]] | Refusal:
+    """The entries of a batch that pass a pose's checks and the count of those refused, by
+    reason; or the refusal of the whole message (module docstring)."""
+    m = _unpack(payload, BATCH_MAX_BYTES)
+    if isinstance(m, Refusal):
+        return m
+    n = m.get("n")
+    if not (_is_int(n) and 0 <= n <= MAX_BATCH):
+        return Refusal.MALFORMED
+    cols = []
+    for key, dtype, width in _COLUMNS:
+        raw = m.get(key)
+        if not isinstance(raw, bytes) or len(raw) != n * width * np.dtype(dtype).itemsize:
+            return Refusal.MALFORMED
+        cols.append(np.frombuffer(raw, dtype).reshape(n, width) if width == 2 else np.frombuffer(raw, dtype))
+    ids, seqs, t, p = cols
+    bad = {Refusal.MALFORMED: (seqs < 0) | ~np.isfinite(t) | ~np.isfinite(p).all(axis=1)}
+    bad[Refusal.FOREIGN_ID] = ~bad[Refusal.MALFORMED] & ((ids < 0) | (ids >= n_robots))
+    seen = bad[Refusal.MALFORMED] | bad[Refusal.FOREIGN_ID]
+    with np.errstate(invalid="ignore"):
+        bad[Refusal.OUTSIDE_Q] = ~seen & ((p < -Q_MARGIN) | (p > 1.0 + Q_MARGIN)).any(axis=1)
+    keep = ~(seen | bad[Refusal.OUTSIDE_Q])
+    refused = {r: int(v.sum()) for r, v in bad.items() if v.any()}
+    return PoseBatch(ids[keep].astype(np.int64), seqs[keep], t[keep], p[keep]), refused
+
+
+def encode_relay_report(counters: Mapping[str, int]) -> bytes:
+    """A relay's counters (refused_pose_<reason> -> count) for the supervisor."""
+    return msgpack.packb({"v": SCHEMA, "counters": {str(k): int(v) for k, v in counters.items()}})
+
+
+def parse_relay_report(payload: Any) -> dict[str, int] | Refusal:
+    m = _unpack(payload, COMMAND_MAX_BYTES)
+    if isinstance(m, Refusal):
+        return m
+    c = m.get("counters")
+    if not isinstance(c, dict) or not all(isinstance(k, str) and _is_int(v) and v >= 0 for k, v in c.items()):
+        return Refusal.MALFORMED
+    return c

@@ -112,6 +112,7 @@ class Supervisor:
         self.vanished: dict[int, float] = {}  # token gone, cause not yet known -> when
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.refused_truth: dict[str, int] = {}  # refused_truth_<reason> -> count
+        self.relays: dict[str, dict[str, int]] = {}  # a relay's key -> its latest report
         self.last_truth = time.time()
         self.t0: float | None = None
 
@@ -124,6 +125,7 @@ class Supervisor:
         self.truth_room = 16 * self.n + 64
         self.truth_sub = z.declare_subscriber(keys.truth_all, zenoh.handlers.RingChannel(self.truth_room))
         self.cmd_pub = z.declare_publisher(keys.cmd_all, **session.COMMAND_QOS)
+        self.relay_sub = z.declare_subscriber(keys.relay_report_all, zenoh.handlers.RingChannel(64))
         token = z.liveliness().declare_token(keys.supervisor_alive)  # last: alive means listening
         self.events = EventLog(self.run_dir / "events.jsonl")
         self.book = FailureBook(self.events)
@@ -133,7 +135,7 @@ class Supervisor:
         finally:
             self._stop_robots()
             self.events.close()
-            for entity in (token, self.cmd_pub, self.truth_sub, self.live_sub):
+            for entity in (token, self.cmd_pub, self.truth_sub, self.live_sub, self.relay_sub):
                 entity.undeclare()
 
     def _stop_robots(self, timeout: float = 3.0) -> None:
@@ -334,7 +336,8 @@ class Supervisor:
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
-        totals = merge_counters([*self.counters.values(), self.refused_truth])
+        # the relays' refusals (netmodel.relay) are poses no robot saw: count them too
+        totals = merge_counters([*self.counters.values(), self.refused_truth, *self.relays.values()])
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,
@@ -368,6 +371,13 @@ class Supervisor:
                 elif self.outage is None:
                     self._detected(i, now, "liveliness", expected=("crash", "stop"))
         self._settle(now)
+        while (s := self.relay_sub.try_recv()) is not None:
+            report = wire.parse_relay_report(s.payload.to_bytes())
+            if isinstance(report, wire.Refusal):
+                key = wire.refusal_key("truth", report)  # telemetry of a relay
+                self.refused_truth[key] = self.refused_truth.get(key, 0) + 1
+            else:
+                self.relays[str(s.key_expr)] = report
         # At most a ring's worth per call: 30 robots send 300 a second, and on a loaded machine
         # a soak's supervisor decoded them no faster than they came, so an unbounded drain never
         # returned (3 minutes without a sample); the ring keeps the newest, which is what counts.
