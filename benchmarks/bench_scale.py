@@ -1,7 +1,8 @@
 """How the multi-process emulator scales with the number of robot processes, next to raw zenoh.
 
     python benchmarks/bench_scale.py [--sizes 10,30,50,100,150,200] [--ranges full,0.3]
-                                     [--extra 200@0.2] [--duration 20] [--out DIR] [--no-floor]
+                                     [--extra 200@0.2] [--transports direct,relay]
+                                     [--duration 20] [--out DIR] [--no-floor]
 
 Each cell is a real ``swarm run`` (its own router, the supervisor, one process per robot, all on
 127.0.0.1) of the Voronoi law on a uniform density at gain 4, 10 Hz, ideal link, for
@@ -14,6 +15,10 @@ long over. Per cell it prints
 * the measured pose delay (mean, p50, p99) on the ideal link: transport, router, polling, load,
 * CPU of a robot process (mean, in % of one core), its RSS, the supervisor's and the router's CPU,
 * the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive.
+
+Each cell runs once per transport: ``direct`` (each pose its own zenoh message to every robot
+that subscribes to it) and ``relay`` (``swarm run --relay``: a slot's poses in one message,
+``netmodel.relay``; the relay's CPU is printed next to the router's).
 
 Once a size fails for a topology, the larger sizes of that topology are not run (each would
 spend its start-up timeout collapsing); the ``--extra`` cells always are.
@@ -119,12 +124,13 @@ class ProcSampler(threading.Thread):
 
 # ---- one emulator cell -------------------------------------------------------------------------
 
-def emulator_cell(out: Path, n: int, rng: float | None, duration: float) -> dict:
-    run_dir = out / f"run-{n}-{'full' if rng is None else f'r{rng:g}'}"
+def emulator_cell(out: Path, n: int, rng: float | None, duration: float, relay: bool) -> dict:
+    run_dir = out / f"run-{n}-{'full' if rng is None else f'r{rng:g}'}{'-relay' if relay else ''}"
     sets = SCENARIO + [f"swarm.n_robots={n}", f"run.duration_s={duration:g}"]
     if rng is not None:
         sets.append(f"network.range={rng:g}")
-    argv = [sys.executable, "-m", "swarm_emulator.experiments.cli", "run", "--out", str(run_dir)]
+    argv = [sys.executable, "-m", "swarm_emulator.experiments.cli", "run", "--out", str(run_dir),
+            *(["--relay"] if relay else [])]
     for s in sets:
         argv += ["--set", s]
     sampler = ProcSampler(run_dir)
@@ -143,6 +149,7 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float) -> dict
     robots = sampler.cpu_share("robot ", steady)
     row = {
         "n": n, "topology": "full" if rng is None else f"range {rng:g}", "status": rc,
+        "transport": "relay" if relay else "direct",
         "completed": rc == 0 and len(summary.get("alive", [])) == n,
         "late": summary.get("late_ticks", 0) / max(1, summary.get("ticks", 0)),
         "delay_mean_ms": summary.get("delay_mean_ms"), "delay_p50_ms": summary.get("delay_p50_ms"),
@@ -153,6 +160,7 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float) -> dict
         "robot_rss_mb": statistics.fmean(sampler.rss("robot ")) if sampler.rss("robot ") else math.nan,
         "supervisor_cpu": sum(sampler.cpu_share("supervisor", steady)) or math.nan,
         "router_cpu": sum(sampler.cpu_share("router", steady)) or math.nan,
+        "relay_cpu": sum(sampler.cpu_share("relay", steady)) or math.nan,
         "startup_s": summary.get("startup_s"),
         "failed": summary.get("failed") or ("" if rc == 0 else _last_line(out / f"{run_dir.name}.log")),
     }
@@ -231,6 +239,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="10,30,50,100,150,200", help="robot counts (comma-separated)")
     parser.add_argument("--ranges", default="full,0.3", help="'full' and/or network.range values")
     parser.add_argument("--extra", default="200@0.2", help="more cells N@RANGE, comma-separated ('' for none)")
+    parser.add_argument("--transports", default="direct,relay",
+                        help="'direct' (every pose its own message) and/or 'relay' (swarm run --relay)")
     parser.add_argument("--duration", type=float, default=20.0, help="run time of each cell, seconds")
     parser.add_argument("--floor-duration", type=float, default=8.0, help="measured seconds of each floor cell")
     parser.add_argument("--no-floor", action="store_true", help="skip the raw zenoh floor")
@@ -243,33 +253,36 @@ def main() -> None:
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-scale-"))
     out.mkdir(parents=True, exist_ok=True)
-    cells = [(int(n), None if r == "full" else float(r))
-             for r in args.ranges.split(",") for n in args.sizes.split(",")]
-    extra = [(int(x.split("@")[0]), float(x.split("@")[1])) for x in args.extra.split(",") if x]
+    transports = args.transports.split(",")
+    cells = [(int(n), None if r == "full" else float(r), t)
+             for t in transports for r in args.ranges.split(",") for n in args.sizes.split(",")]
+    extra = [(int(x.split("@")[0]), float(x.split("@")[1]), t)
+             for t in transports for x in args.extra.split(",") if x]
     cells += extra
     floors = {} if args.no_floor else {
-        n: floor_cell(out, n, args.floor_duration) for n in sorted({n for n, r in cells if r is None})}
-    print("| robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "
-          "| ratio | received per robot /s | robot CPU % (RSS MB) | supervisor CPU % | router CPU % | start-up s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    collapsed: dict[float | None, int] = {}  # topology -> the size at which it failed
-    for n, rng in cells:
-        if rng in collapsed and n > collapsed[rng] and (n, rng) not in extra:
-            print(f"| {n} | {'full' if rng is None else f'range {rng:g}'} | not run: {collapsed[rng]} "
-                  "robots already failed | - | - | - | - | - | - | - | - | - |", flush=True)
+        n: floor_cell(out, n, args.floor_duration) for n in sorted({n for n, r, _ in cells if r is None})}
+    print("| transport | robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "
+          "| ratio | received per robot /s | robot CPU % (RSS MB) | supervisor CPU % | router (relay) CPU % | start-up s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    collapsed: dict[tuple, int] = {}  # (topology, transport) -> the size at which it failed
+    for n, rng, transport in cells:
+        if (rng, transport) in collapsed and n > collapsed[rng, transport] and (n, rng, transport) not in extra:
+            print(f"| {transport} | {n} | {'full' if rng is None else f'range {rng:g}'} | not run: "
+                  f"{collapsed[rng, transport]} robots already failed | - | - | - | - | - | - | - | - | - |", flush=True)
             continue
-        r = emulator_cell(out, n, rng, args.duration)
+        r = emulator_cell(out, n, rng, args.duration, transport == "relay")
         if not r["completed"]:
-            collapsed.setdefault(rng, n)
+            collapsed.setdefault((rng, transport), n)
         fl = floors.get(n) if rng is None else None
         ratio = r["delay_mean_ms"] / fl["mean_ms"] if fl and r["delay_mean_ms"] else None
-        print(f"| {n} | {r['topology']} | {'yes' if r['completed'] else 'no: ' + str(r['failed'])} "
+        print(f"| {transport} | {n} | {r['topology']} | {'yes' if r['completed'] else 'no: ' + str(r['failed'])} "
               f"| {100 * r['late']:.2f} % | {_f(r['delay_mean_ms'], '.1f')} / {_f(r['delay_p50_ms'], '.1f')} / "
               f"{_f(r['delay_p99_ms'], '.1f')} | "
               f"{(_f(fl['mean_ms'], '.1f') + ' / ' + _f(fl['p99_ms'], '.1f')) if fl else '-'} | "
               f"{_f(ratio, '.1f')} | {r['received_per_robot_s']:.0f} | {_f(100 * r['robot_cpu'], '.1f')} "
               f"({_f(r['robot_rss_mb'], '.0f')}) | {_f(100 * r['supervisor_cpu'], '.0f')} | "
-              f"{_f(100 * r['router_cpu'], '.0f')} | {_f(r['startup_s'], '.1f')} |", flush=True)
+              f"{_f(100 * r['router_cpu'], '.0f')}{'' if transport == 'direct' else ' (' + _f(100 * r['relay_cpu'], '.0f') + ')'} "
+              f"| {_f(r['startup_s'], '.1f')} |", flush=True)
     for n, fl in floors.items():
         print(f"\nfloor, {n} bare clients: {100 * fl['received']:.1f} % of puts received, "
               f"client CPU {100 * fl['cpu']:.1f} %", end="")

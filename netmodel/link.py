@@ -73,7 +73,7 @@ import numpy as np
 from swarm_emulator.netmodel.settings import NetworkConfig
 from swarm_emulator.netmodel.delay import Constant, delay_from_config
 from swarm_emulator.netmodel.loss import LossModel, loss_from_config
-from swarm_emulator.netmodel.topology import (KNearest, Point, admit_matrix, distance,
+from swarm_emulator.netmodel.topology import (Disk, Full, KNearest, Point, admit_matrix, distance,
                                               topology_from_config)
 
 Decision = Literal["self", "range", "loss", "queued"]
@@ -128,6 +128,8 @@ class Receiver:
         self.net = net
         self._topology = topology_from_config(net)
         self._knn = isinstance(self._topology, KNearest)
+        self._everyone = isinstance(self._topology, Full) or (isinstance(self._topology, Disk)
+                                                              and self._topology.range is None)
         self._new_loss = loss_from_config(net)
         self._lossless = self._new_loss().lossless
         self._delay = delay_from_config(net)
@@ -239,10 +241,11 @@ class Receiver:
                 self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
                                (float(positions[j, 0]), float(positions[j, 1])), own_pos, now)
             return
-        admits = admit_matrix(self._topology, np.array([self.robot_id]), senders,
-                              np.asarray(own_pos, float).reshape(1, 2), positions)[0]
-        self._dropped_range += int(len(senders) - admits.sum())
-        if not admits.all():
+        admits = None if self._everyone else admit_matrix(
+            self._topology, np.array([self.robot_id]), senders, np.asarray(own_pos, float).reshape(1, 2),
+            positions)[0]
+        if admits is not None and not admits.all():
+            self._dropped_range += int(len(senders) - admits.sum())
             senders, seqs, sent_at, positions = senders[admits], seqs[admits], sent_at[admits], positions[admits]
         if not len(senders):
             return
@@ -354,6 +357,7 @@ class Receiver:
         if not batches or batches[0].release_time > now and isinstance(batches[0].sent_at, float):
             return out  # hand_over batches are in release order: nothing is due yet
         later: deque[Batch] = deque()
+        delays: list[np.ndarray] = []  # of relayed poses, counted at once
         for b in batches:
             if b.release_time > now:
                 later.append(b)
@@ -378,9 +382,11 @@ class Receiver:
             self._batched -= k
             self._delivered += k
             seen = np.maximum(release, b.offered_at) if self.stamped else now
-            self._count_delays(seen - b.sent_at)
+            delays.append(seen - b.sent_at)
             out.append(b)
         self._batches = later
+        if delays:
+            self._count_delays(np.concatenate(delays))
         return out
 
     def next_release(self) -> float | None:
@@ -449,6 +455,8 @@ def delay_bin(seconds: float) -> int:
 def delay_bins(seconds: np.ndarray) -> np.ndarray:
     """:func:`delay_bin` of every delay in ``seconds``."""
     ms = np.maximum(0.0, seconds * 1e3)
+    if ms.max(initial=0.0) < _EDGES_MS[1][0]:  # all in the first, finest range: one division
+        return (ms // _EDGES_MS[0][1]).astype(np.int64)
     out = np.full(len(ms), sum(count for _, _, count in _EDGES_MS) - 1)
     first = 0
     done = np.zeros(len(ms), dtype=bool)

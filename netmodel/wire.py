@@ -305,6 +305,9 @@ def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, i
             return Refusal.MALFORMED
         cols.append(np.frombuffer(raw, dtype).reshape(n, width) if width == 2 else np.frombuffer(raw, dtype))
     ids, seqs, t, p = cols
+    if not n or (np.isfinite(t.sum() + p.sum()) and seqs.min() >= 0 and ids.min() >= 0
+                 and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN):
+        return PoseBatch(ids, seqs, t, p), {}  # the usual case, in a few reductions
     bad = {Refusal.MALFORMED: (seqs < 0) | ~np.isfinite(t) | ~np.isfinite(p).all(axis=1)}
     bad[Refusal.FOREIGN_ID] = ~bad[Refusal.MALFORMED] & ((ids < 0) | (ids >= n_robots))
     seen = bad[Refusal.MALFORMED] | bad[Refusal.FOREIGN_ID]
@@ -312,7 +315,7 @@ def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, i
         bad[Refusal.OUTSIDE_Q] = ~seen & ((p < -Q_MARGIN) | (p > 1.0 + Q_MARGIN)).any(axis=1)
     keep = ~(seen | bad[Refusal.OUTSIDE_Q])
     refused = {r: int(v.sum()) for r, v in bad.items() if v.any()}
-    return PoseBatch(ids[keep].astype(np.int64), seqs[keep], t[keep], p[keep]), refused
+    return PoseBatch(ids[keep], seqs[keep], t[keep], p[keep]), refused
 
 
 def encode_relay_report(counters: Mapping[str, int]) -> bytes:
