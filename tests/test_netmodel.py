@@ -433,3 +433,70 @@ def test_admit_matrix_is_the_per_message_answer(seed, r):
         expected = [[top.admits(i, j, P[i], P[j], {}) for j in ids[::-1]] for i in ids]
         assert (A == np.array(expected)).all()
     assert admit_matrix(KNearest(2), ids, ids, P, P) is None
+
+
+# ---------------------------------------------------------------- relayed batches
+
+NETS = {"ideal": {}, "range": {"topology": "disk", "range": 0.4}, "latency": {"latency_ms": 150},
+        "lossy": {"loss": 0.3, "latency_ms": 20, "jitter_ms": 10},
+        "knn": {"topology": "knn", "k": 2, "latency_ms": 30}}
+
+
+def _release_all(rx, t, stamped_deliveries):
+    """Every delivery (sender, seq, position) released by ``t``, per-message and bulk."""
+    for d in rx.release(t, (0.5, 0.5)):
+        stamped_deliveries.append((d.sender, d.seq, d.position))
+    for b in rx.release_bulk(t):
+        stamped_deliveries.extend(zip(b.senders.tolist(), b.seqs.tolist(), map(tuple, b.positions.tolist())))
+
+
+@pytest.mark.parametrize("name", NETS)
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 1000), arrive=st.floats(0.0, 0.004))
+def test_a_relayed_batch_is_decided_as_its_poses_one_by_one(name, seed, arrive):
+    # Four slots of five robots a period, for a second; robot 0 hears every slot as one batch
+    # (offer_batch, its own pose in it) or pose by pose (offer): the same counters and the
+    # same deliveries at each tick, and, stamped, delays measured to availability
+    n, rng = 20, np.random.default_rng(seed)
+    one, bulk = (Receiver(0, n, seed=seed, net=net(**NETS[name])) for _ in range(2))
+    one.stamped = bulk.stamped = True
+    got_one, got_bulk = [], []
+    for tick in range(10):
+        for slot in range(4):
+            sent = tick * 0.1 + slot * 0.025 + rng.uniform(0, 0.001, 5)
+            ids = np.arange(slot, n, 4)
+            pos = rng.uniform(0, 1, (5, 2))
+            at = float(sent.max()) + arrive  # when the relay's message came in
+            for j in range(5):
+                one.offer(int(ids[j]), tick, float(sent[j]), tuple(pos[j]), (0.5, 0.5), now=at)
+            bulk.offer_batch(ids, np.full(5, tick), sent, pos, (0.5, 0.5), at)
+        t = (tick + 1) * 0.1
+        _release_all(one, t, got_one)
+        _release_all(bulk, t, got_bulk)
+        assert sorted(got_one) == sorted(got_bulk)
+        a, b = one.counters(), bulk.counters()
+        assert {k: v for k, v in a.items() if not k.startswith("delay_s")} == \
+               {k: v for k, v in b.items() if not k.startswith("delay_s")}
+        assert a["delay_sum"] == pytest.approx(b["delay_sum"], abs=1e-9)
+        assert a["delay_sumsq"] == pytest.approx(b["delay_sumsq"], abs=1e-9)
+    assert got_one and balanced(one.counters())
+
+
+def test_a_stamped_receiver_measures_to_arrival_or_release_whichever_is_later():
+    rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
+    rx.stamped = True
+    rx.offer_batch(np.array([1]), np.array([0]), np.array([10.0]), np.array([[0.5, 0.5]]), O, 10.002)
+    rx.offer_batch(np.array([2]), np.array([0]), np.array([10.0]), np.array([[0.5, 0.5]]), O, 10.08)
+    assert rx.release_bulk(10.02) == []  # neither is due
+    assert len(rx.release_bulk(10.2)) == 2  # taken late, at a tick
+    c = rx.counters()
+    # 50 ms for the one that came early (held to its release), 80 ms for the late one
+    assert (c["delay_min"], c["delay_max"]) == (pytest.approx(0.05), pytest.approx(0.08))
+
+
+def test_a_batch_skips_the_receivers_own_pose_and_refuses_foreign_ids():
+    rx = Receiver(1, 3, seed=0, net=net())
+    rx.offer_batch(np.array([0, 1, 2]), np.zeros(3, int), np.zeros(3), np.full((3, 2), 0.5), O, 0.0)
+    assert rx.counters()["received"] == 2
+    with pytest.raises(ValueError, match="outside"):
+        rx.offer_batch(np.array([3]), np.zeros(1, int), np.zeros(1), np.full((1, 2), 0.5), O, 0.0)

@@ -358,3 +358,60 @@ def test_command_round_trip_and_validation():
     assert parse_command(msgpack.packb({"v": 2, "cmd": "stop", "t": 0.0})) is V
     assert parse_command(encode_command("stop", 0.0, pad="x" * 5000)) is O
     assert decode_command(encode_pose(1, 1, 1.0, (0.0, 0.0))) is None
+
+
+# ---- a slot's poses in one message (netmodel.relay) ---------------------------------------
+
+from swarm_emulator.netmodel.wire import encode_poses, parse_poses  # noqa: E402
+
+
+def test_a_batch_of_poses_round_trips_and_drops_only_the_bad_entries():
+    good = [Pose(1, 5, 2.0, (0.25, 0.5)), Pose(4, 6, 2.001, (1.0, 0.0))]
+    batch, refused = parse_poses(encode_poses(good), N)
+    assert refused == {}
+    assert batch.ids.tolist() == [1, 4] and batch.seqs.tolist() == [5, 6]
+    assert batch.t.tolist() == [2.0, 2.001] and batch.p.tolist() == [[0.25, 0.5], [1.0, 0.0]]
+    bad = [Pose(N, 1, 2.0, (0.5, 0.5)), Pose(2, -1, 2.0, (0.5, 0.5)), Pose(3, 1, math.nan, (0.5, 0.5)),
+           Pose(5, 1, 2.0, (0.5, math.inf)), Pose(6, 1, 2.0, (1.0 + 2 * Q_MARGIN, 0.5))]
+    batch, refused = parse_poses(encode_poses(good + bad), N)
+    assert batch.ids.tolist() == [1, 4]
+    assert refused == {Refusal.FOREIGN_ID: 1, Refusal.MALFORMED: 3, Refusal.OUTSIDE_Q: 1}
+
+
+def test_a_batch_of_the_wrong_shape_is_refused_whole():
+    cols = msgpack.unpackb(encode_poses([Pose(1, 5, 2.0, (0.25, 0.5))]))
+    for change in ({"n": 2}, {"n": -1}, {"n": True}, {"id": b"\x00"}, {"p": "text"}, {"t": None}):
+        assert parse_poses(msgpack.packb({**cols, **change}), N) == Refusal.MALFORMED, change
+    assert parse_poses(msgpack.packb({**cols, "v": 2}), N) == Refusal.VERSION
+    assert parse_poses(b"x" * 200_000, N) == Refusal.OVERSIZE
+    with pytest.raises(ValueError, match="at most"):
+        encode_poses([Pose(1, 1, 0.0, (0.5, 0.5))] * 5000)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.binary(max_size=600), messages.map(msgpack.packb),
+                 st.dictionaries(st.sampled_from(["v", "n", "id", "seq", "t", "p"]),
+                                 st.one_of(st.integers(-2, 3), st.binary(max_size=40)),
+                                 max_size=6).map(msgpack.packb)))
+def test_parse_poses_never_raises(payload):
+    got = parse_poses(payload, N)
+    assert isinstance(got, Refusal) or (len(got[0].ids) + sum(got[1].values()) >= 0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(-3, N + 3), st.integers(-2, 2**40),
+                          st.floats(allow_nan=True, allow_infinity=True),
+                          st.floats(-0.1, 1.1), st.floats(-0.1, 1.1)), max_size=30))
+def test_a_batch_keeps_exactly_the_entries_parse_pose_accepts(entries):
+    poses = [Pose(i, s, t, (x, y)) for i, s, t, x, y in entries]
+    batch, refused = parse_poses(encode_poses(poses), N)
+    one_by_one = [parse_pose(msgpack.packb({"v": SCHEMA, "id": q.id, "seq": q.seq, "t": q.t,
+                                            "p": list(q.p)}), N) for q in poses]
+    kept = [q for q in one_by_one if not isinstance(q, Refusal)]
+    assert batch.ids.tolist() == [q.id for q in kept] and batch.seqs.tolist() == [q.seq for q in kept]
+    assert batch.p.tolist() == [list(q.p) for q in kept]
+    reasons = {}
+    for q in one_by_one:
+        if isinstance(q, Refusal):
+            reasons[q] = reasons.get(q, 0) + 1
+    assert refused == reasons

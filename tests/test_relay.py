@@ -1,0 +1,126 @@
+"""Runs whose robots take their neighbours' poses from relays (``swarm run --relay``)."""
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import runner
+from swarm_emulator.experiments.sim import simulate
+from swarm_emulator.netmodel import session, wire
+from helpers import GRID3, swarm_cli
+
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
+
+
+def wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+def test_a_relayed_run_over_two_routers_matches_the_simulation(tmp_path):
+    # the scenario and the bound of the one-router, direct comparison in test_emulator
+    start = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
+    cfg = C.load(None, ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
+                        'environment.density="uniform"', f"swarm.initial={start.tolist()}",
+                        "run.tolerance=1e-3", "run.duration_s=40"])
+    emu = runner.run(cfg, tmp_path / "emu", routers=2, relay=True)
+    (tmp_path / "sim").mkdir()
+    ref = simulate(cfg, tmp_path / "sim")
+    assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
+    a = np.array([emu["final_positions"][str(i)] for i in range(9)])
+    b = np.array([ref["final_positions"][str(i)] for i in range(9)])
+    assert np.abs(a - b).max() < 0.02
+    assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["delay_mean_ms"] > 0
+    procs = json.loads((tmp_path / "emu" / "pids.json").read_text())
+    assert [name for name in procs if name.startswith("relay")] == ["relay 0", "relay 1"]
+    with open(tmp_path / "emu" / "trajectories.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    final = {int(r["id"]): set(map(int, r["neighbors"].split())) for r in rows if r["t"] == rows[-1]["t"]}
+    # relay k forwards the robots of router k only: each robot heard from both relays
+    assert all(final[i] == set(range(9)) - {i} for i in range(9))
+
+
+def test_a_relay_that_dies_fails_the_run_and_is_named(tmp_path):
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.tolerance=1e-12"])
+    out, error = tmp_path / "emu", {}
+
+    def go():
+        try:
+            runner.run(cfg, out, relay=True)
+        except runner.RunError as exc:
+            error["e"] = str(exc)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    try:
+        metrics = out / "metrics.csv"
+        wait_for(lambda: metrics.exists() and len(metrics.read_text().splitlines()) > 3, 60, "the run")
+        pid = json.loads((out / "pids.json").read_text())["relay 0"]
+        os.kill(pid, signal.SIGKILL)
+    finally:
+        thread.join(timeout=60)
+    assert not thread.is_alive()
+    assert error["e"].startswith(f"relay 0 (pid {pid}) exited unexpectedly with status {-signal.SIGKILL}")
+
+
+def test_a_relay_without_a_supervisor_exits_by_itself(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+    conf = tmp_path / "config.toml"
+    C.save(C.load(None, ["run.startup_timeout_s=1.5"]), conf)
+    router = runner.start_router(tmp_path, endpoint)
+    relay = subprocess.Popen(swarm_cli("relay", "--run", "alone", "--connect", endpoint, "--config",
+                                       str(conf)), stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        assert relay.wait(timeout=30) == 3
+        assert b"relay 0: no word from the supervisor" in relay.stderr.read()
+    finally:
+        runner.stop_all([router, runner.Child("relay", relay, tmp_path)])
+
+
+def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(tmp_path):
+    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
+    endpoint, result = router.endpoint, {}
+    cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
+    thread = threading.Thread(target=lambda: result.update(
+        s=runner.run(cfg, tmp_path / "emu", connect=endpoint, run_id="fuzz", relay=True)))
+    try:
+        thread.start()
+        keys = session.Keys("fuzz")
+        with zenoh.open(session.config("client", connect=[endpoint])) as z:
+            live = z.liveliness().declare_subscriber(f"swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
+                                                     history=True)
+            up = set()
+            wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
+                     or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
+            live.undeclare()
+            bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(),
+                                                            "p": [0.5, 0.5]}),
+                         msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
+            for payload in bad_poses:
+                z.put(keys.pose(1), payload)
+            z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key
+            z.put(keys.relayed(7), b"\x93not a batch")  # every robot decodes the relays' batches
+            z.put(keys.relayed(7), wire.encode_poses([wire.Pose(1, 10**6, time.time(), (0.5, math.inf))]))
+        thread.join(timeout=120)
+        assert not thread.is_alive()
+    finally:
+        runner.stop_all([router])
+    s = result["s"]
+    assert s["alive"] == [0, 1, 2, 3]
+    by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
+    # the relay's report of the first four (once each) reached the supervisor before the end
+    assert by_reason["pose"] == {"malformed": 1 + 4 + 4, "version": 1, "outside_q": 1, "key_mismatch": 1}
