@@ -107,7 +107,7 @@ class Robot:
         # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
         # commands a period) and wakes the loop for a command; the loop sleeps until its tick.
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
-        self.orders: deque[bytes] = deque(maxlen=64)
+        self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.wake = threading.Event()
         self.relayed: zenoh.Subscriber | None = None
 
@@ -115,8 +115,12 @@ class Robot:
         self.batches.append((time.time(), sample.payload.to_bytes()))
 
     def _ordered(self, sample: zenoh.Sample) -> None:
-        self.orders.append(sample.payload.to_bytes())
-        self.wake.set()
+        msg = wire.parse_command(sample.payload.to_bytes())  # pure: safe in zenoh's thread
+        self.orders.append(msg)
+        # The heartbeat (a repeated start) waits for the tick, where a start takes effect
+        # anyway; a failure or a stop is obeyed at once, as it would be between polls.
+        if isinstance(msg, wire.Refusal) or msg["cmd"] != "start":
+            self.wake.set()
 
     def loop(self) -> int:
         keys, z, logic = self.keys, self.z, self.logic
@@ -188,18 +192,17 @@ class Robot:
             self.pose_subs[c] = self.z.declare_subscriber(key, zenoh.handlers.RingChannel(self._ring))
 
     def _orders(self):
-        """The command payloads that arrived since the last call."""
+        """The commands (or their refusals) that arrived since the last call."""
         if self.relay:
             while self.orders:
                 yield self.orders.popleft()
             return
         for sub in self.cmds:
             while (sample := sub.try_recv()) is not None:
-                yield sample.payload.to_bytes()
+                yield wire.parse_command(sample.payload.to_bytes())
 
     def _commands(self, now: float) -> None:
-        for payload in self._orders():
-            msg = wire.parse_command(payload)
+        for msg in self._orders():
             if isinstance(msg, wire.Refusal):
                 self.logic.refuse("cmd", msg)
                 continue

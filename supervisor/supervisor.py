@@ -4,8 +4,8 @@ It sees ground truth (each robot's true state on ``truth/<id>``, which bypasses 
 model) and liveliness, and
 
 * waits until every robot is up, then starts them all at one instant t0 (its "start" command,
-  repeated every metrics period by a thread of its own, is also the heartbeat the robots'
-  watchdogs listen for: a slow sample must not silence it);
+  repeated every ``HEARTBEAT_S`` by a thread of its own, is also the heartbeat the robots' and
+  relays' watchdogs listen for: a slow sample must not silence it);
 * samples H_alpha of the alive robots at ``run.metrics_hz`` with the same code as the robots;
 * injects the config's failures at their times and records when each was detected: crash
   (the robot SIGKILLs itself on command, so this works across hosts) and stop are detected by the
@@ -55,6 +55,9 @@ EXIT_FAILED = 1
 # drops the tokens and the router's transport on one event, but in either order (a supervisor
 # once drained all three DELETEs of a killed router while its session still listed it)
 VANISH_GRACE_S = 0.1
+# Every robot hears the heartbeat: 100 robots at 10 a second were 1000 deliveries a second for
+# a watchdog of seconds. Twice a second is ten beats to the default run.watchdog_s.
+HEARTBEAT_S = 0.5
 
 
 class RunFailed(RuntimeError):
@@ -173,7 +176,9 @@ class Supervisor:
         period = 1.0 / self.cfg.run.metrics_hz
         converged, failed, tick = False, None, 0
         beating = threading.Event()
-        beat = threading.Thread(target=self._beat, args=(period, beating), daemon=True)
+        # at most HEARTBEAT_S apart and six to a watchdog, never more often than samples
+        beat_every = max(period, min(HEARTBEAT_S, self.cfg.run.watchdog_s / 6))
+        beat = threading.Thread(target=self._beat, args=(beat_every, beating), daemon=True)
         try:
             while True:
                 now = time.time()
