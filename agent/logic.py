@@ -90,13 +90,15 @@ class RobotLogic:
             return
         self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
 
-    def hear_batch(self, poses: wire.PoseBatch, now: float) -> None:
-        """:meth:`hear` for a relayed slot of poses (``netmodel.relay``), arrived at ``now``."""
+    def hear_batch(self, poses: wire.PoseBatch, now: float | np.ndarray) -> None:
+        """:meth:`hear` for relayed poses (``netmodel.relay``), one robot's at most once,
+        arrived at ``now`` (one time, or one per pose)."""
         gap = np.abs(now - poses.t) > MAX_CLOCK_GAP_S
         if gap.any():
             self.refuse("pose", wire.Refusal.CLOCK_GAP, int(gap.sum()))
             keep = ~gap
             poses = wire.PoseBatch(poses.ids[keep], poses.seqs[keep], poses.t[keep], poses.p[keep])
+            now = now[keep] if isinstance(now, np.ndarray) else now
         self.receiver.offer_batch(poses.ids, poses.seqs, poses.t, poses.p, self.pos, now)
 
     def take(self, now: float) -> None:

@@ -3,10 +3,17 @@
 At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
 ``PHASE_SLOTS`` phase slots (robots of a slot tick together; see :func:`first_deadline`), the loop
 
-1. drains the supervisor's commands and the pose messages zenoh delivered (ring-channel
-   subscribers polled here, so no Python runs in zenoh's callback threads); with a range-limited
-   topology it subscribes only to the cells of Q that can hold a neighbour
-   (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
+1. drains the supervisor's commands and the pose messages zenoh delivered, in one of two ways:
+
+   * direct (the default): every robot's pose on its own key, from ring-channel subscribers
+     polled every ``network.poll_ms`` between ticks (no Python in zenoh's threads); with a
+     range-limited topology it subscribes only to the cells of Q that can hold a neighbour
+     (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
+   * ``--relay``: a phase slot's poses in one message from the run's relays
+     (``netmodel.relay``), stamped on arrival and queued by a trivial callback in zenoh's
+     thread, with the commands; the loop sleeps from tick to tick, and only a crash command
+     acts at once (the callback kills the process). Delays are measured to arrival, so they
+     hold no polling granularity;
 2. offers every pose to the network model, which drops it (range, loss) or holds it until its
    delivery time, and takes what is due; neighbours not heard from for ``network.staleness_s``
    are forgotten, which is how survivors learn about failures;
@@ -105,10 +112,10 @@ class Robot:
         self._ring = max(256, 8 * logic.n)  # a few periods of every robot's poses
         self._counters_due = -math.inf
         # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
-        # commands a period) and wakes the loop for a command; the loop sleeps until its tick.
+        # commands a period) and the loop sleeps until its tick: on this kind of VM every
+        # wake-up costs 30-60 us of CPU (docs/benchmarks.md), more than a relayed slot's decode.
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
-        self.wake = threading.Event()
         self.relayed: zenoh.Subscriber | None = None
 
     def _stamped(self, sample: zenoh.Sample) -> None:
@@ -116,11 +123,9 @@ class Robot:
 
     def _ordered(self, sample: zenoh.Sample) -> None:
         msg = wire.parse_command(sample.payload.to_bytes())  # pure: safe in zenoh's thread
-        self.orders.append(msg)
-        # The heartbeat (a repeated start) waits for the tick, where a start takes effect
-        # anyway; a failure or a stop is obeyed at once, as it would be between polls.
-        if isinstance(msg, wire.Refusal) or msg["cmd"] != "start":
-            self.wake.set()
+        if not isinstance(msg, wire.Refusal) and msg["cmd"] == "crash":
+            os.kill(os.getpid(), signal.SIGKILL)  # at once, as between polls; nothing to decide
+        self.orders.append(msg)  # every other command takes effect at the tick anyway
 
     def loop(self) -> int:
         keys, z, logic = self.keys, self.z, self.logic
@@ -142,14 +147,12 @@ class Robot:
             deadline = first_deadline(time.time(), time.monotonic(), period, self.id)
             last_tick = deadline - period
             while not self.stop.is_set():
-                # Between ticks, take messages in every network.poll_ms: a pose is then
-                # delivered (and its delay measured), and a command obeyed, to within poll_ms
-                # rather than a whole period.
+                # Direct: between ticks, take messages in every network.poll_ms, so that a pose
+                # is delivered (and its delay measured), and a command obeyed, to within
+                # poll_ms rather than a whole period. Relayed: callbacks stamp and queue them.
                 while (left := deadline - time.monotonic()) > 0 and not self.stop.is_set():
-                    if self.relay:  # woken by a command, or at the tick
-                        if self.wake.wait(min(left, 0.1)):
-                            self.wake.clear()
-                            self._commands(time.time())
+                    if self.relay:
+                        time.sleep(left)  # a signal's stop is seen at the tick
                         continue
                     time.sleep(min(left, poll))
                     now = time.time()
@@ -214,16 +217,8 @@ class Robot:
 
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
-        while self.relay and self.batches:
-            arrived, payload = self.batches.popleft()
-            got = wire.parse_poses(payload, self.logic.n)
-            if isinstance(got, wire.Refusal):
-                self.logic.refuse("pose", got)
-                continue
-            batch, refused = got
-            for reason, count in refused.items():
-                self.logic.refuse("pose", reason, count)
-            self.logic.hear_batch(batch, arrived)
+        if self.relay and self.batches:
+            self._receive_relayed()
         for sub in self.pose_subs.values():
             while (sample := sub.try_recv()) is not None:
                 pose = wire.parse_pose(sample.payload.to_bytes(), self.logic.n,
@@ -233,6 +228,36 @@ class Robot:
                     continue
                 self.logic.hear(pose, now)
         self.logic.take(now)
+
+    def _receive_relayed(self) -> None:
+        """Offer the relayed slots that arrived since the last tick, as one batch when no
+        robot is in two of them (a tick late by a period), which costs a few numpy calls
+        whatever the number of slots; each pose keeps its own arrival stamp."""
+        parts, arrived = [], []
+        while self.batches:
+            at, payload = self.batches.popleft()
+            got = wire.parse_poses(payload, self.logic.n)
+            if isinstance(got, wire.Refusal):
+                self.logic.refuse("pose", got)
+                continue
+            batch, refused = got
+            for reason, count in refused.items():
+                self.logic.refuse("pose", reason, count)
+            parts.append(batch)
+            arrived.append(np.full(len(batch.ids), at))
+        if not parts:
+            return
+        ids = np.concatenate([b.ids for b in parts])
+        seen = np.zeros(self.logic.n, dtype=bool)
+        seen[ids] = True
+        if np.count_nonzero(seen) < len(ids):  # some robot twice: its poses in order, one by one
+            for b, at in zip(parts, arrived):
+                self.logic.hear_batch(b, at)
+            return
+        self.logic.hear_batch(wire.PoseBatch(ids, np.concatenate([b.seqs for b in parts]),
+                                             np.concatenate([b.t for b in parts]),
+                                             np.concatenate([b.p for b in parts])),
+                              np.concatenate(arrived))
 
     def _publish(self, final: bool = False) -> None:
         """The pose on its cell's key, and the truth; the counters ride along once every

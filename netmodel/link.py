@@ -103,7 +103,7 @@ class Batch:
     positions: np.ndarray  # (len(senders), 2)
     sent_at: float | np.ndarray
     release_time: float
-    offered_at: float = -math.inf
+    offered_at: float | np.ndarray = -math.inf  # an array with an array sent_at
 
 
 @dataclass(slots=True)
@@ -223,30 +223,34 @@ class Receiver:
         self._dropped_range += count
 
     def offer_batch(self, senders: np.ndarray, seqs: np.ndarray, sent_at: np.ndarray,
-                    positions: np.ndarray, own_pos: Point, now: float) -> None:
-        """:meth:`offer` for many poses at once (a relayed slot, ``netmodel.relay``): this
-        robot's own pose is skipped, the range is decided in one vectorised test, and on a
-        :attr:`deterministic` receiver the admitted poses are queued as one :class:`Batch`;
-        otherwise each goes on through the loss and delay of :meth:`offer`, in order. Senders
-        must be distinct (a relay sends a robot's pose once per slot)."""
+                    positions: np.ndarray, own_pos: Point, now: float | np.ndarray) -> None:
+        """:meth:`offer` for many poses at once (relayed slots, ``netmodel.relay``), offered
+        at ``now`` (one time, or one per pose): this robot's own pose is skipped, the range is
+        decided in one vectorised test, and on a :attr:`deterministic` receiver the admitted
+        poses are queued as one :class:`Batch`; otherwise each goes on through the loss and
+        delay of :meth:`offer`, in order. Senders must be distinct (a relay sends a robot's
+        pose once per slot)."""
+        now = np.broadcast_to(np.asarray(now, float), senders.shape)
         mine = senders == self.robot_id
         if mine.any():
             keep = ~mine
-            senders, seqs, sent_at, positions = senders[keep], seqs[keep], sent_at[keep], positions[keep]
+            senders, seqs, sent_at, positions, now = (senders[keep], seqs[keep], sent_at[keep],
+                                                      positions[keep], now[keep])
         if len(senders) and senders.max() >= self.n_robots or len(senders) and senders.min() < 0:
             raise ValueError(f"sender ids outside [0, {self.n_robots})")
         self._received += len(senders)
         if self._knn:
             for j in range(len(senders)):
                 self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
-                               (float(positions[j, 0]), float(positions[j, 1])), own_pos, now)
+                               (float(positions[j, 0]), float(positions[j, 1])), own_pos, float(now[j]))
             return
         admits = None if self._everyone else admit_matrix(
             self._topology, np.array([self.robot_id]), senders, np.asarray(own_pos, float).reshape(1, 2),
             positions)[0]
         if admits is not None and not admits.all():
             self._dropped_range += int(len(senders) - admits.sum())
-            senders, seqs, sent_at, positions = senders[admits], seqs[admits], sent_at[admits], positions[admits]
+            senders, seqs, sent_at, positions, now = (senders[admits], seqs[admits], sent_at[admits],
+                                                      positions[admits], now[admits])
         if not len(senders):
             return
         if self.deterministic:
@@ -256,7 +260,7 @@ class Receiver:
             return
         for j in range(len(senders)):
             self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
-                           (float(positions[j, 0]), float(positions[j, 1])), own_pos, now)
+                           (float(positions[j, 0]), float(positions[j, 1])), own_pos, float(now[j]))
 
     def hand_over(self, senders: np.ndarray, seqs: np.ndarray, sent_at: float,
                   positions: np.ndarray) -> None:
@@ -374,9 +378,9 @@ class Receiver:
             if not due.all():  # the rest stays queued
                 rest = ~due
                 later.append(Batch(b.senders[rest], b.seqs[rest], b.positions[rest], b.sent_at[rest],
-                                   float(release[rest].min()), b.offered_at))
+                                   float(release[rest].min()), b.offered_at[rest]))
                 b = Batch(b.senders[due], b.seqs[due], b.positions[due], b.sent_at[due],
-                          b.release_time, b.offered_at)
+                          b.release_time, b.offered_at[due])
                 release = release[due]
             k = len(b.senders)
             self._batched -= k

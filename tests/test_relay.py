@@ -124,3 +124,31 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
     by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
     # the relay's report of the first four (once each) reached the supervisor before the end
     assert by_reason["pose"] == {"malformed": 1 + 4 + 4, "version": 1, "outside_q": 1, "key_mismatch": 1}
+
+
+@pytest.mark.parametrize("late", [False, True])
+def test_a_robot_takes_in_its_relayed_slots_at_once_as_it_would_one_by_one(late):
+    # Robot 0's driver merges the slots that arrived since its last tick into one batch; with
+    # a tick late by a period, a robot is in two of them and they go one by one. Either way
+    # the neighbour table and the counters are those of the slots offered one at a time.
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.agent.robot import Robot
+
+    cfg = C.load(None, ["swarm.n_robots=12", "network.range=0.5", "network.latency_ms=30"])
+    merged, alone = RobotLogic(cfg, 0, 0.0), RobotLogic(cfg, 0, 0.0)
+    merged.receiver.stamped = alone.receiver.stamped = True
+    robot = Robot(merged, session.Keys("t"), None, threading.Event(), relay=True)
+    rng = np.random.default_rng(3)
+    for period in range(2 if late else 1):
+        for slot in range(4):
+            sent = 100.0 + period * 0.1 + slot * 0.025
+            poses = [wire.Pose(j, period + 1, sent, tuple(rng.uniform(0, 1, 2))) for j in range(slot, 12, 4)]
+            payload, at = wire.encode_poses(poses), sent + 0.002
+            robot.batches.append((at, payload))
+            alone.hear_batch(wire.parse_poses(payload, 12)[0], at)
+    robot._receive_relayed()
+    for logic in (merged, alone):
+        logic.take(100.3)
+    assert merged.used() == alone.used() and len(merged.used()) > 0
+    assert np.array_equal(merged._nb_pos, alone._nb_pos) and np.array_equal(merged._nb_seq, alone._nb_seq)
+    assert merged.counters() == alone.counters()
