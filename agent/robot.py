@@ -54,6 +54,12 @@ from swarm_emulator.netmodel import session, spatial, wire
 EXIT_WATCHDOG = 3
 PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadline)
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
+# Robots are the load of a run; the router, the relays and the supervisor carry it. When the
+# robots ask more than the machine has, a robot lowers its own priority by this much so that
+# those few keep theirs: heartbeats and poses still flow and the robots' ticks come late,
+# instead of the router falling behind and every robot's watchdog firing at once. An idle
+# machine runs everyone as before (niceness only shares out what is contended).
+NICENESS = 5
 
 
 def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None,
@@ -66,6 +72,7 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
         return 2
     stop = session.stop_on_signals()
     control.tune_allocator()
+    os.nice(NICENESS)
     z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}", auth)
     if z is None:
         return 1
@@ -230,34 +237,25 @@ class Robot:
         self.logic.take(now)
 
     def _receive_relayed(self) -> None:
-        """Offer the relayed slots that arrived since the last tick, as one batch when no
-        robot is in two of them (a tick late by a period), which costs a few numpy calls
-        whatever the number of slots; each pose keeps its own arrival stamp."""
-        parts, arrived = [], []
-        while self.batches:
-            at, payload = self.batches.popleft()
-            got = wire.parse_poses(payload, self.logic.n)
-            if isinstance(got, wire.Refusal):
-                self.logic.refuse("pose", got)
-                continue
-            batch, refused = got
-            for reason, count in refused.items():
-                self.logic.refuse("pose", reason, count)
-            parts.append(batch)
-            arrived.append(np.full(len(batch.ids), at))
-        if not parts:
-            return
-        ids = np.concatenate([b.ids for b in parts])
+        """Offer the relayed slots that arrived since the last tick, decoded and checked in one
+        pass and offered as one batch (a few numpy calls whatever the number of slots), each
+        pose with its own arrival stamp; slots that hold a robot twice (a tick a period late)
+        go in turn."""
+        messages = [self.batches.popleft() for _ in range(len(self.batches))]
+        batch, at, sizes, refused = wire.parse_pose_batches(messages, self.logic.n)
+        for reason, count in refused.items():
+            self.logic.refuse("pose", reason, count)
         seen = np.zeros(self.logic.n, dtype=bool)
-        seen[ids] = True
-        if np.count_nonzero(seen) < len(ids):  # some robot twice: its poses in order, one by one
-            for b, at in zip(parts, arrived):
-                self.logic.hear_batch(b, at)
+        seen[batch.ids] = True
+        if np.count_nonzero(seen) == len(batch.ids):
+            self.logic.hear_batch(batch, at)
             return
-        self.logic.hear_batch(wire.PoseBatch(ids, np.concatenate([b.seqs for b in parts]),
-                                             np.concatenate([b.t for b in parts]),
-                                             np.concatenate([b.p for b in parts])),
-                              np.concatenate(arrived))
+        start = 0
+        for k in sizes:
+            part = slice(start, start + k)
+            self.logic.hear_batch(wire.PoseBatch(batch.ids[part], batch.seqs[part], batch.t[part],
+                                                 batch.p[part]), at[part])
+            start += k
 
     def _publish(self, final: bool = False) -> None:
         """The pose on its cell's key, and the truth; the counters ride along once every

@@ -289,25 +289,29 @@ def encode_poses(poses: Sequence[Pose]) -> bytes:
     return msgpack.packb({"v": SCHEMA, "n": len(poses), **{k: v.tobytes() for k, v in cols.items()}})
 
 
-def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, int]] | Refusal:
-    """The entries of a batch that pass a pose's checks and the count of those refused, by
-    reason; or the refusal of the whole message (module docstring)."""
+def _batch_columns(payload: Any) -> tuple[bytes, ...] | Refusal:
+    """The raw columns of a batch of poses, checked for shape only, or why it is refused."""
     m = _unpack(payload, BATCH_MAX_BYTES)
     if isinstance(m, Refusal):
         return m
     n = m.get("n")
     if not (_is_int(n) and 0 <= n <= MAX_BATCH):
         return Refusal.MALFORMED
-    cols = []
-    for key, dtype, width in _COLUMNS:
-        raw = m.get(key)
+    cols = tuple(m.get(key) for key, _, _ in _COLUMNS)
+    for raw, (_, dtype, width) in zip(cols, _COLUMNS):
         if not isinstance(raw, bytes) or len(raw) != n * width * np.dtype(dtype).itemsize:
             return Refusal.MALFORMED
-        cols.append(np.frombuffer(raw, dtype).reshape(n, width) if width == 2 else np.frombuffer(raw, dtype))
-    ids, seqs, t, p = cols
-    if not n or (np.isfinite(t.sum() + p.sum()) and seqs.min() >= 0 and ids.min() >= 0
-                 and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN):
-        return PoseBatch(ids, seqs, t, p), {}  # the usual case, in a few reductions
+    return cols
+
+
+def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
+    """The entries of the joined columns that pass a pose's checks, the mask of those kept
+    (None: all), and the count of those refused by reason."""
+    ids, seqs, t, p = (np.frombuffer(raw, dtype) for raw, (_, dtype, _) in zip(cols, _COLUMNS))
+    p = p.reshape(-1, 2)
+    if not len(ids) or (np.isfinite(t.sum() + p.sum()) and seqs.min() >= 0 and ids.min() >= 0
+                        and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN):
+        return PoseBatch(ids, seqs, t, p), None, {}  # the usual case, in a few reductions
     bad = {Refusal.MALFORMED: (seqs < 0) | ~np.isfinite(t) | ~np.isfinite(p).all(axis=1)}
     bad[Refusal.FOREIGN_ID] = ~bad[Refusal.MALFORMED] & ((ids < 0) | (ids >= n_robots))
     seen = bad[Refusal.MALFORMED] | bad[Refusal.FOREIGN_ID]
@@ -315,7 +319,46 @@ def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, i
         bad[Refusal.OUTSIDE_Q] = ~seen & ((p < -Q_MARGIN) | (p > 1.0 + Q_MARGIN)).any(axis=1)
     keep = ~(seen | bad[Refusal.OUTSIDE_Q])
     refused = {r: int(v.sum()) for r, v in bad.items() if v.any()}
-    return PoseBatch(ids[keep], seqs[keep], t[keep], p[keep]), refused
+    return PoseBatch(ids[keep], seqs[keep], t[keep], p[keep]), keep, refused
+
+
+def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, int]] | Refusal:
+    """The entries of a batch that pass a pose's checks and the count of those refused, by
+    reason; or the refusal of the whole message (module docstring)."""
+    cols = _batch_columns(payload)
+    if isinstance(cols, Refusal):
+        return cols
+    batch, _, refused = _check_entries(list(cols), n_robots)
+    return batch, refused
+
+
+def parse_pose_batches(messages: Sequence[tuple[float, Any]], n_robots: int
+                       ) -> tuple[PoseBatch, np.ndarray, list[int], dict[Refusal, int]]:
+    """:func:`parse_poses` of several ``(stamp, payload)`` messages at once, their entries
+    joined and checked in one pass: the entries kept, the stamp of each, how many of them
+    came from each message accepted whole (in order), and the refusals by reason (a message
+    refused whole counts once)."""
+    refused: dict[Refusal, int] = {}
+    joined: list[list[bytes]] = [[] for _ in _COLUMNS]
+    stamps, sizes = [], []
+    for stamp, payload in messages:
+        cols = _batch_columns(payload)
+        if isinstance(cols, Refusal):
+            refused[cols] = refused.get(cols, 0) + 1
+            continue
+        for into, raw in zip(joined, cols):
+            into.append(raw)
+        stamps.append(stamp)
+        sizes.append(len(cols[0]) // 4)
+    batch, keep, bad = _check_entries([b"".join(c) for c in joined], n_robots)
+    for r, count in bad.items():
+        refused[r] = refused.get(r, 0) + count
+    at = np.repeat(np.array(stamps, float), sizes)
+    if keep is not None:
+        bounds = np.cumsum([0, *sizes])
+        sizes = [int(keep[a:b].sum()) for a, b in zip(bounds[:-1], bounds[1:])]
+        at = at[keep]
+    return batch, at, sizes, refused
 
 
 def encode_relay_report(counters: Mapping[str, int]) -> bytes:

@@ -415,3 +415,25 @@ def test_a_batch_keeps_exactly_the_entries_parse_pose_accepts(entries):
         if isinstance(q, Refusal):
             reasons[q] = reasons.get(q, 0) + 1
     assert refused == reasons
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.one_of(st.lists(st.tuples(st.integers(-1, N), st.integers(-1, 9), st.floats(-1, 1),
+                                             st.floats(-0.1, 1.1)), max_size=6)
+                          .map(lambda es: encode_poses([Pose(i, s, t, (x, 0.5)) for i, s, t, x in es])),
+                          st.binary(max_size=20)), max_size=5))
+def test_several_batches_parse_at_once_as_each_alone(payloads):
+    from swarm_emulator.netmodel.wire import parse_pose_batches
+
+    batch, at, sizes, refused = parse_pose_batches([(float(k), b) for k, b in enumerate(payloads)], N)
+    alone = [(k, parse_poses(b, N)) for k, b in enumerate(payloads)]
+    kept = [(k, got[0]) for k, got in alone if not isinstance(got, Refusal)]
+    assert batch.ids.tolist() == [i for _, b in kept for i in b.ids.tolist()]
+    assert batch.p.tolist() == [q for _, b in kept for q in b.p.tolist()]
+    assert at.tolist() == [float(k) for k, b in kept for _ in b.ids]
+    assert sizes == [len(b.ids) for _, b in kept]
+    want = {}
+    for _, got in alone:
+        for r, c in ({got: 1} if isinstance(got, Refusal) else got[1]).items():
+            want[r] = want.get(r, 0) + c
+    assert refused == want
