@@ -16,7 +16,9 @@ other work on a shared machine inflates it less than wall time) spent per simula
   ``1 / run.metrics_hz``.
 
 Ticks include the warm-up before t = 0, in which robots only publish (no control step), so the
-control figure per running step is the printed one times ticks / steps.
+control figure per running step is the printed one times ticks / steps. The last line is the
+figure issue 8 sets targets for, the CPU time of a simulated step after t = 0: a tick with
+control steps plus a sample (one per tick at the default rates), each averaged over its kind.
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ def main() -> None:
                 return f(*a, **k)
             finally:
                 spent[key] += time.process_time() - t0
+                if name == "_tick" and a[2]:  # a[2]: started (t >= 0), with control steps
+                    spent["running tick"] += time.process_time() - t0
         setattr(owner, name, wrapper)
 
     parts = [(sim._Simulation, "_tick", "tick, all robots"),
@@ -75,6 +79,9 @@ def main() -> None:
         n = ticks if key != "supervisor sample" else calls[key]
         print(f"  {key:40s} {spent[key]:8.3f} s  {1e3 * spent[key] / max(n, 1):8.2f} ms each "
               f"{'tick' if key != 'supervisor sample' else 'sample'}")
+    step = (spent["running tick"] / max(s["steps"], 1)
+            + spent["supervisor sample"] / max(calls["supervisor sample"], 1))
+    print(f"  {'per simulated step (running tick + sample)':50s} {1e3 * step:8.2f} ms")
 
 
 if __name__ == "__main__":
