@@ -161,3 +161,8 @@ class RobotLogic:
     def used(self) -> list[int]:
         """The neighbours the next control step will use."""
         return np.flatnonzero(self._nb_seq >= 0).tolist()
+
+    def used_ids(self) -> np.ndarray:
+        """:meth:`used` as an array of ids: a driver that records every robot's neighbours (the
+        simulator) is spared a list of n - 1 Python ints per robot."""
+        return np.flatnonzero(self._nb_seq >= 0)

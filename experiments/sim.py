@@ -249,7 +249,7 @@ class _Simulation:
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
         counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used() for i in pos}, counters)
+        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos}, counters)
         return self.conv.update(t, residuals)
 
     def _inject(self, failure, t: float) -> None:

@@ -120,6 +120,13 @@ class CsvLog:
         if flush:
             self.flush()
 
+    def plain_row(self, cells: list[str]) -> None:
+        """Add a row (unflushed) of two or more cells already written as text that needs no
+        quoting (no comma, quote or line break: numbers, ids separated by spaces), exactly as
+        csv.writer writes it, but without its pass over every character: that pass was most
+        of a trajectory row's cost when the row lists 999 neighbour ids."""
+        self._out.add(",".join(cells) + "\r\n")
+
     def flush(self) -> None:
         self._out.flush()
 
@@ -131,6 +138,11 @@ def _fmt(v):
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ""
     return v
+
+
+def _text(v) -> str:
+    """A number as :meth:`CsvLog.row` writes it."""
+    return str(_fmt(v))
 
 
 class EventLog:
@@ -375,22 +387,26 @@ class RunRecords:
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
         self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
-        self._listings: dict[int, tuple[tuple[int, ...], str]] = {}
+        self._listings: dict[int, tuple[tuple[int, ...] | bytes, str]] = {}
 
-    def _listing(self, i: int, neighbors: list[int]) -> str:
-        """Robot i's neighbours as the trajectory row writes them; a set that did not change
-        since the previous sample (most of them) is not formatted again."""
-        key = tuple(neighbors)
+    def _listing(self, i: int, neighbors: list[int] | np.ndarray) -> str:
+        """Robot i's neighbours (a list or an array of ids) as the trajectory row writes them;
+        a set that did not change since the previous sample (most of them) is not formatted
+        again. An array is compared by its bytes: a tuple of 999 ids costs 100 times more."""
+        array = isinstance(neighbors, np.ndarray)
+        key = neighbors.tobytes() if array else tuple(neighbors)
         last = self._listings.get(i)
         if last is None or last[0] != key:
-            last = self._listings[i] = key, " ".join(map(str, key))
+            ids = neighbors.tolist() if array else key
+            last = self._listings[i] = key, " ".join(map(str, ids))
         return last[1]
 
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
-               neighbors: dict[int, list[int]], residual: float = math.nan,
+               neighbors: dict[int, list[int] | np.ndarray], residual: float = math.nan,
                counters: dict | None = None, cells=None, edges=None) -> None:
         """One row of metrics (message counts and delays from ``counters``, merged over the
-        robots), one trajectory row per robot, and the same state in the recording."""
+        robots), one trajectory row per robot (its neighbours a list or an array of ids), and
+        the same state in the recording."""
         counters = counters or {}
         mean, std = delay_mean_std(counters)
         p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
@@ -399,9 +415,10 @@ class RunRecords:
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
                          delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
+        when = _text(t)
         for i, p in positions.items():  # one sample's rows, flushed together
-            self.trajectories.row(flush=False, t=t, id=i, x=float(p[0]), y=float(p[1]),
-                                  neighbors=self._listing(i, neighbors[i]))
+            self.trajectories.plain_row([when, _text(i), _text(float(p[0])), _text(float(p[1])),
+                                         self._listing(i, neighbors[i])])
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 

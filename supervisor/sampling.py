@@ -29,7 +29,7 @@ class Sampler:
         self._next_draw = -math.inf
 
     def sample(self, t: float, positions: dict[int, np.ndarray], residuals: dict[int, float],
-               neighbors: dict[int, list[int]], counters: dict,
+               neighbors: dict[int, list[int] | np.ndarray], counters: dict,
                stamps: dict[int, float] | None = None) -> None:
         """Record the state at ``t``. ``stamps`` are the times at which the positions held (a
         robot's report is a little older than the sample), ``t`` for every robot if None."""
@@ -53,7 +53,8 @@ class Sampler:
                             cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)
 
     @staticmethod
-    def _links(ids: list[int], positions: dict, neighbors: dict[int, list[int]]) -> list | None:
+    def _links(ids: list[int], positions: dict, neighbors: dict[int, list[int] | np.ndarray]
+               ) -> list | None:
         if sum(len(neighbors[i]) for i in ids) > MAX_LINKS:
             return None
-        return [(i, j) for i in ids for j in neighbors[i] if j in positions]
+        return [(i, j) for i in ids for j in np.asarray(neighbors[i], int).tolist() if j in positions]

@@ -46,6 +46,36 @@ def test_speeds_are_measured_over_the_reports_own_times(tmp_path):
     assert read_metrics(tmp_path / "metrics.csv")["max_speed"].tolist() == [0.0, pytest.approx(0.2)]
 
 
+def test_trajectory_rows_are_what_csv_writer_writes_for_lists_and_arrays(tmp_path):
+    # RunRecords writes a trajectory row's text itself (csv.writer's pass over 999 neighbour
+    # ids was most of its cost): the file must be what csv.writer writes from the same cells,
+    # whether a robot's neighbours come as a list or an array, changed or not.
+    import csv
+    import io
+
+    from swarm_emulator.supervisor.records import TRAJECTORY_COLUMNS, RunRecords
+
+    records = RunRecords(tmp_path)
+    samples = [(0.0, {0: np.array([0.25, 1 / 3]), 3: np.array([np.nan, 1.0])},
+                {0: [3], 3: np.array([], int)}),
+               (0.1, {0: np.array([1e-17, 0.5]), 3: np.array([0.75, -0.0])},
+                {0: np.array([3]), 3: np.array([0, 12, 345])}),
+               (2, {0: np.array([0.5, 0.5]), 3: np.array([0.75, 0.0])},
+                {0: [3], 3: np.array([0, 12, 345])})]
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(TRAJECTORY_COLUMNS)
+    for t, positions, neighbors in samples:
+        records.sample(t, positions, 0.5, 0.0, neighbors)
+        for i, p in positions.items():
+            x, y = (repr(float(v)) if np.isfinite(v) else "" for v in p)
+            writer.writerow([repr(t) if isinstance(t, float) else t, i, x, y,
+                             " ".join(map(str, list(neighbors[i])))])
+    records.close()
+    assert (tmp_path / "trajectories.csv").read_bytes() == text.getvalue().encode()
+    assert "0.0,3,,1.0,\r\n" in text.getvalue()  # an empty position and an empty listing
+
+
 def test_refusals_sum_over_robots_and_show_by_reason_in_the_summary():
     from swarm_emulator.agent.logic import RobotLogic
     from swarm_emulator.experiments import config as C
