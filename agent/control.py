@@ -591,11 +591,29 @@ def cells_integrals(cells: Cells, P: np.ndarray, density: Density
     return mass, first, cost
 
 
+_last_integrals: tuple[Cells, Density, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+
+def voronoi_integrals(P: np.ndarray, density: Density) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cells_integrals` of :func:`tessellate` (P), read-only. The last configuration's
+    are kept with its cells, so H_V sampled at an instant and the full-knowledge steps taken
+    then share one pass (a Gauss rule over 1000 cells is ~20 ms)."""
+    global _last_integrals
+    P = np.asarray(P, float).reshape(-1, 2)
+    cells = tessellate(P)  # the same object for the same P, hence the identity test
+    if _last_integrals is not None and _last_integrals[0] is cells and _last_integrals[1] is density:
+        return _last_integrals[2]
+    out = cells_integrals(cells, P, density)
+    for a in out:
+        a.flags.writeable = False
+    _last_integrals = cells, density, out
+    return out
+
+
 def voronoi_cost(P: np.ndarray, density: Density) -> float:
     """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (:func:`tessellate`, which
     a caller drawing the same configuration's cells shares)."""
-    P = np.asarray(P, float).reshape(-1, 2)
-    return float(cells_integrals(tessellate(P), P, density)[2].sum())
+    return float(voronoi_integrals(P, density)[2].sum())
 
 
 # ---- potential field herding (8)-(10) -----------------------------------------------------
@@ -643,6 +661,22 @@ def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
     return Control(u, float(mass), centroid, residual, REACH["coverage"] * residual)
 
 
+def _finish_all(law: Law, P: np.ndarray, mass: np.ndarray, first: np.ndarray) -> list[Control]:
+    """:func:`_finish` of every robot, in numpy over the swarm with the same arithmetic per
+    element; the residual by the dot product that np.linalg.norm takes (``vecdot``: summing the
+    squares instead differs in the last bit for ~8 % of vectors), so each Control is _finish's."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centroid = np.where(mass[:, None] > 0, first / mass[:, None], P)
+    if law.step == "lloyd":
+        u = law.gain * (centroid - P)
+    else:
+        u = law.gain * (first - mass[:, None] * P)
+    d = centroid - P
+    residual = np.sqrt(np.vecdot(d, d))
+    reach = REACH["coverage"] * residual
+    return [Control(*c) for c in zip(u, mass.tolist(), centroid, residual.tolist(), reach.tolist())]
+
+
 def _potential_control(law: Law, p: np.ndarray, others: np.ndarray) -> Control:
     v, stiffness = _potential(p, others)
     residual = float(np.linalg.norm(v)) / stiffness if stiffness > 0 else 0.0
@@ -680,7 +714,7 @@ def _moments(P: np.ndarray, law: Law, grid: Grid) -> tuple[np.ndarray, np.ndarra
     """Every robot's cell mass (n,) and first moment (n, 2) with full knowledge: exact cells for
     Voronoi, one shared pass over the grid for the mixing law."""
     if law.voronoi:
-        mass, first, _ = cells_integrals(tessellate(P), P, grid.density)
+        mass, first, _ = voronoi_integrals(P, grid.density)
         return mass, first
     return mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
 
@@ -695,7 +729,7 @@ def full_knowledge_controls(P: np.ndarray, law: Law, grid: Grid) -> list[Control
     if law.kind == "potential":
         return [_potential_control(law, P[i], np.delete(P, i, axis=0)) for i in range(len(P))]
     mass, first = _moments(P, law, grid)
-    return [_finish(law, P[i], mass[i], first[i]) for i in range(len(P))]
+    return _finish_all(law, P.reshape(-1, 2), mass, first)
 
 
 def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
@@ -730,11 +764,32 @@ def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float,
     :class:`Control`'s: the step then cannot overshoot), kept inside Q. Works on (2,) or (n, 2)
     with ``reach`` a scalar or (n,)."""
     u = np.asarray(u, float)
+    if u.shape == (2,) and np.shape(p) == (2,) and np.ndim(reach) == 0:
+        return _integrate_one(p, u, dt, max_speed, float(reach))
     step = np.sqrt((u * u).sum(axis=-1, keepdims=True)) * dt
     longest = np.minimum(max_speed * dt, np.asarray(reach, float)[..., None])
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(step > longest, longest / step, 1.0)
     return np.clip(p + u * scale * dt, 0.0, 1.0)
+
+
+def _integrate_one(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float, reach: float
+                   ) -> np.ndarray:
+    """:func:`integrate` of one robot in plain floats (a robot's tick calls it: numpy's
+    per-call cost was ~10 us of it), with numpy's arithmetic: the same operations in the same
+    order, NaN propagating through the min as in np.minimum."""
+    (px, py), (ux, uy) = p.tolist(), u.tolist()
+    step = math.sqrt(ux * ux + uy * uy) * dt
+    cap = max_speed * dt
+    longest = math.nan if cap != cap or reach != reach else min(cap, reach)  # as np.minimum
+    scale = longest / step if step > longest else 1.0
+    return np.array([_clip01(px + ux * scale * dt), _clip01(py + uy * scale * dt)])
+
+
+def _clip01(x: float) -> float:
+    """np.clip(x, 0.0, 1.0) of a float, as numpy gives it: NaN and -0.0 stay what they are."""
+    x = 0.0 if x < 0.0 else x
+    return 1.0 if x > 1.0 else x
 
 
 def initial_positions(n: int, seed: int, initial) -> np.ndarray:
