@@ -172,14 +172,19 @@ class _Simulation:
             return None
         ids = np.fromiter(self.robots, int, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
+        Z = P.view(np.complex128).reshape(-1)  # a position per element, compared in one pass
         index = np.full(self.cfg.swarm.n_robots, -1)
         index[ids] = np.arange(len(ids))
         controls: list[control.Control] = []
 
         def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
-            k = index[i]
-            if len(heard) != len(ids) - 1 or not (np.array_equal(heard, np.delete(ids, k))
-                                                  and np.array_equal(others, np.delete(P, k, 0))):
+            k = int(index[i])
+            if len(heard) != len(ids) - 1:
+                return None
+            z = np.ascontiguousarray(others).view(np.complex128).reshape(-1)
+            # the swarm but robot i: the slices before and after it (np.delete copied both)
+            if not ((heard[:k] == ids[:k]).all() and (heard[k:] == ids[k + 1:]).all()
+                    and (z[:k] == Z[:k]).all() and (z[k:] == Z[k + 1:]).all()):
                 return None
             if not controls:
                 controls.extend(control.full_knowledge_controls(P, self.law, self.grid))
