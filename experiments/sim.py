@@ -219,16 +219,30 @@ class _Simulation:
             return
         publishing = np.flatnonzero(own_col >= 0)
         admits[publishing, own_col[publishing]] = False
-        refused = others - admits.sum(axis=1)
+        admitted = admits.sum(axis=1)
+        refused = (others - admitted).tolist()
+        # every receiver's admitted poses gathered at once, row by row in publishing order (a
+        # boolean mask over the broadcast sender arrays: a tenth of the cost of np.nonzero);
+        # a receiver then gets slices, not three gathers of its own
+        bounds = np.concatenate([[0], np.cumsum(admitted)]).tolist()
+
+        def gather(a: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(a, admits.shape)[admits]
+
+        senders, sender_seqs = gather(ids), gather(seqs)
+        where_sent = gather(xy).view(float).reshape(-1, 2)
+        cols = None
         for row, robot in enumerate(robots):
             rx = robot.receiver
-            rx.out_of_range(int(refused[row]))
-            ok = np.flatnonzero(admits[row])
+            rx.out_of_range(refused[row])
+            a, b = bounds[row], bounds[row + 1]
             if rx.deterministic:
-                rx.hand_over(ids[ok], seqs[ok], t, xy[ok].view(float).reshape(-1, 2))
-            else:
-                for j in ok:
-                    robot.hear(poses[j], t)
+                rx.hand_over(senders[a:b], sender_seqs[a:b], t, where_sent[a:b])
+                continue
+            if cols is None:
+                cols = gather(np.arange(len(poses))).tolist()
+            for j in cols[a:b]:
+                robot.hear(poses[j], t)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
