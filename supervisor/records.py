@@ -334,8 +334,8 @@ class Recording:
         # ids as a numpy array: rerun converts a Python list of them ~100x slower
         rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
                                             class_ids=np.asarray(ids, np.uint16)))
-        for i in ids:
-            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(positions[i]))
+        for i, xy in zip(ids, pts.tolist()):  # floats from one tolist: a tuple() per robot was slower
+            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(xy))
         self._last = (t, ids)
         if t >= self._next_trail:
             self._next_trail = t + self._trail_every_s
@@ -388,6 +388,7 @@ class RunRecords:
         self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
         self._listings: dict[int, tuple[tuple[int, ...] | bytes, str]] = {}
+        self._id_texts = np.array([], dtype=object)  # str(j) at j, for listings of id arrays
 
     def _listing(self, i: int, neighbors: list[int] | np.ndarray) -> str:
         """Robot i's neighbours (a list or an array of ids) as the trajectory row writes them;
@@ -397,9 +398,17 @@ class RunRecords:
         key = neighbors.tobytes() if array else tuple(neighbors)
         last = self._listings.get(i)
         if last is None or last[0] != key:
-            ids = neighbors.tolist() if array else key
-            last = self._listings[i] = key, " ".join(map(str, ids))
+            last = self._listings[i] = key, self._ids_text(neighbors) if array else " ".join(map(str, key))
         return last[1]
+
+    def _ids_text(self, ids: np.ndarray) -> str:
+        """An id array's listing from a table of the ids' texts: 6x faster than str() of
+        each id, which made a 1000-robot run's first sample (999 ids a row) 0.1 s longer."""
+        top = int(ids.max(initial=-1)) + 1
+        if top > len(self._id_texts):
+            size = max(top, 2 * len(self._id_texts))
+            self._id_texts = np.array([str(j) for j in range(size)], dtype=object)
+        return " ".join(self._id_texts[ids].tolist())
 
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
                neighbors: dict[int, list[int] | np.ndarray], residual: float = math.nan,
