@@ -43,11 +43,18 @@ class Sampler:
         cells = control.voronoi_cells(P) if draw else None
         if math.isnan(self.H_initial):
             self.H_initial = self.H
-        now = {i: ((stamps or {}).get(i, t), np.asarray(positions[i], float)) for i in ids}
-        speed = max((float(np.linalg.norm(p - self._prev[i][1])) / (when - self._prev[i][0])
-                     for i, (when, p) in now.items()
-                     if i in self._prev and when > self._prev[i][0]), default=0.0)
-        self._prev.update(now)
+        stamps = stamps or {}
+        when = [stamps.get(i, t) for i in ids]
+        prev = [self._prev.get(i) for i in ids]
+        moved = [k for k, b in enumerate(prev) if b is not None and when[k] > b[0]]
+        speed = 0.0
+        if moved:
+            # over the swarm at once; the distance by the dot product np.linalg.norm takes
+            # (vecdot), so each robot's speed is the one norm() of its step gives
+            d = P[moved] - np.array([prev[k][1] for k in moved]).reshape(-1, 2)
+            dt = np.array([when[k] - prev[k][0] for k in moved])
+            speed = float((np.sqrt(np.vecdot(d, d)) / dt).max())
+        self._prev.update(zip(ids, zip(when, np.asarray(P, float))))
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=max(residuals.values(), default=math.nan), counters=counters,
                             cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)
