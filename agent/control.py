@@ -576,18 +576,22 @@ def cells_integrals(cells: Cells, P: np.ndarray, density: Density
     fans = np.maximum(cnt - 2, 0)
     cell = np.repeat(np.arange(n), fans)  # fan triangles (v_0, v_t, v_t+1) of every cell
     t = np.arange(len(cell)) - np.repeat(np.cumsum(fans) - fans, fans) + 1
-    a = np.column_stack([X[cell, 0], Y[cell, 0]])
-    e1 = np.column_stack([X[cell, t], Y[cell, t]]) - a
-    e2 = np.column_stack([X[cell, t + 1], Y[cell, t + 1]]) - a
+    # x and y apart, as contiguous (triangles, points) arrays: the same operations per element
+    # as on (triangles, points, 2), without strided passes over the last axis
+    ax, ay = X[cell, 0], Y[cell, 0]
+    e1x, e1y = X[cell, t] - ax, Y[cell, t] - ay
+    e2x, e2y = X[cell, t + 1] - ax, Y[cell, t + 1] - ay
     ref, rw = polygon_rule(REFERENCE_TRIANGLE, density.polygon_order)  # its points are the rule's
-    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    pts = a[:, None, :] + ref[None, :, :1] * e1[:, None, :] + ref[None, :, 1:] * e2[:, None, :]
-    w = twice_area[:, None] * rw[None, :] * density(pts.reshape(-1, 2)).reshape(len(cell), -1)
-    d = pts - P[cell][:, None, :]
+    twice_area = np.abs(e1x * e2y - e1y * e2x)
+    r0, r1 = ref[:, 0], ref[:, 1]
+    px = ax[:, None] + r0 * e1x[:, None] + r1 * e2x[:, None]
+    py = ay[:, None] + r0 * e1y[:, None] + r1 * e2y[:, None]
+    phi = density(np.column_stack([px.ravel(), py.ravel()])).reshape(len(cell), -1)
+    w = twice_area[:, None] * rw[None, :] * phi
+    dx, dy = px - P[cell, 0][:, None], py - P[cell, 1][:, None]
     mass = np.bincount(cell, w.sum(axis=1), minlength=n)
-    first = np.column_stack([np.bincount(cell, (w * pts[..., k]).sum(axis=1), minlength=n)
-                             for k in range(2)])
-    cost = 0.5 * np.bincount(cell, (w * (d * d).sum(axis=2)).sum(axis=1), minlength=n)
+    first = np.column_stack([np.bincount(cell, (w * q).sum(axis=1), minlength=n) for q in (px, py)])
+    cost = 0.5 * np.bincount(cell, (w * (dx * dx + dy * dy)).sum(axis=1), minlength=n)
     return mass, first, cost
 
 
