@@ -377,6 +377,32 @@ def test_full_knowledge_controls_are_each_robots_finish_to_the_bit(gauss60):
             assert (got.mass, got.residual, got.reach) == (want.mass, want.residual, want.reach)
 
 
+def test_cells_integrals_gauss_rule_is_the_interleaved_formula_to_the_bit():
+    # cells_integrals evaluates the Gauss rule on x and y apart; it must give exactly what the
+    # same rule on (triangles, points, 2) arrays gives (its form before), cells of 1-300 robots.
+    for n, seed in ((1, 0), (7, 1), (60, 2), (300, 3)):
+        P = np.random.default_rng(seed).uniform(0, 0.3 if seed == 2 else 1.0, size=(n, 2))
+        cells = C.tessellate(P)
+        X, Y, cnt = cells.x, cells.y, cells.count
+        fans = np.maximum(cnt - 2, 0)
+        cell = np.repeat(np.arange(n), fans)
+        t = np.arange(len(cell)) - np.repeat(np.cumsum(fans) - fans, fans) + 1
+        a = np.column_stack([X[cell, 0], Y[cell, 0]])
+        e1 = np.column_stack([X[cell, t], Y[cell, t]]) - a
+        e2 = np.column_stack([X[cell, t + 1], Y[cell, t + 1]]) - a
+        ref, rw = polygon_rule(C.REFERENCE_TRIANGLE, PAPER.polygon_order)
+        twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        pts = a[:, None, :] + ref[None, :, :1] * e1[:, None, :] + ref[None, :, 1:] * e2[:, None, :]
+        w = twice_area[:, None] * rw[None, :] * PAPER(pts.reshape(-1, 2)).reshape(len(cell), -1)
+        d = pts - P[cell][:, None, :]
+        mass = np.bincount(cell, w.sum(axis=1), minlength=n)
+        first = np.column_stack([np.bincount(cell, (w * pts[..., k]).sum(axis=1), minlength=n)
+                                 for k in range(2)])
+        cost = 0.5 * np.bincount(cell, (w * (d * d).sum(axis=2)).sum(axis=1), minlength=n)
+        for got, want in zip(C.cells_integrals(cells, P, PAPER), (mass, first, cost)):
+            assert got.tobytes() == want.tobytes()
+
+
 def test_potential_equilibrium_spacing():
     p = np.array([[0.4, 0.5], [0.6, 0.5]])
     law = C.Law("potential", gain=0.05)
