@@ -140,9 +140,10 @@ def _fmt(v):
     return v
 
 
-def _text(v) -> str:
-    """A number as :meth:`CsvLog.row` writes it."""
-    return str(_fmt(v))
+def _float_text(v: float) -> str:
+    """A float as :meth:`CsvLog.row` writes it (:func:`_fmt`), in one call: a trajectory
+    sample formats 3000 of them for 1000 robots."""
+    return repr(v) if math.isfinite(v) else ""
 
 
 class EventLog:
@@ -424,10 +425,10 @@ class RunRecords:
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
                          delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
-        when = _text(t)
+        when = str(_fmt(t))
         for i, p in positions.items():  # one sample's rows, flushed together
-            self.trajectories.plain_row([when, _text(i), _text(float(p[0])), _text(float(p[1])),
-                                         self._listing(i, neighbors[i])])
+            self.trajectories.plain_row([when, str(i), _float_text(float(p[0])),
+                                         _float_text(float(p[1])), self._listing(i, neighbors[i])])
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 
