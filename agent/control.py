@@ -321,14 +321,14 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
     for j in np.argsort(d2, kind="stable").tolist():
-        dj = float(d2[j])
+        dj = d2.item(j)  # item(): the same float as float(d2[j]), without a numpy scalar
         if dj < COINCIDENT:  # a twin: the half-plane y >= py if it has the lower id, else y <= py
             clipped = clip_halfplane(poly, 0.0, -1.0, -py) if j < before else \
                 clip_halfplane(poly, 0.0, 1.0, py)
         elif dj > 4.0 * reach2:
             break
         else:
-            ax, ay = float(a[j, 0]), float(a[j, 1])
+            ax, ay = a.item(j, 0), a.item(j, 1)
             clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
         if clipped is not poly:
             poly = clipped
@@ -551,6 +551,19 @@ def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[f
     return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
 
 
+def _cell_moments(poly: np.ndarray, density: Density) -> tuple[float, np.ndarray]:
+    """Mass and first moment of :func:`cell_integrals`, by the same operations, without the
+    cost integral a robot's step does not use."""
+    if len(poly) < 3:
+        return 0.0, np.zeros(2)
+    if density.uniform:
+        area, first, _ = polygon_moments(poly)
+        return area, first
+    pts, w = polygon_rule(poly, density.polygon_order)
+    w = w * density(pts)
+    return float(w.sum()), w @ pts
+
+
 def cells_integrals(cells: Cells, P: np.ndarray, density: Density
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`cell_integrals` of every cell at once: mass (n,), first moment (n, 2) and cost (n,).
@@ -702,8 +715,7 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid,
     if law.kind == "potential":
         return _potential_control(law, own, neighbours)
     if law.voronoi:
-        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours, before), own,
-                                         grid.density)
+        mass, first = _cell_moments(voronoi_cell(own, neighbours, before), grid.density)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
     if law.alpha == -1.0:
