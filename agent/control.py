@@ -321,14 +321,14 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
     for j in np.argsort(d2, kind="stable").tolist():
-        dj = float(d2[j])
+        dj = d2.item(j)  # item(): the same float as float(d2[j]), without a numpy scalar
         if dj < COINCIDENT:  # a twin: the half-plane y >= py if it has the lower id, else y <= py
             clipped = clip_halfplane(poly, 0.0, -1.0, -py) if j < before else \
                 clip_halfplane(poly, 0.0, 1.0, py)
         elif dj > 4.0 * reach2:
             break
         else:
-            ax, ay = float(a[j, 0]), float(a[j, 1])
+            ax, ay = a.item(j, 0), a.item(j, 1)
             clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
         if clipped is not poly:
             poly = clipped
@@ -551,6 +551,19 @@ def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[f
     return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
 
 
+def _cell_moments(poly: np.ndarray, density: Density) -> tuple[float, np.ndarray]:
+    """Mass and first moment of :func:`cell_integrals`, by the same operations, without the
+    cost integral a robot's step does not use."""
+    if len(poly) < 3:
+        return 0.0, np.zeros(2)
+    if density.uniform:
+        area, first, _ = polygon_moments(poly)
+        return area, first
+    pts, w = polygon_rule(poly, density.polygon_order)
+    w = w * density(pts)
+    return float(w.sum()), w @ pts
+
+
 def cells_integrals(cells: Cells, P: np.ndarray, density: Density
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`cell_integrals` of every cell at once: mass (n,), first moment (n, 2) and cost (n,).
@@ -576,26 +589,48 @@ def cells_integrals(cells: Cells, P: np.ndarray, density: Density
     fans = np.maximum(cnt - 2, 0)
     cell = np.repeat(np.arange(n), fans)  # fan triangles (v_0, v_t, v_t+1) of every cell
     t = np.arange(len(cell)) - np.repeat(np.cumsum(fans) - fans, fans) + 1
-    a = np.column_stack([X[cell, 0], Y[cell, 0]])
-    e1 = np.column_stack([X[cell, t], Y[cell, t]]) - a
-    e2 = np.column_stack([X[cell, t + 1], Y[cell, t + 1]]) - a
+    # x and y apart, as contiguous (triangles, points) arrays: the same operations per element
+    # as on (triangles, points, 2), without strided passes over the last axis
+    ax, ay = X[cell, 0], Y[cell, 0]
+    e1x, e1y = X[cell, t] - ax, Y[cell, t] - ay
+    e2x, e2y = X[cell, t + 1] - ax, Y[cell, t + 1] - ay
     ref, rw = polygon_rule(REFERENCE_TRIANGLE, density.polygon_order)  # its points are the rule's
-    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    pts = a[:, None, :] + ref[None, :, :1] * e1[:, None, :] + ref[None, :, 1:] * e2[:, None, :]
-    w = twice_area[:, None] * rw[None, :] * density(pts.reshape(-1, 2)).reshape(len(cell), -1)
-    d = pts - P[cell][:, None, :]
+    twice_area = np.abs(e1x * e2y - e1y * e2x)
+    r0, r1 = ref[:, 0], ref[:, 1]
+    px = ax[:, None] + r0 * e1x[:, None] + r1 * e2x[:, None]
+    py = ay[:, None] + r0 * e1y[:, None] + r1 * e2y[:, None]
+    phi = density(np.column_stack([px.ravel(), py.ravel()])).reshape(len(cell), -1)
+    w = twice_area[:, None] * rw[None, :] * phi
+    dx, dy = px - P[cell, 0][:, None], py - P[cell, 1][:, None]
     mass = np.bincount(cell, w.sum(axis=1), minlength=n)
-    first = np.column_stack([np.bincount(cell, (w * pts[..., k]).sum(axis=1), minlength=n)
-                             for k in range(2)])
-    cost = 0.5 * np.bincount(cell, (w * (d * d).sum(axis=2)).sum(axis=1), minlength=n)
+    first = np.column_stack([np.bincount(cell, (w * q).sum(axis=1), minlength=n) for q in (px, py)])
+    cost = 0.5 * np.bincount(cell, (w * (dx * dx + dy * dy)).sum(axis=1), minlength=n)
     return mass, first, cost
+
+
+_last_integrals: tuple[Cells, Density, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+
+def voronoi_integrals(P: np.ndarray, density: Density) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`cells_integrals` of :func:`tessellate` (P), read-only. The last configuration's
+    are kept with its cells, so H_V sampled at an instant and the full-knowledge steps taken
+    then share one pass (a Gauss rule over 1000 cells is ~20 ms)."""
+    global _last_integrals
+    P = np.asarray(P, float).reshape(-1, 2)
+    cells = tessellate(P)  # the same object for the same P, hence the identity test
+    if _last_integrals is not None and _last_integrals[0] is cells and _last_integrals[1] is density:
+        return _last_integrals[2]
+    out = cells_integrals(cells, P, density)
+    for a in out:
+        a.flags.writeable = False
+    _last_integrals = cells, density, out
+    return out
 
 
 def voronoi_cost(P: np.ndarray, density: Density) -> float:
     """H_V = sum_i int_{V_i} |q - p_i|^2 / 2 phi dq on exact cells (:func:`tessellate`, which
     a caller drawing the same configuration's cells shares)."""
-    P = np.asarray(P, float).reshape(-1, 2)
-    return float(cells_integrals(tessellate(P), P, density)[2].sum())
+    return float(voronoi_integrals(P, density)[2].sum())
 
 
 # ---- potential field herding (8)-(10) -----------------------------------------------------
@@ -643,6 +678,22 @@ def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
     return Control(u, float(mass), centroid, residual, REACH["coverage"] * residual)
 
 
+def _finish_all(law: Law, P: np.ndarray, mass: np.ndarray, first: np.ndarray) -> list[Control]:
+    """:func:`_finish` of every robot, in numpy over the swarm with the same arithmetic per
+    element; the residual by the dot product that np.linalg.norm takes (``vecdot``: summing the
+    squares instead differs in the last bit for ~8 % of vectors), so each Control is _finish's."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centroid = np.where(mass[:, None] > 0, first / mass[:, None], P)
+    if law.step == "lloyd":
+        u = law.gain * (centroid - P)
+    else:
+        u = law.gain * (first - mass[:, None] * P)
+    d = centroid - P
+    residual = np.sqrt(np.vecdot(d, d))
+    reach = REACH["coverage"] * residual
+    return [Control(*c) for c in zip(u, mass.tolist(), centroid, residual.tolist(), reach.tolist())]
+
+
 def _potential_control(law: Law, p: np.ndarray, others: np.ndarray) -> Control:
     v, stiffness = _potential(p, others)
     residual = float(np.linalg.norm(v)) / stiffness if stiffness > 0 else 0.0
@@ -664,8 +715,7 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid,
     if law.kind == "potential":
         return _potential_control(law, own, neighbours)
     if law.voronoi:
-        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours, before), own,
-                                         grid.density)
+        mass, first = _cell_moments(voronoi_cell(own, neighbours, before), grid.density)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
     if law.alpha == -1.0:
@@ -680,7 +730,7 @@ def _moments(P: np.ndarray, law: Law, grid: Grid) -> tuple[np.ndarray, np.ndarra
     """Every robot's cell mass (n,) and first moment (n, 2) with full knowledge: exact cells for
     Voronoi, one shared pass over the grid for the mixing law."""
     if law.voronoi:
-        mass, first, _ = cells_integrals(tessellate(P), P, grid.density)
+        mass, first, _ = voronoi_integrals(P, grid.density)
         return mass, first
     return mixing_moments(P, grid.x, grid.y, grid.weights, law.alpha, slice(None), law.prior_w)
 
@@ -695,7 +745,7 @@ def full_knowledge_controls(P: np.ndarray, law: Law, grid: Grid) -> list[Control
     if law.kind == "potential":
         return [_potential_control(law, P[i], np.delete(P, i, axis=0)) for i in range(len(P))]
     mass, first = _moments(P, law, grid)
-    return [_finish(law, P[i], mass[i], first[i]) for i in range(len(P))]
+    return _finish_all(law, P.reshape(-1, 2), mass, first)
 
 
 def all_controls(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
@@ -730,11 +780,32 @@ def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float,
     :class:`Control`'s: the step then cannot overshoot), kept inside Q. Works on (2,) or (n, 2)
     with ``reach`` a scalar or (n,)."""
     u = np.asarray(u, float)
+    if u.shape == (2,) and np.shape(p) == (2,) and np.ndim(reach) == 0:
+        return _integrate_one(p, u, dt, max_speed, float(reach))
     step = np.sqrt((u * u).sum(axis=-1, keepdims=True)) * dt
     longest = np.minimum(max_speed * dt, np.asarray(reach, float)[..., None])
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(step > longest, longest / step, 1.0)
     return np.clip(p + u * scale * dt, 0.0, 1.0)
+
+
+def _integrate_one(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float, reach: float
+                   ) -> np.ndarray:
+    """:func:`integrate` of one robot in plain floats (a robot's tick calls it: numpy's
+    per-call cost was ~10 us of it), with numpy's arithmetic: the same operations in the same
+    order, NaN propagating through the min as in np.minimum."""
+    (px, py), (ux, uy) = p.tolist(), u.tolist()
+    step = math.sqrt(ux * ux + uy * uy) * dt
+    cap = max_speed * dt
+    longest = math.nan if cap != cap or reach != reach else min(cap, reach)  # as np.minimum
+    scale = longest / step if step > longest else 1.0
+    return np.array([_clip01(px + ux * scale * dt), _clip01(py + uy * scale * dt)])
+
+
+def _clip01(x: float) -> float:
+    """np.clip(x, 0.0, 1.0) of a float, as numpy gives it: NaN and -0.0 stay what they are."""
+    x = 0.0 if x < 0.0 else x
+    return 1.0 if x > 1.0 else x
 
 
 def initial_positions(n: int, seed: int, initial) -> np.ndarray:

@@ -172,14 +172,21 @@ class _Simulation:
             return None
         ids = np.fromiter(self.robots, int, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
+        Z = P.view(np.complex128).reshape(-1)  # a position per element, compared in one pass
         index = np.full(self.cfg.swarm.n_robots, -1)
         index[ids] = np.arange(len(ids))
         controls: list[control.Control] = []
 
         def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
-            k = index[i]
-            if len(heard) != len(ids) - 1 or not (np.array_equal(heard, np.delete(ids, k))
-                                                  and np.array_equal(others, np.delete(P, k, 0))):
+            k = int(index[i])
+            if len(heard) != len(ids) - 1:
+                return None
+            z = np.ascontiguousarray(others).view(np.complex128).reshape(-1)
+            # the swarm but robot i: the slices before and after it (np.delete copied both);
+            # no element differs, counted in C (.all() costs 3x more in Python overhead)
+            differ = np.count_nonzero
+            if (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
+                    or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:])):
                 return None
             if not controls:
                 controls.extend(control.full_knowledge_controls(P, self.law, self.grid))
@@ -214,16 +221,30 @@ class _Simulation:
             return
         publishing = np.flatnonzero(own_col >= 0)
         admits[publishing, own_col[publishing]] = False
-        refused = others - admits.sum(axis=1)
+        admitted = admits.sum(axis=1)
+        refused = (others - admitted).tolist()
+        # every receiver's admitted poses gathered at once, row by row in publishing order (a
+        # boolean mask over the broadcast sender arrays: a tenth of the cost of np.nonzero);
+        # a receiver then gets slices, not three gathers of its own
+        bounds = np.concatenate([[0], np.cumsum(admitted)]).tolist()
+
+        def gather(a: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(a, admits.shape)[admits]
+
+        senders, sender_seqs = gather(ids), gather(seqs)
+        where_sent = gather(xy).view(float).reshape(-1, 2)
+        cols = None
         for row, robot in enumerate(robots):
             rx = robot.receiver
-            rx.out_of_range(int(refused[row]))
-            ok = np.flatnonzero(admits[row])
+            rx.out_of_range(refused[row])
+            a, b = bounds[row], bounds[row + 1]
             if rx.deterministic:
-                rx.hand_over(ids[ok], seqs[ok], t, xy[ok].view(float).reshape(-1, 2))
-            else:
-                for j in ok:
-                    robot.hear(poses[j], t)
+                rx.hand_over(senders[a:b], sender_seqs[a:b], t, where_sent[a:b])
+                continue
+            if cols is None:
+                cols = gather(np.arange(len(poses))).tolist()
+            for j in cols[a:b]:
+                robot.hear(poses[j], t)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
@@ -249,7 +270,7 @@ class _Simulation:
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
         counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used() for i in pos}, counters)
+        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos}, counters)
         return self.conv.update(t, residuals)
 
     def _inject(self, failure, t: float) -> None:

@@ -120,6 +120,13 @@ class CsvLog:
         if flush:
             self.flush()
 
+    def plain_row(self, cells: list[str]) -> None:
+        """Add a row (unflushed) of two or more cells already written as text that needs no
+        quoting (no comma, quote or line break: numbers, ids separated by spaces), exactly as
+        csv.writer writes it, but without its pass over every character: that pass was most
+        of a trajectory row's cost when the row lists 999 neighbour ids."""
+        self._out.add(",".join(cells) + "\r\n")
+
     def flush(self) -> None:
         self._out.flush()
 
@@ -131,6 +138,12 @@ def _fmt(v):
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ""
     return v
+
+
+def _float_text(v: float) -> str:
+    """A float as :meth:`CsvLog.row` writes it (:func:`_fmt`), in one call: a trajectory
+    sample formats 3000 of them for 1000 robots."""
+    return repr(v) if math.isfinite(v) else ""
 
 
 class EventLog:
@@ -322,8 +335,8 @@ class Recording:
         # ids as a numpy array: rerun converts a Python list of them ~100x slower
         rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
                                             class_ids=np.asarray(ids, np.uint16)))
-        for i in ids:
-            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(positions[i]))
+        for i, xy in zip(ids, pts.tolist()):  # floats from one tolist: a tuple() per robot was slower
+            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(xy))
         self._last = (t, ids)
         if t >= self._next_trail:
             self._next_trail = t + self._trail_every_s
@@ -375,22 +388,35 @@ class RunRecords:
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
         self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
-        self._listings: dict[int, tuple[tuple[int, ...], str]] = {}
+        self._listings: dict[int, tuple[tuple[int, ...] | bytes, str]] = {}
+        self._id_texts = np.array([], dtype=object)  # str(j) at j, for listings of id arrays
 
-    def _listing(self, i: int, neighbors: list[int]) -> str:
-        """Robot i's neighbours as the trajectory row writes them; a set that did not change
-        since the previous sample (most of them) is not formatted again."""
-        key = tuple(neighbors)
+    def _listing(self, i: int, neighbors: list[int] | np.ndarray) -> str:
+        """Robot i's neighbours (a list or an array of ids) as the trajectory row writes them;
+        a set that did not change since the previous sample (most of them) is not formatted
+        again. An array is compared by its bytes: a tuple of 999 ids costs 100 times more."""
+        array = isinstance(neighbors, np.ndarray)
+        key = neighbors.tobytes() if array else tuple(neighbors)
         last = self._listings.get(i)
         if last is None or last[0] != key:
-            last = self._listings[i] = key, " ".join(map(str, key))
+            last = self._listings[i] = key, self._ids_text(neighbors) if array else " ".join(map(str, key))
         return last[1]
 
+    def _ids_text(self, ids: np.ndarray) -> str:
+        """An id array's listing from a table of the ids' texts: 6x faster than str() of
+        each id, which made a 1000-robot run's first sample (999 ids a row) 0.1 s longer."""
+        top = int(ids.max(initial=-1)) + 1
+        if top > len(self._id_texts):
+            size = max(top, 2 * len(self._id_texts))
+            self._id_texts = np.array([str(j) for j in range(size)], dtype=object)
+        return " ".join(self._id_texts[ids].tolist())
+
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
-               neighbors: dict[int, list[int]], residual: float = math.nan,
+               neighbors: dict[int, list[int] | np.ndarray], residual: float = math.nan,
                counters: dict | None = None, cells=None, edges=None) -> None:
         """One row of metrics (message counts and delays from ``counters``, merged over the
-        robots), one trajectory row per robot, and the same state in the recording."""
+        robots), one trajectory row per robot (its neighbours a list or an array of ids), and
+        the same state in the recording."""
         counters = counters or {}
         mean, std = delay_mean_std(counters)
         p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
@@ -399,9 +425,10 @@ class RunRecords:
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,
                          delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
+        when = str(_fmt(t))
         for i, p in positions.items():  # one sample's rows, flushed together
-            self.trajectories.row(flush=False, t=t, id=i, x=float(p[0]), y=float(p[1]),
-                                  neighbors=self._listing(i, neighbors[i]))
+            self.trajectories.plain_row([when, str(i), _float_text(float(p[0])),
+                                         _float_text(float(p[1])), self._listing(i, neighbors[i])])
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 
