@@ -104,6 +104,9 @@ def _sim(args) -> int:
     return 0
 
 
+RELAY_HINT_ROBOTS = 50  # from here on, two cores ran out first without a relay (docs/benchmarks.md)
+
+
 def _run(args) -> int:
     from swarm_emulator.experiments import figures, runner
 
@@ -122,6 +125,9 @@ def _run(args) -> int:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
+    if cfg.swarm.n_robots >= RELAY_HINT_ROBOTS and not args.relay:
+        print(f"swarm run: {cfg.swarm.n_robots} robots without --relay: every pose travels as a "
+              "message of its own, which saturates a small machine (README, Scale)", file=sys.stderr)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
           file=sys.stderr)
