@@ -14,7 +14,8 @@ advances by events:
   robot first takes in what its receiver released since its previous tick, each message at the
   poll instant a robot process would have taken it in (the first multiple of
   ``network.poll_ms`` after the previous tick at or after its release time, so measured delays
-  include the polling granularity as they do in a process), then obeys the commands sent to it
+  include the polling granularity as they do in a robot process without ``--relay``; a relayed
+  robot stamps arrivals and measures none), then obeys the commands sent to it
   by then, then steps, and every robot publishes after all have stepped.
 
 A sample and a tick at the same instant happen in that order: the supervisor sees the positions
