@@ -1,7 +1,7 @@
 """How the multi-process emulator scales with the number of robot processes, next to raw zenoh.
 
     python benchmarks/bench_scale.py [--sizes 10,30,50,100,150,200] [--ranges full,0.3]
-                                     [--extra 200@0.2] [--transports direct,relay]
+                                     [--extra 200@0.2] [--transports relay]
                                      [--duration 20] [--out DIR] [--no-floor]
 
 Each cell is a real ``swarm run`` (its own router, the supervisor, one process per robot, all on
@@ -16,9 +16,10 @@ long over. Per cell it prints
 * CPU of a robot process (mean, in % of one core), its RSS, the supervisor's and the router's CPU,
 * the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive.
 
-Each cell runs once per transport: ``direct`` (each pose its own zenoh message to every robot
-that subscribes to it) and ``relay`` (``swarm run --relay``: a slot's poses in one message,
-``netmodel.relay``; the relay's CPU is printed next to the router's).
+Each cell runs once per transport of ``--transports``: ``relay`` (the default; ``swarm run
+--relay``: a slot's poses in one message, ``netmodel.relay``; the relay's CPU is printed next to
+the router's) and ``direct`` (``swarm run``: each pose its own zenoh message to every robot that
+subscribes to it). One transport takes about 9 minutes, both about 18.
 
 Once a size fails for a topology, the larger sizes of that topology are not run (each would
 spend its start-up timeout collapsing); the ``--extra`` cells always are.
@@ -239,7 +240,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="10,30,50,100,150,200", help="robot counts (comma-separated)")
     parser.add_argument("--ranges", default="full,0.3", help="'full' and/or network.range values")
     parser.add_argument("--extra", default="200@0.2", help="more cells N@RANGE, comma-separated ('' for none)")
-    parser.add_argument("--transports", default="direct,relay",
+    parser.add_argument("--transports", default="relay",
                         help="'direct' (every pose its own message) and/or 'relay' (swarm run --relay)")
     parser.add_argument("--duration", type=float, default=20.0, help="run time of each cell, seconds")
     parser.add_argument("--floor-duration", type=float, default=8.0, help="measured seconds of each floor cell")
