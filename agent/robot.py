@@ -105,7 +105,8 @@ def next_deadline(deadline: float, now: float, period: float) -> tuple[float, bo
 
 
 class Robot:
-    """The zenoh driver of a :class:`RobotLogic`: wall clock, ring channels, liveliness."""
+    """The zenoh driver of a :class:`RobotLogic`: wall clock, ring channels (direct) or
+    stamping callbacks (relayed), liveliness."""
 
     def __init__(self, logic: RobotLogic, keys: session.Keys, z: zenoh.Session, stop: threading.Event,
                  relay: bool = False):
@@ -120,7 +121,7 @@ class Robot:
         self._counters_due = -math.inf
         # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
-        # wake-up costs 30-60 us of CPU (docs/benchmarks.md), more than a relayed slot's decode.
+        # wake-up costs 30-60 us of CPU (docs/middleware.md), and polling made 200 a second.
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None

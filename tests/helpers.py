@@ -1,6 +1,7 @@
 """What several test modules share."""
 
 import sys
+import time
 
 import numpy as np
 
@@ -30,3 +31,12 @@ def binomial_interval(n: int, p: float, confidence: float) -> tuple[int, int]:
     lo = int(np.flatnonzero(below <= tail).max())
     hi = int(np.flatnonzero(above <= tail).min())
     return lo, hi
+
+
+def wait_for(predicate, timeout, what):
+    """Poll ``predicate`` every 20 ms until it holds; fail naming ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)

@@ -22,7 +22,7 @@ from swarm_emulator.experiments import runner
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import GRID3, binomial_interval, swarm_cli
+from helpers import GRID3, binomial_interval, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -41,14 +41,6 @@ def emulate(tmp_path, overrides, **kw):
 def spawn(*args, **kw):
     """A CLI process in its own session, as the runner starts them (so stop_all can end its group)."""
     return subprocess.Popen(swarm_cli(*args), start_new_session=True, **kw)
-
-
-def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
 
 
 # A tolerance no run reaches: a few robots converge within seconds, and a test that breaks a

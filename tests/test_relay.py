@@ -1,6 +1,5 @@
 """Runs whose robots take their neighbours' poses from relays (``swarm run --relay``)."""
 
-import csv
 import json
 import math
 import os
@@ -16,42 +15,10 @@ import zenoh
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
-from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
-from helpers import GRID3, swarm_cli
+from helpers import swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
-
-
-def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
-
-
-def test_a_relayed_run_over_two_routers_matches_the_simulation(tmp_path):
-    # the scenario and the bound of the one-router, direct comparison in test_emulator
-    start = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
-    cfg = C.load(None, ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
-                        'environment.density="uniform"', f"swarm.initial={start.tolist()}",
-                        "run.tolerance=1e-3", "run.duration_s=40"])
-    emu = runner.run(cfg, tmp_path / "emu", routers=2, relay=True)
-    (tmp_path / "sim").mkdir()
-    ref = simulate(cfg, tmp_path / "sim")
-    assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
-    a = np.array([emu["final_positions"][str(i)] for i in range(9)])
-    b = np.array([ref["final_positions"][str(i)] for i in range(9)])
-    assert np.abs(a - b).max() < 0.02
-    assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["delay_mean_ms"] > 0
-    procs = json.loads((tmp_path / "emu" / "pids.json").read_text())
-    assert [name for name in procs if name.startswith("relay")] == ["relay 0", "relay 1"]
-    with open(tmp_path / "emu" / "trajectories.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    final = {int(r["id"]): set(map(int, r["neighbors"].split())) for r in rows if r["t"] == rows[-1]["t"]}
-    # relay k forwards the robots of router k only: each robot heard from both relays
-    assert all(final[i] == set(range(9)) - {i} for i in range(9))
 
 
 def test_a_relay_that_dies_fails_the_run_and_is_named(tmp_path):
