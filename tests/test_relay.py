@@ -68,7 +68,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
         thread.start()
         keys = session.Keys("fuzz")
         with zenoh.open(session.config("client", connect=[endpoint])) as z:
-            live = z.liveliness().declare_subscriber(f"swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
+            live = z.liveliness().declare_subscriber("swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
                                                      history=True)
             up = set()
             wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
