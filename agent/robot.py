@@ -51,7 +51,7 @@ from swarm_emulator.agent.logic import RobotLogic
 from swarm_emulator.agent.settings import RobotScenario
 from swarm_emulator.netmodel import session, spatial, wire
 
-EXIT_WATCHDOG = 3
+EXIT_WATCHDOG = session.EXIT_WATCHDOG
 PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadline)
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # Robots are the load of a run; the router, the relays and the supervisor carry it. When the

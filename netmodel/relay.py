@@ -1,4 +1,4 @@
-"""A relay per router: ``swarm relay --run RUN --connect EP --robots N [--share K/OF]``.
+"""A relay per router: ``swarm relay --run RUN --connect EP --config FILE [--share K/OF]``.
 
 Every robot puts its own pose on its own key, ten times a second, and on the full topology each
 of those reaches every other robot as a message of its own: n^2 deliveries a period, each one a
@@ -7,7 +7,9 @@ first (docs/benchmarks.md: 100 bare zenoh clients with that fan-out saw 0.66 s o
 tick in phase slots (``agent.robot.first_deadline``), so the poses of a slot are put within a
 millisecond or two of each other; the relay subscribes to all of them, waits ``FLUSH_S`` after
 the first pose of a burst, and puts the burst as one message (``wire.encode_poses``, columns a
-robot decodes in a few numpy calls). A robot then receives a handful of messages a period
+robot decodes in a few numpy calls), a robot at most once in a message (should two of its
+poses meet in one burst, on a starved machine, the later goes in a second message, so that every
+pose still reaches the network model, in order). A robot then receives a handful of messages a period
 instead of n - 1, and its network model still decides every link (range, loss, delay) for every
 pose in them, exactly as for poses that came one by one (``Receiver.offer_batch``).
 
@@ -34,17 +36,14 @@ from swarm_emulator.netmodel import session, wire
 
 FLUSH_S = 0.002  # how long a burst gathers after its first pose (a slot's puts spread ~1 ms)
 REPORT_EVERY_S = 1.0
-EXIT_WATCHDOG = 3
 
 
 def main(n_robots: int, run: str, connect: list[str], share: tuple[int, int], watchdog_s: float,
          startup_timeout_s: float, connect_timeout_s: float, auth=None) -> int:
-    k, of = share
-    if not 0 <= k < of:
-        print(f"relay: --share {k}/{of}: K must be in [0, {of})", file=sys.stderr)
-        return 2
+    """Relay ``share`` = (K, OF), 0 <= K < OF (the CLI checks it), until stopped; returns the
+    exit status."""
     stop = session.stop_on_signals()
-    z = session.open_client(connect, connect_timeout_s, f"relay {k}", auth)
+    z = session.open_client(connect, connect_timeout_s, f"relay {share[0]}", auth)
     if z is None:
         return 1
     with z:
@@ -59,7 +58,6 @@ class Relay:
         self.inbox: list[tuple[bytes, str]] = []
         self.burst = threading.Event()
         self.counts: dict[str, int] = {}
-        self.forwarded = 0
 
     def _arrived(self, sample: zenoh.Sample) -> None:
         # in zenoh's thread: only take the bytes and wake the loop
@@ -88,7 +86,7 @@ class Relay:
                 if quiet > (watchdog_s if heard else startup_timeout_s):
                     print(f"relay {self.k}: no word from the supervisor for {quiet:.1f} s; exiting",
                           file=sys.stderr)
-                    return EXIT_WATCHDOG
+                    return session.EXIT_WATCHDOG
                 if now >= report_due:
                     report_due = now + REPORT_EVERY_S
                     report.put(wire.encode_relay_report(self.counts))
@@ -99,17 +97,22 @@ class Relay:
                 entity.undeclare()
 
     def _forward(self, out: zenoh.Publisher) -> None:
-        """Validate what arrived and put it on as batches."""
+        """Validate what arrived and put it on as batches, each holding a robot at most once
+        (a robot's n-th pose of the burst goes in the n-th batch, so batches keep send order)."""
         got = self.inbox[:]
         del self.inbox[:len(got)]  # the callback may have appended meanwhile: keep those
-        batch: list[wire.Pose] = []
+        batches: list[list[wire.Pose]] = []
+        times: dict[int, int] = {}  # robot -> its poses so far in this burst
         for payload, key in got:
             pose = wire.parse_pose(payload, self.n, key_id=session.key_id(key))
             if isinstance(pose, wire.Refusal):
                 name = wire.refusal_key("pose", pose)
                 self.counts[name] = self.counts.get(name, 0) + 1
             elif pose.id % self.of == self.k:  # another relay forwards the others' robots
-                batch.append(pose)
-        for i in range(0, len(batch), wire.MAX_BATCH):
-            out.put(wire.encode_poses(batch[i:i + wire.MAX_BATCH]))
-        self.forwarded += len(batch)
+                n = times[pose.id] = times.get(pose.id, -1) + 1
+                if n == len(batches):
+                    batches.append([])
+                batches[n].append(pose)
+        for batch in batches:
+            for i in range(0, len(batch), wire.MAX_BATCH):
+                out.put(wire.encode_poses(batch[i:i + wire.MAX_BATCH]))

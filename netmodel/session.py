@@ -62,6 +62,10 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     return conf
 
 
+# The exit status of a robot or relay that gave up on a silent supervisor (its watchdog); the
+# runner tells such an exit from a crash by it.
+EXIT_WATCHDOG = 3
+
 # The supervisor's commands (its heartbeat among them) go ahead of the poses and reports that
 # share a robot's link: zenoh keeps one queue per priority on every link, and express skips the
 # wait for a batch. A robot whose link is backed up with poses then still hears its supervisor

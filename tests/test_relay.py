@@ -119,3 +119,25 @@ def test_a_robot_takes_in_its_relayed_slots_at_once_as_it_would_one_by_one(late)
     assert merged.used() == alone.used() and len(merged.used()) > 0
     assert np.array_equal(merged._nb_pos, alone._nb_pos) and np.array_equal(merged._nb_seq, alone._nb_seq)
     assert merged.counters() == alone.counters()
+
+
+def test_a_relay_puts_a_robot_at_most_once_in_a_message():
+    # two poses of robot 1 in one burst (a starved relay): the later goes in a second message,
+    # so every batch holds each robot once and the batches keep send order; a bad pose is
+    # counted, and robot 2 belongs to the other relay of two
+    from swarm_emulator.netmodel.relay import Relay
+
+    keys, put = session.Keys("t"), []
+    relay = Relay(6, keys, None, (1, 2), threading.Event())
+    for pose in (wire.Pose(1, 4, 1.0, (0.1, 0.1)), wire.Pose(5, 4, 1.0, (0.5, 0.5)),
+                 wire.Pose(1, 5, 1.1, (0.2, 0.2)), wire.Pose(2, 5, 1.1, (0.3, 0.3))):
+        relay.inbox.append((wire.encode_pose(pose.id, pose.seq, pose.t, pose.p), keys.pose(pose.id)))
+    relay.inbox.append((b"\x00", keys.pose(1)))
+
+    class Out:
+        def put(self, payload):
+            put.append(wire.parse_poses(payload, 6)[0])
+
+    relay._forward(Out())
+    assert [(b.ids.tolist(), b.seqs.tolist()) for b in put] == [([1, 5], [4, 4]), ([1], [5])]
+    assert relay.counts == {"refused_pose_malformed": 1} and relay.inbox == []
