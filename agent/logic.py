@@ -23,7 +23,7 @@ from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.settings import RobotScenario
 from swarm_emulator.netmodel import wire
-from swarm_emulator.netmodel.link import Batch, Receiver
+from swarm_emulator.netmodel.link import Receiver
 
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
 # (robot id, neighbour ids, their positions) -> that view's control, if the driver has it
@@ -110,9 +110,10 @@ class RobotLogic:
                 self._nb_heard[d.sender] = now
                 self._nb_pos[d.sender] = d.position
         for b in self.receiver.release_bulk(now):
-            newer = b.seqs > self._nb_seq[b.senders]  # one per sender in a batch
-            if not newer.all():
-                b = Batch(b.senders[newer], b.seqs[newer], b.positions[newer], 0.0, 0.0)
+            # no seq test: a batch holds a sender at most once (the simulator's hand-over, a
+            # relay's message), batches are released in the order they were sent and one
+            # fixed delay keeps a sender's releases in its send order, so each pose in a batch
+            # is its sender's newest yet
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
             self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)

@@ -73,7 +73,7 @@ import numpy as np
 from swarm_emulator.netmodel.settings import NetworkConfig
 from swarm_emulator.netmodel.delay import Constant, delay_from_config
 from swarm_emulator.netmodel.loss import LossModel, loss_from_config
-from swarm_emulator.netmodel.topology import (Disk, Full, KNearest, Point, admit_matrix, distance,
+from swarm_emulator.netmodel.topology import (KNearest, Point, admit_matrix, admits_all, distance,
                                               topology_from_config)
 
 Decision = Literal["self", "range", "loss", "queued"]
@@ -128,8 +128,7 @@ class Receiver:
         self.net = net
         self._topology = topology_from_config(net)
         self._knn = isinstance(self._topology, KNearest)
-        self._everyone = isinstance(self._topology, Full) or (isinstance(self._topology, Disk)
-                                                              and self._topology.range is None)
+        self._everyone = admits_all(self._topology)
         self._new_loss = loss_from_config(net)
         self._lossless = self._new_loss().lossless
         self._delay = delay_from_config(net)
@@ -236,21 +235,17 @@ class Receiver:
             keep = ~mine
             senders, seqs, sent_at, positions, now = (senders[keep], seqs[keep], sent_at[keep],
                                                       positions[keep], now[keep])
-        if len(senders) and senders.max() >= self.n_robots or len(senders) and senders.min() < 0:
+        if len(senders) and (senders.min() < 0 or senders.max() >= self.n_robots):
             raise ValueError(f"sender ids outside [0, {self.n_robots})")
         self._received += len(senders)
-        if self._knn:
-            for j in range(len(senders)):
-                self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
-                               (float(positions[j, 0]), float(positions[j, 1])), own_pos, float(now[j]))
-            return
-        admits = None if self._everyone else admit_matrix(
-            self._topology, np.array([self.robot_id]), senders, np.asarray(own_pos, float).reshape(1, 2),
-            positions)[0]
-        if admits is not None and not admits.all():
-            self._dropped_range += int(len(senders) - admits.sum())
-            senders, seqs, sent_at, positions, now = (senders[admits], seqs[admits], sent_at[admits],
-                                                      positions[admits], now[admits])
+        # knn ranks at release, so only a range (or a graph) is decided here
+        if not (self._knn or self._everyone):
+            admits = admit_matrix(self._topology, np.array([self.robot_id]), senders,
+                                  np.asarray(own_pos, float).reshape(1, 2), positions)[0]
+            if not admits.all():
+                self._dropped_range += int(len(senders) - admits.sum())
+                senders, seqs, sent_at, positions, now = (senders[admits], seqs[admits], sent_at[admits],
+                                                          positions[admits], now[admits])
         if not len(senders):
             return
         if self.deterministic:

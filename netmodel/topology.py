@@ -111,6 +111,11 @@ class Graph:
         return (min(receiver, sender), max(receiver, sender)) in self.edges
 
 
+def admits_all(topology: Topology) -> bool:
+    """Whether ``topology`` admits every sender whatever the positions (no range, no ranking)."""
+    return isinstance(topology, Full) or (isinstance(topology, Disk) and topology.range is None)
+
+
 def admit_matrix(topology: Topology, receivers: np.ndarray, senders: np.ndarray,
                  receiver_pos: np.ndarray, sender_pos: np.ndarray) -> np.ndarray | None:
     """``A[r, s]``: does receiver ``receivers[r]`` at ``receiver_pos[r]`` admit sender
@@ -124,7 +129,7 @@ def admit_matrix(topology: Topology, receivers: np.ndarray, senders: np.ndarray,
     exactly.
     """
     shape = (len(receivers), len(senders))
-    if isinstance(topology, Full) or (isinstance(topology, Disk) and topology.range is None):
+    if admits_all(topology):
         return np.ones(shape, dtype=bool)
     if isinstance(topology, Disk):
         r2 = topology.range ** 2
