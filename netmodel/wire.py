@@ -289,8 +289,9 @@ def encode_poses(poses: Sequence[Pose]) -> bytes:
     return msgpack.packb({"v": SCHEMA, "n": len(poses), **{k: v.tobytes() for k, v in cols.items()}})
 
 
-def _batch_columns(payload: Any) -> tuple[bytes, ...] | Refusal:
-    """The raw columns of a batch of poses, checked for shape only, or why it is refused."""
+def _batch_columns(payload: Any) -> tuple[int, tuple[bytes, ...]] | Refusal:
+    """The entry count and raw columns of a batch of poses, checked for shape only, or why it
+    is refused."""
     m = _unpack(payload, BATCH_MAX_BYTES)
     if isinstance(m, Refusal):
         return m
@@ -301,7 +302,7 @@ def _batch_columns(payload: Any) -> tuple[bytes, ...] | Refusal:
     for raw, (_, dtype, width) in zip(cols, _COLUMNS):
         if not isinstance(raw, bytes) or len(raw) != n * width * np.dtype(dtype).itemsize:
             return Refusal.MALFORMED
-    return cols
+    return n, cols
 
 
 def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
@@ -325,10 +326,10 @@ def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndar
 def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, int]] | Refusal:
     """The entries of a batch that pass a pose's checks and the count of those refused, by
     reason; or the refusal of the whole message (module docstring)."""
-    cols = _batch_columns(payload)
-    if isinstance(cols, Refusal):
-        return cols
-    batch, _, refused = _check_entries(list(cols), n_robots)
+    got = _batch_columns(payload)
+    if isinstance(got, Refusal):
+        return got
+    batch, _, refused = _check_entries(list(got[1]), n_robots)
     return batch, refused
 
 
@@ -342,14 +343,15 @@ def parse_pose_batches(messages: Sequence[tuple[float, Any]], n_robots: int
     joined: list[list[bytes]] = [[] for _ in _COLUMNS]
     stamps, sizes = [], []
     for stamp, payload in messages:
-        cols = _batch_columns(payload)
-        if isinstance(cols, Refusal):
-            refused[cols] = refused.get(cols, 0) + 1
+        got = _batch_columns(payload)
+        if isinstance(got, Refusal):
+            refused[got] = refused.get(got, 0) + 1
             continue
+        n, cols = got
         for into, raw in zip(joined, cols):
             into.append(raw)
         stamps.append(stamp)
-        sizes.append(len(cols[0]) // 4)
+        sizes.append(n)
     batch, keep, bad = _check_entries([b"".join(c) for c in joined], n_robots)
     for r, count in bad.items():
         refused[r] = refused.get(r, 0) + count
