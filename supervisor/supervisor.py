@@ -193,7 +193,7 @@ class Supervisor:
                         converged = True
                         break
                 if beat.ident is None:  # after the first sample: H_initial is the start's
-                    self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
+                    self._start()
                     beat.start()
                 if self._should_end(t):
                     break
@@ -218,7 +218,10 @@ class Supervisor:
         thread, because one sample of 30 robots' H_alpha took 0.2-0.8 s on a busy 2-core
         machine and a soak run's loop once stalled 6 s, past every robot's watchdog."""
         while not done.wait(period):
-            self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
+            self._start()
+
+    def _start(self) -> None:
+        self.cmd_pub.put(wire.encode_command("start", time.time(), t0=self.t0))
 
     def _new_convergence(self) -> Convergence:
         return Convergence(self.cfg.run.tolerance, self.cfg.run.settle_s)
@@ -379,8 +382,7 @@ class Supervisor:
         while (s := self.relay_sub.try_recv()) is not None:
             report = wire.parse_relay_report(s.payload.to_bytes())
             if isinstance(report, wire.Refusal):
-                key = wire.refusal_key("truth", report)  # telemetry of a relay
-                self.refused_truth[key] = self.refused_truth.get(key, 0) + 1
+                self._refuse_truth(report)  # a relay's telemetry
             else:
                 self.relays[str(s.key_expr)] = report
         # At most a ring's worth per call: 30 robots send 300 a second, and on a loaded machine
@@ -393,8 +395,7 @@ class Supervisor:
             if not isinstance(m, wire.Refusal) and abs(now - m.t) > MAX_CLOCK_GAP_S:
                 m = wire.Refusal.CLOCK_GAP  # as a robot refuses such poses
             if isinstance(m, wire.Refusal):
-                key = wire.refusal_key("truth", m)
-                self.refused_truth[key] = self.refused_truth.get(key, 0) + 1
+                self._refuse_truth(m)
                 continue
             old = self.truth.get(m.id)
             if old is None or m.seq > old.seq:
@@ -404,6 +405,10 @@ class Supervisor:
                 self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
+
+    def _refuse_truth(self, reason: wire.Refusal) -> None:
+        key = wire.refusal_key("truth", reason)
+        self.refused_truth[key] = self.refused_truth.get(key, 0) + 1
 
     def _settle(self, now: float) -> None:
         """Tokens that vanished: all of them the router's if this session lists no router
