@@ -537,31 +537,22 @@ def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return float(area), first, second
 
 
-def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density) -> tuple[float, np.ndarray, float]:
-    """Mass int phi, first moment int q phi and cost int |q - p|^2 / 2 phi over a cell."""
+def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density, cost: bool = True
+                   ) -> tuple[float, np.ndarray, float]:
+    """Mass int phi, first moment int q phi and cost int |q - p|^2 / 2 phi over a cell; the
+    cost is NaN, and not integrated, with ``cost = False`` (a robot's step does not use it)."""
     if len(poly) < 3:
-        return 0.0, np.zeros(2), 0.0
+        return 0.0, np.zeros(2), 0.0 if cost else math.nan
     if density.uniform:
         area, first, second = polygon_moments(poly)
-        cost = 0.5 * (second.sum() - 2 * p @ first + area * (p @ p))
-        return area, first, float(cost)
+        return area, first, float(0.5 * (second.sum() - 2 * p @ first + area * (p @ p))) if cost \
+            else math.nan
     pts, w = polygon_rule(poly, density.polygon_order)
     w = w * density(pts)
+    if not cost:
+        return float(w.sum()), w @ pts, math.nan
     d = pts - p
     return float(w.sum()), w @ pts, float(0.5 * (w @ (d * d).sum(axis=1)))
-
-
-def _cell_moments(poly: np.ndarray, density: Density) -> tuple[float, np.ndarray]:
-    """Mass and first moment of :func:`cell_integrals`, by the same operations, without the
-    cost integral a robot's step does not use."""
-    if len(poly) < 3:
-        return 0.0, np.zeros(2)
-    if density.uniform:
-        area, first, _ = polygon_moments(poly)
-        return area, first
-    pts, w = polygon_rule(poly, density.polygon_order)
-    w = w * density(pts)
-    return float(w.sum()), w @ pts
 
 
 def cells_integrals(cells: Cells, P: np.ndarray, density: Density
@@ -715,7 +706,8 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid,
     if law.kind == "potential":
         return _potential_control(law, own, neighbours)
     if law.voronoi:
-        mass, first = _cell_moments(voronoi_cell(own, neighbours, before), grid.density)
+        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours, before), own, grid.density,
+                                        cost=False)
         return _finish(law, own, mass, first)
     P = np.vstack([own, neighbours])
     if law.alpha == -1.0:
