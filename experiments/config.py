@@ -84,13 +84,19 @@ INFINITE_OK = ("control.alpha",)  # the one key where an infinity means somethin
 INT_RANGE = (-(2**63), 2**63 - 1)  # TOML's integers; tomllib reads longer ones too
 
 
+def _in_int_range(key: str, value: int) -> int:
+    if not INT_RANGE[0] <= value <= INT_RANGE[1]:
+        raise ConfigError(f"{key}: {_show(value)} is out of range")  # float() would overflow
+    return value
+
+
 def _number(key: str, value: Any) -> float:
     if isinstance(value, str) and value.strip().lower() in ("-inf", "inf", "+inf"):
         value = float(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{key}: expected a number, got {_show(value)}")
-    if isinstance(value, int) and not INT_RANGE[0] <= value <= INT_RANGE[1]:
-        raise ConfigError(f"{key}: {_show(value)} is out of range")  # float() would overflow
+    if isinstance(value, int):
+        _in_int_range(key, value)
     if math.isnan(value):
         raise ConfigError(f"{key}: NaN is not allowed")
     if math.isinf(value) and key not in INFINITE_OK:
@@ -127,9 +133,7 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
     if tp is int or tp is bool or tp is str:
         if type(value) is not tp:  # bool is not an int here, nor a float
             raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
-        if tp is int and not INT_RANGE[0] <= value <= INT_RANGE[1]:
-            raise ConfigError(f"{key}: {_show(value)} is out of range")
-        return value
+        return _in_int_range(key, value) if tp is int else value
     if origin is Literal:
         if not isinstance(value, str) or value not in args:
             raise ConfigError(f"{key}: expected {_describe(tp)}, got {_show(value)}")
