@@ -1,6 +1,9 @@
 """What several test modules share."""
 
+import csv
+import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -40,3 +43,42 @@ def wait_for(predicate, timeout, what):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out waiting for {what}")
         time.sleep(0.02)
+
+
+def spawn(*args, **kw):
+    """A CLI process in its own session, as the runner starts them (so stop_all can end its group)."""
+    return subprocess.Popen(swarm_cli(*args), start_new_session=True, **kw)
+
+
+# A tolerance no run reaches: a few robots converge within seconds, and a test that breaks a
+# run part-way must find it still going however slow the machine.
+NEVER_CONVERGES = "run.tolerance=1e-12"
+
+
+def run_in_background(cfg, out, **kw):
+    """``runner.run`` in a thread; the message of the RunError it may raise lands in the dict."""
+    from swarm_emulator.experiments import runner
+
+    error = {}
+
+    def go():
+        try:
+            runner.run(cfg, out, **kw)
+        except runner.RunError as exc:
+            error["e"] = str(exc)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    return thread, error
+
+
+def run_started(run_dir, rows=2):
+    """The supervisor has started the robots and sampled more than ``rows`` times."""
+    metrics = run_dir / "metrics.csv"
+    return lambda: metrics.exists() and len(metrics.read_text().splitlines()) > rows + 1
+
+
+def csvrows(path):
+    """The rows of a CSV file as dicts."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))

@@ -22,7 +22,8 @@ from swarm_emulator.experiments import runner
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import GRID3, binomial_interval, swarm_cli, wait_for
+from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, run_in_background, run_started,
+                     spawn, swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -36,37 +37,6 @@ def emulate(tmp_path, overrides, **kw):
     cfg = C.load(None, overrides)
     out = tmp_path / "emu"
     return cfg, out, runner.run(cfg, out, **kw)
-
-
-def spawn(*args, **kw):
-    """A CLI process in its own session, as the runner starts them (so stop_all can end its group)."""
-    return subprocess.Popen(swarm_cli(*args), start_new_session=True, **kw)
-
-
-# A tolerance no run reaches: a few robots converge within seconds, and a test that breaks a
-# run part-way must find it still going however slow the machine.
-NEVER_CONVERGES = "run.tolerance=1e-12"
-
-
-def run_in_background(cfg, out, **kw):
-    """``runner.run`` in a thread; the message of the RunError it may raise lands in the dict."""
-    error = {}
-
-    def go():
-        try:
-            runner.run(cfg, out, **kw)
-        except runner.RunError as exc:
-            error["e"] = str(exc)
-
-    thread = threading.Thread(target=go)
-    thread.start()
-    return thread, error
-
-
-def run_started(run_dir, rows=2):
-    """The supervisor has started the robots and sampled more than ``rows`` times."""
-    metrics = run_dir / "metrics.csv"
-    return lambda: metrics.exists() and len(metrics.read_text().splitlines()) > rows + 1
 
 
 def assert_start_and_end_only(events, summary):
@@ -170,29 +140,22 @@ def test_a_range_limited_run_uses_only_neighbours_in_range(tmp_path):
                 assert d <= radius + slack, (r, j, d)
                 pairs += 1
     assert pairs > 0
+    # rows from the first staleness_s may predate a pose: the checks below skip them
+    settled = [r for r in rows if float(r["t"]) >= stale + period]
     # and out-of-range robots were really out of the neighbour sets: someone had fewer than all
-    assert min(len(r["neighbors"].split()) for r in rows) < cfg.swarm.n_robots - 1
+    assert min(len(r["neighbors"].split()) for r in settled) < cfg.swarm.n_robots - 1
     # Robots clearly in range were neighbours: the spatially partitioned keys hid none of their
-    # poses (same slack, the other way round; rows from the first staleness_s may predate a pose)
-    n, close = cfg.swarm.n_robots, 0
-    for r in rows:
+    # poses (same slack, the other way round); a robot that lists no one is checked too
+    n, checked = cfg.swarm.n_robots, 0
+    for r in settled:
         i = int(r["id"])
-        if float(r["t"]) < stale + period or not r["neighbors"]:
-            continue
         for j in set(range(n)) - {i} - set(map(int, r["neighbors"].split())):
             if (r["t"], j) in at:
                 assert np.linalg.norm(at[(r["t"], i)] - at[(r["t"], j)]) > radius - slack, (r, j)
-        close += 1
-    assert close > 0
+                checked += 1
+    assert checked > 0
     # and zenoh carried fewer poses than a subscription to every robot would have
     assert s["received"] < 0.9 * s["sent"] * (n - 1)
-
-
-def csvrows(path):
-    import csv
-
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def test_k_nearest_neighbours_with_bursty_loss(tmp_path):

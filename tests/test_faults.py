@@ -21,8 +21,7 @@ from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import swarm_cli
-from test_emulator import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, wait_for
+from helpers import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 

@@ -16,26 +16,17 @@ import zenoh
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session, wire
-from helpers import swarm_cli, wait_for
+from helpers import NEVER_CONVERGES, run_in_background, run_started, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
 
 def test_a_relay_that_dies_fails_the_run_and_is_named(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.tolerance=1e-12"])
-    out, error = tmp_path / "emu", {}
-
-    def go():
-        try:
-            runner.run(cfg, out, relay=True)
-        except runner.RunError as exc:
-            error["e"] = str(exc)
-
-    thread = threading.Thread(target=go)
-    thread.start()
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
+    out = tmp_path / "emu"
+    thread, error = run_in_background(cfg, out, relay=True)
     try:
-        metrics = out / "metrics.csv"
-        wait_for(lambda: metrics.exists() and len(metrics.read_text().splitlines()) > 3, 60, "the run")
+        wait_for(run_started(out), 60, "the run")
         pid = json.loads((out / "pids.json").read_text())["relay 0"]
         os.kill(pid, signal.SIGKILL)
     finally:
@@ -74,6 +65,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
             wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
                      or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
             live.undeclare()
+            reports = z.declare_subscriber(keys.relay_report(0), zenoh.handlers.RingChannel(8))
             bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(),
                                                             "p": [0.5, 0.5]}),
                          msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
@@ -82,6 +74,17 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
             z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key
             z.put(keys.relayed(7), b"\x93not a batch")  # every robot decodes the relays' batches
             z.put(keys.relayed(7), wire.encode_poses([wire.Pose(1, 10**6, time.time(), (0.5, math.inf))]))
+            # the relay reports its four refusals, and the supervisor hears that report too
+            relayed = {f"refused_pose_{r}": 1 for r in ("malformed", "version", "outside_q", "key_mismatch")}
+            last = {}
+
+            def reported() -> bool:
+                for x in iter(reports.try_recv, None):
+                    last.update(wire.parse_relay_report(x.payload.to_bytes()))
+                return last == relayed
+
+            wait_for(reported, 30, "the relay's report of its refusals")
+            reports.undeclare()
         thread.join(timeout=120)
         assert not thread.is_alive()
     finally:
@@ -89,7 +92,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
     s = result["s"]
     assert s["alive"] == [0, 1, 2, 3]
     by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
-    # the relay's report of the first four (once each) reached the supervisor before the end
+    # the relay's refusals once each, the bad batches by each of the 4 robots
     assert by_reason["pose"] == {"malformed": 1 + 4 + 4, "version": 1, "outside_q": 1, "key_mismatch": 1}
 
 

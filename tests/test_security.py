@@ -268,7 +268,9 @@ def test_a_secure_run_converges(tmp_path):
     assert "users and ACL of" in (out / "logs" / "router.log").read_text()
     secret_dir = out / "secrets"
     assert stat.S_IMODE(secret_dir.stat().st_mode) == 0o700
-    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in secret_dir.iterdir())
+    files = list(secret_dir.iterdir())
+    assert {security.PASSWORDS, security.ACL, "supervisor.cred", "robot-0.cred"} <= {p.name for p in files}
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in files)
 
 
 def test_a_router_that_cannot_start_exits_cleanly_with_one_line(tmp_path):

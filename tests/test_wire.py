@@ -395,7 +395,13 @@ def test_a_batch_of_the_wrong_shape_is_refused_whole():
                                  max_size=6).map(msgpack.packb)))
 def test_parse_poses_never_raises(payload):
     got = parse_poses(payload, N)
-    assert isinstance(got, Refusal) or (len(got[0].ids) + sum(got[1].values()) >= 0)
+    if isinstance(got, Refusal):
+        return
+    batch, refused = got  # what is kept is trustworthy, what is refused is counted by reason
+    assert len(batch.ids) == len(batch.seqs) == len(batch.t) == len(batch.p)
+    assert ((batch.ids >= 0) & (batch.ids < N)).all() and (batch.seqs >= 0).all()
+    assert np.isfinite(batch.t).all() and (np.abs(batch.p - 0.5) <= 0.5 + Q_MARGIN).all()
+    assert all(isinstance(r, Refusal) and c > 0 for r, c in refused.items())
 
 
 @settings(max_examples=100, deadline=None)
