@@ -115,8 +115,7 @@ def main() -> None:
                     rows.append({"t": now, "name": name, "pid": pid, "rss_mib": rss, "cpu_core": share})
                 counters = [m.counters for m in latest.values()]
                 late = sum(c.get("late_ticks", 0) for c in counters)
-                queued = sum(c.get("received", 0) - c.get("delivered", 0) - c.get("dropped_loss", 0)
-                             - c.get("dropped_range", 0) for c in counters)
+                queued = sum(c.get("queued", 0) for c in counters)  # Receiver.counters()
                 row = last_metrics_row(run_dir / "metrics.csv") or {}
                 rows.append({"t": now, "name": "swarm", "pid": "", "late_ticks": late, "queued": queued,
                              "delay_mean_ms": float(row.get("delay_mean_ms") or "nan"),
