@@ -121,7 +121,7 @@ class Robot:
         self._counters_due = -math.inf
         # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
-        # wake-up costs 30-60 us of CPU (docs/middleware.md), and polling made 200 a second.
+        # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None

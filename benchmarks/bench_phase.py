@@ -4,16 +4,18 @@ instant; each receiving every other client's puts by polling, by a callback, or 
 
     python benchmarks/bench_phase.py [--clients 50] [--slots 1,4,50] [--seconds 6]
                                      [--receive poll,direct,relay]
+    python benchmarks/bench_phase.py --wakeups
 
-Each client, its own process through one ``swarm router`` on 127.0.0.1, puts a 40-byte payload
-at 10 Hz in phase slot ``i % slots`` of the wall clock's grid, and takes in every client's puts:
+Each client, its own process through one ``swarm router`` on 127.0.0.1, puts a pose
+(``wire.encode_pose``, on its key of a run's key space) at 10 Hz in phase slot ``i % slots`` of
+the wall clock's grid, and takes in and decodes every client's poses as a robot does:
 
 * ``poll``: from a ring channel polled every 5 ms (a robot without a relay);
 * ``thread`` / ``direct``: stamped and queued by a callback run in a Python thread of
   zenoh-python's (its default) or in zenoh's own thread (``indirect=False``); the main thread
   sleeps until its next put;
-* ``relay``: as ``direct``, but from one relay process that gathers each burst of puts for
-  ``netmodel.relay.FLUSH_S`` and puts it as one message (``swarm run --relay``).
+* ``relay``: as ``direct``, but from the run's relay (``netmodel.relay.Relay`` in a process of
+  its own, as ``swarm run --relay`` starts it), decoded with ``wire.parse_pose_batches``.
 
 Per mode and slot count it prints the mean CPU of a client (all its threads), the relay's, and
 the delay from put to arrival. ``--slots`` equal to ``--clients`` is evenly spread; 1 is one
@@ -30,41 +32,44 @@ import subprocess
 import sys
 import time
 
-import msgpack
-
-from swarm_emulator.netmodel import session
+from swarm_emulator.netmodel import session, wire
 
 PERIOD, POLL = 0.1, 0.005
+KEYS = session.Keys("phase")  # a run's key space, so the relay and the parsers are the run's
 
 
-def client(i: int, endpoint: str, start: float, seconds: float, phase: float, receive: str) -> None:
+def client(i: int, n: int, endpoint: str, start: float, seconds: float, phase: float,
+           receive: str) -> None:
     import zenoh
 
     z = zenoh.open(session.config("client", connect=[endpoint]))
     inbox: list[tuple[float, bytes]] = []
     if receive == "poll":
-        sub = z.declare_subscriber("phase/*", zenoh.handlers.RingChannel(4096))
+        sub = z.declare_subscriber(KEYS.pose_all, zenoh.handlers.RingChannel(4096))
     else:  # stamp and enqueue; the main thread wakes only to publish
         stamp = zenoh.handlers.Callback(lambda s: inbox.append((time.time(), s.payload.to_bytes())),
                                         indirect=receive == "thread")
-        sub = z.declare_subscriber("relayed" if receive == "relay" else "phase/*", stamp)
-    pub = z.declare_publisher(f"phase/{i}")
+        sub = z.declare_subscriber(KEYS.relayed_all if receive == "relay" else KEYS.pose_all, stamp)
+    pub = z.declare_publisher(KEYS.pose(i))
     delays: list[float] = []
     while time.time() < start:  # everybody subscribed before anyone is measured
         time.sleep(0.01)
     inbox.clear()
-    cpu0, tick = time.process_time(), start + phase
+    cpu0, tick, seq = time.process_time(), start + phase, 0
     while tick < start + seconds:
         while (left := tick - time.time()) > 0:
             time.sleep(min(left, POLL) if receive == "poll" else left)
             while receive == "poll" and (s := sub.try_recv()) is not None:
-                delays.append(time.time() - msgpack.unpackb(s.payload.to_bytes())["t"])
+                delays.append(time.time() - wire.parse_pose(s.payload.to_bytes(), n).t)
         if inbox:
             arrived, inbox[:] = inbox[:], []
-            for at, b in arrived:
-                t = msgpack.unpackb(b)["t"]  # one send time, or a relayed slot's list of them
-                delays.extend(at - x for x in t) if receive == "relay" else delays.append(at - t)
-        pub.put(msgpack.packb({"t": time.time(), "p": [0.5, 0.5]}))
+            if receive == "relay":  # a robot's decode of its relayed slots
+                batch, at, _, _ = wire.parse_pose_batches(arrived, n)
+                delays.extend((at - batch.t).tolist())
+            else:
+                delays.extend(at - wire.parse_pose(b, n).t for at, b in arrived)
+        seq += 1
+        pub.put(wire.encode_pose(i, seq, time.time(), (0.5, 0.5)))
         tick += PERIOD
     cpu = (time.process_time() - cpu0) / seconds
     sub.undeclare()
@@ -73,45 +78,48 @@ def client(i: int, endpoint: str, start: float, seconds: float, phase: float, re
     print(json.dumps({"cpu": cpu, "mean": statistics.fmean(delays), "p99": delays[int(0.99 * (len(delays) - 1))]}))
 
 
-def relay(endpoint: str, start: float, seconds: float) -> None:
-    """What ``netmodel.relay`` does, bare: a burst of puts, FLUSH_S after its first, as one put."""
+def relay(n: int, endpoint: str, start: float, seconds: float) -> None:
+    """The run's relay itself (``netmodel.relay.Relay``), its CPU measured over the window."""
     import threading
 
     import zenoh
 
-    from swarm_emulator.netmodel.relay import FLUSH_S
+    from swarm_emulator.netmodel.relay import Relay
 
-    z = zenoh.open(session.config("client", connect=[endpoint]))
-    burst, inbox = threading.Event(), []
+    stop, cpu = threading.Event(), []
 
-    def arrived(sample) -> None:
-        inbox.append(sample.payload.to_bytes())
-        burst.set()
+    def window() -> None:  # no supervisor here: the window ends the relay, not its watchdog
+        time.sleep(max(0.0, start - time.time()))
+        cpu.append(time.process_time())
+        time.sleep(seconds)
+        cpu.append(time.process_time())
+        stop.set()
 
-    sub = z.declare_subscriber("phase/*", zenoh.handlers.Callback(arrived, indirect=False))
-    pub = z.declare_publisher("relayed")
-    cpu0 = None
-    while time.time() < start + seconds:
-        if cpu0 is None and time.time() >= start:
-            cpu0 = time.process_time()
-        if burst.wait(0.05):
-            time.sleep(FLUSH_S)
-            burst.clear()
-            got = inbox[:]
-            del inbox[:len(got)]
-            pub.put(msgpack.packb({"t": [msgpack.unpackb(b)["t"] for b in got]}))
-    cpu = (time.process_time() - cpu0) / seconds
-    sub.undeclare()
-    z.close()
-    print(json.dumps({"cpu": cpu}))
+    threading.Thread(target=window, daemon=True).start()
+    with zenoh.open(session.config("client", connect=[endpoint])) as z:
+        Relay(n, KEYS, z, (0, 1), stop).loop(math.inf, math.inf)
+    print(json.dumps({"cpu": (cpu[1] - cpu[0]) / seconds}))
+
+
+def wakeups(n: int = 200, period: float = 0.01) -> None:
+    """The CPU a thread spends per timed wake-up, by ``time.sleep`` and ``threading.Event.wait``
+    (a relayed robot sleeps from tick to tick; a polling one woke every 5 ms)."""
+    import threading
+
+    event = threading.Event()
+    for name, wait in (("time.sleep", time.sleep), ("threading.Event.wait", event.wait)):
+        cpu = time.thread_time()
+        for _ in range(n):
+            wait(period)
+        print(f"{name}({period:g}): {1e6 * (time.thread_time() - cpu) / n:.1f} us of CPU per wake-up")
 
 
 def measure(endpoint: str, clients: int, slots: int, seconds: float, receive: str) -> dict:
     start = time.time() + 4 + 0.05 * clients
     relayed = None if receive != "relay" else subprocess.Popen(
-        [sys.executable, __file__, "--relay", endpoint, repr(start), repr(seconds)],
+        [sys.executable, __file__, "--relay", str(clients), endpoint, repr(start), repr(seconds)],
         stdout=subprocess.PIPE, start_new_session=True)
-    procs = [subprocess.Popen([sys.executable, __file__, "--client", str(i), endpoint, repr(start),
+    procs = [subprocess.Popen([sys.executable, __file__, "--client", str(i), str(clients), endpoint, repr(start),
                                repr(seconds), repr((i % slots) * PERIOD / slots), receive],
                               stdout=subprocess.PIPE, start_new_session=True) for i in range(clients)]
     results = [json.loads(p.communicate(timeout=seconds + 120)[0]) for p in procs]
@@ -131,15 +139,21 @@ def main() -> None:
                              "every 5 ms), thread (a callback in a thread of zenoh-python's), "
                              "direct (a callback in zenoh's own thread), relay (direct, from a "
                              "relay that puts a burst as one message)")
-    parser.add_argument("--relay", nargs=3, help=argparse.SUPPRESS)
-    parser.add_argument("--client", nargs=6, help=argparse.SUPPRESS)
+    parser.add_argument("--wakeups", action="store_true",
+                        help="only print the CPU a timed wake-up costs a thread, and exit")
+    parser.add_argument("--relay", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--client", nargs=7, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.wakeups:
+        wakeups()
+        return
     if args.relay:
-        relay(args.relay[0], float(args.relay[1]), float(args.relay[2]))
+        n, endpoint, start, seconds = args.relay
+        relay(int(n), endpoint, float(start), float(seconds))
         return
     if args.client:
-        i, endpoint, start, seconds, phase, receive = args.client
-        client(int(i), endpoint, float(start), float(seconds), float(phase), receive)
+        i, n, endpoint, start, seconds, phase, receive = args.client
+        client(int(i), int(n), endpoint, float(start), float(seconds), float(phase), receive)
         return
     import tempfile
     from pathlib import Path
@@ -154,8 +168,7 @@ def main() -> None:
             for slots in map(int, args.slots.split(",")):
                 r = measure(router.endpoint, args.clients, slots, args.seconds, receive)
                 print(f"| {receive} | {slots} | {100 * r['cpu']:.2f} | {100 * r['relay_cpu']:.1f} | "
-                      f"{1e3 * r['mean']:.1f} | "
-                      f"{1e3 * r['p99']:.1f} |", flush=True)
+                      f"{1e3 * r['mean']:.1f} | {1e3 * r['p99']:.1f} |", flush=True)
     finally:
         runner.stop_all([router])
 

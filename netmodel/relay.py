@@ -3,7 +3,7 @@
 Every robot puts its own pose on its own key, ten times a second, and on the full topology each
 of those reaches every other robot as a message of its own: n^2 deliveries a period, each one a
 wake-up of the receiver's zenoh thread and a Python decode. On two cores that is what ran out
-first (docs/benchmarks.md: 100 bare zenoh clients with that fan-out saw 0.66 s of delay). Robots
+first (docs/middleware.md: 100 bare zenoh clients with that fan-out saw 0.83 s of delay). Robots
 tick in phase slots (``agent.robot.first_deadline``), so the poses of a slot are put within a
 millisecond or two of each other; the relay subscribes to all of them, waits ``FLUSH_S`` after
 the first pose of a burst, and puts the burst as one message (``wire.encode_poses``, columns a
