@@ -195,8 +195,10 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
     for run_id, n in sizes.items():
         s = read_summary(tmp_path / run_id)
         assert s["alive"] == list(range(n)) and (s["lost"], s["failed"]) == ([], None)
-        # robot 3 of run b would be an id run a's robots refuse, and any pose of the other run
-        # would be heard on top of the n - 1 copies of each own pose (no loss, full topology)
+        # robot 3 of run b would be an id run a's robots refuse (and list, below); a pose of
+        # run a reaching b would only count on top of the n - 1 copies of each own pose (no
+        # loss, full topology), a bound start-up's unheard poses loosen: b is checked less
+        # tightly than a
         assert s["malformed"] == 0 and s["malformed_truth"] == 0
         assert 0 < s["received"] <= (n - 1) * s["sent"]
         # run a's stop command did not stop run b: b ran its whole duration
