@@ -82,3 +82,8 @@ def csvrows(path):
     """The rows of a CSV file as dicts."""
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+def refused_by_reason(summary: dict) -> dict[str, dict[str, int]]:
+    """summary.json's ``refused``, the reasons that counted something only."""
+    return {kind: {r: n for r, n in counts.items() if n} for kind, counts in summary["refused"].items()}

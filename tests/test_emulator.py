@@ -22,8 +22,8 @@ from swarm_emulator.experiments import runner
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, run_in_background, run_started,
-                     spawn, swarm_cli, wait_for)
+from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, refused_by_reason,
+                     run_in_background, run_started, spawn, swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -407,7 +407,7 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
     expected = 4 * (len(bad_poses) + 2) + 4 * len(bad_cmds)
     assert s["malformed"] == expected
     assert s["malformed_truth"] == 1
-    by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
+    by_reason = refused_by_reason(s)
     assert by_reason == {"pose": {"malformed": 4 * 5, "version": 4, "oversize": 4, "outside_q": 4,
                                   "key_mismatch": 4, "foreign_id": 4},
                          "cmd": {"malformed": 4 * 3, "version": 4}, "truth": {"malformed": 1}}

@@ -13,6 +13,7 @@ from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_trajectories
+from helpers import csvrows
 
 PAPER = Gaussians([(0.2, 0.2), (0.8, 0.8)], [0.2, 0.2], [1.0, 1.0])
 
@@ -188,10 +189,7 @@ def test_every_failure_mode_is_detected_as_the_emulator_detects_it(tmp_path):
 
 
 def _rows(out):
-    import csv
-
-    with open(out / "trajectories.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
+    return csvrows(out / "trajectories.csv")
 
 
 def test_a_late_tick_restarts_the_schedule_instead_of_ticking_again_at_once():

@@ -1,7 +1,6 @@
 """A run spread over two meshed routers (``swarm run --routers 2``), as over two hosts, on loopback,
 with every pose its own message or through a relay per router (``--relay``)."""
 
-import csv
 import json
 
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.experiments.sim import simulate
-from helpers import GRID3
+from helpers import GRID3, csvrows
 
 pytestmark = pytest.mark.usefixtures("no_process_left_behind")
 
@@ -36,8 +35,7 @@ def test_a_run_across_two_routers_matches_the_simulation_as_one_router_does(tmp_
     assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["delay_mean_ms"] > 0
     first = (tmp_path / "emu" / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
     assert f"meshed with {first}" in (tmp_path / "emu" / "logs" / "router-1.log").read_text()
-    with open(tmp_path / "emu" / "trajectories.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = csvrows(tmp_path / "emu" / "trajectories.csv")
     final = {int(r["id"]): set(map(int, r["neighbors"].split())) for r in rows if r["t"] == rows[-1]["t"]}
     # robot i is a client of router i % 2; on the full topology it hears all 8 others (through
     # both relays: relay k forwards the robots of router k only)

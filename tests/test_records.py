@@ -100,12 +100,12 @@ def test_refusals_sum_over_robots_and_show_by_reason_in_the_summary():
 
 # ---- a full disk: one line naming the file, and what was written before stays readable ------
 
-import csv
 import subprocess
 import sys
 from pathlib import Path
 
 from swarm_emulator.supervisor.records import CsvLog, WriteError, read_metrics
+from helpers import csvrows
 
 # Run ``body`` in a child whose files may not grow beyond ``limit`` bytes (RLIMIT_FSIZE needs
 # no root); SIGXFSZ ignored so that a write past the limit fails with EFBIG instead of killing.
@@ -192,7 +192,6 @@ def test_a_full_disk_ends_swarm_sim_with_one_line_naming_the_file(tmp_path):
     named = re.fullmatch(rf"swarm sim: {re.escape(str(out))}(/\w+\.\w+)?: cannot write "
                          r"(its figures )?\(.+\); .* kept", last)
     assert named, r.stderr
-    with open(out / "trajectories.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    rows = csvrows(out / "trajectories.csv")
     assert len(rows) > 100 and all(None not in row.values() for row in rows)
     assert len(read_metrics(out / "metrics.csv")["t"]) > 10

@@ -16,7 +16,7 @@ import zenoh
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session, wire
-from helpers import NEVER_CONVERGES, run_in_background, run_started, swarm_cli, wait_for
+from helpers import NEVER_CONVERGES, refused_by_reason, run_in_background, run_started, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -91,7 +91,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
         runner.stop_all([router])
     s = result["s"]
     assert s["alive"] == [0, 1, 2, 3]
-    by_reason = {kind: {r: n for r, n in counts.items() if n} for kind, counts in s["refused"].items()}
+    by_reason = refused_by_reason(s)
     # the relay's refusals once each, the bad batches by each of the 4 robots
     assert by_reason["pose"] == {"malformed": 1 + 4 + 4, "version": 1, "outside_q": 1, "key_mismatch": 1}
 

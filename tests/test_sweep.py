@@ -1,7 +1,6 @@
 """Sweeps: the grid expander as plain equality, sweep files, and whole sweeps on each backend,
 including one killed part-way and resumed."""
 
-import csv
 import os
 import signal
 import subprocess
@@ -13,7 +12,7 @@ import pytest
 from swarm_emulator.experiments import sweep as S
 from swarm_emulator.experiments.config import scenario_path
 from swarm_emulator.supervisor.records import read_summary
-from helpers import swarm_cli
+from helpers import csvrows, swarm_cli
 
 
 def write(tmp_path, text, name="s.toml"):
@@ -78,9 +77,7 @@ def test_every_built_in_study_is_a_valid_sweep():
         assert len(S.expand(sweep)) >= 60
 
 
-def rows(path):
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+rows = csvrows
 
 
 SMALL = ('base = "fig5_min_variance"\nseeds = [0, 1]\n[set]\n"run.duration_s" = 3\n"swarm.n_robots" = 4\n'
