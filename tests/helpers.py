@@ -1,5 +1,6 @@
 """What several test modules share."""
 
+import contextlib
 import csv
 import subprocess
 import sys
@@ -87,3 +88,27 @@ def csvrows(path):
 def refused_by_reason(summary: dict) -> dict[str, dict[str, int]]:
     """summary.json's ``refused``, the reasons that counted something only."""
     return {kind: {r: n for r, n in counts.items() if n} for kind, counts in summary["refused"].items()}
+
+
+@contextlib.contextmanager
+def run_to_fuzz(tmp_path, cfg, **kw):
+    """A run (``runner.run`` in a thread, run id "fuzz", on a router of its own) and a zenoh
+    client on that router, for a test to put messages into; yields the client, the run's keys
+    and a dict that holds the summary (``"s"``) once the block has ended and the run with it."""
+    import zenoh
+
+    from swarm_emulator.experiments import runner
+    from swarm_emulator.netmodel import session
+
+    router = runner.start_local_router(tmp_path)
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(
+        s=runner.run(cfg, tmp_path / "emu", connect=router.endpoint, run_id="fuzz", **kw)))
+    try:
+        thread.start()
+        with zenoh.open(session.config("client", connect=[router.endpoint])) as z:
+            yield z, session.Keys("fuzz"), result
+        thread.join(timeout=120)
+        assert not thread.is_alive() and "s" in result
+    finally:
+        runner.stop_all([router])

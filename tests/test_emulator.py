@@ -8,7 +8,6 @@ import math
 import os
 import signal
 import subprocess
-import threading
 import time
 
 import msgpack
@@ -23,7 +22,7 @@ from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
 from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, refused_by_reason,
-                     run_in_background, run_started, spawn, swarm_cli, wait_for)
+                     run_in_background, run_started, run_to_fuzz, spawn, swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -360,47 +359,35 @@ def test_freeze_silent_and_stop_are_detected(tmp_path):
 
 
 def test_malformed_messages_are_counted_and_dropped(tmp_path):
-    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
-    endpoint = router.endpoint
-    result = {}
     cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
-    thread = threading.Thread(target=lambda: result.update(
-        s=runner.run(cfg, tmp_path / "emu", connect=endpoint, run_id="fuzz")))
-    try:
-        thread.start()
-        keys = session.Keys("fuzz")
-        with zenoh.open(session.config("client", connect=[endpoint])) as z:
-            live = z.liveliness().declare_subscriber(keys.robot_alive_all, zenoh.handlers.FifoChannel(64),
-                                                     history=True)
-            sup = z.liveliness().declare_subscriber(keys.supervisor_alive, zenoh.handlers.FifoChannel(8),
-                                                    history=True)
-            up = set()
-            wait_for(lambda: up.update(session.key_id(x.key_expr) for x in iter(live.try_recv, None))
-                     or len(up) == 4, 60, "4 robots alive")
-            wait_for(lambda: sup.try_recv() is not None, 60, "the supervisor alive")  # tokens come
-            sup.undeclare()  # after the subscribers, so everyone is listening now
-            good = wire.encode_pose(1, 10**6, time.time(), (0.5, 0.5))
-            bad_poses = [b"", b"\xff\x00garbage", msgpack.packb([1, 2, 3]),
-                         msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
-                         msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [math.nan, 0.5]}),
-                         msgpack.packb({"v": 1, "id": True, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
-                         b"x" * 5000,
-                         msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
-            for payload in bad_poses:
-                z.put(keys.pose(1), payload)
-            z.put(keys.pose(3), good)  # a valid pose on another robot's key: foreign
-            z.put(keys.pose(99), wire.encode_pose(99, 1, time.time(), (0.5, 0.5)))
-            bad_cmds = [b"\x00", msgpack.packb({"v": 2, "cmd": "crash", "t": time.time()}),
-                        msgpack.packb({"v": 1, "cmd": "explode", "t": time.time()}),
-                        msgpack.packb({"v": 1, "cmd": "crash", "t": math.nan})]
-            for payload in bad_cmds:
-                z.put(keys.cmd_all, payload)
-            z.put(keys.truth(0), b"\x93nonsense")
-            live.undeclare()
-        thread.join(timeout=120)
-        assert not thread.is_alive()
-    finally:
-        runner.stop_all([router])
+    with run_to_fuzz(tmp_path, cfg) as (z, keys, result):
+        live = z.liveliness().declare_subscriber(keys.robot_alive_all, zenoh.handlers.FifoChannel(64),
+                                                 history=True)
+        sup = z.liveliness().declare_subscriber(keys.supervisor_alive, zenoh.handlers.FifoChannel(8),
+                                                history=True)
+        up = set()
+        wait_for(lambda: up.update(session.key_id(x.key_expr) for x in iter(live.try_recv, None))
+                 or len(up) == 4, 60, "4 robots alive")
+        wait_for(lambda: sup.try_recv() is not None, 60, "the supervisor alive")  # tokens come
+        sup.undeclare()  # after the subscribers, so everyone is listening now
+        good = wire.encode_pose(1, 10**6, time.time(), (0.5, 0.5))
+        bad_poses = [b"", b"\xff\x00garbage", msgpack.packb([1, 2, 3]),
+                     msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
+                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [math.nan, 0.5]}),
+                     msgpack.packb({"v": 1, "id": True, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
+                     b"x" * 5000,
+                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
+        for payload in bad_poses:
+            z.put(keys.pose(1), payload)
+        z.put(keys.pose(3), good)  # a valid pose on another robot's key: foreign
+        z.put(keys.pose(99), wire.encode_pose(99, 1, time.time(), (0.5, 0.5)))
+        bad_cmds = [b"\x00", msgpack.packb({"v": 2, "cmd": "crash", "t": time.time()}),
+                    msgpack.packb({"v": 1, "cmd": "explode", "t": time.time()}),
+                    msgpack.packb({"v": 1, "cmd": "crash", "t": math.nan})]
+        for payload in bad_cmds:
+            z.put(keys.cmd_all, payload)
+        z.put(keys.truth(0), b"\x93nonsense")
+        live.undeclare()
     s = result["s"]
     assert s["alive"] == [0, 1, 2, 3]  # nobody died
     # each of the 4 robots heard every bad pose (the 7, the foreign-key one, id 99) and command

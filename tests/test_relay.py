@@ -16,7 +16,8 @@ import zenoh
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session, wire
-from helpers import NEVER_CONVERGES, refused_by_reason, run_in_background, run_started, swarm_cli, wait_for
+from helpers import (NEVER_CONVERGES, refused_by_reason, run_in_background, run_started, run_to_fuzz,
+                     swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -50,45 +51,34 @@ def test_a_relay_without_a_supervisor_exits_by_itself(tmp_path):
 
 
 def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(tmp_path):
-    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
-    endpoint, result = router.endpoint, {}
     cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
-    thread = threading.Thread(target=lambda: result.update(
-        s=runner.run(cfg, tmp_path / "emu", connect=endpoint, run_id="fuzz", relay=True)))
-    try:
-        thread.start()
-        keys = session.Keys("fuzz")
-        with zenoh.open(session.config("client", connect=[endpoint])) as z:
-            live = z.liveliness().declare_subscriber("swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
-                                                     history=True)
-            up = set()
-            wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
-                     or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
-            live.undeclare()
-            reports = z.declare_subscriber(keys.relay_report(0), zenoh.handlers.RingChannel(8))
-            bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(),
-                                                            "p": [0.5, 0.5]}),
-                         msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
-            for payload in bad_poses:
-                z.put(keys.pose(1), payload)
-            z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key
-            z.put(keys.relayed(7), b"\x93not a batch")  # every robot decodes the relays' batches
-            z.put(keys.relayed(7), wire.encode_poses([wire.Pose(1, 10**6, time.time(), (0.5, math.inf))]))
-            # the relay reports its four refusals, and the supervisor hears that report too
-            relayed = {f"refused_pose_{r}": 1 for r in ("malformed", "version", "outside_q", "key_mismatch")}
-            last = {}
+    with run_to_fuzz(tmp_path, cfg, relay=True) as (z, keys, result):
+        live = z.liveliness().declare_subscriber("swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
+                                                 history=True)
+        up = set()
+        wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
+                 or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
+        live.undeclare()
+        reports = z.declare_subscriber(keys.relay_report(0), zenoh.handlers.RingChannel(8))
+        bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(),
+                                                        "p": [0.5, 0.5]}),
+                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
+        for payload in bad_poses:
+            z.put(keys.pose(1), payload)
+        z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key
+        z.put(keys.relayed(7), b"\x93not a batch")  # every robot decodes the relays' batches
+        z.put(keys.relayed(7), wire.encode_poses([wire.Pose(1, 10**6, time.time(), (0.5, math.inf))]))
+        # the relay reports its four refusals, and the supervisor hears that report too
+        relayed = {f"refused_pose_{r}": 1 for r in ("malformed", "version", "outside_q", "key_mismatch")}
+        last = {}
 
-            def reported() -> bool:
-                for x in iter(reports.try_recv, None):
-                    last.update(wire.parse_relay_report(x.payload.to_bytes()))
-                return last == relayed
+        def reported() -> bool:
+            for x in iter(reports.try_recv, None):
+                last.update(wire.parse_relay_report(x.payload.to_bytes()))
+            return last == relayed
 
-            wait_for(reported, 30, "the relay's report of its refusals")
-            reports.undeclare()
-        thread.join(timeout=120)
-        assert not thread.is_alive()
-    finally:
-        runner.stop_all([router])
+        wait_for(reported, 30, "the relay's report of its refusals")
+        reports.undeclare()
     s = result["s"]
     assert s["alive"] == [0, 1, 2, 3]
     by_reason = refused_by_reason(s)
