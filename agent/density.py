@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_emulator.agent.plugins import one_line, resolve
+
 
 class Density:
     """phi(q) for points ``q`` of shape (m, 2); ``uniform`` lets callers use closed forms.
@@ -112,7 +114,53 @@ def load_grid(path: str | Path) -> GridDensity:
     return GridDensity(values)
 
 
+# A user's phi is normalised on a midpoint rule of this many cells a side (1e-8 of the mass
+# for the paper's Gaussians, against their closed form)
+NORMALISE_RESOLUTION = 256
+
+
+class UserDensity(Density):
+    """A user's vectorised ``phi(q, params)`` (``environment.density = "package.module:name"``),
+    normalised on Q; every call checks that it gives one finite value >= 0 per point, so a
+    broken phi is an error that names it rather than a NaN that spreads."""
+
+    def __init__(self, path: str, params: dict):
+        self.path, self.params = path, dict(params)
+        self._phi = resolve(path, "environment.density")
+        if not callable(self._phi):
+            raise ValueError(f"environment.density: {path!r} is not a function phi(q, params), "
+                             f"got {type(self._phi).__name__}")
+        h = 1.0 / NORMALISE_RESOLUTION
+        x = (np.arange(NORMALISE_RESOLUTION) + 0.5) * h
+        gx, gy = np.meshgrid(x, x)
+        mass = float(self._raw(np.column_stack([gx.ravel(), gy.ravel()])).sum()) * h * h
+        if not mass > 0:
+            raise ValueError(f"environment.density: {path} has no mass in the unit square")
+        self._scale = 1.0 / mass
+
+    def _raw(self, q: np.ndarray) -> np.ndarray:
+        try:
+            v = np.asarray(self._phi(q, self.params), dtype=float)
+        except Exception as exc:  # user code: whatever it raises, named
+            text = str(exc).strip().splitlines()
+            if isinstance(exc, ValueError) and text and text[0].startswith("environment.params."):
+                raise ValueError(f"{text[0]} ({self.path})") from None
+            raise ValueError(f"environment.density: {self.path}(q, params) raised {one_line(exc)}") from None
+        if v.shape != (len(q),):
+            raise ValueError(f"environment.density: {self.path} gave shape {v.shape} for "
+                             f"{len(q)} points, not ({len(q)},)")
+        if not (np.isfinite(v).all() and (v >= 0).all()):
+            raise ValueError(f"environment.density: {self.path} gave values that are not "
+                             "finite and >= 0")
+        return v
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        return self._raw(q) * self._scale
+
+
 def density_from_config(env) -> Density:
+    if ":" in env.density:
+        return UserDensity(env.density, env.params)
     if env.density == "uniform":
         return Uniform()
     if env.density == "gaussians":

@@ -15,11 +15,13 @@ travel (zenoh and a router, or a direct hand-over) and what time it is.
 from __future__ import annotations
 
 import math
+import sys
+import traceback
 from collections.abc import Callable
 
 import numpy as np
 
-from swarm_emulator.agent import control
+from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.settings import RobotScenario
 from swarm_emulator.netmodel import wire
@@ -30,15 +32,22 @@ MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refuse
 ViewControl = Callable[[int, np.ndarray, np.ndarray], control.Control | None]
 
 
+def _to_stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
 class RobotLogic:
-    def __init__(self, cfg: RobotScenario, robot_id: int, now: float, grid: Grid | None = None):
+    def __init__(self, cfg: RobotScenario, robot_id: int, now: float, grid: Grid | None = None,
+                 log: Callable[[str], None] = _to_stderr):
         """Robot ``robot_id`` of the scenario, created at time ``now``; ``grid`` may be shared
-        by robots of one process (it depends on the scenario only)."""
+        by robots of one process (it depends on the scenario only); ``log`` takes what the
+        robot has to say (its law's first traceback of each kind of error)."""
         n = cfg.swarm.n_robots
         if not 0 <= robot_id < n:
             raise ValueError(f"robot id {robot_id} outside [0, {n})")
-        self.cfg, self.id, self.n = cfg, robot_id, n
-        self.law = control.law_from_config(cfg.control)
+        self.cfg, self.id, self.n, self.log = cfg, robot_id, n, log
+        self.law = laws.make_law(cfg)  # built once per robot, as the protocol says
+        self.max_speed = cfg.control.max_speed
         self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
         self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial)[robot_id].copy()
@@ -50,13 +59,18 @@ class RobotLogic:
         # numpy operations however large the swarm (the simulator hands a tick over in bulk).
         self._nb_seq = np.full(n, -1, dtype=np.int64)
         self._nb_heard = np.full(n, -np.inf)  # -inf: never heard, so always "stale"
+        self._nb_sent = np.zeros(n)  # when the pose taken in was sent: the law sees its age
         self._nb_pos = np.zeros((n, 2))
         self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
         # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
         self.seq = 0
         # refused_<kind>_<reason> counters join these at a kind's first refusal
-        self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0, "nonfinite_control": 0}
+        self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0}
+        # law_error_<kind> counters join them at a kind's first error, which also goes into
+        # new_law_errors for the driver to report (once per kind)
+        self.new_law_errors: list[str] = []
         self.started_at = now
+        self.t0: float | None = None  # the run's start, from the supervisor's start command
         self.last_supervisor: float | None = None
 
     # ---- inputs ---------------------------------------------------------------------------
@@ -68,6 +82,8 @@ class RobotLogic:
         cmd = command["cmd"]
         if cmd in ("crash", "stop"):
             return cmd
+        if cmd == "start" and self.t0 is None:
+            self.t0 = float(command.get("t0", command["t"]))  # the supervisor's, if it says
         if (cmd == "start" and self.mode == "idle") or \
                 (cmd == "resume" and self.mode in ("frozen", "silent")):
             self.mode = "run"  # a resume undoes a failure; only the start starts a robot
@@ -108,6 +124,7 @@ class RobotLogic:
             if d.seq > self._nb_seq[d.sender]:
                 self._nb_seq[d.sender] = d.seq
                 self._nb_heard[d.sender] = now
+                self._nb_sent[d.sender] = d.sent_at
                 self._nb_pos[d.sender] = d.position
         for b in self.receiver.release_bulk(now):
             # no seq test: a batch holds a sender at most once (the simulator's hand-over, a
@@ -116,6 +133,7 @@ class RobotLogic:
             # is its sender's newest yet
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
+            self._nb_sent[b.senders] = b.sent_at
             self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
 
     def watchdog(self, now: float) -> str | None:
@@ -133,6 +151,11 @@ class RobotLogic:
         """Forget stale neighbours; unless idle or frozen, compute the control from the
         neighbours heard and move for ``dt`` seconds, never past the law's target point.
 
+        The control is the law's (``agent.laws``) for a :class:`laws.View` of what the robot
+        knows. A law that raises, or returns something unusable (:func:`laws.checked`), leaves
+        the robot where it is for this tick, counted by kind; the first traceback of each kind
+        goes to the log.
+
         ``view``: a driver that has computed the controls of many robots at once (the
         simulator, from one tessellation) offers them here; it is asked with this robot's id and
         exact view (neighbour ids and positions, in id order) and answers the control of that
@@ -143,17 +166,41 @@ class RobotLogic:
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         known = self._nb_seq >= 0
+        ids = np.flatnonzero(known)
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
-        # how many of them have lower ids: a robot standing on another splits their cell by id
-        before = int(np.count_nonzero(known[: self.id]))
-        ctl = None if view is None else view(self.id, np.flatnonzero(known), others)
+        ctl = None if view is None else view(self.id, ids, others)
         if ctl is None:
-            ctl = control.robot_control(self.pos, others, self.law, self.grid, before)
-        if not np.isfinite(ctl.u).all():
-            self.counts["nonfinite_control"] += 1  # stay put rather than carry NaN forever
-            return
+            ctl = self._law_control(now, dt, ids, others, self._nb_sent[known])
+            if ctl is None:
+                self.u = np.zeros(2)  # it stays put
+                return
         self.u, self.residual = ctl.u, ctl.residual
-        self.pos = control.integrate(self.pos, ctl.u, dt, self.law.max_speed, ctl.reach)
+        self.pos = control.integrate(self.pos, ctl.u, dt, self.max_speed, ctl.reach)
+
+    def _law_control(self, now: float, dt: float, ids: np.ndarray, others: np.ndarray,
+                     sent: np.ndarray) -> control.Control | None:
+        """The law's control for this tick's view, or None (counted, the first of a kind
+        logged) when it raised or returned something unusable."""
+        position = self.pos.copy()
+        ages = now - sent
+        for a in (position, ids, others, ages):
+            a.flags.writeable = False
+        t = now - (self.started_at if self.t0 is None else self.t0)
+        try:
+            return laws.checked(self.law.control(
+                laws.View(self.id, t, dt, position, ids, others, ages, self.grid)))
+        except laws.LawOutputError as exc:
+            kind, text = exc.kind, f"robot {self.id}: at t = {t:.3f} s control.law {exc}"
+        except Exception:  # user code: whatever it raises costs this tick, not the run
+            kind, text = "raised", f"robot {self.id}: at t = {t:.3f} s control.law raised\n" \
+                                   f"{traceback.format_exc().rstrip()}"
+        key = laws.error_key(kind)
+        if key not in self.counts:
+            self.counts[key] = 0
+            self.new_law_errors.append(kind)
+            self.log(text)
+        self.counts[key] += 1
+        return None
 
     # ---- outputs --------------------------------------------------------------------------
 

@@ -268,7 +268,9 @@ class Robot:
                 pub = self.pose_pubs[cell] = self.z.declare_publisher(self.keys.pose(self.id, cell))
             pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p))
         counters = {}
-        if final or sent_at >= self._counters_due:
+        # a new kind of law error goes out at once: the supervisor records it as an event
+        if final or sent_at >= self._counters_due or logic.new_law_errors:
+            logic.new_law_errors.clear()
             self._counters_due = sent_at + COUNTERS_EVERY_S
             counters = logic.counters()
         self.truth_pub.put(wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u,

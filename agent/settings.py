@@ -9,16 +9,28 @@ needs nothing from the one that composes scenarios.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Literal, Protocol
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
 
 from swarm_emulator.agent.density import density_from_config
+from swarm_emulator.agent.plugins import is_path
 from swarm_emulator.netmodel.settings import NetworkConfig, require
 
 LawName = Literal["mixing", "voronoi", "potential"]
 StepName = Literal["gradient", "lloyd"]
 DensityName = Literal["uniform", "gaussians", "grid"]
 InitialName = Literal["random", "corner"]
+BUILTIN_LAWS = typing.get_args(LawName)  # control.law: one of these, or package.module:Name
+BUILTIN_DENSITIES = typing.get_args(DensityName)  # environment.density: the same
+# A free table handed to user code ([control.params], [environment.params]), which checks it
+Params = dict[str, Any]
+
+
+def _named(value: str, builtin: tuple[str, ...], key: str, what: str) -> None:
+    names = ", ".join(f'"{b}"' for b in builtin)
+    require(value in builtin or is_path(value), key,
+            f'expected {names} or the path of a {what} ("package.module:Name"), got {value!r}')
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +66,9 @@ class SwarmConfig:
 
 @dataclass(frozen=True, slots=True)
 class ControlConfig:
-    law: LawName = "mixing"  # H_alpha; "voronoi" is alpha = -inf; "potential" is eq. (10)
+    # "mixing": H_alpha; "voronoi": alpha = -inf; "potential": eq. (10); or a user's law
+    # "package.module:Name" (agent.laws), built with the [control.params] table
+    law: str = "mixing"
     alpha: float = -1.0  # -inf is allowed; law = "voronoi" forces it
     gain: float = 40.0  # the raw gradient is slow on the flat figure-5 density: M_i ~ 0.03
     rate_hz: float = 10.0
@@ -63,6 +77,7 @@ class ControlConfig:
     step: StepName = "gradient"
     max_speed: float = 0.25  # units of Q per second
     prior_w: float | None = None  # prior w of the mixing function (finite footprints)
+    params: Params = field(default_factory=dict)
 
     @property
     def effective_alpha(self) -> float:
@@ -70,6 +85,7 @@ class ControlConfig:
         return -math.inf if self.law == "voronoi" else self.alpha
 
     def validate(self) -> None:
+        _named(self.law, BUILTIN_LAWS, "control.law", "law class")
         require(abs(self.alpha) >= 0.05 and self.alpha != math.inf, "control.alpha",
                 f"must be a number with |alpha| >= 0.05, or \"-inf\" (g_alpha degenerates as "
                 f"alpha -> 0), got {self.alpha}")
@@ -89,12 +105,18 @@ class ControlConfig:
 
 @dataclass(frozen=True, slots=True)
 class EnvironmentConfig:
-    density: DensityName = "gaussians"
+    # "uniform", "gaussians", "grid", or a user's phi "package.module:name" called as
+    # phi(q, params) on (m, 2) points, params the [environment.params] table
+    density: str = "gaussians"
     gaussians: tuple[Gaussian, ...] = PAPER_GAUSSIANS
     grid_file: str | None = None  # .npy array [iy, ix], row 0 at y = 0
     resolution: int = 100  # quadrature cells per side of Q
+    params: Params = field(default_factory=dict)
 
     def validate(self) -> None:
+        _named(self.density, BUILTIN_DENSITIES, "environment.density", "density function")
+        require(not self.params or self.density not in BUILTIN_DENSITIES, "environment.params",
+                f"the built-in density {self.density!r} takes no params")
         if self.density == "gaussians":
             require(len(self.gaussians) > 0, "environment.gaussians", "needs at least one Gaussian")
             for i, g in enumerate(self.gaussians):
@@ -110,6 +132,8 @@ class EnvironmentConfig:
         try:
             density_from_config(self)  # no mass in Q, an unreadable grid file
         except ValueError as exc:
+            if self.density not in BUILTIN_DENSITIES:
+                raise  # the user density's error names its key already
             key = "environment.grid_file" if self.density == "grid" else "environment.gaussians"
             raise ValueError(f"{key}: {exc}") from None
         # a control step holds a few (neighbours + 1) x resolution^2 arrays: 500^2 is ~2 MB each

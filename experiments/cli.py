@@ -67,7 +67,12 @@ def _draw(figures, run_dir: Path) -> None:
 def _outcome(summary: dict) -> str:
     state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
         f"not converged by t = {summary['t_end']:.1f} s"
-    return f"{state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}"
+    if summary.get("convergence_note"):
+        state += f" ({summary['convergence_note']})"
+    errors = {k: n for k, n in summary.get("law_errors", {}).items() if n}
+    failed = "; law errors " + ", ".join(f"{k} {n}" for k, n in errors.items()) + \
+        " (ticks left out; logs/robot-<id>.log)" if errors else ""
+    return f"{state}; H {summary['H_initial']:.6g} -> {summary['H_final']:.6g}{failed}"
 
 
 def _scenario(text: str | None) -> Path | None:
@@ -129,7 +134,8 @@ def _run(args) -> int:
         print(f"swarm run: {cfg.swarm.n_robots} robots without --relay: every pose travels as a "
               "message of its own, which saturates a small machine (README, Scale)", file=sys.stderr)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
-          f"{'' if cfg.control.law == 'potential' else f' alpha = {cfg.alpha:g}'}; run directory {run_dir}",
+          f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}; "
+          f"run directory {run_dir}",
           file=sys.stderr)
 
     _interrupt_on_signals()

@@ -28,6 +28,7 @@ from typing import Any, Literal, Union
 
 import tomli_w
 
+from swarm_emulator.agent import laws
 from swarm_emulator.agent.settings import ControlConfig, EnvironmentConfig, SwarmConfig
 from swarm_emulator.netmodel.settings import NetworkConfig
 from swarm_emulator.supervisor.records import WriteError
@@ -67,6 +68,7 @@ def validate(cfg: Config) -> None:
         cfg.network.validate(cfg.swarm.n_robots)
         cfg.run.validate()
         validate_failures(cfg.failures, cfg.run, cfg.swarm.n_robots)
+        laws.make_law(cfg)  # a user's law imports, is a law and builds, before anything starts
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
 
@@ -122,6 +124,8 @@ def _describe(tp: Any) -> str:
         return "[" + ", ".join(_describe(a) for a in args) + "]"
     if dataclasses.is_dataclass(tp):
         return "{" + ", ".join(f.name for f in dataclasses.fields(tp)) + "} tables"
+    if origin is dict:
+        return "a table"
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[tp]
 
 
@@ -155,6 +159,10 @@ def _convert(key: str, value: Any, tp: Any) -> Any:
         return tuple(_convert(f"{key}[{i}]", v, t) for i, (v, t) in enumerate(zip(value, items)))
     if dataclasses.is_dataclass(tp):
         return _table(key, value, tp)
+    if origin is dict:  # a free table for user code ([control.params]), which checks it
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {_show(value)}")
+        return dict(value)
     raise AssertionError(f"no converter for {tp}")  # a programming error, not input
 
 
@@ -236,6 +244,12 @@ def apply_values(raw: dict[str, Any], values: dict[str, Any], origin: str = "") 
         table = out.setdefault(section, {})
         if not isinstance(table, dict):
             raise ConfigError(f"{section}: expected a table")
+        *inner, name = name.split(".")  # control.params.spacing: a key of a nested table
+        for i, part in enumerate(inner):
+            sub = table.get(part, {})
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{section}.{'.'.join(inner[:i + 1])}: expected a table")
+            table[part] = table = dict(sub)  # a copy: the caller's dict stays as it was
         table[name] = value
     return out
 
@@ -310,7 +324,7 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     def plain(v: Any) -> Any:
         if dataclasses.is_dataclass(v):
             return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)
-                    if getattr(v, f.name) is not None}
+                    if getattr(v, f.name) not in (None, {})}
         if isinstance(v, tuple):
             return [plain(x) for x in v]
         if isinstance(v, float) and math.isinf(v):

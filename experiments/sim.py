@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_emulator.agent import control
+from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import RobotLogic, ViewControl
 from swarm_emulator.experiments import config as config_mod
@@ -75,7 +75,7 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
     records = RunRecords(run_dir)
     events = EventLog(run_dir / "events.jsonl")
     try:
-        summary = _Simulation(cfg, records, events, bulk, batch).run()
+        summary = _Simulation(cfg, records, events, bulk, batch, run_dir / "logs").run()
     finally:
         records.close()
         events.close()
@@ -85,9 +85,10 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
 
 class _Simulation:
     def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog,
-                 bulk: bool = True, batch: bool = True):
+                 bulk: bool = True, batch: bool = True, logs: Path | None = None):
         self.cfg, self.records, self.events, self.bulk, self.batch = cfg, records, events, bulk, batch
-        self.law = control.law_from_config(cfg.control)
+        self.logs = logs  # logs/robot-<id>.log, made when a robot has something to say
+        self.law = laws.make_law(cfg)  # the supervisor's: its cost, and its batched controls
         self.topology = topology_from_config(cfg.network)
         self.grid = grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.dt = 1.0 / cfg.control.rate_hz
@@ -96,13 +97,14 @@ class _Simulation:
         warm_up = max(net.staleness_s, (net.latency_ms + 5 * net.jitter_ms) / 1e3 + 2 * self.dt)
         self.first_tick = -math.ceil(warm_up / self.dt - EPS)
         t_start = self.first_tick * self.dt
-        self.robots = {i: RobotLogic(cfg, i, t_start, grid) for i in range(cfg.swarm.n_robots)}
+        self.robots = {i: RobotLogic(cfg, i, t_start, grid, log=self._logger(i))
+                       for i in range(cfg.swarm.n_robots)}
         self.gone: dict[int, RobotLogic] = {}  # crashed or stopped: their counters still count
         self.commands: dict[int, list[dict]] = {i: [] for i in self.robots}
         self.book = FailureBook(events)
         self.pending = sorted(cfg.failures, key=lambda f: f.at_s)
         self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
-        self.sampler = Sampler(self.law, grid, records)
+        self.sampler = Sampler(laws.scenario_cost(self.law, cfg), grid, records)
         self.ticks = 0
 
     def run(self) -> dict:
@@ -130,7 +132,19 @@ class _Simulation:
             "sim", cfg, self.sampler.H_initial, self.sampler.H, t_converged, t_end,
             {i: r.pos for i, r in self.robots.items()},
             **message_fields(totals), malformed_truth=0, **self.book.summary(), lost=[],
-            interrupted=False, failed=None, steps=self.ticks)
+            rejoined=[], interrupted=False, failed=None,
+            convergence_note=self.sampler.convergence_note(converged), steps=self.ticks)
+
+    def _logger(self, i: int):
+        """Robot i's log, as a robot process has one (``logs/robot-<i>.log``), opened when it
+        first has something to say (its law's errors)."""
+        def log(text: str) -> None:
+            if self.logs is None:
+                return
+            self.logs.mkdir(exist_ok=True)
+            with open(self.logs / f"robot-{i}.log", "a") as fh:
+                fh.write(text + "\n")
+        return log
 
     # ---- the robots -----------------------------------------------------------------------
 
@@ -153,6 +167,8 @@ class _Simulation:
             if i not in self.robots:
                 continue
             robot.tick(t, self.dt, view)
+            while robot.new_law_errors:
+                self.events.write("law_error", t, robot=i, kind=robot.new_law_errors.pop(0))
             if robot.mode in ("frozen", "silent"):
                 self.book.detected(i, t, "telemetry", (REPORTED_FAILURES[robot.mode],))
         poses = [p for robot in self.robots.values() if (p := robot.pose(t)) is not None]
@@ -165,11 +181,12 @@ class _Simulation:
                     other.hear(pose, t)
 
     def _full_views(self) -> ViewControl | None:
-        """For the Voronoi law: the controls of every robot that knows every other robot where
-        it is now (as on the full topology with an ideal link), from one tessellation of the
-        swarm instead of a cell per robot. A robot whose view differs in any robot or position
-        computes its own step (None)."""
-        if not self.law.voronoi or len(self.robots) < 2:
+        """For a law with a batched path (``control_all``: the Voronoi law's one tessellation of
+        the swarm instead of a cell per robot): the controls of every robot that knows every
+        other robot where it is now (as on the full topology with an ideal link). A robot whose
+        view differs in any robot or position, or whose batched control is unusable, computes
+        its own step (None)."""
+        if not callable(getattr(self.law, "control_all", None)) or len(self.robots) < 2:
             return None
         ids = np.fromiter(self.robots, int, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
@@ -190,8 +207,14 @@ class _Simulation:
                     or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:])):
                 return None
             if not controls:
-                controls.extend(control.full_knowledge_controls(P, self.law, self.grid))
-            return controls[k]
+                try:
+                    controls.extend(self.law.control_all(P, self.grid) or [None] * len(ids))
+                except Exception:  # a user's batched path: each robot's own step then counts it
+                    controls.extend([None] * len(ids))
+            try:
+                return laws.checked(controls[k]) if controls[k] is not None else None
+            except laws.LawOutputError:
+                return None  # the robot's own step finds and counts what is wrong
 
         return lookup
 

@@ -13,7 +13,6 @@ is not converged, and a robot that oscillates about its target never is.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 
@@ -25,8 +24,8 @@ class Convergence:
 
     def update(self, t: float, residuals: Mapping[int, float]) -> bool:
         """Take the robots' residuals at time ``t``; True once converged (NaN: not measured yet)."""
-        worst = max(residuals.values(), default=math.nan)
-        if not worst <= self.tolerance:  # NaN too
+        # every residual, NaN ones included (max() of a list holding NaN depends on its order)
+        if not residuals or not all(r <= self.tolerance for r in residuals.values()):
             self._since = None
             return False
         if self._since is None:

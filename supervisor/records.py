@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_emulator.agent.laws import ERROR_KINDS, error_key
 from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile
 
@@ -219,7 +220,8 @@ def message_fields(totals: dict) -> dict:
     """The summary's message counts, refusals and measured delays, from the robots' counters
     merged (delays None where nothing arrived). ``malformed`` is every pose and command the
     robots refused, whatever the reason; ``refused`` has them (and truths, if the supervisor's
-    counts are among ``totals``) by reason."""
+    counts are among ``totals``) by reason. ``law_errors``: the robots' ticks whose law raised
+    or returned something unusable, by kind (``agent.laws``)."""
     mean, std = delay_mean_std(totals)
     delays = {"delay_mean_ms": mean, "delay_std_ms": std,
               "delay_p50_ms": delay_percentile(totals, 0.5),
@@ -228,6 +230,7 @@ def message_fields(totals: dict) -> dict:
     return {**{k: int(totals.get(k, 0)) for k in (*COUNTERS, "received", "ticks", "late_ticks")},
             "malformed": sum(refused["pose"].values()) + sum(refused["cmd"].values()),
             "refused": refused,
+            "law_errors": {kind: int(totals.get(error_key(kind), 0)) for kind in ERROR_KINDS},
             **{k: None if math.isnan(v) else 1e3 * v for k, v in delays.items()}}
 
 

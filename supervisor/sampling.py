@@ -4,6 +4,9 @@ supervisor process and the simulator's stand-in for it)."""
 from __future__ import annotations
 
 import math
+import sys
+import traceback
+from collections.abc import Callable
 
 import numpy as np
 
@@ -18,12 +21,18 @@ MAX_LINKS = 4000
 
 
 class Sampler:
-    """H_alpha of the alive robots' true positions, the fastest one's speed since the previous
-    sample, the largest residual, the neighbour sets and the merged counters, into the run's
-    records."""
+    """H_alpha of the alive robots' true positions (``cost``: the law's own, see
+    ``agent.laws.scenario_cost``), the fastest one's speed since the previous sample, the
+    largest residual, the neighbour sets and the merged counters, into the run's records.
 
-    def __init__(self, law: control.Law, grid: Grid, records: RunRecords):
-        self.law, self.grid, self.records = law, grid, records
+    A cost that raises is NaN at that sample, its first traceback on stderr (a user's law
+    must not bring the supervisor down); ``any_residual`` tells whether any robot ever
+    reported a residual (a law without one never converges)."""
+
+    def __init__(self, cost: Callable[[np.ndarray, Grid], float], grid: Grid, records: RunRecords):
+        self.cost, self.grid, self.records = cost, grid, records
+        self.cost_failed = False
+        self.any_residual = False
         self.H_initial = self.H = math.nan
         self._prev: dict[int, tuple[float, np.ndarray]] = {}  # id -> when, where
         self._next_draw = -math.inf
@@ -38,7 +47,7 @@ class Sampler:
         draw = len(P) > 0 and t >= self._next_draw
         if draw:
             self._next_draw = t + DRAW_EVERY_S
-        self.H = control.cost(P, self.law, self.grid)
+        self.H = self._cost(P)
         # the Voronoi cost's tessellation, kept by control.tessellate, serves the drawing too
         cells = control.voronoi_cells(P) if draw else None
         if math.isnan(self.H_initial):
@@ -55,9 +64,30 @@ class Sampler:
             dt = np.array([when[k] - prev[k][0] for k in moved])
             speed = float((np.sqrt(np.vecdot(d, d)) / dt).max())
         self._prev.update(zip(ids, zip(when, np.asarray(P, float))))
+        worst = max(residuals.values(), default=math.nan)
+        self.any_residual = self.any_residual or any(r == r for r in residuals.values())
         self.records.sample(t, positions, self.H, speed, neighbors,
-                            residual=max(residuals.values(), default=math.nan), counters=counters,
+                            residual=worst, counters=counters,
                             cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)
+
+    def _cost(self, P: np.ndarray) -> float:
+        if len(P) == 0:
+            return math.nan
+        try:
+            return float(self.cost(P, self.grid))
+        except Exception:  # a user's cost: this sample has no H, the run goes on
+            if not self.cost_failed:
+                self.cost_failed = True
+                print(f"the law's cost raised (H_alpha is NaN where it does):\n"
+                      f"{traceback.format_exc().rstrip()}", file=sys.stderr, flush=True)
+            return math.nan
+
+    def convergence_note(self, converged: bool) -> str | None:
+        """Why a run that did not converge never could, if that is so (else None)."""
+        if converged or self.any_residual:
+            return None
+        return ("no robot reported a residual (its law returns NaN: it has no target point), "
+                "so the run cannot be called converged")
 
     @staticmethod
     def _links(ids: list[int], positions: dict, neighbors: dict[int, list[int] | np.ndarray]

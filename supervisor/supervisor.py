@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm_emulator.agent import control
+from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import MAX_CLOCK_GAP_S
 from swarm_emulator.netmodel import session, wire
@@ -102,7 +102,7 @@ class Supervisor:
         self.launched_at, self.router = launched_at, router
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
-        self.law = control.law_from_config(cfg.control)
+        self.cost = laws.scenario_cost(laws.make_law(cfg), cfg)  # what H_alpha logs
         self.grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.alive: set[int] = set()
         self.truth: dict[int, wire.Truth] = {}
@@ -116,6 +116,7 @@ class Supervisor:
         self.stopping_robots = False  # our stop command went out: tokens going now are obeying it
         self.refused_truth: dict[str, int] = {}  # refused_truth_<reason> -> count
         self.relays: dict[str, dict[str, int]] = {}  # a relay's key -> its latest report
+        self.law_errors: set[tuple[int, str]] = set()  # (robot, kind) reported in events.jsonl
         self.last_truth = time.time()
         self.t0: float | None = None
 
@@ -167,7 +168,7 @@ class Supervisor:
         """Tick at ``run.metrics_hz`` from t0 until converged, out of time, out of robots or
         stopped; then write the summary (also when the run failed, with the reason)."""
         records = RunRecords(self.run_dir)  # opening the recording takes ~0.3 s: before t0
-        self.sampler = Sampler(self.law, self.grid, records)
+        self.sampler = Sampler(self.cost, self.grid, records)
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n,
                           startup_s=round(self.t0 - self.launched_at, 3))
@@ -357,6 +358,7 @@ class Supervisor:
             rejoined=self.rejoined,
             interrupted=self.stopping.is_set(),
             failed=failed,
+            convergence_note=self.sampler.convergence_note(converged),
             startup_s=self.t0 - self.launched_at)
         write_json(self.run_dir / "summary.json", summary)
 
@@ -402,9 +404,18 @@ class Supervisor:
                 self.truth[m.id] = m
                 if m.counters:  # robots send their counters only now and then (agent.robot)
                     self.counters[m.id] = m.counters
+                    self._law_errors(m.id, m.counters, now)
                 self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:
                 self._detected(m.id, now, "telemetry", expected=(REPORTED_FAILURES[m.mode],))
+
+    def _law_errors(self, i: int, counters: dict, now: float) -> None:
+        """A ``law_error`` event at the first count of each kind of a robot's law errors (a
+        robot sends its counters at once when a kind first occurs; its log has the traceback)."""
+        for kind in laws.ERROR_KINDS:
+            if counters.get(laws.error_key(kind), 0) > 0 and (i, kind) not in self.law_errors:
+                self.law_errors.add((i, kind))
+                self.events.write("law_error", self._t(now), robot=i, kind=kind)
 
     def _refuse_truth(self, reason: wire.Refusal) -> None:
         key = wire.refusal_key("truth", reason)

@@ -231,7 +231,7 @@ def test_robots_on_one_point_split_their_cell_by_id_as_the_reference_does():
         r.take(0.0)
     for r in robots:  # after everyone heard everyone's start
         r.tick(0.0, 0.1)
-    ref = control.full_knowledge_controls(np.array(start), robots[0].law, robots[0].grid)
+    ref = control.full_knowledge_controls(np.array(start), robots[0].law.law, robots[0].grid)
     for r, c in zip(robots, ref):
         np.testing.assert_allclose(r.u, c.u, atol=1e-12)
     assert robots[0].u[1] < 0 < robots[1].u[1]  # the lower id below, the higher above

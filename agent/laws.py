@@ -1,0 +1,204 @@
+"""Control laws as classes that a scenario names, the paper's three among them.
+
+``control.law`` is a registered name (``"mixing"``, ``"voronoi"``, ``"potential"``) or the path
+of a user's class, ``"package.module:Name"``. Either way a robot builds its law once, as
+``Name(params, scenario)`` (``params``: the ``[control.params]`` table as a dict, which the law
+checks itself, raising ``ValueError("control.params.KEY: ...")``; ``scenario``: the whole
+resolved config), and at each control tick calls ``law.control(view)`` with a read-only
+:class:`View` of what it knows. The law returns ``(u, residual)`` or an
+``agent.control.Control``:
+
+* ``u``: the velocity (2,), integrated by the robot with the speed limit and kept inside Q;
+* ``residual``: the distance to the point the law drives the robot to, which convergence is
+  judged on (``run.tolerance``); NaN when the law has no such point (the run is then never
+  called converged, and the summary says why). A ``Control`` also carries ``reach``, the
+  longest step that cannot overshoot that point; with a tuple only the speed limit caps it.
+
+A law never sees zenoh, a clock or the network model: the same class runs in every robot
+process of ``swarm run`` and in ``swarm sim``. Two methods are optional:
+
+* ``cost(positions, grid) -> float``: the cost the law descends, for all robots at
+  ``positions`` (n, 2). The supervisor logs it as ``H_alpha`` (without it: H_alpha of
+  ``control.alpha``, the paper's cost) and ``swarm check-law`` tests the velocity against its
+  finite-difference gradient;
+* ``control_all(positions, grid)``: every robot's control at once when each knows every other
+  (one ``Control`` or ``(u, residual)`` per row), or None. The simulator uses it for robots
+  whose view is the whole swarm (an ideal full network), so it must equal what ``control``
+  gives for such a view; the built-in Voronoi law has it (one tessellation for all cells).
+
+What a law returns is checked (:func:`checked`); a tick whose law raised or returned something
+unusable leaves the robot where it is, counted by kind (:data:`ERROR_KINDS`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid
+from swarm_emulator.agent.plugins import one_line, resolve
+from swarm_emulator.agent.settings import BUILTIN_LAWS
+
+# How a law's tick can go wrong: it raised; it returned no (u, residual); u is not finite or the
+# residual neither a distance nor NaN; |u| beyond ABSURD_SPEED.
+ERROR_KINDS = ("raised", "shape", "nonfinite", "speed")
+# A speed no control means (units of Q per second: a billion sides of Q a second), only a bug
+# (a position returned for a velocity in other units, a division by a vanishing distance). Far
+# above what the speed limit clips: the built-in potential field reaches it only for robots
+# closer than about 1e-3 of each other.
+ABSURD_SPEED = 1e9
+
+
+def error_key(kind: str) -> str:
+    """The counter of a robot's ticks whose law failed this way."""
+    return f"law_error_{kind}"
+
+
+@dataclass(frozen=True, slots=True)
+class View:
+    """What a robot knows at a tick: its own state and the neighbours it heard from. Arrays are
+    read-only; neighbours are listed in increasing id order."""
+
+    id: int
+    t: float  # seconds since the run's start
+    dt: float  # seconds this tick's velocity will be integrated over
+    position: np.ndarray  # (2,)
+    neighbour_ids: np.ndarray  # (k,) ints
+    neighbour_positions: np.ndarray  # (k, 2), as last heard
+    neighbour_ages: np.ndarray  # (k,) seconds since each of those poses was sent
+    grid: Grid  # the density's quadrature of Q: points, weights, density
+
+
+class Law(Protocol):
+    """The protocol a control law follows (see the module docstring for the optional methods)."""
+
+    def __init__(self, params: dict[str, Any], scenario: Any) -> None: ...
+
+    def control(self, view: View) -> control.Control | tuple[Any, float]: ...
+
+
+class LawOutputError(ValueError):
+    """What a law returned cannot drive a robot; ``kind`` is one of :data:`ERROR_KINDS`."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+def checked(out: Any) -> control.Control:
+    """A law's return value as a :class:`control.Control`, or :class:`LawOutputError`. (On
+    every tick of every robot: plain floats, and a valid Control is returned as it is.)"""
+    whole = isinstance(out, control.Control)
+    if whole:
+        u, residual = out.u, out.residual
+    else:
+        try:
+            u, residual = out
+        except (TypeError, ValueError):
+            raise LawOutputError("shape", f"returned {type(out).__name__}, not (u, residual)") from None
+    try:
+        u = np.asarray(u, dtype=float)
+        residual = float(residual)
+    except (TypeError, ValueError) as exc:
+        raise LawOutputError("shape", f"returned no (u, residual) of numbers ({one_line(exc)})") from None
+    if u.shape != (2,):
+        raise LawOutputError("shape", f"returned u of shape {u.shape}, not (2,)")
+    ux, uy = u.tolist()
+    if not (math.isfinite(ux) and math.isfinite(uy)
+            and (residual != residual or 0 <= residual < math.inf)):
+        raise LawOutputError("nonfinite", f"returned u = {[ux, uy]}, residual = {residual}")
+    speed = math.hypot(ux, uy)
+    if speed > ABSURD_SPEED:
+        raise LawOutputError("speed", f"returned a speed of {speed:.3g} (more than {ABSURD_SPEED:g})")
+    if not whole:
+        return control.Control(u, math.nan, np.full(2, np.nan), residual, math.inf)
+    if u is out.u and out.reach >= 0:  # as the built-in laws return it
+        return out
+    reach = out.reach if out.reach >= 0 else math.inf  # NaN or negative: none
+    return control.Control(u, out.mass, out.centroid, residual, reach)
+
+
+# ---- the paper's laws ----------------------------------------------------------------------
+
+
+class Paper:
+    """The paper's laws through the protocol: H_alpha's gradient (``"mixing"``), the Voronoi
+    controller (``"voronoi"``, alpha = -inf) and the potential field (``"potential"``). Their
+    settings are ``control.alpha``, ``gain``, ``step`` and ``prior_w``, not params."""
+
+    def __init__(self, params: dict[str, Any], scenario: Any):
+        if params:
+            raise ValueError(f"control.params.{next(iter(params))}: the built-in law "
+                             f"{scenario.control.law!r} takes no params (its settings are "
+                             "control.alpha, gain, step and prior_w)")
+        self.law = control.law_from_config(scenario.control)
+
+    def control(self, view: View) -> control.Control:
+        ids, others = view.neighbour_ids, view.neighbour_positions
+        if len(ids) > 1 and not (ids[1:] > ids[:-1]).all():  # a caller listed them out of order
+            order = np.argsort(ids, kind="stable")
+            ids, others = ids[order], others[order]
+        # how many have lower ids: a robot standing on another splits their cell by id
+        before = int(np.searchsorted(ids, view.id))
+        return control.robot_control(view.position, others, self.law, view.grid, before)
+
+    def cost(self, positions: np.ndarray, grid: Grid) -> float:
+        return control.cost(positions, self.law, grid)
+
+
+class Voronoi(Paper):
+    """The Voronoi law, which also offers every cell's control from one tessellation."""
+
+    def control_all(self, positions: np.ndarray, grid: Grid) -> list[control.Control]:
+        return control.full_knowledge_controls(positions, self.law, grid)
+
+
+def _paper(params: dict[str, Any], scenario: Any) -> Paper:
+    kind = Voronoi if control.law_from_config(scenario.control).voronoi else Paper
+    return kind(params, scenario)
+
+
+REGISTERED: dict[str, Callable[[dict[str, Any], Any], Any]] = {name: _paper for name in BUILTIN_LAWS}
+
+
+# ---- building a scenario's law ---------------------------------------------------------------
+
+
+def law_class(name: str) -> Callable[[dict[str, Any], Any], Any]:
+    """What builds the law ``name`` (a registered name, or a path ``package.module:Name``)."""
+    if name in REGISTERED:
+        return REGISTERED[name]
+    cls = resolve(name, "control.law")
+    if not isinstance(cls, type) or not callable(getattr(cls, "control", None)):
+        raise ValueError(f"control.law: {name!r} is not a law (a class with a control(view) "
+                         f"method), got {type(cls).__name__}")
+    return cls
+
+
+def make_law(scenario: Any) -> Any:
+    """``Name(params, scenario)`` for the scenario's ``control.law``; anything its constructor
+    raises is one ValueError line naming the path (a ``control.params.KEY: ...`` message of the
+    law's own is kept as it is)."""
+    name = scenario.control.law
+    build = law_class(name)
+    try:
+        return build(dict(scenario.control.params), scenario)
+    except Exception as exc:  # user code: whatever it raises
+        text = str(exc).strip().splitlines()
+        if isinstance(exc, ValueError) and text and text[0].startswith("control.params."):
+            raise ValueError(text[0] if name in REGISTERED else f"{text[0]} ({name})") from None
+        raise ValueError(f"control.law: {name}(params, scenario) raised {one_line(exc)}") from None
+
+
+def scenario_cost(law: Any, scenario: Any) -> Callable[[np.ndarray, Grid], float]:
+    """The cost a supervisor logs: the law's own, or H_alpha of ``control.alpha``."""
+    if callable(getattr(law, "cost", None)):
+        return law.cost
+    alpha = scenario.control.alpha
+    mixing = control.Law("mixing", alpha=alpha, prior_w=scenario.control.prior_w)
+    return lambda positions, grid: control.cost(positions, mixing, grid)

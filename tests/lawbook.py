@@ -1,0 +1,105 @@
+"""Laws and densities of a user's kind, named by the tests as ``lawbook:Name`` (the tests put
+this directory on PYTHONPATH, so robot processes import it as a user's package would be)."""
+
+import math
+
+import numpy as np
+
+
+class Centroid:
+    """Lloyd's step to the centroid of the robot's Voronoi cell among the neighbours it heard,
+    with a gain from params: a plain user law that returns (u, residual)."""
+
+    def __init__(self, params, scenario):
+        self.gain = float(params.get("gain", 2.0))
+        if not self.gain > 0:
+            raise ValueError(f"control.params.gain: must be > 0, got {self.gain}")
+        from swarm_emulator.agent import control
+        self._control = control
+
+    def control(self, view):
+        cell = self._control.voronoi_cell(view.position, view.neighbour_positions)
+        mass, first, _ = self._control.cell_integrals(cell, view.position, view.grid.density, cost=False)
+        target = first / mass if mass > 0 else view.position
+        return self.gain * (target - view.position), float(np.linalg.norm(target - view.position))
+
+
+class Drift:
+    """Everyone drifts right at a fixed speed and has no target point (residual NaN)."""
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        return np.array([0.01, 0.0]), math.nan
+
+
+class FirstNeighbour:
+    """Steers towards the first neighbour listed: depends on the order neighbours come in."""
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        if len(view.neighbour_ids) == 0:
+            return np.zeros(2), 0.0
+        d = view.neighbour_positions[0] - view.position
+        return 0.1 * d, float(np.linalg.norm(d))
+
+
+class Failing(Centroid):
+    """Centroid's law that raises (or misbehaves, by ``params.kind``) from ``params.after_s`` on."""
+
+    def __init__(self, params, scenario):
+        super().__init__({}, scenario)
+        self.after = float(params.get("after_s", 1.0))
+        self.kind = params.get("kind", "raise")
+
+    def control(self, view):
+        if view.t < self.after:
+            return super().control(view)
+        if self.kind == "raise":
+            raise ZeroDivisionError("the law divided by zero")
+        if self.kind == "nan":
+            return np.array([math.nan, 0.0]), 0.1
+        if self.kind == "shape":
+            return np.zeros(3), 0.1
+        if self.kind == "speed":
+            return np.array([1e12, 0.0]), 0.1
+        return "nonsense"
+
+
+class Recorder:
+    """Keeps every view it was given (class-wide), for tests that inspect what a law sees."""
+
+    views = []
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        Recorder.views.append(view)
+        return np.zeros(2), 0.0
+
+
+class BrokenConstructor:
+    def __init__(self, params, scenario):
+        raise RuntimeError("no calibration file")
+
+    def control(self, view):
+        return np.zeros(2), 0.0
+
+
+def ring(q, params):
+    """A ring of mass around the centre of Q, of radius params.radius."""
+    r = float(params.get("radius", 0.3))
+    d = np.hypot(q[:, 0] - 0.5, q[:, 1] - 0.5)
+    return np.exp(-((d - r) ** 2) / 0.005)
+
+
+def negative(q, params):
+    return -np.ones(len(q))
+
+
+def scalar(q, params):
+    return 1.0
