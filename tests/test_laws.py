@@ -204,3 +204,53 @@ def test_params_reach_a_sweep_axis(tmp_path):
     saved = [json.loads(json.dumps(config.to_dict(config.load(tmp_path / "out" / r["run_dir"] / "config.toml"))))
              for r in rows]
     assert [s["control"]["params"] for s in saved] == [{"gain": 1.0}, {"gain": 4.0}]
+
+
+# ---- a user's law in robot processes -----------------------------------------------------------
+
+
+@pytest.fixture
+def lawbook_importable(monkeypatch, no_process_left_behind):
+    """Robot processes import ``lawbook`` as they would a user's installed package."""
+    monkeypatch.setenv("PYTHONPATH", str(HERE))
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("relay", [False, True])
+def test_a_user_law_emulated_agrees_with_the_simulator_on_an_ideal_link(tmp_path, lawbook_importable,
+                                                                      relay):
+    from swarm_emulator.experiments import runner
+    from helpers import GRID3
+
+    # the scenario and bound of test_emulator's Voronoi comparison, with the user's own law
+    start = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
+    cfg = config.load(None, ["swarm.n_robots=9", 'control.law="lawbook:Centroid"',
+                             "control.params.gain=2.0", 'environment.density="uniform"',
+                             f"swarm.initial={start.tolist()}", "run.tolerance=1e-3",
+                             "run.duration_s=40"])
+    emu = runner.run(cfg, tmp_path / "emu", relay=relay)
+    (tmp_path / "sim").mkdir()
+    ref = sim.simulate(cfg, tmp_path / "sim")
+    assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
+    a = np.array([emu["final_positions"][str(i)] for i in range(9)])
+    b = np.array([ref["final_positions"][str(i)] for i in range(9)])
+    assert np.abs(a - b).max() < 0.02
+    assert sum(emu["law_errors"].values()) == 0 and emu["law"] == "lawbook:Centroid"
+
+
+@pytest.mark.integration
+def test_a_law_raising_in_robot_processes_leaves_a_completed_run(tmp_path, lawbook_importable):
+    from swarm_emulator.experiments import runner
+
+    cfg = short('control.law="lawbook:Failing"', "control.params.after_s=1.0", n=4, duration=4)
+    summary = runner.run(cfg, tmp_path)
+    assert summary["failed"] is None and summary["alive"] == [0, 1, 2, 3]
+    assert summary["t_end"] == pytest.approx(4.0, abs=0.5)
+    # each robot failed about 30 ticks (t = 1 .. 4 s at 10 Hz); some may still be in flight
+    assert 4 * 20 <= summary["law_errors"]["raised"] <= 4 * 31
+    errors = [e for e in read_events(tmp_path / "events.jsonl") if e["event"] == "law_error"]
+    assert sorted((e["robot"], e["kind"]) for e in errors) == [(i, "raised") for i in range(4)]
+    assert all(1.0 <= e["t"] < 2.5 for e in errors)  # sent at once, not with the next counters
+    for i in range(4):
+        log = (tmp_path / "logs" / f"robot-{i}.log").read_text()
+        assert log.count("Traceback") == 1 and "ZeroDivisionError: the law divided by zero" in log
