@@ -65,7 +65,7 @@ class RobotLogic:
         # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
         self.seq = 0
         # refused_<kind>_<reason> counters join these at a kind's first refusal
-        self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0}
+        self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0, "missed_ticks": 0}
         # law_error_<kind> counters join them at a kind's first error, which also goes into
         # new_law_errors for the driver to report (once per kind)
         self.new_law_errors: list[str] = []

@@ -179,8 +179,11 @@ class Robot:
                 last_tick = tick
                 self._publish()
                 self._subscribe_near()
+                due = deadline
                 deadline, late = next_deadline(deadline, time.monotonic(), period)
                 logic.counts["late_ticks"] += int(late)
+                # the periods a late schedule skipped (supervisor.fidelity's missed ticks)
+                logic.counts["missed_ticks"] += round((deadline - due) / period) - 1
             logic.stop()
             self._publish(final=True)  # the supervisor sees the clean exit in the telemetry too
         finally:

@@ -13,6 +13,7 @@ import uuid
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.supervisor import fidelity
 from swarm_emulator.supervisor.records import WriteError
 
 EXIT_BAD_INPUT = 2
@@ -150,7 +151,8 @@ def _run(args) -> int:
         return EXIT_INTERRUPTED
     _draw(figures, run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
-          f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s")
+          f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s; "
+          f"{fidelity.describe(summary.get('fidelity'))}")
     return 0
 
 

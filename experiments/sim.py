@@ -52,6 +52,7 @@ from swarm_emulator.agent.logic import RobotLogic, ViewControl
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
+from swarm_emulator.supervisor import fidelity
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (EventLog, FailureBook, RunRecords, message_fields,
                                                run_summary, write_json)
@@ -133,7 +134,8 @@ class _Simulation:
             {i: r.pos for i, r in self.robots.items()},
             **message_fields(totals), malformed_truth=0, **self.book.summary(), lost=[],
             rejoined=[], interrupted=False, failed=None,
-            convergence_note=self.sampler.convergence_note(converged), steps=self.ticks)
+            convergence_note=self.sampler.convergence_note(converged),
+            fidelity=fidelity.simulated(), steps=self.ticks)
 
     def _logger(self, i: int):
         """Robot i's log, as a robot process has one (``logs/robot-<i>.log``), opened when it

@@ -55,7 +55,8 @@ BACKENDS = ("sim", "emulator")
 OUTCOMES = (
     "converged", "t_converged", "H_initial", "H_final", "H_ref", "H_opt_n", "n_alive",
     "sent", "received", "delivered", "dropped_loss", "dropped_range", "delay_mean_ms",
-    "delay_p99_ms", "late_ticks", "law_errors", "detection_latency_mean_s", "detection_latency_max_s", "recovery_s",
+    "delay_p99_ms", "late_ticks", "law_errors", "fidelity", "fidelity_reasons",
+    "detection_latency_mean_s", "detection_latency_max_s", "recovery_s",
     "recovery_H_s",
 )
 RECOVERED = 0.01  # recovery_H_s: H back within this fraction of its final value, for good
@@ -337,6 +338,9 @@ def outcomes(summary: dict, cfg: config_mod.Config, run_dir: Path) -> dict:
                                        "delay_mean_ms", "delay_p99_ms", "late_ticks")},
         # ticks whose law raised or returned something unusable, every kind together
         "law_errors": sum(summary.get("law_errors", {}).values()),
+        # whether the emulation delivered what was configured (supervisor.fidelity)
+        "fidelity": summary.get("fidelity", {}).get("verdict"),
+        "fidelity_reasons": "; ".join(summary.get("fidelity", {}).get("reasons", [])),
         "detection_latency_mean_s": sum(latencies) / len(latencies) if latencies else None,
         "detection_latency_max_s": max(latencies, default=None),
         # the survivors' re-convergence: from the last failure to convergence

@@ -44,6 +44,7 @@ from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import MAX_CLOCK_GAP_S
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import merge_counters
+from swarm_emulator.supervisor import fidelity
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (EventLog, FailureBook, Recording, RunRecords,
                                                message_fields, run_summary, write_json)
@@ -117,6 +118,8 @@ class Supervisor:
         self.refused_truth: dict[str, int] = {}  # refused_truth_<reason> -> count
         self.relays: dict[str, dict[str, int]] = {}  # a relay's key -> its latest report
         self.law_errors: set[tuple[int, str]] = set()  # (robot, kind) reported in events.jsonl
+        self.window = fidelity.Window()  # the delivered figures of the last seconds
+        self.heartbeat_slip = 0.0  # the longest gap between heartbeats beyond their period
         self.last_truth = time.time()
         self.t0: float | None = None
 
@@ -218,7 +221,11 @@ class Supervisor:
         """The start command every ``period`` until ``done``: the robots' heartbeat. In a
         thread, because one sample of 30 robots' H_alpha took 0.2-0.8 s on a busy 2-core
         machine and a soak run's loop once stalled 6 s, past every robot's watchdog."""
-        while not done.wait(period):
+        last = time.monotonic()
+        while not done.wait(max(0.0, last + period - time.monotonic())):
+            now = time.monotonic()
+            self.heartbeat_slip = max(self.heartbeat_slip, now - last - period)
+            last = now
             self._start()
 
     def _start(self) -> None:
@@ -327,9 +334,13 @@ class Supervisor:
         (a frozen robot cannot move: it is left out)."""
         pos = {i: np.array(self.truth[i].p) for i in sorted(self._up()) if i in self.truth}
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
+        totals = merge_counters(self.counters.values())
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
-                            merge_counters(self.counters.values()),
-                            stamps={i: self.truth[i].t - self.t0 for i in pos})
+                            totals, stamps={i: self.truth[i].t - self.t0 for i in pos})
+        change = self.window.update(t, totals, self.cfg.network, self.cfg.control.rate_hz)
+        if change is not None:
+            kind, why = change
+            self.events.write(kind, t, reasons=why)
         return residuals
 
     def _should_end(self, t: float) -> bool:
@@ -359,8 +370,16 @@ class Supervisor:
             interrupted=self.stopping.is_set(),
             failed=failed,
             convergence_note=self.sampler.convergence_note(converged),
+            fidelity=self._fidelity(totals, t_end, converged or failed is not None),
             startup_s=self.t0 - self.launched_at)
         write_json(self.run_dir / "summary.json", summary)
+
+    def _fidelity(self, totals: dict, t_end: float, ended_early: bool) -> dict:
+        fig = fidelity.figures(totals, self.cfg.network, self.cfg.control.rate_hz)
+        fig["heartbeat_slip_s"] = round(self.heartbeat_slip, 3)
+        if not ended_early and not self.stopping.is_set():
+            fig["end_overshoot_s"] = round(t_end - self.cfg.run.duration_s, 3)
+        return fidelity.verdict(fig)
 
     # ---- inputs ---------------------------------------------------------------------------
 

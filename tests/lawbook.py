@@ -103,3 +103,18 @@ def negative(q, params):
 
 def scalar(q, params):
     return 1.0
+
+
+class Sleepy(Centroid):
+    """Centroid's law that takes ``params.sleep_s`` of wall-clock time per tick: a robot that
+    cannot keep its schedule, without loading the machine."""
+
+    def __init__(self, params, scenario):
+        super().__init__({}, scenario)
+        self.sleep_s = float(params.get("sleep_s", 0.15))
+
+    def control(self, view):
+        import time
+
+        time.sleep(self.sleep_s)
+        return super().control(view)
