@@ -110,9 +110,6 @@ def _sim(args) -> int:
     return 0
 
 
-RELAY_HINT_ROBOTS = 50  # from here on, two cores ran out first without a relay (docs/benchmarks.md)
-
-
 def _run(args) -> int:
     from swarm_emulator.experiments import figures, runner
 
@@ -124,25 +121,23 @@ def _run(args) -> int:
                                          "--connect, start that router with --secure-dir instead")
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
-    if args.secure and args.relay:
+    if args.secure and (args.relay or cfg.network.transport == "relay"):
         raise config_mod.ConfigError("--relay with --secure: the run's access control has no "
                                      "user for a relay yet")
     if args.secure and args.routers != 1:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
-    if cfg.swarm.n_robots >= RELAY_HINT_ROBOTS and not args.relay:
-        print(f"swarm run: {cfg.swarm.n_robots} robots without --relay: every pose travels as a "
-              "message of its own, which saturates a small machine (README, Scale)", file=sys.stderr)
+    cfg, relay = runner.transport(cfg, True if args.relay else None, args.secure)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
-          f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}; "
-          f"run directory {run_dir}",
+          f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}, "
+          f"{cfg.network.transport} transport; run directory {run_dir}",
           file=sys.stderr)
 
     _interrupt_on_signals()
     try:
         summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
-                             routers=args.routers, secure=args.secure, relay=args.relay)
+                             routers=args.routers, secure=args.secure, relay=relay)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -288,7 +283,7 @@ def _agent(args) -> int:
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
                       auth=_credentials(args.credentials, security.robot_user(args.id)),
-                      relay=args.relay)
+                      relay=args.relay or cfg.network.relayed(cfg.swarm.n_robots))
 
 
 def _relay(args) -> int:
@@ -349,8 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start the router with fresh per-run credentials and an ACL (in "
                         "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
     p.add_argument("--relay", action="store_true",
-                   help="a relay per router forwards each phase slot's poses as one message: "
-                        "far fewer deliveries, for swarms of 50 robots and more (docs/benchmarks.md)")
+                   help="a relay per router forwards each phase slot's poses as one message "
+                        "(network.transport = \"relay\"; the default \"auto\" relays from 30 robots)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")

@@ -17,6 +17,7 @@ supervisor or a robot dies in a way the config did not ask for; Ctrl-C stops it 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -182,7 +183,7 @@ class Progress:
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
         stop: threading.Event | None = None, routers: int = 1, secure: bool = False,
-        relay: bool = False) -> dict:
+        relay: bool | None = None) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
     Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
@@ -195,13 +196,15 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
     ``relay``: a relay per router (``netmodel.relay``) forwards the poses of its router's robots
     to all robots in one message per phase slot, and the robots take their neighbours' poses
-    from the relays.
+    from the relays; None: as ``network.transport`` says (:func:`transport`). The choice is
+    written into the run's config.toml, which every process reads.
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
     started here are ended before it returns or raises."""
     if secure and (connect is not None or routers != 1):
         raise ValueError("a secure run starts its own single router: no connect, routers = 1")
+    cfg, relay = transport(cfg, relay, secure)
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
@@ -275,6 +278,19 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         # the routers last, so the others can still say goodbye through them
         stop_all([c for c in children if not c.name.startswith("router")])
         stop_all([c for c in children if c.name.startswith("router")])
+
+
+def transport(cfg: config_mod.Config, relay: bool | None, secure: bool = False
+              ) -> tuple[config_mod.Config, bool]:
+    """The config with ``network.transport`` resolved to "direct" or "relay", and whether that
+    is the relay: ``relay`` if given, else the config's choice (``NetworkConfig.relayed``). A
+    secured run is direct: its access control has no relay user yet."""
+    if relay is None:
+        relay = cfg.network.relayed(cfg.swarm.n_robots) and not secure
+    if relay and secure:
+        raise ValueError("a secured run has no relay yet (its access control has no relay user)")
+    net = dataclasses.replace(cfg.network, transport="relay" if relay else "direct")
+    return dataclasses.replace(cfg, network=net), relay
 
 
 def _record_pids(run_dir: Path, children: list[Child]) -> None:

@@ -14,6 +14,11 @@ from typing import Literal
 TopologyName = Literal["disk", "knn", "graph", "full"]
 LossName = Literal["bernoulli", "gilbert_elliott", "distance"]
 JitterName = Literal["normal", "uniform", "exponential"]
+TransportName = Literal["auto", "direct", "relay"]
+# "auto" relays from this many robots on: at 30 robots a relayed robot cost 2.1 % of a core
+# against 3.2 % with every pose a message of its own, for the same delay (7.1 against 7.3 ms);
+# at 10 the relay is one more process for no gain in delay (docs/benchmarks.md, "relay")
+AUTO_RELAY_FROM = 30
 
 
 def require(ok: bool, key: str, message: str) -> None:
@@ -38,6 +43,14 @@ class NetworkConfig:
     reorder: bool = True  # False: each link delivers in send order
     staleness_s: float = 1.0  # a robot forgets a neighbour not heard from for this long
     poll_ms: float = 5.0  # a robot takes messages in this often between control ticks
+    # how poses travel between robot processes: each on its own key ("direct"), or a phase
+    # slot's in one message from a relay per router ("relay", netmodel.relay); "auto": the relay
+    # from AUTO_RELAY_FROM robots on. swarm run writes the choice into the run's config.toml.
+    transport: TransportName = "auto"
+
+    def relayed(self, n_robots: int) -> bool:
+        """Whether a swarm of ``n_robots`` takes its poses from relays."""
+        return self.transport == "relay" or (self.transport == "auto" and n_robots >= AUTO_RELAY_FROM)
 
     def validate(self, n_robots: int) -> None:
         """Refuse values no network can have; ``n_robots`` bounds the graph's ids."""

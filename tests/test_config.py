@@ -240,3 +240,21 @@ def test_alpha_may_still_be_minus_infinity_in_either_spelling(tmp_path):
     (tmp_path / "a.toml").write_text("[control]\nalpha = -inf\n")
     (tmp_path / "b.toml").write_text('[control]\nalpha = "-inf"\n')
     assert C.load(tmp_path / "a.toml").alpha == C.load(tmp_path / "b.toml").alpha == -math.inf
+
+
+def test_the_transport_is_chosen_from_the_swarm_and_written_into_the_run_config():
+    from swarm_emulator.experiments import runner
+    from swarm_emulator.netmodel.settings import AUTO_RELAY_FROM
+
+    small = C.load(None, [f"swarm.n_robots={AUTO_RELAY_FROM - 1}"])
+    large = C.load(None, [f"swarm.n_robots={AUTO_RELAY_FROM}"])
+    assert small.network.transport == "auto"
+    assert not small.network.relayed(small.swarm.n_robots) and large.network.relayed(large.swarm.n_robots)
+    resolved, relay = runner.transport(large, None)
+    assert relay and resolved.network.transport == "relay"
+    assert runner.transport(large, None, secure=True)[0].network.transport == "direct"  # no relay user
+    assert runner.transport(small, True)[0].network.transport == "relay"  # --relay overrides
+    forced = C.load(None, [f"swarm.n_robots={AUTO_RELAY_FROM}", 'network.transport="direct"'])
+    assert runner.transport(forced, None) == (forced, False)
+    with pytest.raises(C.ConfigError, match='^network.transport: expected "auto", "direct" or "relay"'):
+        C.load(None, ['network.transport="zenoh"'])
