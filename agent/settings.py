@@ -41,6 +41,9 @@ class Gaussian:
 
 
 PAPER_GAUSSIANS = (Gaussian((0.2, 0.2), 0.2), Gaussian((0.8, 0.8), 0.2))
+# Every robot's neighbour table is indexed by robot id, so the simulator holds n x n of them:
+# about 1 GB at this many robots, where a step takes seconds (150 ms at 1000, docs/benchmarks.md)
+MAX_ROBOTS = 5000
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,7 +54,8 @@ class SwarmConfig:
     initial: InitialName | tuple[tuple[float, float], ...] = "random"
 
     def validate(self) -> None:
-        require(self.n_robots >= 1, "swarm.n_robots", f"must be >= 1, got {self.n_robots}")
+        require(1 <= self.n_robots <= MAX_ROBOTS, "swarm.n_robots",
+                f"must be in [1, {MAX_ROBOTS}], got {self.n_robots}")
         require(self.seed >= 0, "swarm.seed", f"must be >= 0, got {self.seed}")
         if isinstance(self.initial, str):
             return

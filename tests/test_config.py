@@ -39,6 +39,7 @@ def test_voronoi_law_means_alpha_minus_infinity():
     (["network.loss=1.5"], "network.loss"),
     (["swarm.n_robots=0"], "swarm.n_robots"),
     (["swarm.n_robots=2.5"], "swarm.n_robots"),
+    (["swarm.n_robots=5001"], "swarm.n_robots"),  # MAX_ROBOTS
     (["control.bogus=1"], "control.bogus"),
     (["network.latency_ms=true"], "network.latency_ms"),
     (['control.law="herding"'], "control.law"),
