@@ -18,6 +18,7 @@ from swarm_emulator.supervisor.records import WriteError
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 1
 EXIT_INTERRUPTED = 130
+EXIT_CHECK_FAILED = 1  # swarm check-law: some property failed
 
 
 def new_run_dir(out: str | None, kind: str, overwrite: bool = False) -> Path:
@@ -87,10 +88,13 @@ def _messages(summary: dict) -> str:
             f"lost {summary['dropped_loss']}, out of range {summary['dropped_range']}{delay}")
 
 
-def _add_config_args(p: argparse.ArgumentParser) -> None:
+def _add_config_args(p: argparse.ArgumentParser, out: bool = True,
+                     example: str = "network.loss=0.3") -> None:
     p.add_argument("config", nargs="?", help="scenario TOML (default: the built-in figure-5 scenario)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set network.loss=0.3 (repeatable)")
+                   help=f"override a config key, e.g. --set {example} (repeatable)")
+    if not out:
+        return
     p.add_argument("--out", help="run directory to create (default: runs/<kind>-<time>-<id>)")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
 
@@ -106,6 +110,27 @@ def _sim(args) -> int:
     _draw(figures, run_dir)
     print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; {summary['steps']} steps in {wall:.2f} s")
+    return 0
+
+
+def _check_law(args) -> int:
+    from swarm_emulator.agent import conformance
+
+    cfg = config_mod.load(_scenario(args.config), args.overrides, values={"control.law": args.law})
+    start = time.perf_counter()
+    try:
+        verdicts = conformance.check_law(cfg)
+    except ValueError as exc:  # its constructor failed this time, though it built when loaded
+        raise config_mod.ConfigError(str(exc)) from None
+    wall = time.perf_counter() - start
+    for v in verdicts:
+        print(f"{'PASS' if v.passed else 'FAIL'} {v.name}: {v.detail}")
+    failed = [v.name for v in verdicts if not v.passed]
+    if failed:
+        print(f"{args.law}: {len(verdicts) - len(failed)} of {len(verdicts)} properties pass; "
+              f"fails {', '.join(failed)} ({wall:.2f} s)")
+        return EXIT_CHECK_FAILED
+    print(f"{args.law}: all {len(verdicts)} properties pass ({wall:.2f} s)")
     return 0
 
 
@@ -350,6 +375,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a relay per router forwards each phase slot's poses as one message: "
                         "far fewer deliveries, for swarms of 50 robots and more (docs/benchmarks.md)")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser(
+        "check-law", help="test a control law against the promises a run relies on (no processes)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Build the law as a run would (control.law = LAW, with the scenario's "
+                    "control.params),\ncall it on views drawn from a fixed seed and print one "
+                    "PASS or FAIL line per property:",
+        epilog="""properties:
+  usable-*         a control the robot accepts (finite u of shape (2,), a distance or NaN
+                   residual), without raising: alone, with 1 and 12 neighbours, with a
+                   neighbour on its own position, with two neighbours on one point
+  deterministic    the same view twice, and to a freshly built law, gives the same control
+  order-invariant  the neighbours listed in another order give the same control
+  speed-limit      the integrated step stays within max_speed * dt and inside Q
+  descends-cost    with a cost(positions, grid) method: u points down its gradient
+                   (finite differences, full-knowledge layouts); skipped without one
+
+exit status: 0 if every property passes, 1 if one fails, 2 if the law cannot be built.
+examples:
+  swarm check-law voronoi
+  swarm check-law mypackage.laws:Flock my_scenario.toml --set control.params.gain=2""")
+    p.add_argument("law", metavar="LAW",
+                   help="a built-in law (mixing, voronoi, potential) or the path of a law class, "
+                        "package.module:Name (imported with the working directory on the path); "
+                        "it is control.law, whatever the scenario or --set say")
+    _add_config_args(p, out=False, example="control.params.gain=2")
+    p.set_defaults(func=_check_law)
 
     p = sub.add_parser("sweep", help="a grid of scenarios x seeds, one run each, results.csv and figures")
     p.add_argument("sweep", help="sweep TOML, or a built-in study: topology, failures, remark3")
