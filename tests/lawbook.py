@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 
+from swarm_emulator.agent.laws import Paper
+
 
 class Centroid:
     """Lloyd's step to the centroid of the robot's Voronoi cell among the neighbours it heard,
@@ -103,3 +105,37 @@ def negative(q, params):
 
 def scalar(q, params):
     return 1.0
+
+
+class Repel:
+    """Pushes away from every neighbour by 1 / distance: a law that breaks (0 / 0) when a
+    neighbour stands on the robot."""
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        d = view.position - view.neighbour_positions
+        r2 = (d * d).sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = 0.01 * (d / r2[:, None]).sum(axis=0)
+        return u, math.nan
+
+
+class Restless:
+    """Speeds up with every call: a law with hidden state."""
+
+    def __init__(self, params, scenario):
+        self.calls = 0
+
+    def control(self, view):
+        self.calls += 1
+        return np.array([0.001 * self.calls, 0.0]), math.nan
+
+
+class Ascent(Paper):
+    """The paper's law (mixing with control.alpha) backwards: climbs the cost it reports."""
+
+    def control(self, view):
+        c = super().control(view)
+        return -c.u, c.residual
