@@ -193,6 +193,8 @@ class Grid:
         self.x = np.ascontiguousarray(self.points[:, 0])
         self.y = np.ascontiguousarray(self.points[:, 1])
         self.weights = density(self.points) * h * h
+        for a in (self.points, self.x, self.y, self.weights):
+            a.flags.writeable = False  # shared by every robot of a simulation: no law may write
         self.lo, self.hi = np.array(lo), np.array(hi)
         self.min_half_diagonal = float(np.hypot(*(self.hi - self.lo).T).min() / 2)
         self.starts = np.array(starts)

@@ -32,6 +32,7 @@ unusable leaves the robot where it is, counted by kind (:data:`ERROR_KINDS`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,8 +50,8 @@ from swarm_emulator.agent.settings import BUILTIN_LAWS
 ERROR_KINDS = ("raised", "shape", "nonfinite", "speed")
 # A speed no control means (units of Q per second: a billion sides of Q a second), only a bug
 # (a position returned for a velocity in other units, a division by a vanishing distance). Far
-# above what the speed limit clips: the built-in potential field reaches it only for robots
-# closer than about 1e-3 of each other.
+# above what the speed limit clips: the built-in potential field (|u| ~ gain r^-3 / 3) reaches
+# it only for robots closer than (gain / 3e9)^(1/3): 2.4e-3 at the default gain of 40.
 ABSURD_SPEED = 1e9
 
 
@@ -129,14 +130,18 @@ def checked(out: Any) -> control.Control:
 class Paper:
     """The paper's laws through the protocol: H_alpha's gradient (``"mixing"``), the Voronoi
     controller (``"voronoi"``, alpha = -inf) and the potential field (``"potential"``). Their
-    settings are ``control.alpha``, ``gain``, ``step`` and ``prior_w``, not params."""
+    settings are ``control.alpha``, ``gain``, ``step`` and ``prior_w``, not params. A user's
+    subclass (``control.law = "package.module:Sub"``) is built on the law ``base`` names."""
+
+    base = "mixing"
 
     def __init__(self, params: dict[str, Any], scenario: Any):
+        name = scenario.control.law if scenario.control.law in BUILTIN_LAWS else self.base
         if params:
-            raise ValueError(f"control.params.{next(iter(params))}: the built-in law "
-                             f"{scenario.control.law!r} takes no params (its settings are "
-                             "control.alpha, gain, step and prior_w)")
-        self.law = control.law_from_config(scenario.control)
+            raise ValueError(f"control.params.{next(iter(params))}: the built-in law {name!r} "
+                             "takes no params (its settings are control.alpha, gain, step and "
+                             "prior_w)")
+        self.law = control.law_from_config(dataclasses.replace(scenario.control, law=name))
 
     def control(self, view: View) -> control.Control:
         ids, others = view.neighbour_ids, view.neighbour_positions
