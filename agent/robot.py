@@ -125,6 +125,8 @@ class Robot:
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
+        self._awake = time.monotonic()  # when the loop last woke (for _stalled)
+        self._stall: str | None = None
 
     def _stamped(self, sample: zenoh.Sample) -> None:
         self.batches.append((time.time(), sample.payload.to_bytes()))
@@ -163,14 +165,17 @@ class Robot:
                         time.sleep(left)  # a signal's stop is seen at the tick
                         continue
                     time.sleep(min(left, poll))
+                    if self._stalled():
+                        break
                     now = time.time()
                     self._commands(now)
                     self._receive(now)
                 now = time.time()
-                self._commands(now)
+                if not self._stalled():  # else the heartbeats queued meanwhile must not count
+                    self._commands(now)
                 if self.stop.is_set():
                     break
-                if (why := logic.watchdog(now)) is not None:
+                if (why := self._stall or logic.watchdog(now)) is not None:
                     print(f"robot {self.id}: {why}; exiting", file=sys.stderr)
                     return EXIT_WATCHDOG
                 self._receive(now)
@@ -191,6 +196,17 @@ class Robot:
                            *self.cmds, *([self.relayed] if self.relayed else [])):
                 entity.undeclare()
         return 0
+
+    def _stalled(self) -> str | None:
+        """Why the robot must give up if it was itself stopped (SIGSTOP, a frozen VM) for
+        longer than ``run.watchdog_s`` since it last woke: it could not have heard a heartbeat,
+        and the supervisor has lost it by then, so it exits as its watchdog would rather than
+        come back on the strength of heartbeats queued while it slept. None otherwise."""
+        now = time.monotonic()
+        gap, self._awake = now - self._awake, now
+        if self._stall is None and gap > self.logic.cfg.run.watchdog_s:
+            self._stall = f"stopped for {gap:.1f} s, longer than run.watchdog_s"
+        return self._stall
 
     def _subscribe_near(self) -> None:
         """Subscribe to the pose cells that can hold a neighbour (netmodel.spatial), again

@@ -204,7 +204,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     started here are ended before it returns or raises."""
     if secure and (connect is not None or routers != 1):
         raise ValueError("a secure run starts its own single router: no connect, routers = 1")
-    cfg, relay = transport(cfg, relay, secure)
+    cfg, relay = transport(cfg, relay)
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
     config_mod.save(cfg, run_dir / "config.toml")
@@ -232,7 +232,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         conf = str(run_dir / "config.toml")
         for k, ep in enumerate(endpoints if relay else []):
             children.append(_spawn(f"relay {k}", _swarm("relay", "--run", run_id, "--connect", ep,
-                                                         "--config", conf, "--share", f"{k}/{len(endpoints)}"),
+                                                         "--config", conf, "--share", f"{k}/{len(endpoints)}",
+                                                         *login(security.relay_user(k))),
                                    run_dir / "logs" / f"relay-{k}.log"))
             _record_pids(run_dir, children)
         supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
@@ -280,15 +281,11 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         stop_all([c for c in children if c.name.startswith("router")])
 
 
-def transport(cfg: config_mod.Config, relay: bool | None, secure: bool = False
-              ) -> tuple[config_mod.Config, bool]:
+def transport(cfg: config_mod.Config, relay: bool | None) -> tuple[config_mod.Config, bool]:
     """The config with ``network.transport`` resolved to "direct" or "relay", and whether that
-    is the relay: ``relay`` if given, else the config's choice (``NetworkConfig.relayed``). A
-    secured run is direct: its access control has no relay user yet."""
+    is the relay: ``relay`` if given, else the config's choice (``NetworkConfig.relayed``)."""
     if relay is None:
-        relay = cfg.network.relayed(cfg.swarm.n_robots) and not secure
-    if relay and secure:
-        raise ValueError("a secured run has no relay yet (its access control has no relay user)")
+        relay = cfg.network.relayed(cfg.swarm.n_robots)
     net = dataclasses.replace(cfg.network, transport="relay" if relay else "direct")
     return dataclasses.replace(cfg, network=net), relay
 
@@ -318,11 +315,13 @@ def _check_children(children: list[Child], run_dir: Path) -> None:
             continue
         if c.name.startswith("robot"):
             events = read_events(run_dir / "events.jsonl") if events is None else events
-            mode = {e["robot"]: e["mode"] for e in events if e["event"] == "failure_injected"}.get(
-                int(c.name.split()[1]))
+            robot = int(c.name.split()[1])
+            mode = {e["robot"]: e["mode"] for e in events if e["event"] == "failure_injected"}.get(robot)
+            lost = any(e["event"] == "robot_lost" and e["robot"] == robot for e in events)
             # status 0 is a robot that was told to stop (or signalled): the supervisor records a
-            # loss it did not cause; the caller reports a supervisor that gave up first
-            if rc == 0 or (mode == "crash" and rc == -signal.SIGKILL):
+            # loss it did not cause; a robot the supervisor lost (stopped, say) may give up by
+            # its watchdog; the caller reports a supervisor that gave up first
+            if rc == 0 or (mode == "crash" and rc == -signal.SIGKILL) or (lost and rc == EXIT_WATCHDOG):
                 continue
         elif c.name == "supervisor":
             continue  # handled by the caller

@@ -328,6 +328,7 @@ class Supervisor:
             self.heard[i] = max(self.heard.get(i, now), now)
         self.last_truth = now
         self.conv = self._new_convergence()
+        self.window = fidelity.Window()  # not across the gap: the outage was no overload
 
     def _sample(self, t: float) -> dict[int, float]:
         """Record the up robots' true state; returns the residuals convergence is judged on

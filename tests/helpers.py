@@ -79,6 +79,12 @@ def run_started(run_dir, rows=2):
     return lambda: metrics.exists() and len(metrics.read_text().splitlines()) > rows + 1
 
 
+def story(events):
+    """A run's events without the fidelity reports (``overloaded``, ``recovered``), which a
+    busy test machine may add to any run: what the tests that list a run's events expect."""
+    return [e for e in events if e["event"] not in ("overloaded", "recovered")]
+
+
 def csvrows(path):
     """The rows of a CSV file as dicts."""
     with open(path, newline="") as fh:

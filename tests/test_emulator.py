@@ -22,7 +22,7 @@ from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
 from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, refused_by_reason,
-                     run_in_background, run_started, run_to_fuzz, spawn, swarm_cli, wait_for)
+                     run_in_background, run_started, run_to_fuzz, spawn, story, swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -41,6 +41,7 @@ def emulate(tmp_path, overrides, **kw):
 def assert_start_and_end_only(events, summary):
     """The event log of a run in which nothing failed and nobody stopped it: its start and its
     end, nothing else (in particular no robot_lost for the robots the supervisor stops)."""
+    events = story(events)
     assert [e["event"] for e in events] == ["run_start", "run_end"], events
     start, end = events
     assert start["t"] == 0.0 and start["robots"] == summary["n_robots"]
@@ -296,7 +297,7 @@ def test_crashing_three_of_ten_robots(tmp_path):
                                      "run.duration_s=30"])
     assert s["alive"] == [0, 1, 3, 4, 6, 8, 9] and len(s["final_positions"]) == 7
     assert s["undetected"] == [] and s["lost"] == []
-    events = read_events(out / "events.jsonl")
+    events = story(read_events(out / "events.jsonl"))
     # injected together at the first tick at or after at_s, then each detected by its token
     assert [e["event"] for e in events] == ["run_start", *["failure_injected"] * 3,
                                             *["failure_detected"] * 3, "run_end"]
@@ -445,7 +446,7 @@ def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
     s = read_summary(run)
     assert (s["lost"], s["alive"], s["failures"], s["undetected"]) == ([1], [0, 2], [], [])
     assert (s["failed"], s["interrupted"]) == (None, False)
-    events = read_events(run / "events.jsonl")
+    events = story(read_events(run / "events.jsonl"))
     assert [e["event"] for e in events] == ["run_start", "robot_lost", "run_end"]
     lost = events[1]
     assert (lost["robot"], lost["by"]) == (1, "liveliness")
@@ -520,7 +521,7 @@ def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
     # what was measured is kept, and the summary says why the run failed
     s = read_summary(out)
     assert (s["failed"], s["interrupted"], s["converged"], s["lost"]) == (gone, False, False, [])
-    events = read_events(out / "events.jsonl")
+    events = story(read_events(out / "events.jsonl"))
     assert [e["event"] for e in events] == ["run_start", "outage_start", "run_end"]
     t = read_metrics(out / "metrics.csv")["t"]  # the rows before the outage; none during it
     assert len(t) >= 3 and (t <= events[1]["t"] + 1e-6).all()
@@ -553,7 +554,7 @@ def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
             # lost (the robots went because the runner stopped them, with the supervisor)
             s = read_summary(out)
             assert (s["interrupted"], s["failed"], s["converged"], s["lost"]) == (True, None, False, [])
-            events = read_events(out / "events.jsonl")
+            events = story(read_events(out / "events.jsonl"))
             assert [e["event"] for e in events] == ["run_start", "run_end"], events
             assert (events[1]["interrupted"], events[1]["failed"]) == (True, None)
         assert not alive

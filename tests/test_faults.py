@@ -18,10 +18,11 @@ import psutil
 import pytest
 
 from swarm_emulator.experiments import config as C
+from swarm_emulator.agent.robot import EXIT_WATCHDOG
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, swarm_cli, wait_for
+from helpers import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, story, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -111,7 +112,7 @@ def test_a_stopped_robot_is_lost_then_rejoins(by_hand):
     wait_for(lambda: run.events("robot_rejoined"), 30, "the robot to rejoin")
     assert run.sup.wait(timeout=60) == 0
     assert [r.wait(timeout=30) for r in run.robots] == [0, 0, 0]  # its watchdog did not fire
-    events = read_events(run.out / "events.jsonl")
+    events = story(read_events(run.out / "events.jsonl"))
     assert [e["event"] for e in events] == ["run_start", "robot_lost", "robot_rejoined", "run_end"]
     lost, back = events[1], events[2]
     assert (lost["robot"], lost["by"], back["robot"]) == (1, "telemetry", 1)
@@ -128,6 +129,28 @@ def test_a_stopped_robot_is_lost_then_rejoins(by_hand):
     others = [r for r in rows if r["id"] != "1"]
     assert any("1" not in r["neighbors"].split() for r in others if lost["t"] < float(r["t"]) < back["t"])
     assert any("1" in r["neighbors"].split() for r in others if float(r["t"]) > back["t"])
+
+
+def test_a_robot_stopped_longer_than_the_watchdog_exits_by_it_at_once(by_hand):
+    watchdog = 1.5
+    run = by_hand(["swarm.n_robots=3", "run.duration_s=30", NEVER_CONVERGES, "network.staleness_s=0.5",
+                   f"run.watchdog_s={watchdog}"])
+    wait_for(run_started(run.out), 60, "the run to start")
+    run.robots[1].send_signal(signal.SIGSTOP)
+    stopped = time.time()
+    try:
+        wait_for(lambda: run.events("robot_lost"), 30, "the stopped robot to be lost")
+        time.sleep(max(0.0, stopped + watchdog + 0.5 - time.time()))  # the fault's length
+    finally:
+        run.robots[1].send_signal(signal.SIGCONT)
+    resumed = time.time()
+    # the heartbeats queued while it was stopped do not keep it: it gives up as its watchdog would
+    assert run.robots[1].wait(timeout=10) == EXIT_WATCHDOG
+    # by the stall it saw on waking (its reason says so), not by heartbeats missed after it:
+    # those would have kept coming (the supervisor is up) and it would have rejoined instead
+    assert b"stopped for " in run.robots[1].stderr.read()
+    print(f"the stopped robot exited {time.time() - resumed:.2f} s after SIGCONT")
+    assert not run.events("robot_rejoined") and run.robots[0].poll() is None
 
 
 def test_a_killed_supervisor_leaves_files_that_parse_and_robots_that_exit(by_hand):
@@ -203,7 +226,7 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
         assert 0 < s["received"] <= (n - 1) * s["sent"]
         # run a's stop command did not stop run b: b ran its whole duration
         assert s["t_end"] >= durations[run_id]
-        assert [e["event"] for e in read_events(tmp_path / run_id / "events.jsonl")] == ["run_start", "run_end"]
+        assert [e["event"] for e in story(read_events(tmp_path / run_id / "events.jsonl"))] == ["run_start", "run_end"]
         rows = csvrows(tmp_path / run_id / "trajectories.csv")
         assert any(r["neighbors"] for r in rows)  # so the check below is not vacuous
         for r in rows:
@@ -236,7 +259,7 @@ def ride_out(tmp_path, fault, cure, by, overrides=()):
         runner.stop_all([router])
     assert not error, error  # nobody failed: no robot exited by its watchdog either
     s = read_summary(out)
-    events = read_events(out / "events.jsonl")
+    events = story(read_events(out / "events.jsonl"))
     assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False), events
     outage = events[1:-1]
     assert [e["event"] for e in events] == ["run_start", *[e["event"] for e in outage], "run_end"]
