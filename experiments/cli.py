@@ -146,14 +146,11 @@ def _run(args) -> int:
                                          "--connect, start that router with --secure-dir instead")
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
-    if args.secure and (args.relay or cfg.network.transport == "relay"):
-        raise config_mod.ConfigError("--relay with --secure: the run's access control has no "
-                                     "user for a relay yet")
     if args.secure and args.routers != 1:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
-    cfg, relay = runner.transport(cfg, True if args.relay else None, args.secure)
+    cfg, relay = runner.transport(cfg, True if args.relay else None)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}, "
           f"{cfg.network.transport} transport; run directory {run_dir}",
@@ -312,15 +309,16 @@ def _agent(args) -> int:
 
 
 def _relay(args) -> int:
-    from swarm_emulator.netmodel import relay
+    from swarm_emulator.netmodel import relay, security
 
     cfg = config_mod.load(args.config)
     k, sep, of = args.share.partition("/")
     if not (sep and k.isdigit() and of.isdigit() and int(k) < int(of)):
         raise config_mod.ConfigError(f"--share {args.share!r}: expected K/OF with 0 <= K < OF, e.g. 0/1")
+    auth = _credentials(args.credentials, security.relay_user(int(k)))
     return relay.main(cfg.swarm.n_robots, _run_id(args.run), [_endpoint(e) for e in args.connect],
                       (int(k), int(of)), cfg.run.watchdog_s, cfg.run.startup_timeout_s,
-                      cfg.run.connect_timeout_s)
+                      cfg.run.connect_timeout_s, auth=auth)
 
 
 def _supervisor(args) -> int:
@@ -444,6 +442,9 @@ examples:
     p.add_argument("--share", default="0/1", metavar="K/OF",
                    help="forward only robots with id %% OF == K, those of router K of OF "
                         "(default: %(default)s, every robot)")
+    p.add_argument("--credentials", metavar="FILE",
+                   help="log in to a secured router with this file (relay-K.cred from the "
+                        "router's --secure-dir)")
     p.set_defaults(func=_relay)
 
     for name, help_text in (("agent", "one robot process"), ("supervisor", "the supervisor process")):

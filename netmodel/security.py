@@ -6,8 +6,11 @@ in its password file, and lets each say only what its part of the run needs:
 
 * ``robot-<i>`` may put its own pose and truth, hold its own liveliness token, and subscribe to
   the poses and to its own and the broadcast commands;
-* ``supervisor`` may put commands, hold its token, and subscribe to truth and to the robots'
-  liveliness.
+* ``supervisor`` may put commands, hold its token, and subscribe to truth, to the robots'
+  liveliness and to the relays' reports;
+* ``relay-<k>`` (``netmodel.relay``, one per router) may subscribe to the poses and the
+  broadcast commands (its heartbeat), put its own batches of poses and its report, and hold
+  its own token; robots may subscribe to the relays' batches.
 
 Everything else is denied, in both directions (zenoh's ``default_permission = "deny"``): a
 robot's put on another robot's pose key or on a command key is dropped by the router and never
@@ -55,6 +58,10 @@ def robot_user(i: int) -> str:
     return f"robot-{i}"
 
 
+def relay_user(k: int) -> str:
+    return f"relay-{k}"
+
+
 def cred_path(secret_dir: Path, user: str) -> Path:
     return Path(secret_dir) / f"{user}.cred"
 
@@ -81,8 +88,9 @@ def _rule(rule_id: str, messages: list[str], flow: str, key_exprs: list[str]) ->
             "key_exprs": sorted(set(key_exprs))}
 
 
-def acl(run: str, n_robots: int) -> dict:
-    """The ``access_control`` section for run ``run`` with robots 0 .. n_robots - 1.
+def acl(run: str, n_robots: int, relays: int = 1) -> dict:
+    """The ``access_control`` section for run ``run`` with robots 0 .. n_robots - 1 and relays
+    0 .. relays - 1.
 
     Ingress is what a process sends to the router, egress what the router forwards to it."""
     keys = Keys(run)
@@ -100,8 +108,9 @@ def acl(run: str, n_robots: int) -> dict:
             _rule(f"{u}-says", ["put"], "ingress", [own(keys.pose_all, i), keys.truth(i)]),
             _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.robot_alive(i)]),
             _rule(f"{u}-listens", ["declare_subscriber"], "ingress",
-                  [subtree(keys.pose_all), keys.cmd(i), keys.cmd_all]),
-            _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.pose_all), keys.cmd(i), keys.cmd_all]),
+                  [subtree(keys.pose_all), subtree(keys.relayed_all), keys.cmd(i), keys.cmd_all]),
+            _rule(f"{u}-hears", ["put"], "egress",
+                  [subtree(keys.pose_all), subtree(keys.relayed_all), keys.cmd(i), keys.cmd_all]),
             # a client sends a put only where it knows of a subscriber: it must learn of those
             # on the keys it publishes (the declarations say only who listens where)
             _rule(f"{u}-is-heard", ["declare_subscriber"], "egress",
@@ -111,13 +120,24 @@ def acl(run: str, n_robots: int) -> dict:
     grant(u, [
         _rule(f"{u}-says", ["put"], "ingress", cmds),
         _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.supervisor_alive]),
-        _rule(f"{u}-listens", ["declare_subscriber"], "ingress", [subtree(keys.truth_all)]),
+        _rule(f"{u}-listens", ["declare_subscriber"], "ingress",
+              [subtree(keys.truth_all), subtree(keys.relay_report_all)]),
         _rule(f"{u}-watches", ["declare_liveliness_subscriber"], "ingress",
               [subtree(keys.robot_alive_all)]),
-        _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.truth_all)]),
+        _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.truth_all), subtree(keys.relay_report_all)]),
         _rule(f"{u}-sees", ["liveliness_token"], "egress", [subtree(keys.robot_alive_all)]),
         _rule(f"{u}-is-heard", ["declare_subscriber"], "egress", cmds),
     ])
+    for k in range(relays):
+        u = relay_user(k)
+        grant(u, [
+            _rule(f"{u}-says", ["put"], "ingress", [keys.relayed(k), keys.relay_report(k)]),
+            _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.relay_alive(k)]),
+            _rule(f"{u}-listens", ["declare_subscriber"], "ingress", [subtree(keys.pose_all), keys.cmd_all]),
+            _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.pose_all), keys.cmd_all]),
+            _rule(f"{u}-is-heard", ["declare_subscriber"], "egress",
+                  [subtree(keys.relayed_all), subtree(keys.relay_report_all)]),
+        ])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -129,7 +149,7 @@ def _write_secret(path: Path, text: str) -> None:
         fh.write(text)
 
 
-def write_run_secrets(secret_dir: Path, run: str, n_robots: int) -> list[str]:
+def write_run_secrets(secret_dir: Path, run: str, n_robots: int, relays: int = 1) -> list[str]:
     """Write fresh random credentials and the ACL for a run into the new or empty directory
     ``secret_dir`` (mode 0700, files 0600); returns the users."""
     secret_dir = Path(secret_dir)
@@ -137,10 +157,10 @@ def write_run_secrets(secret_dir: Path, run: str, n_robots: int) -> list[str]:
         raise SecurityError(f"{secret_dir}: exists and is not empty; not overwriting secrets")
     secret_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(secret_dir, 0o700)
-    users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR]
+    users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR] + [relay_user(k) for k in range(relays)]
     creds = {u: Credentials(u, secrets.token_urlsafe(24)) for u in users}  # no ':' in urlsafe
     _write_secret(secret_dir / PASSWORDS, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
-    _write_secret(secret_dir / ACL, json.dumps(acl(run, n_robots), indent=1) + "\n")
+    _write_secret(secret_dir / ACL, json.dumps(acl(run, n_robots, relays), indent=1) + "\n")
     for c in creds.values():
         _write_secret(cred_path(secret_dir, c.user), f"{c.user}:{c.password}\n")
     return users

@@ -253,7 +253,6 @@ def test_the_transport_is_chosen_from_the_swarm_and_written_into_the_run_config(
     assert not small.network.relayed(small.swarm.n_robots) and large.network.relayed(large.swarm.n_robots)
     resolved, relay = runner.transport(large, None)
     assert relay and resolved.network.transport == "relay"
-    assert runner.transport(large, None, secure=True)[0].network.transport == "direct"  # no relay user
     assert runner.transport(small, True)[0].network.transport == "relay"  # --relay overrides
     forced = C.load(None, [f"swarm.n_robots={AUTO_RELAY_FROM}", 'network.transport="direct"'])
     assert runner.transport(forced, None) == (forced, False)

@@ -43,6 +43,7 @@ def test_each_process_may_use_exactly_its_own_keys():
     n, keys = 3, session.Keys(RUN)
     acl = security.acl(RUN, n)
     sup, r0, r1 = security.SUPERVISOR, security.robot_user(0), security.robot_user(1)
+    rl = security.relay_user(0)
     # everything the robots and the supervisor do (agent/robot.py, supervisor/supervisor.py)
     for user, flow, message, key in [
             (r0, "ingress", "put", keys.pose(0)), (r0, "ingress", "put", keys.truth(0)),
@@ -57,7 +58,18 @@ def test_each_process_may_use_exactly_its_own_keys():
             (sup, "ingress", "declare_subscriber", keys.truth_all),
             (sup, "ingress", "declare_liveliness_subscriber", keys.robot_alive_all),
             (sup, "egress", "put", keys.truth(1)),
-            (sup, "egress", "liveliness_token", keys.robot_alive(2))]:
+            (sup, "egress", "liveliness_token", keys.robot_alive(2)),
+            # the relay (netmodel/relay.py) and what robots and supervisor do with it
+            (rl, "ingress", "declare_subscriber", keys.pose_all),
+            (rl, "ingress", "declare_subscriber", keys.cmd_all),
+            (rl, "egress", "put", keys.pose(2, (3, 1))), (rl, "egress", "put", keys.cmd_all),
+            (rl, "ingress", "put", keys.relayed(0)), (rl, "ingress", "put", keys.relay_report(0)),
+            (rl, "ingress", "liveliness_token", keys.relay_alive(0)),
+            (rl, "egress", "declare_subscriber", keys.relayed(0)),
+            (r0, "ingress", "declare_subscriber", keys.relayed_all),
+            (r0, "egress", "put", keys.relayed(0)),
+            (sup, "ingress", "declare_subscriber", keys.relay_report_all),
+            (sup, "egress", "put", keys.relay_report(0))]:
         assert allowed(acl, user, flow, message, key), (user, flow, message, key)
     # the pose keys are partitioned by cell: the robot's own in every cell, others' in none
     for cell in [(0, 0), (2, 3), (11, 7)]:
@@ -83,14 +95,22 @@ def test_each_process_may_use_exactly_its_own_keys():
             (sup, "ingress", "liveliness_token", keys.robot_alive(0)),
             (sup, "ingress", "put", keys.cmd(n)),  # no such robot
             (sup, "ingress", "put", other.cmd_all),
-            ("robot-7", "ingress", "put", keys.pose(7)), ("intruder", "ingress", "put", keys.cmd_all)]:
+            ("robot-7", "ingress", "put", keys.pose(7)), ("intruder", "ingress", "put", keys.cmd_all),
+            # a relay forwards poses: it forges none, commands none, and reads no truth
+            (rl, "ingress", "put", keys.pose(0)), (rl, "ingress", "put", keys.cmd_all),
+            (rl, "ingress", "put", keys.cmd(0)), (rl, "ingress", "put", keys.truth(0)),
+            (rl, "ingress", "put", keys.relayed(1)), (rl, "ingress", "put", keys.relay_report(1)),
+            (rl, "ingress", "declare_subscriber", keys.truth_all),
+            (rl, "ingress", "liveliness_token", keys.robot_alive(0)),
+            (security.relay_user(1), "ingress", "put", keys.relayed(1)),  # no such relay
+            (r0, "ingress", "put", keys.relayed(0)), (sup, "ingress", "put", keys.relayed(0))]:
         assert not allowed(acl, user, flow, message, key), (user, flow, message, key)
 
 
 def test_secrets_are_private_and_one_user_per_file(tmp_path):
     d = tmp_path / "secrets"
     users = security.write_run_secrets(d, RUN, 3)
-    assert users == ["robot-0", "robot-1", "robot-2", "supervisor"]
+    assert users == ["robot-0", "robot-1", "robot-2", "supervisor", "relay-0"]
     assert stat.S_IMODE(d.stat().st_mode) == 0o700
     assert sorted(p.name for p in d.iterdir()) == sorted(
         [security.PASSWORDS, security.ACL] + [f"{u}.cred" for u in users])
@@ -130,7 +150,6 @@ def test_the_cli_refuses_bad_security_options_in_one_line(tmp_path):
              (["router", "--secure-dir", str(tmp_path), "--run", "x"], "--run and --robots"),
              (["run", "--secure", "--connect", "tcp/127.0.0.1:7447"], "--secure"),
              (["run", "--secure", "--routers", "2"], "secured routers do not mesh yet"),
-             (["run", "--secure", "--relay"], "no user for a relay"),
              (["relay", "--run", "x", "--connect", "tcp/127.0.0.1:7447", "--config", str(conf),
                "--share", "2/2"], "--share '2/2'"),
              (["router", "--secure-dir", str(tmp_path), "--connect", "tcp/127.0.0.1:7447"],
@@ -256,9 +275,10 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
     assert {p for _, p in seen_cmd} == {b"start"} and heard_own_cmd == [] and nosy_heard == []
 
 
-def test_a_secure_run_converges(tmp_path):
+@pytest.mark.parametrize("relay", [[], ["--relay"]])
+def test_a_secure_run_converges(tmp_path, relay):
     out = tmp_path / "run"
-    r = subprocess.run(swarm_cli("run", "--secure", "--set", "swarm.n_robots=3", "--set",
+    r = subprocess.run(swarm_cli("run", "--secure", *relay, "--set", "swarm.n_robots=3", "--set",
                                  "run.duration_s=20", "--out", str(out)),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
