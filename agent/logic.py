@@ -165,7 +165,7 @@ class RobotLogic:
         self._nb_seq[now - self._nb_heard > self.cfg.network.staleness_s] = -1
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
-        known = self._nb_seq >= 0
+        known = self._known()
         ids = np.flatnonzero(known)
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
         ctl = None if view is None else view(self.id, ids, others)
@@ -221,9 +221,23 @@ class RobotLogic:
 
     def used(self) -> list[int]:
         """The neighbours the next control step will use."""
-        return np.flatnonzero(self._nb_seq >= 0).tolist()
+        return self.used_ids().tolist()
 
     def used_ids(self) -> np.ndarray:
         """:meth:`used` as an array of ids: a driver that records every robot's neighbours (the
         simulator) is spared a list of n - 1 Python ints per robot."""
-        return np.flatnonzero(self._nb_seq >= 0)
+        return np.flatnonzero(self._known())
+
+    def _known(self) -> np.ndarray:
+        """The neighbours in the table (a mask by id). Under knn only the k nearest of them
+        (ties to the lower id), as the topology admits them: one admitted a while ago stays in
+        the table until it is stale, though others have come closer since."""
+        known = self._nb_seq >= 0
+        k = self.cfg.network.k
+        if self.cfg.network.topology != "knn" or np.count_nonzero(known) <= k:
+            return known
+        ids = np.flatnonzero(known)
+        d = np.hypot(*(self._nb_pos[ids] - self.pos).T)
+        nearest = np.zeros_like(known)
+        nearest[ids[np.lexsort((ids, d))[:k]]] = True
+        return nearest

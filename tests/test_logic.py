@@ -235,3 +235,20 @@ def test_robots_on_one_point_split_their_cell_by_id_as_the_reference_does():
     for r, c in zip(robots, ref):
         np.testing.assert_allclose(r.u, c.u, atol=1e-12)
     assert robots[0].u[1] < 0 < robots[1].u[1]  # the lower id below, the higher above
+
+
+def test_a_knn_robot_never_uses_more_than_k_neighbours():
+    from swarm_emulator.experiments import config as C
+
+    cfg = C.load(None, ["swarm.n_robots=5", 'network.topology="knn"', "network.k=2",
+                        "environment.resolution=20", "swarm.initial=[[0.5, 0.5], [0.6, 0.5], [0.5, 0.62], [0.9, 0.9], [0.1, 0.1]]"])
+    robot = RobotLogic(cfg, 0, 0.0)
+    robot.obey({"cmd": "start", "t": 0.0}, 0.0)
+    # robots 1 and 2 are its nearest; 3 and 4 come closer later, 1 and 2 are not stale yet
+    for t, where in ((0.0, {1: (0.6, 0.5), 2: (0.5, 0.62), 3: (0.9, 0.9), 4: (0.1, 0.1)}),
+                     (0.3, {3: (0.52, 0.5), 4: (0.5, 0.53)})):
+        for j, p in where.items():
+            robot.hear(wire.Pose(j, 1 + int(10 * t), t, p), t)
+        robot.take(t)
+        assert len(robot.used()) <= 2
+    assert robot.used() == [3, 4]
