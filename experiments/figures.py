@@ -1,6 +1,10 @@
 """Figures drawn from files alone, so any run or sweep, simulated or emulated, can be redrawn:
 a run directory's ``trajectories.png`` (in the style of the paper's figures 5-7, see
-:func:`draw_scene`) and ``cost.png``, and a sweep's outcomes against each swept key."""
+:func:`draw_scene`) and ``cost.png``, and a sweep's outcomes against each swept key.
+
+Every figure is a ``matplotlib.figure.Figure`` of its own, not one of pyplot's: no backend and no
+screen are needed, figures drawn in threads do not share pyplot's state, and a notebook's
+backend is left as it is (``api.Run.plot`` returns the same figures the CLI saves)."""
 
 from __future__ import annotations
 
@@ -8,34 +12,46 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # no screen on the machines this runs on
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from swarm_emulator.agent.control import voronoi_cells
+from swarm_emulator.agent.density import Grid, density_from_config
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.supervisor.records import read_events, read_metrics, read_trajectories
 
-from swarm_emulator.agent.control import voronoi_cells  # noqa: E402
-from swarm_emulator.agent.density import Grid, density_from_config  # noqa: E402
-from swarm_emulator.experiments import config as config_mod  # noqa: E402
-from swarm_emulator.supervisor.records import read_events, read_metrics, read_trajectories  # noqa: E402
+RUN_DPI = 120
 
 
-def draw(run_dir: Path) -> None:
+def run_figures(run_dir: Path, cfg: config_mod.Config | None = None) -> dict[str, Figure]:
+    """A run directory's figures by name: ``trajectories`` and ``cost`` (``cfg``: the run's
+    resolved config, read from its config.toml if not given)."""
     run_dir = Path(run_dir)
-    cfg = config_mod.load(run_dir / "config.toml")
-    _trajectories(run_dir, cfg)
-    _cost(run_dir, cfg)
+    cfg = cfg if cfg is not None else config_mod.load(run_dir / "config.toml")
+    return {"trajectories": trajectories_figure(run_dir, cfg), "cost": cost_figure(run_dir, cfg)}
 
 
-def _trajectories(run_dir: Path, cfg) -> None:
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+def draw(run_dir: Path) -> list[Path]:
+    """Save the run's figures as ``<name>.png`` in its directory; returns the files written."""
+    run_dir = Path(run_dir)
+    written = []
+    for name, fig in run_figures(run_dir).items():
+        path = run_dir / f"{name}.png"
+        fig.savefig(path, dpi=RUN_DPI)
+        written.append(path)
+    return written
+
+
+def trajectories_figure(run_dir: Path, cfg) -> Figure:
+    """The paths of the robots over the density, their final cells (:func:`draw_scene`)."""
+    fig = Figure(figsize=(5.5, 5.5))
+    ax = fig.subplots()
     n = draw_scene(ax, run_dir, cfg)
     law = cfg.control.law
     alpha = "" if law == "potential" else f", alpha = {cfg.alpha:g}"
     ax.set_title(f"{n} robots, {law}{alpha}")
     fig.tight_layout()
-    fig.savefig(run_dir / "trajectories.png", dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def draw_scene(ax, run_dir: Path, cfg, trails: bool = True, cells: bool = True) -> int:
@@ -71,19 +87,20 @@ def draw_scene(ax, run_dir: Path, cfg, trails: bool = True, cells: bool = True) 
     return len(traj)
 
 
-def _cost(run_dir: Path, cfg) -> None:
-    m = read_metrics(run_dir / "metrics.csv")
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+def cost_figure(run_dir: Path, cfg) -> Figure:
+    """H_alpha over time, the failures injected as dashed lines."""
+    m = read_metrics(Path(run_dir) / "metrics.csv")
+    fig = Figure(figsize=(6, 3.5))
+    ax = fig.subplots()
     ax.plot(m["t"], m["H_alpha"], color="C0")
-    for e in read_events(run_dir / "events.jsonl"):
+    for e in read_events(Path(run_dir) / "events.jsonl"):
         if e["event"] == "failure_injected":
             ax.axvline(e["t"], color="C3", lw=0.8, ls="--")
     ax.set(xlabel="t [s]", ylabel="H" if cfg.control.law == "potential" else "H_alpha",
            title="cost over time (dashed: failures injected)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(run_dir / "cost.png", dpi=120)
-    plt.close(fig)
+    return fig
 
 
 # ---- sweeps --------------------------------------------------------------------------------
@@ -123,7 +140,8 @@ def draw_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
         for r in rows:
             if r.get(key, "") != "":
                 groups[tuple(r.get(k, "") for k in others)].append(r)
-        fig, axes = plt.subplots(1, len(SWEEP_OUTCOMES), figsize=(3.6 * len(SWEEP_OUTCOMES), 3.4))
+        fig = Figure(figsize=(3.6 * len(SWEEP_OUTCOMES), 3.4))
+        axes = fig.subplots(1, len(SWEEP_OUTCOMES))
         numeric = not any(math.isnan(_float(v)) for v in values)  # all numbers: a real axis
         xs = [_float(v) for v in values] if numeric else list(range(len(values)))
         for ax, (label, f) in zip(axes, SWEEP_OUTCOMES):
@@ -147,6 +165,5 @@ def draw_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
         fig.tight_layout()
         path = out / "figures" / f"{key}.png"
         fig.savefig(path, dpi=110)
-        plt.close(fig)
         written.append(path)
     return written

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.experiments import figures, runner, sim
-from swarm_emulator.experiments.figures import draw_scene, plt
+from swarm_emulator.experiments.figures import Figure, draw_scene
 
 FIGURES = {
     "fig5": ("fig5_voronoi", "fig5_min_variance", "fig5_consensus"),
@@ -52,7 +52,8 @@ def reproduce(which: str, out: Path, backend: str = "sim") -> list[dict]:
 
 def _draw(runs, path: Path, fig_name: str) -> None:
     cols = len(runs)
-    fig, axes = plt.subplots(2, cols, figsize=(3.4 * cols, 6.8), squeeze=False)
+    fig = Figure(figsize=(3.4 * cols, 6.8))
+    axes = fig.subplots(2, cols, squeeze=False)
     for c, (scenario, cfg, run_dir) in enumerate(runs):
         # the paper's panels: (a)-(c) above and (d)-(f) below; a single column is (a), (b)
         letter_top, letter_bottom = ("abc"[c], "def"[c]) if cols > 1 else ("a", "b")
@@ -64,4 +65,3 @@ def _draw(runs, path: Path, fig_name: str) -> None:
     fig.suptitle(f"{fig_name}: {runs[0][1].swarm.n_robots} robots", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
