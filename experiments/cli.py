@@ -66,7 +66,8 @@ def _draw(figures, run_dir: Path) -> None:
                          "the run's records are kept") from None
 
 
-def _outcome(summary: dict) -> str:
+def outcome(summary: dict) -> str:
+    """How a run ended, as the CLI's last line (and ``api.Run``'s repr) says it."""
     state = f"converged at t = {summary['t_converged']:.1f} s" if summary["converged"] else \
         f"not converged by t = {summary['t_end']:.1f} s"
     if summary.get("convergence_note"):
@@ -109,7 +110,7 @@ def _sim(args) -> int:
     summary = sim.simulate(cfg, run_dir)
     wall = time.perf_counter() - start
     _draw(figures, run_dir)
-    print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
+    print(f"{run_dir}: {outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; {summary['steps']} steps in {wall:.2f} s")
     return 0
 
@@ -167,7 +168,7 @@ def _run(args) -> int:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
     _draw(figures, run_dir)
-    print(f"{run_dir}: {_outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
+    print(f"{run_dir}: {outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s; "
           f"{fidelity.describe(summary.get('fidelity'))}")
     return 0

@@ -298,11 +298,15 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
 
 
-def load(path: str | Path | None = None, overrides: list[str] | None = None,
+def load(path: str | Path | dict[str, Any] | None = None, overrides: list[str] | None = None,
          values: dict[str, Any] | None = None) -> Config:
-    """Load a config file (None: the built-in defaults), apply ``--set`` overrides, then
-    ``values`` (dotted keys to parsed values, as a sweep sets them)."""
-    raw: dict[str, Any] = {} if path is None else read_toml(path, "config")
+    """Load a config file (None: the built-in defaults; a dict: a TOML-shaped scenario, whose
+    relative ``environment.grid_file`` is relative to the working directory), apply ``--set``
+    overrides, then ``values`` (dotted keys to parsed values, as a sweep sets them)."""
+    if isinstance(path, dict):
+        raw, path = path, None
+    else:
+        raw = {} if path is None else read_toml(path, "config")
     from_file = raw.get("environment", {}).get("grid_file") if isinstance(raw.get("environment"), dict) else None
     raw = apply_values(apply_overrides(raw, overrides or []), values or {})
     env = raw.get("environment")

@@ -111,38 +111,48 @@ def sweep_path(text: str) -> Path:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file; every problem is one line naming the file and key."""
     path = Path(path)
-    raw = config_mod.read_toml(path, "sweep")
+    return from_dict(config_mod.read_toml(path, "sweep"), str(path), path.parent)
+
+
+def from_dict(raw: dict[str, Any], where: str = "sweep", relative_to: Path | None = None) -> Sweep:
+    """Check a sweep given as a dict of the file's keys (base, seeds, set, grid; ``base`` a
+    built-in scenario or a scenario file relative to ``relative_to``, by default the working
+    directory), every cell included; every problem is one line starting with ``where`` (the
+    file's path, for a file) and naming the key."""
+    if not isinstance(raw, dict):
+        raise SweepError(f"{where}: expected a table of base, seeds, set, grid")
     unknown = set(raw) - {"base", "seeds", "set", "grid"}
     if unknown:
-        raise SweepError(f"{path}: {sorted(unknown)[0]}: unknown key (known: base, seeds, set, grid)")
-    if not isinstance(raw.get("base"), str):
-        raise SweepError(f"{path}: base: expected a built-in scenario name or a scenario file")
+        raise SweepError(f"{where}: {sorted(map(str, unknown))[0]}: unknown key (known: base, seeds, set, grid)")
+    if not isinstance(raw.get("base"), (str, Path)):
+        raise SweepError(f"{where}: base: expected a built-in scenario name or a scenario file")
     seeds = raw.get("seeds", [0])
-    if not isinstance(seeds, list) or not seeds or not all(
+    if not isinstance(seeds, (list, tuple)) or not seeds or not all(
             isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds) \
             or len(set(seeds)) != len(seeds):
-        raise SweepError(f"{path}: seeds: expected a non-empty list of distinct integers >= 0")
+        raise SweepError(f"{where}: seeds: expected a non-empty list of distinct integers >= 0")
     overrides = raw.get("set", {})
     if not isinstance(overrides, dict):
-        raise SweepError(f"{path}: set: expected a table of dotted keys")
+        raise SweepError(f"{where}: set: expected a table of dotted keys")
     grids = raw.get("grid", {})
     grids = [grids] if isinstance(grids, dict) else grids
-    if not isinstance(grids, list) or not all(isinstance(g, dict) for g in grids):
-        raise SweepError(f"{path}: grid: expected a table (or an array of tables) of dotted keys")
-    for i, g in enumerate(grids):
+    if not isinstance(grids, (list, tuple)) or not all(isinstance(g, dict) for g in grids):
+        raise SweepError(f"{where}: grid: expected a table (or an array of tables) of dotted keys")
+    for g in grids:
         for k, v in g.items():
-            if not isinstance(v, list) or not v:
-                raise SweepError(f"{path}: grid.{k}: expected a non-empty list of values")
+            if not isinstance(v, (list, tuple)) or not v:
+                raise SweepError(f"{where}: grid.{k}: expected a non-empty list of values")
     try:
-        base = config_mod.scenario_path(raw["base"], path.parent)
+        base = config_mod.scenario_path(raw["base"], relative_to)
     except config_mod.ConfigError as exc:
-        raise SweepError(f"{path}: base: {exc}") from None
-    sweep = Sweep(base, tuple(seeds), dict(overrides), tuple(grids) or ({},))
+        raise SweepError(f"{where}: base: {exc}") from None
+    sweep = Sweep(base, tuple(seeds), dict(overrides),
+                  tuple({k: list(v) for k, v in g.items()} for g in grids) or ({},))
     for cell in expand(sweep):  # every cell must be a valid scenario before anything runs
         try:
             scenario(sweep, cell)
         except config_mod.ConfigError as exc:
-            raise SweepError(f"{path}: {cell.name} ({_describe(cell)}): {exc}") from None
+            raise SweepError(f"{where}: {cell.name} ({_describe(cell)}): {exc}") from None
     return sweep
 
 
