@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -183,7 +184,7 @@ class Progress:
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
         stop: threading.Event | None = None, routers: int = 1, secure: bool = False,
-        relay: bool | None = None) -> dict:
+        relay: bool | None = None, injected: Mapping[int, str] | None = None) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
     Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
@@ -198,6 +199,11 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     to all robots in one message per phase slot, and the robots take their neighbours' poses
     from the relays; None: as ``network.transport`` says (:func:`transport`). The choice is
     written into the run's config.toml, which every process reads.
+
+    ``injected``: failures put to robots from outside the supervisor (robot id -> mode, as the
+    pytest plugin's ``inject`` does); a robot that crashed on such a command is not a failure
+    of the run. Read at every check, so the caller adds to it during the run, before it sends
+    the command.
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
@@ -259,7 +265,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             if time.monotonic() - started > limit:
                 raise RunError(f"supervisor did not finish within {limit:g} s")
             try:
-                _check_children(children, run_dir)
+                _check_children(children, run_dir, injected)
             except RunError:
                 if not _supervisor_gives_up(supervisor, robots):
                     raise
@@ -273,7 +279,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         if supervisor.proc.returncode != 0:
             raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
                            f"{_why(supervisor.log)}")
-        _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
+        _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0, injected=injected)
         return read_summary(run_dir)
     finally:
         # the routers last, so the others can still say goodbye through them
@@ -306,8 +312,9 @@ def _supervisor_gives_up(supervisor: Child, robots: list[Child], grace: float = 
         return False
 
 
-def _check_children(children: list[Child], run_dir: Path) -> None:
-    """Raise if any child ended in a way the config's failures do not explain."""
+def _check_children(children: list[Child], run_dir: Path, injected: Mapping[int, str] | None = None) -> None:
+    """Raise if any child ended in a way the config's failures (or those ``injected`` from
+    outside the supervisor) do not explain."""
     events = None
     for c in children:
         rc = c.proc.poll()
@@ -316,12 +323,15 @@ def _check_children(children: list[Child], run_dir: Path) -> None:
         if c.name.startswith("robot"):
             events = read_events(run_dir / "events.jsonl") if events is None else events
             robot = int(c.name.split()[1])
-            mode = {e["robot"]: e["mode"] for e in events if e["event"] == "failure_injected"}.get(robot)
+            crashed = (injected or {}).get(robot) == "crash" or any(
+                e["event"] == "failure_injected" and e["robot"] == robot and e["mode"] == "crash"
+                for e in events)
             lost = any(e["event"] == "robot_lost" and e["robot"] == robot for e in events)
             # status 0 is a robot that was told to stop (or signalled): the supervisor records a
             # loss it did not cause; a robot the supervisor lost (stopped, say) may give up by
-            # its watchdog; the caller reports a supervisor that gave up first
-            if rc == 0 or (mode == "crash" and rc == -signal.SIGKILL) or (lost and rc == EXIT_WATCHDOG):
+            # its watchdog; a crash, configured or ``injected``, is a SIGKILL; the caller
+            # reports a supervisor that gave up first
+            if rc == 0 or (crashed and rc == -signal.SIGKILL) or (lost and rc == EXIT_WATCHDOG):
                 continue
         elif c.name == "supervisor":
             continue  # handled by the caller
@@ -329,7 +339,8 @@ def _check_children(children: list[Child], run_dir: Path) -> None:
                        f"{_why(c.log)} (log: {c.log})")
 
 
-def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0) -> None:
+def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0,
+                 injected: Mapping[int, str] | None = None) -> None:
     """After the supervisor's stop command every robot should exit by itself, cleanly."""
     deadline = time.monotonic() + timeout
     for c in robots:
@@ -337,4 +348,4 @@ def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0) -> N
             c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             raise RunError(f"{c.name} (pid {c.proc.pid}) did not exit after the stop command") from None
-    _check_children(robots, run_dir)
+    _check_children(robots, run_dir, injected)
