@@ -1,0 +1,297 @@
+"""The swarm from Python: for notebooks and scripts, what ``swarm sim``, ``swarm run`` and
+``swarm sweep`` do, returning objects instead of printing.
+
+::
+
+    from swarm_emulator.experiments import api
+
+    run = api.simulate("fig5_voronoi", {"swarm.n_robots": 5, "network.loss": 0.3})
+    run                                  # Run(sim, /tmp/swarm-run-...: converged at t = ...)
+    run.metrics.plot(x="t", y="H_alpha")  # pandas DataFrames of the run's files
+    figs = run.plot()                    # {"trajectories": Figure, "cost": Figure}
+    run.keep("runs/voronoi-lossy")       # a temporary run directory, kept after all
+
+    emu = api.emulate("fig5_min_variance", {"swarm.n_robots": 4}, out="runs/emu")
+    table = api.sweep({"base": "fig5_min_variance", "seeds": [0, 1],
+                       "grid": {"network.loss": [0.0, 0.3]}})  # results.csv as a DataFrame
+
+A scenario is what ``swarm sim`` takes and more: a built-in name (``"fig5_voronoi"``), a TOML
+file (str or Path), a TOML-shaped dict (``{"swarm": {"n_robots": 5}}``), a :class:`Config`,
+or None (the default scenario); ``overrides`` set dotted keys to Python values as ``--set``
+does (``{"network.loss": 0.3, "control.params.gain": 2.0}``). A bad key or value raises
+:class:`ConfigError`, one line naming the key, before anything runs.
+
+Run directories: ``out`` is the directory to create (it must not exist, or be empty; it is
+never deleted). Without ``out`` a run goes to a temporary directory owned by its :class:`Run`:
+removed by :meth:`Run.close` (or at the end of a ``with`` block), or when the Run is garbage
+collected, unless :meth:`Run.keep` moved it somewhere first. The DataFrames a Run has already
+loaded stay usable after its directory went. A run that fails leaves a temporary directory
+removed too: give ``out`` to keep a failed run's logs.
+
+Importing this module starts nothing and loads neither zenoh, rerun, pandas nor matplotlib:
+pandas is imported when a table is first built, matplotlib in :meth:`Run.plot`, zenoh by
+:func:`emulate` and :func:`sweep`.
+"""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments.config import Config, ConfigError
+from swarm_emulator.supervisor.records import read_events, read_summary
+
+if TYPE_CHECKING:  # only for the annotations: pandas and matplotlib load when used
+    import pandas
+    from matplotlib.figure import Figure
+
+__all__ = ["Config", "ConfigError", "Run", "emulate", "load_scenario", "simulate", "sweep"]
+
+def load_scenario(scenario: str | Path | dict[str, Any] | Config | None = None,
+                  overrides: dict[str, Any] | None = None) -> Config:
+    """The resolved, checked config of ``scenario`` (a built-in name, a TOML path, a
+    TOML-shaped dict, a Config or None for the default) with ``overrides`` (dotted keys to
+    values) applied; a bad key or value raises :class:`ConfigError` naming it."""
+    if overrides is not None and not isinstance(overrides, dict):
+        raise TypeError(f"overrides: expected a dict of dotted keys to values, got {type(overrides).__name__}")
+    if isinstance(scenario, Config):
+        return scenario if not overrides else config_mod.load(config_mod.to_dict(scenario), values=overrides)
+    if isinstance(scenario, (str, Path)):
+        return config_mod.load(config_mod.scenario_path(scenario), values=overrides)
+    if scenario is None or isinstance(scenario, dict):
+        return config_mod.load(scenario, values=overrides)
+    raise TypeError(f"scenario: expected a built-in name, a TOML path, a dict or a Config, "
+                    f"got {type(scenario).__name__}")
+
+
+def simulate(scenario: str | Path | dict[str, Any] | Config | None = None,
+             overrides: dict[str, Any] | None = None, out: str | Path | None = None) -> Run:
+    """Run the scenario on the simulated clock (``swarm sim``); returns the finished Run.
+    ``out``: the run directory to create (None: a temporary one, see the module docstring)."""
+    from swarm_emulator.experiments import sim
+
+    cfg = load_scenario(scenario, overrides)
+    with _new_run_dir(out) as run_dir:
+        sim.simulate(cfg, run_dir)
+        return Run._made(run_dir, temporary=out is None)
+
+
+def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
+            overrides: dict[str, Any] | None = None, out: str | Path | None = None, *,
+            routers: int = 1, relay: bool = False, secure: bool = False,
+            connect: str | None = None) -> Run:
+    """Run the scenario with one OS process per robot (``swarm run``, without its progress
+    line); returns the finished Run. ``routers``, ``relay``, ``secure``, ``connect``: as the
+    options of ``swarm run``. A part of the run that fails raises ``runner.RunError`` (one
+    line naming the process); Ctrl-C ends every process of the run and raises
+    KeyboardInterrupt."""
+    from swarm_emulator.experiments import runner
+
+    cfg = load_scenario(scenario, overrides)
+    if routers < 1 or (connect is not None and routers != 1):
+        raise ValueError(f"routers = {routers}: must be >= 1, and 1 with connect")
+    if secure and (relay or connect is not None or routers != 1):
+        raise ValueError("secure: the run starts its own single router with fresh secrets, "
+                         "so no relay, no connect, routers = 1")
+    with _new_run_dir(out) as run_dir:
+        runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
+        return Run._made(run_dir, temporary=out is None)
+
+
+def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | None = None,
+          out: str | Path | None = None, resume: bool = False) -> pandas.DataFrame:
+    """Run a sweep (``swarm sweep``, without its figures) and return its results.csv as a
+    DataFrame, one row per (cell, seed): numbers as numbers, true/false as bool, empty cells
+    NaN. ``spec``: a sweep file, a built-in study's name, or a dict of a sweep file's keys
+    (``base``, ``seeds``, ``set``, ``grid``; ``base`` a built-in scenario or a scenario file
+    relative to the working directory).
+
+    ``out``: the sweep directory (``resume`` continues one). With ``out`` the ``run_dir``
+    column is each run's absolute path (``Run(row.run_dir)`` opens it); without, the sweep
+    runs in a temporary directory removed before this returns, so the table is all that is
+    kept and ``run_dir`` is None. An emulated run that fails raises ``sweep.CellFailed``."""
+    from swarm_emulator.experiments import sweep as sweep_mod
+
+    if backend not in sweep_mod.BACKENDS:
+        raise ValueError(f"backend {backend!r}: expected one of {', '.join(sweep_mod.BACKENDS)}")
+    if jobs is not None and jobs < 1:
+        raise ValueError(f"jobs = {jobs}: must be >= 1")
+    if isinstance(spec, dict):
+        plan = sweep_mod.from_dict(spec)
+    elif isinstance(spec, (str, Path)):
+        plan = sweep_mod.load_sweep(sweep_mod.sweep_path(str(spec)))
+    else:
+        raise TypeError(f"spec: expected a sweep file, a built-in study or a dict, got {type(spec).__name__}")
+    if out is None:
+        if resume:
+            raise ValueError("resume continues the sweep in out: give out")
+        where = Path(tempfile.mkdtemp(prefix="swarm-sweep-"))
+    else:
+        where = Path(out)
+        if not resume:
+            _refuse_used(where)
+    try:
+        sweep_mod.run_sweep(plan, where, backend, jobs, resume)
+        table = _read_csv(where / "results.csv")
+    finally:
+        if out is None:
+            shutil.rmtree(where, ignore_errors=True)
+    table["run_dir"] = None if out is None else [str((where / d).resolve()) for d in table["run_dir"]]
+    return table
+
+
+class Run:
+    """A finished run directory of either backend: ``Run(path)`` opens one (``swarm run`` or
+    ``swarm sim`` wrote it, or a sweep's ``run_dir``); :func:`simulate` and :func:`emulate`
+    return one.
+
+    * ``run_dir``: the directory; ``summary``: summary.json as a dict; ``config``: the resolved
+      :class:`Config` (its config.toml);
+    * ``metrics``, ``trajectories``, ``events``: pandas DataFrames of the run's files, loaded
+      at first use and kept (see each);
+    * :meth:`plot`: the run's figures; :meth:`close`, :meth:`keep`: a temporary directory's fate.
+    """
+
+    def __init__(self, run_dir: str | Path):
+        self.run_dir = Path(run_dir)
+        if not (self.run_dir / "summary.json").is_file():
+            raise FileNotFoundError(f"{self.run_dir}: not a finished run directory (no summary.json)")
+        self.summary: dict = read_summary(self.run_dir)
+        self._remove: weakref.finalize | None = None
+
+    @classmethod
+    def _made(cls, run_dir: Path, temporary: bool) -> Run:
+        run = cls(run_dir)
+        if temporary:
+            run._remove = weakref.finalize(run, shutil.rmtree, str(run_dir), ignore_errors=True)
+        return run
+
+    @property
+    def temporary(self) -> bool:
+        """Whether the run directory is removed with this object (see :meth:`keep`)."""
+        return self._remove is not None and self._remove.alive
+
+    def close(self) -> None:
+        """Remove the run directory if it is a temporary one (never a directory given as
+        ``out`` or opened with ``Run(path)``)."""
+        if self._remove is not None:
+            self._remove()
+
+    def __enter__(self) -> Run:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def keep(self, path: str | Path) -> Path:
+        """Move a temporary run directory to ``path`` (which must not exist, or be empty) and
+        keep it there; returns the new ``run_dir``."""
+        if not self.temporary:
+            raise ValueError(f"{self.run_dir}: not a temporary run directory (it is kept already)")
+        target = Path(path)
+        _refuse_used(target)
+        if target.exists():
+            target.rmdir()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(self.run_dir), str(target))
+        self._remove.detach()
+        self.run_dir = target
+        return target
+
+    def _file(self, name: str) -> Path:
+        if not self.run_dir.is_dir():
+            raise FileNotFoundError(f"{self.run_dir}: the run directory was removed (close(), or "
+                                    "its Run was collected); keep(path) or out= keeps one")
+        return self.run_dir / name
+
+    @functools.cached_property
+    def config(self) -> Config:
+        """The run's resolved config, as its processes read it."""
+        return config_mod.load(self._file("config.toml"))
+
+    @functools.cached_property
+    def metrics(self) -> pandas.DataFrame:
+        """metrics.csv: one row per supervisor sample (``t``, ``H_alpha``, ``n_alive``,
+        ``max_speed``, ``max_residual``, message counts, delays in ms); numbers exactly as
+        written, an empty cell NaN."""
+        return _read_csv(self._file("metrics.csv"))
+
+    @functools.cached_property
+    def trajectories(self) -> pandas.DataFrame:
+        """trajectories.csv: one row per robot and sample, ``t``, ``id``, ``x``, ``y`` and
+        ``neighbors``, the ids the robot used in its last control step as a tuple of ints
+        (rows with the same set share one tuple)."""
+        listings: dict[str, tuple[int, ...]] = {}
+
+        def ids(text: str) -> tuple[int, ...]:
+            if text not in listings:
+                listings[text] = tuple(int(j) for j in text.split())
+            return listings[text]
+
+        return _read_csv(self._file("trajectories.csv"), converters={"neighbors": ids})
+
+    @functools.cached_property
+    def events(self) -> pandas.DataFrame:
+        """events.jsonl: one row per event in order, columns ``event``, ``t`` and every field
+        any event has (NaN where an event lacks it)."""
+        import pandas as pd
+
+        rows = read_events(self._file("events.jsonl"))
+        return pd.DataFrame(rows) if rows else pd.DataFrame(columns=["event", "t"])
+
+    def plot(self) -> dict[str, Figure]:
+        """The run's figures, those the CLI saves as PNGs: ``{"trajectories": Figure, "cost":
+        Figure}`` (matplotlib Figures of their own, not pyplot's: ``fig.savefig(path)``, or
+        ``display(fig)`` in a notebook)."""
+        from swarm_emulator.experiments import figures
+
+        self._file("config.toml")
+        return figures.run_figures(self.run_dir, self.config)
+
+    def __repr__(self) -> str:
+        from swarm_emulator.experiments.cli import outcome
+
+        s = self.summary
+        where = f"{self.run_dir}{' (temporary)' if self.temporary else ''}"
+        return f"Run({s['kind']}, {where}: {outcome(s)}; {len(s['alive'])}/{s['n_robots']} alive)"
+
+
+class _new_run_dir:
+    """The run directory ``out`` (refused if it exists and is not empty) or a temporary one;
+    the temporary one is removed again when the block raises."""
+
+    def __init__(self, out: str | Path | None):
+        self.temporary = out is None
+        if out is None:
+            self.path = Path(tempfile.mkdtemp(prefix="swarm-run-"))
+        else:
+            self.path = Path(out)
+            _refuse_used(self.path)
+            self.path.mkdir(parents=True, exist_ok=True)
+
+    def __enter__(self) -> Path:
+        return self.path
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None and self.temporary:
+            shutil.rmtree(self.path, ignore_errors=True)
+
+
+def _refuse_used(path: Path) -> None:
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise FileExistsError(f"{path}: exists and is not an empty directory")
+
+
+def _read_csv(path: Path, **kw) -> pandas.DataFrame:
+    """One of our CSV files as a DataFrame: every float exactly as Python reads it back (pandas
+    3 parses floats exactly by default and deprecates the option pandas 2 needs for it)."""
+    import pandas as pd
+
+    if int(pd.__version__.split(".")[0]) < 3:
+        kw["float_precision"] = "round_trip"
+    return pd.read_csv(path, **kw)
