@@ -1,0 +1,339 @@
+"""pytest fixtures for testing against a real swarm: installed with swarm-emulator, so any
+test suite in an environment that has the package gets them (no conftest.py needed; ``-p
+no:swarm_emulator`` turns them off).
+
+``zenoh_router``
+    A zenoh router on a free loopback port, for the test alone; its value is the endpoint,
+    ``"tcp/127.0.0.1:PORT"``. Stopped after the test.
+
+``swarm``
+    A factory: ``swarm(scenario, overrides=None, *, relay=False, connect=None)`` starts an
+    emulated run (``swarm run``: the supervisor and one OS process per robot) in the
+    background, on a router of its own (``connect``: an existing router's endpoint instead,
+    ``zenoh_router`` say), in a run directory under ``tmp_path``, and returns a
+    :class:`SwarmRun` handle at once. ``scenario`` and ``overrides`` are those of
+    ``api.simulate``: a built-in name, a TOML path, a dict or a Config, and dotted keys to
+    values. Every handle is stopped at the end of the test.
+
+``no_process_left_behind``
+    Fails the test (an error at its teardown) if a process it started outlives it, and kills
+    such processes. ``zenoh_router`` and ``swarm`` use it; a test that starts processes its own
+    way can ask for it too.
+
+A :class:`SwarmRun` has ``run_dir``, ``endpoint`` (its router's), ``run_id`` (its key space
+on that router) and ``config`` (the resolved scenario), and:
+
+* ``events()``: the events written so far (events.jsonl), each a dict;
+* ``wait_started(timeout)``: the supervisor has started the robots (its ``run_start`` event);
+* ``wait_converged(timeout)``: the run ended converged (its ``run_end`` event);
+* ``wait_lost(robot=None, timeout)``: the supervisor lost a robot (``robot_lost``) or detected
+  a failure it injected (``failure_detected``), of ``robot`` if given;
+* ``wait_event(name, timeout, **fields)``: the first event of events.jsonl called ``name``
+  whose fields have these values, at any time of the run; every wait returns the event (a
+  dict: ``event``, ``t`` and its fields);
+* ``inject(robot, mode)``: tell a robot to ``crash``, ``stop``, ``freeze``, ``silent`` or
+  ``resume``, with the very command the supervisor sends for a configured failure, once the
+  robot listens for it. The supervisor does not know it was asked: a crash or stop shows as
+  ``robot_lost``, a freeze or silence only in how the robot and its neighbours behave;
+* ``stop()``: end the run now, cleanly (its processes told to stop; the summary, if the run
+  had started, says ``interrupted``);
+* ``result(timeout=None)``: wait for the run to end and return it as an ``api.Run``
+  (``summary``, ``metrics``, ``events``... DataFrames); raises :class:`SwarmError` with the
+  runner's one-line reason if the run failed.
+
+The waits poll the run's files every 50 ms until a deadline; a timeout raises TimeoutError
+saying what was awaited, and a run that ended (or failed) before it raises
+:class:`SwarmError` at once. Keep emulated runs small: every robot is a process.
+
+Example, a test file of your own::
+
+    import zenoh
+    from swarm_emulator.netmodel import session
+
+    def test_the_swarm_survives_a_crash(swarm):
+        run = swarm("fig5_min_variance", {"swarm.n_robots": 3, "run.duration_s": 8,
+                                          "environment.resolution": 40})
+        run.wait_started(timeout=60)
+        run.inject(1, "crash")
+        assert run.wait_lost(1, timeout=10)["by"] == "liveliness"
+        summary = run.result().summary
+        assert 1 not in summary["alive"] and summary["lost"] == [1]
+
+    def test_my_client_talks_to_a_router(zenoh_router):
+        with zenoh.open(session.config("client", connect=[zenoh_router])) as z:
+            assert z.info.routers_zid()
+
+Importing this module (pytest does, in every session of such an environment) loads nothing of
+the package, nor zenoh or psutil; the fixtures do, when a test asks for them.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, TypeVar
+
+import pytest
+
+if TYPE_CHECKING:
+    from swarm_emulator.experiments import api
+
+INJECT_MODES = ("crash", "stop", "freeze", "silent", "resume")
+POLL_S = 0.05
+DEFAULT_TIMEOUT_S = 60.0  # a wait's; a robot process starts in a few seconds on a busy machine
+STOP_TIMEOUT_S = 60.0  # the runner ends its processes within its grace (5 s a group)
+
+T = TypeVar("T")
+
+
+class SwarmError(AssertionError):
+    """A run of the ``swarm`` fixture failed, or ended before what a wait awaited; one line."""
+
+
+class SwarmRun:
+    """An emulated run going on in the background (see the module docstring)."""
+
+    def __init__(self, cfg: api.Config, run_dir: Path, *, relay: bool = False,
+                 connect: str | None = None):
+        from swarm_emulator.experiments import runner
+        from swarm_emulator.netmodel import session
+
+        self.config, self.run_dir = cfg, Path(run_dir)
+        self.run_dir.mkdir(parents=True)
+        self.run_id = f"pytest-{uuid.uuid4().hex[:10]}"
+        self._keys = session.Keys(self.run_id)
+        self._router = None if connect is not None else runner.start_local_router(self.run_dir)
+        self.endpoint = session.check_endpoint(connect) if connect is not None else self._router.endpoint
+        self._stop = threading.Event()
+        self._injected: dict[int, str] = {}
+        self._error: str | None = None
+        self._stopped = False  # stop() was called
+        self._zenoh = None
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._go, args=(relay,), daemon=True,
+                                        name=f"swarm run {self.run_id}")
+        try:
+            self._thread.start()
+        except BaseException:
+            self._stop_router()
+            raise
+
+    def _go(self, relay: bool) -> None:
+        from swarm_emulator.experiments import runner
+
+        try:
+            runner.run(self.config, self.run_dir, connect=self.endpoint, run_id=self.run_id,
+                       stop=self._stop, relay=relay, injected=self._injected)
+        except KeyboardInterrupt:  # stop(): every process of the run was ended
+            pass
+        except runner.RunError as exc:
+            self._error = str(exc)
+        except BaseException as exc:  # noqa: BLE001 - reported by the waits and result()
+            self._error = f"{type(exc).__name__}: {exc}"
+
+    def __repr__(self) -> str:
+        state = "running" if self._thread.is_alive() else "failed" if self._error else "ended"
+        return f"SwarmRun({self.run_id}, {self.config.swarm.n_robots} robots, {state}, {self.run_dir})"
+
+    # ---- waiting -------------------------------------------------------------------------
+
+    def events(self) -> list[dict]:
+        """The events written so far (events.jsonl), each a dict."""
+        from swarm_emulator.supervisor.records import read_events
+
+        return read_events(self.run_dir / "events.jsonl")
+
+    def _why_over(self) -> str:
+        from swarm_emulator.experiments import api
+
+        if self._error:
+            return f"it failed: {self._error}"
+        if self._stopped:
+            return "it was stopped"
+        try:
+            return repr(api.Run(self.run_dir))
+        except FileNotFoundError:
+            return "it ended without a summary"
+
+    def _wait(self, what: str, found: Callable[[], T | None], timeout: float) -> T:
+        deadline = time.monotonic() + timeout
+        while True:
+            over = not self._thread.is_alive()  # before looking: what it wrote last is seen
+            if (value := found()) is not None:
+                return value
+            if over:
+                raise SwarmError(f"{what}: the run ended first ({self._why_over()})")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{what}: not within {timeout:g} s (run {self.run_dir})")
+            time.sleep(POLL_S)
+
+    def wait_event(self, name: str, timeout: float = DEFAULT_TIMEOUT_S, **fields: Any) -> dict:
+        """The first event ``name`` with these ``fields``, once events.jsonl has it."""
+        def first():
+            return next((e for e in self.events() if e["event"] == name
+                         and all(e.get(k) == v for k, v in fields.items())), None)
+
+        shown = ", ".join(f"{k} = {v!r}" for k, v in fields.items())
+        return self._wait(f"event {name!r}{f' with {shown}' if shown else ''}", first, timeout)
+
+    def wait_started(self, timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+        """The supervisor has started the robots (its ``run_start`` event)."""
+        return self._wait("the start of the run (event 'run_start')",
+                          lambda: next((e for e in self.events() if e["event"] == "run_start"), None),
+                          timeout)
+
+    def wait_converged(self, timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+        """The run ended converged (its ``run_end`` event); SwarmError if it ended otherwise."""
+        end = self._wait("the run to converge (event 'run_end' with converged = true)",
+                         lambda: next((e for e in self.events() if e["event"] == "run_end"), None),
+                         timeout)
+        if not end.get("converged"):
+            why = f"it failed: {end['failed']}" if end.get("failed") else \
+                "it was interrupted" if end.get("interrupted") else "out of time"
+            raise SwarmError(f"the run ended at t = {end['t']:.1f} s without converging ({why})")
+        return end
+
+    def wait_lost(self, robot: int | None = None, timeout: float = DEFAULT_TIMEOUT_S) -> dict:
+        """The supervisor lost ``robot`` (any robot if None): a ``robot_lost`` event, or a
+        ``failure_detected`` one for a failure of the config."""
+        def first():
+            return next((e for e in self.events() if e["event"] in ("robot_lost", "failure_detected")
+                         and (robot is None or e.get("robot") == robot)), None)
+
+        who = "a robot" if robot is None else f"robot {robot}"
+        return self._wait(f"{who} to be lost (event 'robot_lost' or 'failure_detected')", first, timeout)
+
+    # ---- acting --------------------------------------------------------------------------
+
+    def inject(self, robot: int, mode: str, timeout: float = 10.0) -> None:
+        """Put the supervisor's ``mode`` command to ``robot`` on the run's key, once the robot
+        listens there (within ``timeout``)."""
+        import zenoh
+
+        from swarm_emulator.netmodel import session, wire
+
+        if mode not in INJECT_MODES:
+            raise ValueError(f"mode {mode!r}: expected one of {', '.join(INJECT_MODES)}")
+        if not (isinstance(robot, int) and 0 <= robot < self.config.swarm.n_robots):
+            raise ValueError(f"robot {robot!r}: expected an id in 0..{self.config.swarm.n_robots - 1}")
+        if not self._thread.is_alive():
+            raise SwarmError(f"inject({robot}, {mode!r}): the run is over ({self._why_over()})")
+        with self._lock:
+            if self._zenoh is None:
+                self._zenoh = zenoh.open(session.config(
+                    "client", connect=[self.endpoint],
+                    connect_timeout_s=self.config.run.connect_timeout_s))
+        key = self._keys.cmd(robot)
+        publisher = self._zenoh.declare_publisher(key, **session.COMMAND_QOS)
+        try:
+            self._wait(f"robot {robot} to listen on {key}",
+                       lambda: True if publisher.matching_status.matching else None, timeout)
+            if mode == "crash":  # before it dies: the runner must not take its death for a failure
+                self._injected[robot] = mode
+            publisher.put(wire.encode_command(mode, time.time()))
+        finally:
+            publisher.undeclare()
+
+    def stop(self) -> None:
+        """End the run now, cleanly, and the router it started; nothing is left running."""
+        if self._thread.is_alive():
+            self._stopped = True
+            self._stop.set()
+        self._thread.join(timeout=STOP_TIMEOUT_S)
+        with self._lock:
+            if self._zenoh is not None:
+                self._zenoh.close()
+                self._zenoh = None
+        if self._thread.is_alive():
+            raise SwarmError(f"the run did not end within {STOP_TIMEOUT_S:g} s of stop() ({self.run_dir})")
+        self._stop_router()
+
+    def _stop_router(self) -> None:
+        if self._router is not None:
+            from swarm_emulator.experiments import runner
+
+            runner.stop_all([self._router])
+            self._router = None
+
+    def result(self, timeout: float | None = None) -> api.Run:
+        """Wait for the run to end (by default as long as the runner itself would: the start-up
+        timeout and the duration, and a margin); returns it as an ``api.Run``."""
+        from swarm_emulator.experiments import api
+
+        if timeout is None:
+            timeout = self.config.run.startup_timeout_s + self.config.run.duration_s + 45.0
+        self._thread.join(timeout=timeout)
+        if self._thread.is_alive():
+            raise TimeoutError(f"the run did not end within {timeout:g} s (run {self.run_dir})")
+        if self._error:
+            raise SwarmError(f"the run failed: {self._error}")
+        try:
+            return api.Run(self.run_dir)
+        except FileNotFoundError:
+            raise SwarmError(f"the run ended without a summary ({self._why_over()})") from None
+
+
+# ---- fixtures ---------------------------------------------------------------------------
+
+
+@pytest.fixture
+def no_process_left_behind():
+    """Fails the test if a process it started (a router, a supervisor, a robot) outlives it;
+    such processes are killed."""
+    import psutil
+
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
+    yield
+    left = [p for p in me.children(recursive=True) if p.pid not in before]
+    gone, alive = psutil.wait_procs(left, timeout=10)
+    described = []
+    for p in alive:
+        try:
+            described.append((p.pid, " ".join(p.cmdline())))
+            p.kill()
+        except psutil.NoSuchProcess:  # gone meanwhile, or a zombie: nothing left to kill
+            pass
+    psutil.wait_procs(alive, timeout=10)  # and reaped, those that are ours
+    assert not alive, f"processes left behind (killed now): {json.dumps(described)}"
+
+
+@pytest.fixture
+def zenoh_router(tmp_path, no_process_left_behind):
+    """A zenoh router on a free loopback port for this test; the value is its endpoint."""
+    from swarm_emulator.experiments import runner
+
+    router = runner.start_local_router(tmp_path / "zenoh-router")
+    try:
+        yield router.endpoint
+    finally:
+        runner.stop_all([router])
+
+
+@pytest.fixture
+def swarm(tmp_path, no_process_left_behind):
+    """``swarm(scenario, overrides=None, *, relay=False, connect=None) -> SwarmRun``: an emulated
+    run in the background; every one is stopped at the end of the test."""
+    handles: list[SwarmRun] = []
+
+    def start(scenario=None, overrides: dict | None = None, *, relay: bool = False,
+              connect: str | None = None) -> SwarmRun:
+        from swarm_emulator.experiments import api
+
+        cfg = api.load_scenario(scenario, overrides)
+        handle = SwarmRun(cfg, tmp_path / f"swarm-{len(handles)}", relay=relay, connect=connect)
+        handles.append(handle)
+        return handle
+
+    yield start
+    failures = []
+    for handle in handles:
+        try:
+            handle.stop()
+        except Exception as exc:  # noqa: BLE001 - stop the others first, then report
+            failures.append(exc)
+    if failures:
+        raise failures[0]
