@@ -83,13 +83,13 @@ def simulate(scenario: str | Path | dict[str, Any] | Config | None = None,
 
 def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
             overrides: dict[str, Any] | None = None, out: str | Path | None = None, *,
-            routers: int = 1, relay: bool = False, secure: bool = False,
+            routers: int = 1, relay: bool | None = None, secure: bool = False,
             connect: str | None = None) -> Run:
     """Run the scenario with one OS process per robot (``swarm run``, without its progress
-    line); returns the finished Run. ``routers``, ``relay``, ``secure``, ``connect``: as the
-    options of ``swarm run``. A part of the run that fails raises ``runner.RunError`` (one
-    line naming the process); Ctrl-C ends every process of the run and raises
-    KeyboardInterrupt."""
+    line); returns the finished Run. ``routers``, ``secure``, ``connect``: as the options of
+    ``swarm run``; ``relay``: True or False, or None for what ``network.transport`` says. A
+    part of the run that fails raises ``runner.RunError`` (one line naming the process);
+    Ctrl-C ends every process of the run and raises KeyboardInterrupt."""
     from swarm_emulator.experiments import runner
 
     cfg = load_scenario(scenario, overrides)
@@ -255,10 +255,13 @@ class Run:
 
     def __repr__(self) -> str:
         from swarm_emulator.experiments.cli import outcome
+        from swarm_emulator.supervisor import fidelity
 
         s = self.summary
         where = f"{self.run_dir}{' (temporary)' if self.temporary else ''}"
-        return f"Run({s['kind']}, {where}: {outcome(s)}; {len(s['alive'])}/{s['n_robots']} alive)"
+        # an emulated run says how faithfully it ran, as swarm run's last line does
+        faithful = f"; {fidelity.describe(s.get('fidelity'))}" if s["kind"] == "emulator" else ""
+        return f"Run({s['kind']}, {where}: {outcome(s)}; {len(s['alive'])}/{s['n_robots']} alive{faithful})"
 
 
 class _new_run_dir:

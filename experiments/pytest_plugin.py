@@ -7,13 +7,14 @@ no:swarm_emulator`` turns them off).
     ``"tcp/127.0.0.1:PORT"``. Stopped after the test.
 
 ``swarm``
-    A factory: ``swarm(scenario, overrides=None, *, relay=False, connect=None)`` starts an
+    A factory: ``swarm(scenario, overrides=None, *, relay=None, connect=None)`` starts an
     emulated run (``swarm run``: the supervisor and one OS process per robot) in the
     background, on a router of its own (``connect``: an existing router's endpoint instead,
     ``zenoh_router`` say), in a run directory under ``tmp_path``, and returns a
     :class:`SwarmRun` handle at once. ``scenario`` and ``overrides`` are those of
     ``api.simulate``: a built-in name, a TOML path, a dict or a Config, and dotted keys to
-    values. Every handle is stopped at the end of the test.
+    values; ``relay``: True or False, or None for what ``network.transport`` says. Every
+    handle is stopped at the end of the test.
 
 ``no_process_left_behind``
     Fails the test (an error at its teardown) if a process it started outlives it, and kills
@@ -96,7 +97,7 @@ class SwarmError(AssertionError):
 class SwarmRun:
     """An emulated run going on in the background (see the module docstring)."""
 
-    def __init__(self, cfg: api.Config, run_dir: Path, *, relay: bool = False,
+    def __init__(self, cfg: api.Config, run_dir: Path, *, relay: bool | None = None,
                  connect: str | None = None):
         from swarm_emulator.experiments import runner
         from swarm_emulator.netmodel import session
@@ -121,7 +122,7 @@ class SwarmRun:
             self._stop_router()
             raise
 
-    def _go(self, relay: bool) -> None:
+    def _go(self, relay: bool | None) -> None:
         from swarm_emulator.experiments import runner
 
         try:
@@ -315,11 +316,11 @@ def zenoh_router(tmp_path, no_process_left_behind):
 
 @pytest.fixture
 def swarm(tmp_path, no_process_left_behind):
-    """``swarm(scenario, overrides=None, *, relay=False, connect=None) -> SwarmRun``: an emulated
+    """``swarm(scenario, overrides=None, *, relay=None, connect=None) -> SwarmRun``: an emulated
     run in the background; every one is stopped at the end of the test."""
     handles: list[SwarmRun] = []
 
-    def start(scenario=None, overrides: dict | None = None, *, relay: bool = False,
+    def start(scenario=None, overrides: dict | None = None, *, relay: bool | None = None,
               connect: str | None = None) -> SwarmRun:
         from swarm_emulator.experiments import api
 

@@ -175,16 +175,17 @@ def test_a_sweep_of_a_dict_is_its_results_table_typed(tmp_path, temp_dirs):
     assert table["H_final"].dtype.kind == "f" and table["network.loss"].tolist() == [0.0, 0.5]
     for (_, mine), theirs in zip(table.iterrows(), rows):
         for column, text in theirs.items():
+            value = mine[column]
             if column == "run_dir":
-                assert mine[column] == str((tmp_path / "sw" / text).resolve())
+                assert value == str((tmp_path / "sw" / text).resolve())
             elif text == "":
-                assert pd.isna(mine[column]), column
-            elif column == "converged":
-                assert mine[column] == (text == "True")
-            elif column == "backend":
-                assert mine[column] == text
+                assert pd.isna(value), column
+            elif isinstance(value, str):  # backend, a verdict: words stay words
+                assert value == text and not text.replace(".", "").isdigit(), column
+            elif isinstance(value, (bool, np.bool_)):
+                assert value == (text == "True") and text in ("True", "False"), column
             else:
-                assert float(mine[column]) == float(text), column
+                assert float(value) == float(text), column
     run = api.Run(table["run_dir"][1])
     assert run.config.network.loss == 0.5 and run.summary["H_final"] == table["H_final"][1]
 
