@@ -1,0 +1,36 @@
+"""Every example runs: ``examples/spacing`` is a user's package with its own test suite, which
+must pass run as a user runs it (its own pytest, the emulator's plugin found by its entry point,
+the package importable from its directory), and its scenario and sweep files must load."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm_emulator.experiments import config, sweep
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
+SPACING = EXAMPLES / "spacing"
+
+
+def test_every_example_is_covered():
+    assert sorted(p.name for p in EXAMPLES.iterdir() if p.is_dir()) == ["spacing"]
+
+
+def test_the_examples_scenario_and_sweep_load(monkeypatch):
+    monkeypatch.syspath_prepend(str(SPACING))
+    cfg = config.load(SPACING / "scenario.toml")
+    assert (cfg.control.law, cfg.environment.density) == ("spacing:SpacedLloyd", "spacing:hotspots")
+    spec = sweep.load_sweep(SPACING / "sweep.toml")
+    assert spec.keys == ["network.loss", "network.range"] and len(sweep.expand(spec)) == 18
+
+
+@pytest.mark.integration
+def test_the_example_packages_own_suite_passes(no_process_left_behind):
+    env = {**os.environ, "PYTHONPATH": str(SPACING)}
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests"],
+                          cwd=SPACING, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert "\n7 passed in" in "\n" + done.stdout, done.stdout
