@@ -216,9 +216,8 @@ def lawbook_importable(monkeypatch, no_process_left_behind):
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("relay", [False, True])
-def test_a_user_law_emulated_agrees_with_the_simulator_on_an_ideal_link(tmp_path, lawbook_importable,
-                                                                      relay):
+def test_a_user_law_relayed_agrees_with_the_simulator_on_an_ideal_link(tmp_path, lawbook_importable):
+    # (direct robots: examples/spacing's own suite; the relay is the other receiving path)
     from swarm_emulator.experiments import runner
     from helpers import GRID3
 
@@ -228,7 +227,7 @@ def test_a_user_law_emulated_agrees_with_the_simulator_on_an_ideal_link(tmp_path
                              "control.params.gain=2.0", 'environment.density="uniform"',
                              f"swarm.initial={start.tolist()}", "run.tolerance=1e-3",
                              "run.duration_s=40"])
-    emu = runner.run(cfg, tmp_path / "emu", relay=relay)
+    emu = runner.run(cfg, tmp_path / "emu", relay=True)
     (tmp_path / "sim").mkdir()
     ref = sim.simulate(cfg, tmp_path / "sim")
     assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
