@@ -1,37 +1,154 @@
-"""Where a step of ``swarm sim`` goes at large swarms: network model against geometry.
+"""Where a step of ``swarm sim`` goes at large swarms, against the geometry of the same positions.
 
     python benchmarks/bench_sim_network.py 100 3 --set network.range=0.3
-    python benchmarks/bench_sim_network.py 1000 0.1 --set 'network.topology="full"' \
+    python benchmarks/bench_sim_network.py 100 3 --set 'network.topology="full"'
+    python benchmarks/bench_sim_network.py 1000 0.3 --set 'network.topology="full"' \
         --set environment.resolution=50
 
 Runs the Voronoi law (``control.law = "voronoi"``, a tolerance no run reaches) for the given
-number of robots and simulated seconds, and prints the CPU time (``time.process_time``, so that
-other work on a shared machine inflates it less than wall time) spent per simulated tick in:
+number of robots and simulated seconds and prints CPU times (``time.process_time``, so that
+other work on a shared machine inflates them less than wall time).
+
+First, ``--repeats`` runs timed per tick and per sample only (no wrapper per robot):
+
+* **step**: the CPU time of a simulated step after t = 0, a tick with control steps plus a
+  sample (one per tick at the default rates), each averaged over its kind;
+* **reference**: ``control.all_controls(P, law, grid)`` + ``control.cost(P, law, grid)`` for
+  the positions P of every sample of the same run, timed right after that sample with the
+  kept tessellation set aside (so the pair computes one tessellation and one integral pass,
+  as the simulator does on the full topology, and the run goes on with its own cache);
+* their ratio, which issue "Honest capacity" item 5 bounds by 2.
+
+Then one more run, timed part by part (the wrappers per robot add their own cost), says
+where a tick goes:
 
 * network: ``_deliver`` (the topology for all pairs, counting, batches or per-pose offers) and
   ``_take_polled`` (releases into the neighbour tables);
 * ``RobotLogic.tick``: the neighbour table's staleness pass plus the control step, and of that
-  ``control.robot_control``, the geometry (Voronoi cell and its integrals);
-* the supervisor's sample (H_alpha over the swarm, records, merged counters), once per
-  ``1 / run.metrics_hz``.
+  ``control.robot_control``, the geometry of a robot that computes its own cell (a
+  range-limited view);
+* the supervisor's sample (H_alpha over the swarm, records, merged counters), and of that
+  ``control.cost`` and the recording.
 
-Ticks include the warm-up before t = 0, in which robots only publish (no control step), so the
-control figure per running step is the printed one times ticks / steps. The last line is the
-figure issue 8 sets targets for, the CPU time of a simulated step after t = 0: a tick with
-control steps plus a sample (one per tick at the default rates), each averaged over its kind.
+Ticks include the warm-up before t = 0, in which robots only publish (no control step).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from swarm_emulator.agent import control, logic
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import sim
+from swarm_emulator.supervisor import records
+
+
+def _wrap(owner, name: str, before=None, after=None):
+    """Replace owner.name by a wrapper calling ``before(*a)`` and ``after(dt, *a)`` around
+    it; returns a function that puts the original back."""
+    f = getattr(owner, name)
+
+    def wrapper(*a, **k):
+        t0 = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            dt = time.process_time() - t0
+            if after is not None:
+                after(dt, *a)
+    setattr(owner, name, wrapper)
+    return lambda: setattr(owner, name, f)
+
+
+def reference_cost(P: np.ndarray, law: control.Law, grid) -> float:
+    """CPU seconds of ``all_controls(P) + cost(P)`` from a cold tessellation cache; the
+    caches are put back as they were."""
+    kept = control._last_tessellation, control._last_integrals
+    control._last_tessellation = control._last_integrals = None
+    try:
+        t0 = time.process_time()
+        control.all_controls(P, law, grid)
+        control.cost(P, law, grid)
+        return time.process_time() - t0
+    finally:
+        control._last_tessellation, control._last_integrals = kept
+
+
+def headline(cfg) -> dict:
+    """One run timed per tick and per sample, with the reference at every sample."""
+    law = control.law_from_config(cfg.control)
+    spent = collections.defaultdict(float)
+    n = collections.Counter()
+    ref: list[float] = []
+
+    def tick_done(dt, sim_, t, started):
+        if started:
+            spent["tick"] += dt
+            n["tick"] += 1
+
+    def sample_done(dt, sim_, t, index):
+        spent["sample"] += dt
+        n["sample"] += 1
+        P = np.array([r.pos for _, r in sorted(sim_.robots.items())], float).reshape(-1, 2)
+        if len(P) > 1:
+            ref.append(reference_cost(P, law, sim_.grid))
+
+    undo = [_wrap(sim._Simulation, "_tick", after=tick_done),
+            _wrap(sim._Simulation, "_sample", after=sample_done)]
+    try:
+        t0 = time.process_time()
+        with tempfile.TemporaryDirectory() as out:
+            s = sim.simulate(cfg, Path(out))
+        total = time.process_time() - t0
+    finally:
+        for u in undo:
+            u()
+    step = spent["tick"] / max(n["tick"], 1) + spent["sample"] / max(n["sample"], 1)
+    reference = statistics.fmean(ref) if ref else float("nan")
+    return {"summary": s, "total": total, "tick": spent["tick"] / max(n["tick"], 1),
+            "sample": spent["sample"] / max(n["sample"], 1), "step": step,
+            "reference": reference, "ratio": step / reference, "samples": n["sample"]}
+
+
+def breakdown(cfg) -> None:
+    spent: dict[str, float] = collections.defaultdict(float)
+    calls: collections.Counter = collections.Counter()
+
+    def timed(key):
+        def after(dt, *a):
+            calls[key] += 1
+            spent[key] += dt
+        return after
+
+    parts = [(sim._Simulation, "_tick", "tick, all robots"),
+             (sim._Simulation, "_deliver", "- network: deliver"),
+             (sim._Simulation, "_take_polled", "- network: take"),
+             (logic.RobotLogic, "tick", "- RobotLogic.tick"),
+             (control, "robot_control", "  - of which robot_control (geometry)"),
+             (sim._Simulation, "_sample", "supervisor sample"),
+             (control, "cost", "- control.cost (geometry)"),
+             (records.Recording, "log_state", "- recording")]
+    undo = [_wrap(owner, name, after=timed(key)) for owner, name, key in parts]
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            sim.simulate(cfg, Path(out))
+    finally:
+        for u in reversed(undo):
+            u()
+    ticks, samples = calls["tick, all robots"], calls["supervisor sample"]
+    print(f"  where it goes (one run timed part by part, {ticks} ticks, {samples} samples):")
+    sampled = {"supervisor sample", "- control.cost (geometry)", "- recording"}
+    for _, _, key in parts:
+        per = samples if key in sampled else ticks
+        print(f"    {key:40s} {spent[key]:8.3f} s  {1e3 * spent[key] / max(per, 1):8.2f} ms each "
+              f"{'sample' if key in sampled else 'tick'}")
 
 
 def main() -> None:
@@ -39,49 +156,25 @@ def main() -> None:
     ap.add_argument("n_robots", type=int)
     ap.add_argument("duration_s", type=float)
     ap.add_argument("--set", action="append", default=[], help="a scenario override, key=value")
+    ap.add_argument("--repeats", type=int, default=3, help="headline runs (default 3)")
+    ap.add_argument("--no-breakdown", action="store_true", help="skip the run timed part by part")
     args = ap.parse_args()
     cfg = C.load(None, [f"swarm.n_robots={args.n_robots}", 'control.law="voronoi"',
                         f"run.duration_s={args.duration_s}", "run.tolerance=1e-12", *args.set])
-    spent: dict[str, float] = collections.defaultdict(float)
-    calls: collections.Counter = collections.Counter()
-
-    def timed(owner, name: str, key: str) -> None:
-        f = getattr(owner, name)
-
-        def wrapper(*a, **k):
-            calls[key] += 1
-            t0 = time.process_time()
-            try:
-                return f(*a, **k)
-            finally:
-                spent[key] += time.process_time() - t0
-                if name == "_tick" and a[2]:  # a[2]: started (t >= 0), with control steps
-                    spent["running tick"] += time.process_time() - t0
-        setattr(owner, name, wrapper)
-
-    parts = [(sim._Simulation, "_tick", "tick, all robots"),
-             (sim._Simulation, "_deliver", "- network: deliver"),
-             (sim._Simulation, "_take_polled", "- network: take"),
-             (logic.RobotLogic, "tick", "- RobotLogic.tick"),
-             (control, "robot_control", "  - of which robot_control (geometry)"),
-             (sim._Simulation, "_sample", "supervisor sample")]
-    for owner, name, key in parts:
-        timed(owner, name, key)
-    t0 = time.process_time()
-    with tempfile.TemporaryDirectory() as out:
-        s = sim.simulate(cfg, Path(out))
-    total = time.process_time() - t0
-    ticks = calls["tick, all robots"]
-    print(f"{args.n_robots} robots, {' '.join(args.set)}: {ticks} ticks ({s['steps']} with control "
-          f"steps), {calls['supervisor sample']} samples, CPU {total:.2f} s; delivered "
-          f"{s['delivered']}, dropped_range {s['dropped_range']}")
-    for _, _, key in parts:
-        n = ticks if key != "supervisor sample" else calls[key]
-        print(f"  {key:40s} {spent[key]:8.3f} s  {1e3 * spent[key] / max(n, 1):8.2f} ms each "
-              f"{'tick' if key != 'supervisor sample' else 'sample'}")
-    step = (spent["running tick"] / max(s["steps"], 1)
-            + spent["supervisor sample"] / max(calls["supervisor sample"], 1))
-    print(f"  {'per simulated step (running tick + sample)':50s} {1e3 * step:8.2f} ms")
+    runs = [headline(cfg) for _ in range(args.repeats)]
+    s = runs[0]["summary"]
+    print(f"{args.n_robots} robots, {' '.join(args.set)}: {s['steps']} steps, "
+          f"{runs[0]['samples']} samples; delivered {s['delivered']}, dropped_range "
+          f"{s['dropped_range']}")
+    for k, r in enumerate(runs):
+        print(f"  run {k}: step {1e3 * r['step']:7.2f} ms (tick {1e3 * r['tick']:7.2f} + sample "
+              f"{1e3 * r['sample']:7.2f}), reference {1e3 * r['reference']:7.2f} ms, "
+              f"ratio {r['ratio']:5.2f}  (whole run {r['total']:.2f} s)")
+    med = lambda key: statistics.median(r[key] for r in runs)  # noqa: E731
+    print(f"  median: step {1e3 * med('step'):.2f} ms, reference (all_controls + cost) "
+          f"{1e3 * med('reference'):.2f} ms, ratio step / reference {med('ratio'):.2f}")
+    if not args.no_breakdown:
+        breakdown(cfg)
 
 
 if __name__ == "__main__":
