@@ -310,16 +310,29 @@ def last_metrics_row(path: Path) -> dict | None:
 
 
 FLUSH_TIMEOUT_S = 60.0  # a healthy recording flushes in well under a second
+# rerun's batcher gathers what is logged into one chunk per entity and writes it at least this
+# often (its default, 0.2 s, cut a 10-robot run into ten chunks a second per entity), or
+# sooner once this much is pending. A process that dies loses at most the last FLUSH_S
+# seconds of the recording; close() writes the rest.
+FLUSH_S = 2.0
+FLUSH_BYTES = 16 << 20
 
 
 class Recording:
-    """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
+    """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha.
 
-    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0):
+    Written in few large chunks (rerun's batcher flushing every :data:`FLUSH_S`), robots'
+    labels, class ids and radii only when the set of robots changes (the viewer keeps a
+    component until it is logged again), cells and links as one array each."""
+
+    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0,
+                 flush_s: float = FLUSH_S):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
         self._rr, self._path = rr, path
-        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id)
+        batcher = rr.ChunkBatcherConfig(flush_tick=flush_s, flush_num_bytes=FLUSH_BYTES)
+        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
+                                       batcher_config=batcher)
         self._rec.save(str(path))
         self._trails: dict[int, deque] = {}
         self._trail = trail
@@ -328,16 +341,24 @@ class Recording:
         self._trail_every_s = trail_every_s
         self._next_trail = -math.inf
         self._last: tuple[float, list[int]] | None = None
+        self._labelled: list[int] | None = None  # the robots whose labels were logged last
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
                   H: float | None = None) -> None:
+        """The state at ``t``. ``cells``: polygons (each (k, 2), closed here), or one array
+        (m, k, 2) of closed strips (:func:`cell_strips`); ``edges``: (a, b) id pairs, a list or
+        an (m, 2) array, drawn where both robots are in ``positions``."""
         rr, rec = self._rr, self._rec
         rec.set_time("t", duration=t)
         ids = sorted(positions)
         pts = np.array([positions[i] for i in ids]).reshape(-1, 2)
-        # ids as a numpy array: rerun converts a Python list of them ~100x slower
-        rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
-                                            class_ids=np.asarray(ids, np.uint16)))
+        if ids != self._labelled:  # labels, class ids and radii hold until the robots change
+            self._labelled = ids
+            # ids as a numpy array: rerun converts a Python list of them ~100x slower
+            rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
+                                                class_ids=np.asarray(ids, np.uint16)))
+        else:
+            rec.log("world/robots", rr.Points2D.from_fields(positions=pts))
         for i, xy in zip(ids, pts.tolist()):  # floats from one tolist: a tuple() per robot was slower
             self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(xy))
         self._last = (t, ids)
@@ -345,14 +366,13 @@ class Recording:
             self._next_trail = t + self._trail_every_s
             self._log_trails(t, ids)
         if cells is not None:
-            rec.log("world/voronoi", rr.LineStrips2D(
-                [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,
-                colors=[(120, 120, 120)]))
+            if not isinstance(cells, np.ndarray):
+                cells = [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3]
+            rec.log("world/voronoi", rr.LineStrips2D(cells, radii=0.002, colors=[(120, 120, 120)]))
         if edges is not None:
             # one (k, 2, 2) array: rerun converts a list of small strips 4x slower
-            links = np.array([[positions[a], positions[b]] for a, b in edges
-                              if a in positions and b in positions], float).reshape(-1, 2, 2)
-            rec.log("world/links", rr.LineStrips2D(links, radii=0.0015, colors=[(60, 140, 220)]))
+            rec.log("world/links", rr.LineStrips2D(_segments(ids, pts, edges), radii=0.0015,
+                                                   colors=[(60, 140, 220)]))
         if H is not None and math.isfinite(H):
             rec.log("metrics/H_alpha", rr.Scalars(H))
 
@@ -381,6 +401,33 @@ class Recording:
                              "is kept") from None
         finally:
             self._rec.disconnect()
+
+
+def cell_strips(cells) -> np.ndarray:
+    """Padded cells (``agent.control.Cells``) as closed strips for the viewer, one (m, k, 2)
+    float32 array: each polygon of three or more vertices, then its first vertex repeated up
+    to the longest (the same drawing as the polygons closed one by one, which rerun converts
+    one strip at a time: 17 ms for 1000 cells)."""
+    keep = np.asarray(cells.count) >= 3
+    x, y, count = cells.x[keep], cells.y[keep], cells.count[keep]
+    slot = np.arange(x.shape[1] + 1)
+    at = np.where(slot < count[:, None], slot, 0)
+    return np.stack([np.take_along_axis(x, at, 1), np.take_along_axis(y, at, 1)],
+                    axis=-1).astype(np.float32)
+
+
+def _segments(ids: list[int], pts: np.ndarray, edges) -> np.ndarray:
+    """Edges (a, b) as segments (m, 2, 2) between the rows of ``pts`` (robots ``ids``), in
+    order; edges to a robot not among ``ids`` are left out."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if not len(ids) or not len(edges):
+        return np.zeros((0, 2, 2))
+    top = max(ids[-1], int(edges.max())) + 1
+    row = np.full(top, -1)
+    row[ids] = np.arange(len(ids))
+    a, b = row[edges[:, 0]], row[edges[:, 1]]
+    both = (a >= 0) & (b >= 0)
+    return np.stack([pts[a[both]], pts[b[both]]], axis=1)
 
 
 class RunRecords:

@@ -12,7 +12,7 @@ import numpy as np
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Grid
-from swarm_emulator.supervisor.records import RunRecords
+from swarm_emulator.supervisor.records import RunRecords, cell_strips
 
 DRAW_EVERY_S = 0.5  # the tessellation and the links are for the viewer: twice a second is plenty
 # Links are drawn only up to this many: a full topology of 100 robots has 9900, which is a grey
@@ -49,7 +49,7 @@ class Sampler:
             self._next_draw = t + DRAW_EVERY_S
         self.H = self._cost(P)
         # the Voronoi cost's tessellation, kept by control.tessellate, serves the drawing too
-        cells = control.voronoi_cells(P) if draw else None
+        cells = cell_strips(control.tessellate(P)) if draw else None
         if math.isnan(self.H_initial):
             self.H_initial = self.H
         stamps = stamps or {}
@@ -91,7 +91,17 @@ class Sampler:
 
     @staticmethod
     def _links(ids: list[int], positions: dict, neighbors: dict[int, list[int] | np.ndarray]
-               ) -> list | None:
-        if sum(len(neighbors[i]) for i in ids) > MAX_LINKS:
+               ) -> np.ndarray | None:
+        """The (i, j) pairs of robots in ``positions`` that i used, as an (m, 2) array; None
+        beyond MAX_LINKS."""
+        counts = [len(neighbors[i]) for i in ids]
+        if sum(counts) > MAX_LINKS:
             return None
-        return [(i, j) for i in ids for j in np.asarray(neighbors[i], int).tolist() if j in positions]
+        if not ids:
+            return np.zeros((0, 2), np.int64)
+        src = np.repeat(np.asarray(ids, np.int64), counts)
+        dst = np.concatenate([np.asarray(neighbors[i], np.int64).reshape(-1) for i in ids])
+        alive = np.zeros(max(ids[-1], int(dst.max(initial=0))) + 1, bool)
+        alive[ids] = True
+        keep = alive[dst]
+        return np.column_stack([src[keep], dst[keep]])

@@ -195,3 +195,114 @@ def test_a_full_disk_ends_swarm_sim_with_one_line_naming_the_file(tmp_path):
     rows = csvrows(out / "trajectories.csv")
     assert len(rows) > 100 and all(None not in row.values() for row in rows)
     assert len(read_metrics(out / "metrics.csv")["t"]) > 10
+
+
+def _recorded(path):
+    """A recording read back: its chunks, and entity -> component -> {t in ns: value}."""
+    import warnings
+
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():  # a killed writer leaves no footer: rerun says so, and reads
+        warnings.simplefilter("ignore")
+        chunks = RrdReader(path).stream().to_chunks()
+    rows: dict = {}
+    for c in chunks:
+        batch = c.to_record_batch()
+        if "t" not in batch.schema.names:
+            continue
+        t = batch.column("t").cast(pa.int64()).to_pylist()
+        for name in batch.schema.names:
+            if ":" in name:
+                for when, value in zip(t, batch.column(name).to_pylist()):
+                    if value is not None:
+                        rows.setdefault(c.entity_path, {}).setdefault(name, {})[when] = value
+    return chunks, rows
+
+
+def test_a_recording_is_a_few_chunks_with_every_sample_and_labels_when_robots_change(tmp_path):
+    import time
+
+    from swarm_emulator.supervisor.records import RunRecords
+
+    records = RunRecords(tmp_path)
+    rng = np.random.default_rng(1)
+    logged = {}
+    for k in range(300):  # robot 3 leaves at the 100th sample
+        ids = range(6) if k < 100 else (0, 1, 2, 4, 5)
+        positions = {i: rng.random(2) for i in ids}
+        logged[round(k * 0.1 * 1e9)] = positions
+        records.sample(k * 0.1, positions, 1.0 / (k + 1), 0.0, {i: [j for j in ids if j != i] for i in ids},
+                       edges=[(0, 1), (1, 3)] if k % 50 == 0 else None)
+        time.sleep(0.005)  # 1.5 s of wall time, as a supervisor's samples come
+    records.close()
+    chunks, rows = _recorded(tmp_path / "recording.rrd")
+    # rerun's default batcher (a flush every 0.2 s) made 40 chunks of this, 8 per entity
+    assert len(chunks) <= 8, [(c.entity_path, c.num_rows) for c in chunks]
+    robots = rows["/world/robots"]
+    assert robots["Points2D:positions"].keys() == logged.keys()
+    for t, positions in logged.items():
+        np.testing.assert_array_equal(robots["Points2D:positions"][t],
+                                      np.array([positions[i] for i in sorted(positions)], np.float32))
+    # labels, class ids and radii: when the set of robots changes, and the viewer keeps them
+    assert sorted(robots["Points2D:labels"]) == [0, round(10.0 * 1e9)]
+    assert robots["Points2D:labels"][round(10.0 * 1e9)] == ["0", "1", "2", "4", "5"]
+    assert robots["Points2D:class_ids"][0] == [0, 1, 2, 3, 4, 5]
+    assert len(rows["/metrics/H_alpha"]["Scalars:scalars"]) == 300
+
+
+def test_cells_and_links_are_drawn_as_one_array_each(tmp_path):
+    from swarm_emulator.agent import control
+    from swarm_emulator.supervisor.records import Recording, _segments, cell_strips
+
+    P = np.random.default_rng(2).random((40, 2))
+    strips = cell_strips(control.tessellate(P))
+    cells = control.voronoi_cells(P)
+    assert strips.dtype == np.float32 and len(strips) == len(cells)
+    for strip, cell in zip(strips, cells):  # the cell closed, then its first vertex repeated
+        closed = np.vstack([cell, cell[:1]]).astype(np.float32)
+        np.testing.assert_array_equal(strip[:len(closed)], closed)
+        assert (strip[len(closed):] == closed[0]).all()
+    ids = [0, 2, 5]
+    pts = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])
+    np.testing.assert_array_equal(_segments(ids, pts, [(0, 5), (2, 7), (5, 2)]),
+                                  [[pts[0], pts[2]], [pts[2], pts[1]]])
+    rec = Recording(tmp_path / "r.rrd", "cells")
+    rec.log_state(0.0, dict(zip(ids, pts)), cells=cells[:3], edges=np.array([[0, 2]]))
+    rec.close()
+    _, rows = _recorded(tmp_path / "r.rrd")
+    assert len(rows["/world/voronoi"]["LineStrips2D:strips"][0]) == 3
+    assert len(rows["/world/links"]["LineStrips2D:strips"][0]) == 1
+
+
+def test_a_killed_writer_leaves_its_recording_readable_up_to_the_last_flush(tmp_path):
+    # A supervisor logs in real time; rerun's batcher writes at least every flush_s, so a
+    # process killed without closing its recording loses at most the last flush_s of it.
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        import os, signal, sys, time
+        from pathlib import Path
+        import numpy as np
+        from swarm_emulator.supervisor.records import Recording
+        rec = Recording(Path(sys.argv[1]), "killed", flush_s=0.3)
+        k, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            k += 1
+            rec.log_state(k * 0.05, {i: np.array([i / 10, k / 100]) for i in range(4)}, H=1.0 / k)
+            time.sleep(0.05)
+        print(k, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    path = tmp_path / "killed.rrd"
+    r = subprocess.run([sys.executable, "-c", script, str(path)], capture_output=True, text=True,
+                       timeout=60)
+    last = int(r.stdout.split()[0])
+    _, rows = _recorded(path)
+    times = sorted(rows["/world/robots"]["Points2D:positions"])
+    assert times[0] == round(0.05 * 1e9)
+    # every sample up to the last flush (0.3 s of wall time, ~6 samples, and one of slack)
+    assert len(times) >= last - 8 and times == [round(k * 0.05 * 1e9) for k in range(1, len(times) + 1)]
