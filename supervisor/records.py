@@ -22,7 +22,7 @@ import io
 import json
 import math
 import os
-from collections import defaultdict, deque
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +128,10 @@ class CsvLog:
         of a trajectory row's cost when the row lists 999 neighbour ids."""
         self._out.add(",".join(cells) + "\r\n")
 
+    def plain_rows(self, text: str) -> None:
+        """Add rows (unflushed) already joined as :meth:`plain_row` writes each."""
+        self._out.add(text)
+
     def flush(self) -> None:
         self._out.flush()
 
@@ -139,12 +143,6 @@ def _fmt(v):
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ""
     return v
-
-
-def _float_text(v: float) -> str:
-    """A float as :meth:`CsvLog.row` writes it (:func:`_fmt`), in one call: a trajectory
-    sample formats 3000 of them for 1000 robots."""
-    return repr(v) if math.isfinite(v) else ""
 
 
 class EventLog:
@@ -334,8 +332,14 @@ class Recording:
         self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
                                        batcher_config=batcher)
         self._rec.save(str(path))
-        self._trails: dict[int, deque] = {}
+        # Every robot's last ``trail`` positions, by id: a ring of float32 points per robot
+        # (what the viewer gets), its next slot and how many it holds. A sample writes one
+        # point per robot in a few numpy operations, and a trail is gathered, not rebuilt
+        # from tuples (10^5 of them a second for 1000 robots).
         self._trail = trail
+        self._ring = np.zeros((0, trail, 2), np.float32)
+        self._head = np.zeros(0, np.intp)
+        self._held = np.zeros(0, np.intp)
         # Re-logging every trail at every sample was half of a reference run's time; the
         # viewer gets the trails at this period and the positions at every sample.
         self._trail_every_s = trail_every_s
@@ -359,8 +363,7 @@ class Recording:
                                                 class_ids=np.asarray(ids, np.uint16)))
         else:
             rec.log("world/robots", rr.Points2D.from_fields(positions=pts))
-        for i, xy in zip(ids, pts.tolist()):  # floats from one tolist: a tuple() per robot was slower
-            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(xy))
+        self._remember(ids, pts)
         self._last = (t, ids)
         if t >= self._next_trail:
             self._next_trail = t + self._trail_every_s
@@ -376,13 +379,34 @@ class Recording:
         if H is not None and math.isfinite(H):
             rec.log("metrics/H_alpha", rr.Scalars(H))
 
+    def _remember(self, ids: list[int], pts: np.ndarray) -> None:
+        """Append each robot's position to its trail (at most ``trail`` kept, the oldest
+        dropped first, as a deque of that length would)."""
+        if not ids:
+            return
+        if ids[-1] >= len(self._head):  # a robot id beyond the rings: grow them
+            size = max(ids[-1] + 1, 2 * len(self._head))
+            grow = size - len(self._head)
+            self._ring = np.concatenate([self._ring, np.zeros((grow, self._trail, 2), np.float32)])
+            self._head = np.concatenate([self._head, np.zeros(grow, np.intp)])
+            self._held = np.concatenate([self._held, np.zeros(grow, np.intp)])
+        rows = np.asarray(ids, np.intp)
+        self._ring[rows, self._head[rows]] = pts
+        self._head[rows] = (self._head[rows] + 1) % self._trail
+        self._held[rows] = np.minimum(self._held[rows] + 1, self._trail)
+
     def _log_trails(self, t: float, ids: list[int]) -> None:
         self._rec.set_time("t", duration=t)
-        trails = [self._trails[i] for i in ids]
-        if len({len(x) for x in trails}) == 1:  # robots sampled together: one (n, k, 2) array,
-            trails = np.array(trails, np.float32)  # which rerun takes 100x faster than a list
+        rows = np.asarray(ids, np.intp)
+        held = self._held[rows]
+        # oldest first: the slots from head - held on, around the ring
+        if len(set(held.tolist())) == 1:  # robots sampled together: one (n, k, 2) array,
+            k = int(held[0]) if len(held) else 0  # which rerun takes 100x faster than a list
+            at = (self._head[rows, None] - k + np.arange(k)) % self._trail
+            trails = self._ring[rows[:, None], at]
         else:
-            trails = [np.array(x) for x in trails]
+            trails = [self._ring[i, (self._head[i] - h + np.arange(h)) % self._trail]
+                      for i, h in zip(rows.tolist(), held.tolist())]
         self._rec.log("world/trails", self._rr.LineStrips2D(trails, radii=0.003,
                                                             class_ids=np.asarray(ids, np.uint16)))
 
@@ -476,9 +500,12 @@ class RunRecords:
                          delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
         when = str(_fmt(t))
-        for i, p in positions.items():  # one sample's rows, flushed together
-            self.trajectories.plain_row([when, str(i), _float_text(float(p[0])),
-                                         _float_text(float(p[1])), self._listing(i, neighbors[i])])
+        # one sample's rows as one text, flushed together; the floats from one tolist()
+        xy = np.array(list(positions.values()), float).reshape(-1, 2).tolist() if positions else []
+        listing = self._listing
+        self.trajectories.plain_rows("".join([
+            f"{when},{i},{repr(x) if math.isfinite(x) else ''},{repr(y) if math.isfinite(y) else ''},"
+            f"{listing(i, neighbors[i])}\r\n" for i, (x, y) in zip(positions, xy)]))
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 

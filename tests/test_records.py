@@ -229,8 +229,8 @@ def test_a_recording_is_a_few_chunks_with_every_sample_and_labels_when_robots_ch
     records = RunRecords(tmp_path)
     rng = np.random.default_rng(1)
     logged = {}
-    for k in range(300):  # robot 3 leaves at the 100th sample
-        ids = range(6) if k < 100 else (0, 1, 2, 4, 5)
+    for k in range(300):  # robot 3 leaves at the 100th sample, robot 6 joins at the 150th
+        ids = range(6) if k < 100 else (0, 1, 2, 4, 5) if k < 150 else (0, 1, 2, 4, 5, 6)
         positions = {i: rng.random(2) for i in ids}
         logged[round(k * 0.1 * 1e9)] = positions
         records.sample(k * 0.1, positions, 1.0 / (k + 1), 0.0, {i: [j for j in ids if j != i] for i in ids},
@@ -246,9 +246,15 @@ def test_a_recording_is_a_few_chunks_with_every_sample_and_labels_when_robots_ch
         np.testing.assert_array_equal(robots["Points2D:positions"][t],
                                       np.array([positions[i] for i in sorted(positions)], np.float32))
     # labels, class ids and radii: when the set of robots changes, and the viewer keeps them
-    assert sorted(robots["Points2D:labels"]) == [0, round(10.0 * 1e9)]
+    assert sorted(robots["Points2D:labels"]) == [0, round(10.0 * 1e9), round(15.0 * 1e9)]
     assert robots["Points2D:labels"][round(10.0 * 1e9)] == ["0", "1", "2", "4", "5"]
     assert robots["Points2D:class_ids"][0] == [0, 1, 2, 3, 4, 5]
+    # the trails at the end: every position each robot had, oldest first (robot 6's shorter)
+    trails = rows["/world/trails"]["LineStrips2D:strips"][max(logged)]
+    for i, trail in zip((0, 1, 2, 4, 5, 6), trails):
+        mine = [p[i] for p in logged.values() if i in p]
+        assert len(trail) == len(mine) == (150 if i == 6 else 300)
+        np.testing.assert_array_equal(trail, np.array(mine, np.float32))
     assert len(rows["/metrics/H_alpha"]["Scalars:scalars"]) == 300
 
 
@@ -306,3 +312,21 @@ def test_a_killed_writer_leaves_its_recording_readable_up_to_the_last_flush(tmp_
     assert times[0] == round(0.05 * 1e9)
     # every sample up to the last flush (0.3 s of wall time, ~6 samples, and one of slack)
     assert len(times) >= last - 8 and times == [round(k * 0.05 * 1e9) for k in range(1, len(times) + 1)]
+
+
+def test_a_trail_keeps_each_robots_last_positions_oldest_first(tmp_path):
+    from swarm_emulator.supervisor.records import Recording
+
+    rec = Recording(tmp_path / "r.rrd", "trails", trail=5, trail_every_s=100.0)
+    seen = {0: [], 7: []}
+    for k in range(12):  # robot 7 misses samples 3 to 8: its trail holds what it had
+        positions = {i: np.array([k / 10, i / 10]) for i in ((0, 7) if not 3 <= k <= 8 else (0,))}
+        for i, p in positions.items():
+            seen[i].append(p)
+        rec.log_state(float(k), positions)
+    rec.close()
+    _, rows = _recorded(tmp_path / "r.rrd")
+    trails = rows["/world/trails"]["LineStrips2D:strips"]
+    assert sorted(trails) == [0, round(11 * 1e9)]  # the first sample, and the last at close
+    for i, trail in zip((0, 7), trails[round(11 * 1e9)]):
+        np.testing.assert_array_equal(trail, np.array(seen[i][-5:], np.float32))
