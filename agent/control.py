@@ -771,6 +771,9 @@ def integrate(p: np.ndarray, u: np.ndarray, dt: float, max_speed: float,
     """One Euler step of p' = u, at most ``max_speed`` and never longer than ``reach`` (a
     :class:`Control`'s: the step then cannot overshoot), kept inside Q. Works on (2,) or (n, 2)
     with ``reach`` a scalar or (n,)."""
+    if type(reach) is float and type(u) is np.ndarray and type(p) is np.ndarray \
+            and u.dtype == np.float64 and u.shape == (2,) and p.shape == (2,):
+        return _integrate_one(p, u, dt, max_speed, reach)  # a robot's tick, without numpy's checks
     u = np.asarray(u, float)
     if u.shape == (2,) and np.shape(p) == (2,) and np.ndim(reach) == 0:
         return _integrate_one(p, u, dt, max_speed, float(reach))

@@ -166,7 +166,7 @@ class RobotLogic:
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         known = self._nb_seq >= 0
-        ids = np.flatnonzero(known)
+        ids = known.nonzero()[0]  # np.flatnonzero's result, without its Python wrapper
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
         ctl = None if view is None else view(self.id, ids, others)
         if ctl is None:
@@ -226,4 +226,4 @@ class RobotLogic:
     def used_ids(self) -> np.ndarray:
         """:meth:`used` as an array of ids: a driver that records every robot's neighbours (the
         simulator) is spared a list of n - 1 Python ints per robot."""
-        return np.flatnonzero(self._nb_seq >= 0)
+        return (self._nb_seq >= 0).nonzero()[0]

@@ -84,6 +84,26 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
     return summary
 
 
+def _plainly_usable(controls: list) -> set[int]:
+    """The indices of the batched controls that ``laws.checked`` returns as they are: as the
+    built-in laws return them (a float64 u of shape (2,), finite and far below ABSURD_SPEED, a
+    residual that is a distance or NaN, a reach >= 0), tested all at once. Any other goes
+    through ``checked`` itself."""
+    plain = [k for k, c in enumerate(controls)
+             if type(c) is control.Control and type(c.u) is np.ndarray and c.u.dtype == np.float64
+             and c.u.shape == (2,) and type(c.residual) is float and type(c.reach) is float]
+    if not plain:
+        return set()
+    U = np.array([controls[k].u for k in plain])
+    residual = np.array([controls[k].residual for k in plain])
+    reach = np.array([controls[k].reach for k in plain])
+    with np.errstate(invalid="ignore"):
+        fine = (np.isfinite(U).all(axis=1)
+                & ((residual != residual) | ((residual >= 0) & (residual < math.inf)))
+                & (np.hypot(U[:, 0], U[:, 1]) <= laws.ABSURD_SPEED / 2) & (reach >= 0))
+    return {k for k, ok in zip(plain, fine.tolist()) if ok}
+
+
 class _Simulation:
     def __init__(self, cfg: config_mod.Config, records: RunRecords, events: EventLog,
                  bulk: bool = True, batch: bool = True, logs: Path | None = None):
@@ -195,24 +215,40 @@ class _Simulation:
         Z = P.view(np.complex128).reshape(-1)  # a position per element, compared in one pass
         index = np.full(self.cfg.swarm.n_robots, -1)
         index[ids] = np.arange(len(ids))
-        controls: list[control.Control] = []
+        # the same as bytes, to compare a view with the swarm by memcmp: equal bytes are equal
+        # values (positions are never NaN); a view that differs in its bytes is compared by
+        # value as before, so a robot whose position went from 0.0 to -0.0 is still found
+        ids_bytes, P_bytes = ids.tobytes(), P.tobytes()
+        id_size, xy_size = ids.itemsize, P.itemsize * 2
+        controls: list = []
+        usable: set[int] = set()
 
-        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
-            k = int(index[i])
-            if len(heard) != len(ids) - 1:
-                return None
+        def same(k: int, heard: np.ndarray, others: np.ndarray) -> bool:
+            if heard.dtype == ids.dtype and others.dtype == P.dtype:
+                h, o = heard.tobytes(), others.tobytes()
+                a, b = k * id_size, k * xy_size
+                if (h[:a] == ids_bytes[:a] and h[a:] == ids_bytes[a + id_size:]
+                        and o[:b] == P_bytes[:b] and o[b:] == P_bytes[b + xy_size:]):
+                    return True
             z = np.ascontiguousarray(others).view(np.complex128).reshape(-1)
             # the swarm but robot i: the slices before and after it (np.delete copied both);
             # no element differs, counted in C (.all() costs 3x more in Python overhead)
             differ = np.count_nonzero
-            if (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
-                    or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:])):
+            return not (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
+                        or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:]))
+
+        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
+            k = int(index[i])
+            if len(heard) != len(ids) - 1 or not same(k, heard, others):
                 return None
             if not controls:
                 try:
                     controls.extend(self.law.control_all(P, self.grid) or [None] * len(ids))
                 except Exception:  # a user's batched path: each robot's own step then counts it
                     controls.extend([None] * len(ids))
+                usable.update(_plainly_usable(controls))
+            if k in usable:
+                return controls[k]
             try:
                 return laws.checked(controls[k]) if controls[k] is not None else None
             except laws.LawOutputError:

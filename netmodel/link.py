@@ -275,13 +275,18 @@ class Receiver:
 
     def _count_delay(self, d: float, k: int = 1) -> None:
         """Record ``k`` measured delays of ``d`` seconds."""
-        ns = round(d * 1e9) if math.isfinite(d) else d  # release(inf) in tests: the sums go inf
+        known = _DELAY_KEYS.get(d)
+        if known is None:
+            if len(_DELAY_KEYS) >= 4096:
+                _DELAY_KEYS.clear()
+            ns = round(d * 1e9) if math.isfinite(d) else d  # release(inf) in tests: the sums go inf
+            known = _DELAY_KEYS[d] = ns, f"{HIST_PREFIX}{delay_bin(d)}"
+        ns, key = known
         self._delay_n += k
         self._delay_sum_ns += k * ns
         self._delay_sumsq_ns += k * ns * ns
         self._delay_min = min(self._delay_min, d)
         self._delay_max = max(self._delay_max, d)
-        key = f"{HIST_PREFIX}{delay_bin(d)}"
         self._hist[key] = self._hist.get(key, 0) + k
 
     def _count_delays(self, d: np.ndarray) -> None:
@@ -330,6 +335,8 @@ class Receiver:
         out of :meth:`release_bulk` instead.
         """
         heap = self._heap
+        if not heap or heap[0][0] > now:  # nothing due (a batch-fed receiver's every tick)
+            return []
         due: list[Delivered] = []
         while heap and heap[0][0] <= now:
             due.append(heapq.heappop(heap)[2])
@@ -390,7 +397,13 @@ class Receiver:
 
     def next_release(self) -> float | None:
         """Release time of the earliest queued message (for an event-driven clock), or None."""
-        times = [b.release_time for b in self._batches]
+        batches = self._batches
+        if not self._heap:
+            if len(batches) == 1:  # a tick's hand-over, the common case
+                return batches[0].release_time
+            if not batches:
+                return None
+        times = [b.release_time for b in batches]
         if self._heap:
             times.append(self._heap[0][0])
         return min(times, default=None)
@@ -433,6 +446,10 @@ def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int 
     out["delay_max"] = max(highs, default=0.0)
     return out
 
+
+# A delay (seconds) -> its nanoseconds and histogram key: every receiver of a simulated swarm
+# measures the same few delays tick after tick (NaN is never found, so never kept twice).
+_DELAY_KEYS: dict[float, tuple[int | float, str]] = {}
 
 # Measured delays are also counted in fixed bins, one counter per occupied bin, so that
 # percentiles survive the summing of counters over robots: 0.1 ms bins below 100 ms, 1 ms bins
