@@ -63,6 +63,12 @@ class RobotLogic:
         self._nb_pos = np.zeros((n, 2))
         self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
         # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
+        # No entry in use (seq >= 0) was heard before this (a lower bound, inf: none in use):
+        # until staleness_s after it, no entry can be stale and the tick skips that pass.
+        self._heard_floor = math.inf
+        # A batch of every other robot in id order (a simulated full network, each tick) goes
+        # in by slices, 4x faster than by index; its senders are recognised by their bytes.
+        self._everyone_else = np.delete(np.arange(n, dtype=np.int64), robot_id).tobytes()
         self.seq = 0
         # refused_<kind>_<reason> counters join these at a kind's first refusal
         self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0, "missed_ticks": 0}
@@ -126,15 +132,30 @@ class RobotLogic:
                 self._nb_heard[d.sender] = now
                 self._nb_sent[d.sender] = d.sent_at
                 self._nb_pos[d.sender] = d.position
+                self._heard_floor = min(self._heard_floor, now)
         for b in self.receiver.release_bulk(now):
             # no seq test: a batch holds a sender at most once (the simulator's hand-over, a
             # relay's message), batches are released in the order they were sent and one
             # fixed delay keeps a sender's releases in its send order, so each pose in a batch
             # is its sender's newest yet
+            if not len(b.senders):
+                continue
+            self._heard_floor = min(self._heard_floor, now)
+            xy = b.positions.view(np.complex128).reshape(-1)
+            if len(b.senders) == self.n - 1 and b.senders.tobytes() == self._everyone_else:
+                i = self.id  # everyone else in id order: the rows before and after this robot's
+                for table, values in ((self._nb_seq, b.seqs), (self._nb_xy, xy)):
+                    table[:i], table[i + 1:] = values[:i], values[i:]
+                if isinstance(b.sent_at, np.ndarray):  # relayed: a time per pose
+                    self._nb_sent[:i], self._nb_sent[i + 1:] = b.sent_at[:i], b.sent_at[i:]
+                else:
+                    self._nb_sent[:i] = self._nb_sent[i + 1:] = b.sent_at
+                self._nb_heard[:i] = self._nb_heard[i + 1:] = now
+                continue
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
             self._nb_sent[b.senders] = b.sent_at
-            self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
+            self._nb_xy[b.senders] = xy
 
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""
@@ -162,7 +183,11 @@ class RobotLogic:
         view, or None when it has not computed it."""
         self.seq += 1
         self.counts["ticks"] += 1
-        self._nb_seq[now - self._nb_heard > self.cfg.network.staleness_s] = -1
+        staleness = self.cfg.network.staleness_s
+        if now - self._heard_floor > staleness:  # else every entry in use is fresh
+            self._nb_seq[now - self._nb_heard > staleness] = -1
+            fresh = self._nb_heard[self._nb_seq >= 0]
+            self._heard_floor = float(fresh.min()) if len(fresh) else math.inf
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         known = self._nb_seq >= 0
