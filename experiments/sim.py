@@ -331,9 +331,32 @@ class _Simulation:
             self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
-        counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos}, counters)
+        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos},
+                            self._sampled_counters())
         return self.conv.update(t, residuals)
+
+    def _sampled_counters(self) -> dict:
+        """What a sample's metrics row reads of ``merge_counters`` over every robot, alive or
+        gone (the message counts, the delay sums and histogram): the same values, summed in
+        the same order (floats too, left to right from 0), from each receiver's
+        ``Receiver.sampled`` instead of a dict of all its counters."""
+        sent = delivered = lost = out_of_range = n = 0
+        total = squares = 0
+        hist: dict[str, int] = {}
+        for r in (*self.robots.values(), *self.gone.values()):
+            d, dl, dr, dn, ds, dss, h = r.receiver.sampled()
+            sent += r.counts["sent"]
+            delivered += d
+            lost += dl
+            out_of_range += dr
+            n += dn
+            total = total + ds
+            squares = squares + dss
+            for k, v in h.items():
+                hist[k] = hist.get(k, 0) + v
+        return {"sent": sent, "delivered": delivered, "dropped_loss": lost,
+                "dropped_range": out_of_range, "delay_n": n, "delay_sum": total,
+                "delay_sumsq": squares, **hist}
 
     def _inject(self, failure, t: float) -> None:
         for r in failure.robots:

@@ -408,6 +408,13 @@ class Receiver:
             times.append(self._heap[0][0])
         return min(times, default=None)
 
+    def sampled(self) -> tuple[int, int, int, int, float, float, dict[str, int]]:
+        """What a supervisor's sample reads of :meth:`counters` (delivered, dropped_loss,
+        dropped_range, delay_n, delay_sum, delay_sumsq and the delay histogram), the same
+        values, without building the dict (the simulator merges 1000 robots' each sample)."""
+        return (self._delivered, self._dropped_loss, self._dropped_range, self._delay_n,
+                self._delay_sum_ns / 1e9, self._delay_sumsq_ns / 1e18, self._hist)
+
     def counters(self) -> dict[str, int | float]:
         """Counts since creation; received == delivered + dropped_loss + dropped_range + queued.
 
