@@ -91,7 +91,7 @@ class Delivered:
     offered_at: float = -math.inf  # when it reached the receiver (the ``now`` of its offer)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built per receiver per tick, 4x faster; nothing changes one
 class Batch:
     """Poses taken in bulk, one per sender: handed over by the simulator (:meth:`Receiver.
     hand_over`, all sent at one ``sent_at`` and released together at ``release_time``) or
