@@ -13,11 +13,12 @@ First, ``--repeats`` runs timed per tick and per sample only (no wrapper per rob
 
 * **step**: the CPU time of a simulated step after t = 0, a tick with control steps plus a
   sample (one per tick at the default rates), each averaged over its kind;
-* **reference**: ``control.all_controls(P, law, grid)`` + ``control.cost(P, law, grid)`` for
-  the positions P of every sample of the same run, timed right after that sample with the
+* **reference**: ``control.all_controls(P, law, grid)`` then ``control.cost(P, law, grid)``
+  for the positions P of every sample of the same run, timed right after that sample with the
   kept tessellation set aside (so the pair computes one tessellation and one integral pass,
   as the simulator does on the full topology, and the run goes on with its own cache);
-* their ratio, which issue "Honest capacity" item 5 bounds by 2.
+* their ratio, which issue "Honest capacity" item 5 bounds by 2; and, for comparison, the
+  ratio to the two timed each from a cold cache (two tessellations: the looser reading).
 
 Then one more run, timed part by part (the wrappers per robot add their own cost), says
 where a tick goes:
@@ -67,16 +68,27 @@ def _wrap(owner, name: str, before=None, after=None):
     return lambda: setattr(owner, name, f)
 
 
-def reference_cost(P: np.ndarray, law: control.Law, grid) -> float:
-    """CPU seconds of ``all_controls(P) + cost(P)`` from a cold tessellation cache; the
-    caches are put back as they were."""
+def reference_cost(P: np.ndarray, law: control.Law, grid) -> tuple[float, float]:
+    """CPU seconds of ``all_controls(P)`` then ``cost(P)`` from a cold tessellation cache
+    (the cost reuses the controls' tessellation, as in a step), and of the two each from a
+    cold cache (two tessellations); the caches are put back as they were."""
     kept = control._last_tessellation, control._last_integrals
-    control._last_tessellation = control._last_integrals = None
+
+    def cold() -> None:
+        control._last_tessellation = control._last_integrals = None
+
     try:
+        cold()
         t0 = time.process_time()
         control.all_controls(P, law, grid)
         control.cost(P, law, grid)
-        return time.process_time() - t0
+        shared = time.process_time() - t0
+        cold()
+        t0 = time.process_time()
+        control.all_controls(P, law, grid)
+        cold()
+        control.cost(P, law, grid)
+        return shared, time.process_time() - t0
     finally:
         control._last_tessellation, control._last_integrals = kept
 
@@ -87,6 +99,7 @@ def headline(cfg) -> dict:
     spent = collections.defaultdict(float)
     n = collections.Counter()
     ref: list[float] = []
+    apart: list[float] = []
 
     def tick_done(dt, sim_, t, started):
         if started:
@@ -98,7 +111,9 @@ def headline(cfg) -> dict:
         n["sample"] += 1
         P = np.array([r.pos for _, r in sorted(sim_.robots.items())], float).reshape(-1, 2)
         if len(P) > 1:
-            ref.append(reference_cost(P, law, sim_.grid))
+            shared, each = reference_cost(P, law, sim_.grid)
+            ref.append(shared)
+            apart.append(each)
 
     undo = [_wrap(sim._Simulation, "_tick", after=tick_done),
             _wrap(sim._Simulation, "_sample", after=sample_done)]
@@ -112,9 +127,11 @@ def headline(cfg) -> dict:
             u()
     step = spent["tick"] / max(n["tick"], 1) + spent["sample"] / max(n["sample"], 1)
     reference = statistics.fmean(ref) if ref else float("nan")
+    each = statistics.fmean(apart) if apart else float("nan")
     return {"summary": s, "total": total, "tick": spent["tick"] / max(n["tick"], 1),
             "sample": spent["sample"] / max(n["sample"], 1), "step": step,
-            "reference": reference, "ratio": step / reference, "samples": n["sample"]}
+            "reference": reference, "ratio": step / reference, "samples": n["sample"],
+            "apart": each, "ratio_apart": step / each}
 
 
 def breakdown(cfg) -> None:
@@ -173,6 +190,8 @@ def main() -> None:
     med = lambda key: statistics.median(r[key] for r in runs)  # noqa: E731
     print(f"  median: step {1e3 * med('step'):.2f} ms, reference (all_controls + cost) "
           f"{1e3 * med('reference'):.2f} ms, ratio step / reference {med('ratio'):.2f}")
+    print(f"  (the two each from a cold cache, two tessellations: {1e3 * med('apart'):.2f} ms, "
+          f"ratio {med('ratio_apart'):.2f})")
     if not args.no_breakdown:
         breakdown(cfg)
 

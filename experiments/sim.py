@@ -31,8 +31,17 @@ message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a t
 poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
 Every other pose is offered one by one, as a robot process does. Both paths give the same run
 directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
-calls per tick. ``benchmarks/bench_sim_network.py`` prints where a tick's time goes (network,
-control step, supervisor sample) for a swarm of any size.
+calls per tick.
+
+What a step costs beyond its geometry: ``benchmarks/bench_sim_network.py`` prints a step's CPU
+time against ``control.all_controls`` + ``control.cost`` for the same positions, in the same
+run, and where a tick and a sample go. With the Voronoi law on the full topology (one
+tessellation per step, shared by H_V and every robot's control) a step measured about 2.3
+times that reference at 100 robots and 2.5-2.7 times at 1000 (docs/benchmarks.md, 2026-12-16):
+the rest is each robot's own Python (take, tick, publish: ~25 us a robot at 100) and, at 1000,
+its O(n) neighbour table written and read every tick (n^2 entries in all), the trajectory rows
+(4 MB a sample) and the recording. At ``network.range = 0.3`` every robot computes its own
+cell (~70 us each), so a step is 5-6 times the one-tessellation reference.
 
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
