@@ -74,6 +74,43 @@ def test_neighbours_come_from_the_network_model_and_go_stale():
     assert robot.used() == []
 
 
+def test_a_batch_of_everyone_else_fills_the_table_as_poses_one_by_one_and_goes_stale_alike():
+    # The simulator hands a full network's poses over as one batch per receiver, which goes
+    # into the table by slices; a relay's batch has a send time per pose. Either must leave
+    # the table, the counters and what goes stale when, as the same poses heard one by one.
+    n, me, staleness = 7, 3, 0.5
+    cfg = C.load(None, [f"swarm.n_robots={n}", 'network.topology="full"',
+                        f"network.staleness_s={staleness}"])
+    rng = np.random.default_rng(5)
+    handed, relayed, each = (RobotLogic(cfg, me, now=0.0) for _ in range(3))
+    others = np.array([j for j in range(n) if j != me])
+    heard_at = {}
+    for k, t in enumerate((0.0, 0.1, 0.2)):
+        senders = others if k < 2 else others[others != 5]  # robot 5 falls silent at t = 0.2
+        xy = rng.uniform(0, 1, (len(senders), 2))
+        seqs = np.full(len(senders), k + 1)
+        sent = t - rng.uniform(0, 0.01, len(senders))
+        handed.receiver.hand_over(senders, seqs, t, xy)
+        relayed.hear_batch(wire.PoseBatch(senders, seqs, sent, xy), t)
+        for j, q, p in zip(senders.tolist(), sent.tolist(), xy.tolist()):
+            each.hear(wire.Pose(j, k + 1, t, tuple(p)), t)
+            heard_at[j] = t
+        for robot in (handed, relayed, each):
+            robot.take(t + 0.005)
+        tables = [(r._nb_seq.copy(), r._nb_heard.copy(), r._nb_pos.copy()) for r in (handed, relayed, each)]
+        for table in tables[:2]:
+            for a, b in zip(table, tables[2]):
+                np.testing.assert_array_equal(a, b)
+        assert handed.counters() == each.counters()
+        np.testing.assert_array_equal(handed._nb_sent, each._nb_sent)
+        np.testing.assert_array_equal(relayed._nb_sent[senders], sent)
+    for now in (0.6, 0.6055, 0.7, 0.705, 0.7055, 0.8):  # 5 heard at 0.105, the others at 0.205
+        for robot in (handed, relayed, each):
+            robot.tick(now, 0.1)
+            assert robot.used() == [j for j in others.tolist() if now - (heard_at[j] + 0.005) <= staleness]
+    assert handed.used() == []
+
+
 def test_the_float32_alpha_minus_one_step_is_within_its_stated_bound():
     grid = Grid(100, PAPER)
     rng = np.random.default_rng(1)
