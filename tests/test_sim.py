@@ -235,7 +235,8 @@ def test_cli_errors_are_one_line_and_name_the_key(tmp_path):
     ['network.topology="full"', "network.latency_ms=150"],  # batches two ticks deep
     ["network.range=0.4", "network.loss=0.3", "network.latency_ms=20", "network.jitter_ms=10"],
     ['network.topology="graph"', "network.edges=[[0, 1], [1, 2], [2, 3], [3, 0], [4, 5]]"],
-], ids=["ideal-range", "latency", "lossy-range", "graph"])
+    ['network.topology="full"', 'control.law="voronoi"'],  # one tessellation, views by bytes
+], ids=["ideal-range", "latency", "lossy-range", "graph", "voronoi-full"])
 def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, network):
     # The simulator's vectorised delivery (range for all pairs at once, batches on a
     # deterministic link) against every pose offered to every receiver one by one, as robot
@@ -271,3 +272,29 @@ def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path):
         moved = max(moved, float(np.abs(a[i][-1, 1:] - a[i][0, 1:]).max()))
     assert moved > 0.01  # they did move
     assert runs["batch"]["H_final"] == pytest.approx(runs["each"]["H_final"], rel=1e-12)
+
+
+def test_batched_controls_taken_as_they_are_are_those_laws_checked_returns_as_they_are():
+    # The simulator tests a tick's batched controls at once and hands a robot those that
+    # laws.checked would return unchanged; every other goes through checked itself.
+    import math
+
+    from swarm_emulator.agent import laws
+    from swarm_emulator.experiments.sim import _plainly_usable
+
+    C_ = control.Control
+    nan2 = np.full(2, np.nan)
+    controls = [C_(np.array([0.1, -0.2]), 1.0, nan2, 0.01, 0.01),
+                C_(np.array([0.1, -0.2]), 1.0, nan2, math.nan, math.nan),  # reach NaN: rebuilt
+                C_(np.array([0.1, -0.2]), 1.0, nan2, math.nan, math.inf),  # no target point
+                C_(np.array([math.nan, 0.0]), 1.0, nan2, 0.01, 0.01),
+                C_(np.array([2e9, 0.0]), 1.0, nan2, 0.01, 0.01),
+                C_(np.array([0.1, 0.2], np.float32), 1.0, nan2, 0.01, 0.01),  # converted
+                C_(np.array([0.1, 0.2]), 1.0, nan2, -1.0, 0.01),
+                C_(np.array([0.1, 0.2]), 1.0, nan2, 0.01, -1.0),
+                C_(np.array([0.1, 0.2, 0.3]), 1.0, nan2, 0.01, 0.01),
+                (np.array([0.1, 0.2]), 0.01), None]
+    usable = _plainly_usable(controls)
+    assert usable == {0, 2}
+    for k in usable:
+        assert laws.checked(controls[k]) is controls[k]
