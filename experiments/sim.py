@@ -41,7 +41,7 @@ times that reference at 100 robots and 2.5-2.7 times at 1000 (docs/benchmarks.md
 the rest is each robot's own Python (take, tick, publish: ~25 us a robot at 100) and, at 1000,
 its O(n) neighbour table written and read every tick (n^2 entries in all), the trajectory rows
 (4 MB a sample) and the recording. At ``network.range = 0.3`` every robot computes its own
-cell (~70 us each), so a step is 5-6 times the one-tessellation reference.
+cell (~80 us each), so a step is 5-6 times the one-tessellation reference.
 
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
