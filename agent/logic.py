@@ -48,6 +48,7 @@ class RobotLogic:
         self.cfg, self.id, self.n, self.log = cfg, robot_id, n, log
         self.law = laws.make_law(cfg)  # built once per robot, as the protocol says
         self.max_speed = cfg.control.max_speed
+        self._knn = cfg.network.k if cfg.network.topology == "knn" else None  # see _known
         self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
         self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial)[robot_id].copy()
@@ -63,6 +64,12 @@ class RobotLogic:
         self._nb_pos = np.zeros((n, 2))
         self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
         # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
+        # No entry in use (seq >= 0) was heard before this (a lower bound, inf: none in use):
+        # until staleness_s after it, no entry can be stale and the tick skips that pass.
+        self._heard_floor = math.inf
+        # A batch of every other robot in id order (a simulated full network, each tick) goes
+        # in by slices, 4x faster than by index; its senders are recognised by their bytes.
+        self._everyone_else = np.delete(np.arange(n, dtype=np.int64), robot_id).tobytes()
         self.seq = 0
         # refused_<kind>_<reason> counters join these at a kind's first refusal
         self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0, "missed_ticks": 0}
@@ -126,15 +133,30 @@ class RobotLogic:
                 self._nb_heard[d.sender] = now
                 self._nb_sent[d.sender] = d.sent_at
                 self._nb_pos[d.sender] = d.position
+                self._heard_floor = min(self._heard_floor, now)
         for b in self.receiver.release_bulk(now):
             # no seq test: a batch holds a sender at most once (the simulator's hand-over, a
             # relay's message), batches are released in the order they were sent and one
             # fixed delay keeps a sender's releases in its send order, so each pose in a batch
             # is its sender's newest yet
+            if not len(b.senders):
+                continue
+            self._heard_floor = min(self._heard_floor, now)
+            xy = b.positions.view(np.complex128).reshape(-1)
+            if len(b.senders) == self.n - 1 and b.senders.tobytes() == self._everyone_else:
+                i = self.id  # everyone else in id order: the rows before and after this robot's
+                for table, values in ((self._nb_seq, b.seqs), (self._nb_xy, xy)):
+                    table[:i], table[i + 1:] = values[:i], values[i:]
+                if isinstance(b.sent_at, np.ndarray):  # relayed: a time per pose
+                    self._nb_sent[:i], self._nb_sent[i + 1:] = b.sent_at[:i], b.sent_at[i:]
+                else:
+                    self._nb_sent[:i] = self._nb_sent[i + 1:] = b.sent_at
+                self._nb_heard[:i] = self._nb_heard[i + 1:] = now
+                continue
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
             self._nb_sent[b.senders] = b.sent_at
-            self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
+            self._nb_xy[b.senders] = xy
 
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""
@@ -162,11 +184,15 @@ class RobotLogic:
         view, or None when it has not computed it."""
         self.seq += 1
         self.counts["ticks"] += 1
-        self._nb_seq[now - self._nb_heard > self.cfg.network.staleness_s] = -1
+        staleness = self.cfg.network.staleness_s
+        if now - self._heard_floor > staleness:  # else every entry in use is fresh
+            self._nb_seq[now - self._nb_heard > staleness] = -1
+            fresh = self._nb_heard[self._nb_seq >= 0]
+            self._heard_floor = float(fresh.min()) if len(fresh) else math.inf
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         known = self._known()
-        ids = np.flatnonzero(known)
+        ids = known.nonzero()[0]  # np.flatnonzero's result, without its Python wrapper
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
         ctl = None if view is None else view(self.id, ids, others)
         if ctl is None:
@@ -226,18 +252,17 @@ class RobotLogic:
     def used_ids(self) -> np.ndarray:
         """:meth:`used` as an array of ids: a driver that records every robot's neighbours (the
         simulator) is spared a list of n - 1 Python ints per robot."""
-        return np.flatnonzero(self._known())
+        return self._known().nonzero()[0]
 
     def _known(self) -> np.ndarray:
         """The neighbours in the table (a mask by id). Under knn only the k nearest of them
         (ties to the lower id), as the topology admits them: one admitted a while ago stays in
         the table until it is stale, though others have come closer since."""
         known = self._nb_seq >= 0
-        k = self.cfg.network.k
-        if self.cfg.network.topology != "knn" or np.count_nonzero(known) <= k:
+        if self._knn is None or np.count_nonzero(known) <= self._knn:
             return known
-        ids = np.flatnonzero(known)
+        ids = known.nonzero()[0]
         d = np.hypot(*(self._nb_pos[ids] - self.pos).T)
         nearest = np.zeros_like(known)
-        nearest[ids[np.lexsort((ids, d))[:k]]] = True
+        nearest[ids[np.lexsort((ids, d))[:self._knn]]] = True
         return nearest

@@ -31,8 +31,17 @@ message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a t
 poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
 Every other pose is offered one by one, as a robot process does. Both paths give the same run
 directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
-calls per tick. ``benchmarks/bench_sim_network.py`` prints where a tick's time goes (network,
-control step, supervisor sample) for a swarm of any size.
+calls per tick.
+
+What a step costs beyond its geometry: ``benchmarks/bench_sim_network.py`` prints a step's CPU
+time against ``control.all_controls`` + ``control.cost`` for the same positions, in the same
+run, and where a tick and a sample go. With the Voronoi law on the full topology (one
+tessellation per step, shared by H_V and every robot's control) a step measured about 2.3
+times that reference at 100 robots and 2.5-2.7 times at 1000 (docs/benchmarks.md, 2026-12-16):
+the rest is each robot's own Python (take, tick, publish: ~25 us a robot at 100) and, at 1000,
+its O(n) neighbour table written and read every tick (n^2 entries in all), the trajectory rows
+(4 MB a sample) and the recording. At ``network.range = 0.3`` every robot computes its own
+cell (~80 us each), so a step is 5-6 times the one-tessellation reference.
 
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
@@ -82,6 +91,26 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
         events.close()
     write_json(run_dir / "summary.json", summary)
     return summary
+
+
+def _plainly_usable(controls: list) -> set[int]:
+    """The indices of the batched controls that ``laws.checked`` returns as they are: as the
+    built-in laws return them (a float64 u of shape (2,), finite and far below ABSURD_SPEED, a
+    residual that is a distance or NaN, a reach >= 0), tested all at once. Any other goes
+    through ``checked`` itself."""
+    plain = [k for k, c in enumerate(controls)
+             if type(c) is control.Control and type(c.u) is np.ndarray and c.u.dtype == np.float64
+             and c.u.shape == (2,) and type(c.residual) is float and type(c.reach) is float]
+    if not plain:
+        return set()
+    U = np.array([controls[k].u for k in plain])
+    residual = np.array([controls[k].residual for k in plain])
+    reach = np.array([controls[k].reach for k in plain])
+    with np.errstate(invalid="ignore"):
+        fine = (np.isfinite(U).all(axis=1)
+                & ((residual != residual) | ((residual >= 0) & (residual < math.inf)))
+                & (np.hypot(U[:, 0], U[:, 1]) <= laws.ABSURD_SPEED / 2) & (reach >= 0))
+    return {k for k, ok in zip(plain, fine.tolist()) if ok}
 
 
 class _Simulation:
@@ -195,24 +224,40 @@ class _Simulation:
         Z = P.view(np.complex128).reshape(-1)  # a position per element, compared in one pass
         index = np.full(self.cfg.swarm.n_robots, -1)
         index[ids] = np.arange(len(ids))
-        controls: list[control.Control] = []
+        # the same as bytes, to compare a view with the swarm by memcmp: equal bytes are equal
+        # values (positions are never NaN); a view that differs in its bytes is compared by
+        # value as before, so a robot whose position went from 0.0 to -0.0 is still found
+        ids_bytes, P_bytes = ids.tobytes(), P.tobytes()
+        id_size, xy_size = ids.itemsize, P.itemsize * 2
+        controls: list = []
+        usable: set[int] = set()
 
-        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
-            k = int(index[i])
-            if len(heard) != len(ids) - 1:
-                return None
+        def same(k: int, heard: np.ndarray, others: np.ndarray) -> bool:
+            if heard.dtype == ids.dtype and others.dtype == P.dtype:
+                h, o = heard.tobytes(), others.tobytes()
+                a, b = k * id_size, k * xy_size
+                if (h[:a] == ids_bytes[:a] and h[a:] == ids_bytes[a + id_size:]
+                        and o[:b] == P_bytes[:b] and o[b:] == P_bytes[b + xy_size:]):
+                    return True
             z = np.ascontiguousarray(others).view(np.complex128).reshape(-1)
             # the swarm but robot i: the slices before and after it (np.delete copied both);
             # no element differs, counted in C (.all() costs 3x more in Python overhead)
             differ = np.count_nonzero
-            if (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
-                    or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:])):
+            return not (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
+                        or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:]))
+
+        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
+            k = int(index[i])
+            if len(heard) != len(ids) - 1 or not same(k, heard, others):
                 return None
             if not controls:
                 try:
                     controls.extend(self.law.control_all(P, self.grid) or [None] * len(ids))
                 except Exception:  # a user's batched path: each robot's own step then counts it
                     controls.extend([None] * len(ids))
+                usable.update(_plainly_usable(controls))
+            if k in usable:
+                return controls[k]
             try:
                 return laws.checked(controls[k]) if controls[k] is not None else None
             except laws.LawOutputError:
@@ -295,9 +340,32 @@ class _Simulation:
             self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
-        counters = merge_counters([r.counters() for r in (*self.robots.values(), *self.gone.values())])
-        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos}, counters)
+        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos},
+                            self._sampled_counters())
         return self.conv.update(t, residuals)
+
+    def _sampled_counters(self) -> dict:
+        """What a sample's metrics row reads of ``merge_counters`` over every robot, alive or
+        gone (the message counts, the delay sums and histogram): the same values, summed in
+        the same order (floats too, left to right from 0), from each receiver's
+        ``Receiver.sampled`` instead of a dict of all its counters."""
+        sent = delivered = lost = out_of_range = n = 0
+        total = squares = 0
+        hist: dict[str, int] = {}
+        for r in (*self.robots.values(), *self.gone.values()):
+            d, dl, dr, dn, ds, dss, h = r.receiver.sampled()
+            sent += r.counts["sent"]
+            delivered += d
+            lost += dl
+            out_of_range += dr
+            n += dn
+            total = total + ds
+            squares = squares + dss
+            for k, v in h.items():
+                hist[k] = hist.get(k, 0) + v
+        return {"sent": sent, "delivered": delivered, "dropped_loss": lost,
+                "dropped_range": out_of_range, "delay_n": n, "delay_sum": total,
+                "delay_sumsq": squares, **hist}
 
     def _inject(self, failure, t: float) -> None:
         for r in failure.robots:

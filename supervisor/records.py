@@ -22,7 +22,7 @@ import io
 import json
 import math
 import os
-from collections import defaultdict, deque
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +128,10 @@ class CsvLog:
         of a trajectory row's cost when the row lists 999 neighbour ids."""
         self._out.add(",".join(cells) + "\r\n")
 
+    def plain_rows(self, text: str) -> None:
+        """Add rows (unflushed) already joined as :meth:`plain_row` writes each."""
+        self._out.add(text)
+
     def flush(self) -> None:
         self._out.flush()
 
@@ -139,12 +143,6 @@ def _fmt(v):
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else ""
     return v
-
-
-def _float_text(v: float) -> str:
-    """A float as :meth:`CsvLog.row` writes it (:func:`_fmt`), in one call: a trajectory
-    sample formats 3000 of them for 1000 robots."""
-    return repr(v) if math.isfinite(v) else ""
 
 
 class EventLog:
@@ -310,59 +308,105 @@ def last_metrics_row(path: Path) -> dict | None:
 
 
 FLUSH_TIMEOUT_S = 60.0  # a healthy recording flushes in well under a second
+# rerun's batcher gathers what is logged into one chunk per entity and writes it at least this
+# often (its default, 0.2 s, cut a 10-robot run into ten chunks a second per entity), or
+# sooner once this much is pending. A process that dies loses at most the last FLUSH_S
+# seconds of the recording; close() writes the rest.
+FLUSH_S = 2.0
+FLUSH_BYTES = 16 << 20
 
 
 class Recording:
-    """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha."""
+    """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha.
 
-    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0):
+    Written in few large chunks (rerun's batcher flushing every :data:`FLUSH_S`), robots'
+    labels, class ids and radii only when the set of robots changes (the viewer keeps a
+    component until it is logged again), cells and links as one array each."""
+
+    def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0,
+                 flush_s: float = FLUSH_S):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
         self._rr, self._path = rr, path
-        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id)
+        batcher = rr.ChunkBatcherConfig(flush_tick=flush_s, flush_num_bytes=FLUSH_BYTES)
+        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
+                                       batcher_config=batcher)
         self._rec.save(str(path))
-        self._trails: dict[int, deque] = {}
+        # Every robot's last ``trail`` positions, by id: a ring of float32 points per robot
+        # (what the viewer gets), its next slot and how many it holds. A sample writes one
+        # point per robot in a few numpy operations, and a trail is gathered, not rebuilt
+        # from tuples (10^5 of them a second for 1000 robots).
         self._trail = trail
+        self._ring = np.zeros((0, trail, 2), np.float32)
+        self._head = np.zeros(0, np.intp)
+        self._held = np.zeros(0, np.intp)
         # Re-logging every trail at every sample was half of a reference run's time; the
         # viewer gets the trails at this period and the positions at every sample.
         self._trail_every_s = trail_every_s
         self._next_trail = -math.inf
         self._last: tuple[float, list[int]] | None = None
+        self._labelled: list[int] | None = None  # the robots whose labels were logged last
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
                   H: float | None = None) -> None:
+        """The state at ``t``. ``cells``: polygons (each (k, 2), closed here), or one array
+        (m, k, 2) of closed strips (:func:`cell_strips`); ``edges``: (a, b) id pairs, a list or
+        an (m, 2) array, drawn where both robots are in ``positions``."""
         rr, rec = self._rr, self._rec
         rec.set_time("t", duration=t)
         ids = sorted(positions)
         pts = np.array([positions[i] for i in ids]).reshape(-1, 2)
-        # ids as a numpy array: rerun converts a Python list of them ~100x slower
-        rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
-                                            class_ids=np.asarray(ids, np.uint16)))
-        for i, xy in zip(ids, pts.tolist()):  # floats from one tolist: a tuple() per robot was slower
-            self._trails.setdefault(i, deque(maxlen=self._trail)).append(tuple(xy))
+        if ids != self._labelled:  # labels, class ids and radii hold until the robots change
+            self._labelled = ids
+            # ids as a numpy array: rerun converts a Python list of them ~100x slower
+            rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
+                                                class_ids=np.asarray(ids, np.uint16)))
+        else:
+            rec.log("world/robots", rr.Points2D.from_fields(positions=pts))
+        self._remember(ids, pts)
         self._last = (t, ids)
         if t >= self._next_trail:
             self._next_trail = t + self._trail_every_s
             self._log_trails(t, ids)
         if cells is not None:
-            rec.log("world/voronoi", rr.LineStrips2D(
-                [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3], radii=0.002,
-                colors=[(120, 120, 120)]))
+            if not isinstance(cells, np.ndarray):
+                cells = [np.vstack([c, c[:1]]) for c in cells if len(c) >= 3]
+            rec.log("world/voronoi", rr.LineStrips2D(cells, radii=0.002, colors=[(120, 120, 120)]))
         if edges is not None:
             # one (k, 2, 2) array: rerun converts a list of small strips 4x slower
-            links = np.array([[positions[a], positions[b]] for a, b in edges
-                              if a in positions and b in positions], float).reshape(-1, 2, 2)
-            rec.log("world/links", rr.LineStrips2D(links, radii=0.0015, colors=[(60, 140, 220)]))
+            rec.log("world/links", rr.LineStrips2D(_segments(ids, pts, edges), radii=0.0015,
+                                                   colors=[(60, 140, 220)]))
         if H is not None and math.isfinite(H):
             rec.log("metrics/H_alpha", rr.Scalars(H))
 
+    def _remember(self, ids: list[int], pts: np.ndarray) -> None:
+        """Append each robot's position to its trail (at most ``trail`` kept, the oldest
+        dropped first, as a deque of that length would)."""
+        if not ids:
+            return
+        if ids[-1] >= len(self._head):  # a robot id beyond the rings: grow them
+            size = max(ids[-1] + 1, 2 * len(self._head))
+            grow = size - len(self._head)
+            self._ring = np.concatenate([self._ring, np.zeros((grow, self._trail, 2), np.float32)])
+            self._head = np.concatenate([self._head, np.zeros(grow, np.intp)])
+            self._held = np.concatenate([self._held, np.zeros(grow, np.intp)])
+        rows = np.asarray(ids, np.intp)
+        self._ring[rows, self._head[rows]] = pts
+        self._head[rows] = (self._head[rows] + 1) % self._trail
+        self._held[rows] = np.minimum(self._held[rows] + 1, self._trail)
+
     def _log_trails(self, t: float, ids: list[int]) -> None:
         self._rec.set_time("t", duration=t)
-        trails = [self._trails[i] for i in ids]
-        if len({len(x) for x in trails}) == 1:  # robots sampled together: one (n, k, 2) array,
-            trails = np.array(trails, np.float32)  # which rerun takes 100x faster than a list
+        rows = np.asarray(ids, np.intp)
+        held = self._held[rows]
+        # oldest first: the slots from head - held on, around the ring
+        if len(set(held.tolist())) == 1:  # robots sampled together: one (n, k, 2) array,
+            k = int(held[0]) if len(held) else 0  # which rerun takes 100x faster than a list
+            at = (self._head[rows, None] - k + np.arange(k)) % self._trail
+            trails = self._ring[rows[:, None], at]
         else:
-            trails = [np.array(x) for x in trails]
+            trails = [self._ring[i, (self._head[i] - h + np.arange(h)) % self._trail]
+                      for i, h in zip(rows.tolist(), held.tolist())]
         self._rec.log("world/trails", self._rr.LineStrips2D(trails, radii=0.003,
                                                             class_ids=np.asarray(ids, np.uint16)))
 
@@ -381,6 +425,33 @@ class Recording:
                              "is kept") from None
         finally:
             self._rec.disconnect()
+
+
+def cell_strips(cells) -> np.ndarray:
+    """Padded cells (``agent.control.Cells``) as closed strips for the viewer, one (m, k, 2)
+    float32 array: each polygon of three or more vertices, then its first vertex repeated up
+    to the longest (the same drawing as the polygons closed one by one, which rerun converts
+    one strip at a time: 17 ms for 1000 cells)."""
+    keep = np.asarray(cells.count) >= 3
+    x, y, count = cells.x[keep], cells.y[keep], cells.count[keep]
+    slot = np.arange(x.shape[1] + 1)
+    at = np.where(slot < count[:, None], slot, 0)
+    return np.stack([np.take_along_axis(x, at, 1), np.take_along_axis(y, at, 1)],
+                    axis=-1).astype(np.float32)
+
+
+def _segments(ids: list[int], pts: np.ndarray, edges) -> np.ndarray:
+    """Edges (a, b) as segments (m, 2, 2) between the rows of ``pts`` (robots ``ids``), in
+    order; edges to a robot not among ``ids`` are left out."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if not len(ids) or not len(edges):
+        return np.zeros((0, 2, 2))
+    top = max(ids[-1], int(edges.max())) + 1
+    row = np.full(top, -1)
+    row[ids] = np.arange(len(ids))
+    a, b = row[edges[:, 0]], row[edges[:, 1]]
+    both = (a >= 0) & (b >= 0)
+    return np.stack([pts[a[both]], pts[b[both]]], axis=1)
 
 
 class RunRecords:
@@ -429,9 +500,12 @@ class RunRecords:
                          delay_p50_ms=p50, delay_p99_ms=p99,
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
         when = str(_fmt(t))
-        for i, p in positions.items():  # one sample's rows, flushed together
-            self.trajectories.plain_row([when, str(i), _float_text(float(p[0])),
-                                         _float_text(float(p[1])), self._listing(i, neighbors[i])])
+        # one sample's rows as one text, flushed together; the floats from one tolist()
+        xy = np.array(list(positions.values()), float).reshape(-1, 2).tolist() if positions else []
+        listing = self._listing
+        self.trajectories.plain_rows("".join([
+            f"{when},{i},{repr(x) if math.isfinite(x) else ''},{repr(y) if math.isfinite(y) else ''},"
+            f"{listing(i, neighbors[i])}\r\n" for i, (x, y) in zip(positions, xy)]))
         self.trajectories.flush()
         self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
 
