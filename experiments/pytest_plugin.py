@@ -30,8 +30,20 @@ on that router) and ``config`` (the resolved scenario), and:
 * ``wait_lost(robot=None, timeout)``: the supervisor lost a robot (``robot_lost``) or detected
   a failure it injected (``failure_detected``), of ``robot`` if given;
 * ``wait_event(name, timeout, **fields)``: the first event of events.jsonl called ``name``
-  whose fields have these values, at any time of the run; every wait returns the event (a
+  whose fields have these values, at any time of the run; these waits return the event (a
   dict: ``event``, ``t`` and its fields);
+* ``wait_samples(n, timeout)``: the supervisor has sampled the swarm ``n`` times (``n`` rows in
+  metrics.csv); returns the ``n``-th row, a dict of metrics.csv's columns to floats (NaN for
+  an empty cell). After ``wait_started`` the robots are up, but a test that needs some of the
+  run measured (a trajectory before a fault it then causes, say) waits for samples;
+* ``pids()``: the pids of the run's processes by name, ``"supervisor"``, ``"robot 0"``...,
+  ``"relay 0"``... as the runner records them in pids.json, and ``"router"`` for the router
+  the handle started (none with ``connect``); the processes started so far, all of them once
+  ``wait_started`` returned. pids.json's ``"runner"`` is the test's own process (the runner is
+  a thread of it) and is left out. For faults the supervisor has no command for, a signal
+  (``os.kill(run.pids()["robot 1"], signal.SIGSTOP)``); a robot killed so, not by
+  ``inject(robot, "crash")``, fails the run as it would fail ``swarm run``, and ``result()``
+  raises naming it;
 * ``inject(robot, mode)``: tell a robot to ``crash``, ``stop``, ``freeze``, ``silent`` or
   ``resume``, with the very command the supervisor sends for a configured failure, once the
   robot listens for it. The supervisor does not know it was asked: a crash or stop shows as
@@ -48,7 +60,12 @@ saying what was awaited, and a run that ended (or failed) before it raises
 
 Example, a test file of your own::
 
+    import os
+    import signal
+
+    import pytest
     import zenoh
+    from swarm_emulator.experiments.pytest_plugin import SwarmError
     from swarm_emulator.netmodel import session
 
     def test_the_swarm_survives_a_crash(swarm):
@@ -60,6 +77,13 @@ Example, a test file of your own::
         summary = run.result().summary
         assert 1 not in summary["alive"] and summary["lost"] == [1]
 
+    def test_a_robot_killed_unasked_fails_the_run(swarm):
+        run = swarm("fig5_min_variance", {"swarm.n_robots": 3, "run.tolerance": 1e-12})
+        run.wait_samples(3, timeout=60)
+        os.kill(run.pids()["robot 1"], signal.SIGKILL)
+        with pytest.raises(SwarmError, match="robot 1 .* exited unexpectedly"):
+            run.result()
+
     def test_my_client_talks_to_a_router(zenoh_router):
         with zenoh.open(session.config("client", connect=[zenoh_router])) as z:
             assert z.info.routers_zid()
@@ -70,7 +94,9 @@ the package, nor zenoh or psutil; the fixtures do, when a test asks for them.
 
 from __future__ import annotations
 
+import csv
 import json
+import math
 import threading
 import time
 import uuid
@@ -107,6 +133,7 @@ class SwarmRun:
         self.run_id = f"pytest-{uuid.uuid4().hex[:10]}"
         self._keys = session.Keys(self.run_id)
         self._router = None if connect is not None else runner.start_local_router(self.run_dir)
+        self._router_pid = None if self._router is None else self._router.proc.pid
         self.endpoint = session.check_endpoint(connect) if connect is not None else self._router.endpoint
         self._stop = threading.Event()
         self._injected: dict[int, str] = {}
@@ -207,6 +234,31 @@ class SwarmRun:
         who = "a robot" if robot is None else f"robot {robot}"
         return self._wait(f"{who} to be lost (event 'robot_lost' or 'failure_detected')", first, timeout)
 
+    def wait_samples(self, n: int, timeout: float = DEFAULT_TIMEOUT_S) -> dict[str, float]:
+        """The supervisor's ``n``-th sample (row ``n`` of metrics.csv, a dict of its columns
+        to floats), once it is written."""
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"n = {n!r}: expected a number of samples >= 1")
+
+        def nth():
+            rows = _metrics_rows(self.run_dir / "metrics.csv")
+            return rows[n - 1] if len(rows) >= n else None
+
+        return self._wait(f"{n} sample{'s' if n > 1 else ''} of the run (rows of metrics.csv)", nth, timeout)
+
+    # ---- its processes -------------------------------------------------------------------
+
+    def pids(self) -> dict[str, int]:
+        """The pids of the run's processes started so far, by name: the handle's router
+        (``"router"``, unless ``connect``) and those of pids.json but ``"runner"``, which is
+        this process."""
+        try:
+            recorded = json.loads((self.run_dir / "pids.json").read_text())  # written atomically
+        except FileNotFoundError:
+            recorded = {}
+        recorded.pop("runner", None)
+        return {**({"router": self._router_pid} if self._router_pid is not None else {}), **recorded}
+
     # ---- acting --------------------------------------------------------------------------
 
     def inject(self, robot: int, mode: str, timeout: float = 10.0) -> None:
@@ -275,6 +327,17 @@ class SwarmRun:
             return api.Run(self.run_dir)
         except FileNotFoundError:
             raise SwarmError(f"the run ended without a summary ({self._why_over()})") from None
+
+
+def _metrics_rows(path: Path) -> list[dict[str, float]]:
+    """The complete rows of a metrics.csv being written (a last line without its newline is
+    left out), each a dict of column to float, NaN for an empty cell; none before the file is."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    lines = data[: data.rfind(b"\n") + 1].decode().splitlines()
+    return [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(lines)]
 
 
 # ---- fixtures ---------------------------------------------------------------------------

@@ -7,6 +7,7 @@ one while it runs (PR_SET_CHILD_SUBREAPER), so nothing can slip away to init uns
 import contextlib
 import ctypes
 import json
+import math
 import socket
 import subprocess
 import sys
@@ -20,7 +21,11 @@ pytest_plugins = ["pytester"]
 pytestmark = pytest.mark.integration
 
 USER_TESTS = '''
+import csv
 import json
+import math
+import os
+import signal
 import subprocess
 import sys
 
@@ -29,6 +34,7 @@ import zenoh
 
 from swarm_emulator.experiments.pytest_plugin import SwarmError
 from swarm_emulator.netmodel import session
+from swarm_emulator.supervisor.records import METRICS_COLUMNS
 
 TINY = {"swarm.n_robots": 3, "run.duration_s": 6, "environment.resolution": 40}
 
@@ -75,6 +81,30 @@ def test_a_run_stopped_early_ends_cleanly(swarm):
         run.wait_converged(timeout=1)
 
 
+def test_a_robot_killed_by_its_pid_fails_the_run_and_is_named(swarm):
+    run = swarm("fig5_min_variance", {**TINY, "run.duration_s": 60, "run.tolerance": 1e-12})
+    note(endpoint=run.endpoint, run_dir=str(run.run_dir))
+    with pytest.raises(ValueError, match="^n = 0: expected a number of samples >= 1"):
+        run.wait_samples(0)
+    run.wait_started(timeout=60)
+    pids = run.pids()  # every process of the run, the router the handle started too; not this one
+    assert sorted(pids) == ["robot 0", "robot 1", "robot 2", "router", "supervisor"]
+    assert os.getpid() not in pids.values() and len(set(pids.values())) == 5
+    third = run.wait_samples(3, timeout=60)
+    assert list(third) == list(METRICS_COLUMNS) and third["n_alive"] == 3.0
+    with open(run.run_dir / "metrics.csv", newline="") as fh:  # the third row, whatever came since
+        row = list(csv.DictReader(fh))[2]
+    assert {k: third[k] for k, v in row.items() if v} == {k: float(v) for k, v in row.items() if v}
+    assert all(math.isnan(third[k]) for k, v in row.items() if not v)
+    assert run.pids() == pids
+    os.kill(pids["robot 1"], signal.SIGKILL)
+    with pytest.raises(SwarmError, match=rf"^the run failed: robot 1 \\(pid {pids['robot 1']}\\) exited "
+                                         rf"unexpectedly with status {-signal.SIGKILL}: "):
+        run.result(timeout=60)
+    with pytest.raises(SwarmError, match="^1000000 samples of the run .*: the run ended first .it failed: robot 1"):
+        run.wait_samples(10**6, timeout=60)
+
+
 def test_a_failed_run_says_why_at_once(swarm, zenoh_router):
     run = swarm("fig5_min_variance", {**TINY, "run.startup_timeout_s": 0.01}, connect=zenoh_router)
     note(endpoint=run.endpoint, run_dir=str(run.run_dir))
@@ -83,6 +113,10 @@ def test_a_failed_run_says_why_at_once(swarm, zenoh_router):
         run.wait_started(timeout=120)
     with pytest.raises(SwarmError, match="^the run failed: supervisor exited with status 1: .*did not come up"):
         run.result()
+    with pytest.raises(SwarmError, match="^1 sample of the run .*: the run ended first .it failed: supervisor"):
+        run.wait_samples(1)
+    # on a router of the test's: no "router" among the run's processes
+    assert sorted(run.pids()) == ["robot 0", "robot 1", "robot 2", "supervisor"]
 
 
 def test_a_process_left_running_is_reported_and_killed(no_process_left_behind):
@@ -130,12 +164,12 @@ def test_a_users_suite_gets_the_fixtures_and_leaves_nothing_running(pytester):
                 p.kill()
         psutil.wait_procs(left, timeout=10)
     text = result.stdout.str()
-    result.assert_outcomes(passed=5, errors=1)  # the last test's teardown reports its process
+    result.assert_outcomes(passed=6, errors=1)  # the last test's teardown reports its process
     assert "ERROR at teardown of test_a_process_left_running_is_reported_and_killed" in text
     assert "processes left behind (killed now)" in text and "time.sleep(120)" in text
     assert not left, f"outlived the user's suite (or were left unreaped): {described}"
     seen = [json.loads(line) for line in (pytester.path / "seen.jsonl").read_text().splitlines()]
-    assert len(seen) == 5
+    assert len(seen) == 6
     assert all(refuses_connections(s["endpoint"]) for s in seen if "endpoint" in s)
     assert not psutil.pid_exists(seen[-1]["pid"])
     for s in seen:
@@ -151,3 +185,19 @@ def test_importing_the_plugin_loads_nothing_of_the_package():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.split() == ["['swarm_emulator',", "'swarm_emulator.experiments',",
                                   "'swarm_emulator.experiments.pytest_plugin']"]
+
+
+def test_the_samples_read_while_metrics_csv_is_written(tmp_path):
+    """wait_samples' reading of metrics.csv: whole rows only (csv ends them with \\r\\n), numbers
+    as floats, an empty cell NaN; nothing before the file exists."""
+    from swarm_emulator.experiments.pytest_plugin import _metrics_rows
+
+    path = tmp_path / "metrics.csv"
+    assert _metrics_rows(path) == []
+    path.write_bytes(b"t,H_alpha,n_alive\r\n")
+    assert _metrics_rows(path) == []
+    path.write_bytes(b"t,H_alpha,n_alive\r\n0.0,,3\r\n0.1,0.25,3\r\n0.2,0.2")  # the last one torn
+    rows = _metrics_rows(path)
+    assert len(rows) == 2 and math.isnan(rows[0]["H_alpha"])
+    assert {k: v for k, v in rows[0].items() if k != "H_alpha"} == {"t": 0.0, "n_alive": 3.0}
+    assert rows[1] == {"t": 0.1, "H_alpha": 0.25, "n_alive": 3.0}
