@@ -1,6 +1,5 @@
 """Runs whose robots take their neighbours' poses from relays (``swarm run --relay``)."""
 
-import json
 import math
 import os
 import signal
@@ -15,46 +14,42 @@ import zenoh
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
+from swarm_emulator.experiments.pytest_plugin import SwarmError
 from swarm_emulator.netmodel import session, wire
-from helpers import (NEVER_CONVERGES, refused_by_reason, run_in_background, run_started, run_to_fuzz,
-                     swarm_cli, wait_for)
+from helpers import NEVER_CONVERGES, refused_by_reason, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
 
-def test_a_relay_that_dies_fails_the_run_and_is_named(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
-    out = tmp_path / "emu"
-    thread, error = run_in_background(cfg, out, relay=True)
-    try:
-        wait_for(run_started(out), 60, "the run")
-        pid = json.loads((out / "pids.json").read_text())["relay 0"]
-        os.kill(pid, signal.SIGKILL)
-    finally:
-        thread.join(timeout=60)
-    assert not thread.is_alive()
-    assert error["e"].startswith(f"relay 0 (pid {pid}) exited unexpectedly with status {-signal.SIGKILL}")
+def test_a_relay_that_dies_fails_the_run_and_is_named(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES]), relay=True)
+    run.wait_samples(3, timeout=60)
+    pid = run.pids()["relay 0"]
+    os.kill(pid, signal.SIGKILL)
+    with pytest.raises(SwarmError) as failed:
+        run.result(timeout=60)
+    assert str(failed.value).startswith(
+        f"the run failed: relay 0 (pid {pid}) exited unexpectedly with status {-signal.SIGKILL}")
 
 
-def test_a_relay_without_a_supervisor_exits_by_itself(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+def test_a_relay_without_a_supervisor_exits_by_itself(tmp_path, zenoh_router):
     conf = tmp_path / "config.toml"
     C.save(C.load(None, ["run.startup_timeout_s=1.5"]), conf)
-    router = runner.start_router(tmp_path, endpoint)
-    relay = subprocess.Popen(swarm_cli("relay", "--run", "alone", "--connect", endpoint, "--config",
+    relay = subprocess.Popen(swarm_cli("relay", "--run", "alone", "--connect", zenoh_router, "--config",
                                        str(conf)), stderr=subprocess.PIPE, start_new_session=True)
     try:
         assert relay.wait(timeout=30) == 3
         assert b"relay 0: no word from the supervisor" in relay.stderr.read()
     finally:
-        runner.stop_all([router, runner.Child("relay", relay, tmp_path)])
+        runner.stop_all([runner.Child("relay", relay, tmp_path)])
 
 
-def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
-    with run_to_fuzz(tmp_path, cfg, relay=True) as (z, keys, result):
-        live = z.liveliness().declare_subscriber("swarm/fuzz/alive/**", zenoh.handlers.FifoChannel(64),
-                                                 history=True)
+def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=4", "run.duration_s=6"]), relay=True)
+    keys = session.Keys(run.run_id)
+    with zenoh.open(session.config("client", connect=[run.endpoint])) as z:
+        live = z.liveliness().declare_subscriber(f"swarm/{run.run_id}/alive/**",
+                                                 zenoh.handlers.FifoChannel(64), history=True)
         up = set()
         wait_for(lambda: up.update(str(x.key_expr) for x in iter(live.try_recv, None))
                  or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
@@ -79,7 +74,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
 
         wait_for(reported, 30, "the relay's report of its refusals")
         reports.undeclare()
-    s = result["s"]
+    s = run.result(timeout=120).summary
     assert s["alive"] == [0, 1, 2, 3]
     by_reason = refused_by_reason(s)
     # the relay's refusals once each, the bad batches by each of the 4 robots
