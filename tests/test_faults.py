@@ -22,22 +22,21 @@ from swarm_emulator.agent.robot import EXIT_WATCHDOG
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import NEVER_CONVERGES, csvrows, run_in_background, run_started, spawn, story, swarm_cli, wait_for
+from helpers import NEVER_CONVERGES, csvrows, run_started, spawn, story, swarm_cli, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
 
 class ByHand:
-    """A router, a supervisor and robots started as separate CLI processes (no runner, so a
-    robot that dies does not end the run); ``close`` ends whatever is left."""
+    """A supervisor and robots started as separate CLI processes on the router at ``endpoint``
+    (no runner, so a robot that dies does not end the run); ``close`` ends whatever is left."""
 
-    def __init__(self, tmp_path, overrides, run="faults"):
+    def __init__(self, tmp_path, endpoint, overrides, run="faults"):
         self.cfg = C.load(None, overrides)
         conf = tmp_path / "config.toml"
         C.save(self.cfg, conf)
-        self.router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
         self.out = tmp_path / "run"
-        common = ["--run", run, "--connect", self.router.endpoint, "--config", str(conf)]
+        common = ["--run", run, "--connect", endpoint, "--config", str(conf)]
         self.sup = spawn("supervisor", *common, "--out", str(self.out))
         self.robots = [spawn("agent", "--id", str(i), *common, stderr=subprocess.PIPE)
                        for i in range(self.cfg.swarm.n_robots)]
@@ -46,13 +45,14 @@ class ByHand:
         return [e for e in read_events(self.out / "events.jsonl") if e["event"] == name]
 
     def close(self):
-        runner.stop_all([self.router, *(runner.Child("p", p, self.out) for p in (self.sup, *self.robots))])
+        runner.stop_all([runner.Child("p", p, self.out) for p in (self.sup, *self.robots)])
 
 
 @pytest.fixture
-def by_hand(tmp_path):
+def by_hand(tmp_path, zenoh_router):
+    """``by_hand(overrides)``: a ByHand run on the test's router, ended before the router is."""
     made = []
-    yield lambda overrides: made.append(ByHand(tmp_path, overrides)) or made[-1]
+    yield lambda overrides: made.append(ByHand(tmp_path, zenoh_router, overrides)) or made[-1]
     for h in made:
         h.close()
 
@@ -200,23 +200,15 @@ def test_a_killed_runner_leaves_no_process(tmp_path):
             proc.wait()
 
 
-def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
-    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
+def test_two_runs_on_one_router_do_not_hear_each_other(swarm, zenoh_router):
     sizes, durations = {"a": 3, "b": 4}, {"a": 2.0, "b": 4.0}
-    try:
-        threads = {}
-        for run_id in sizes:
-            cfg = C.load(None, [f"swarm.n_robots={sizes[run_id]}", f"run.duration_s={durations[run_id]}",
-                                NEVER_CONVERGES])
-            threads[run_id] = run_in_background(cfg, tmp_path / run_id, connect=router.endpoint,
-                                                run_id=run_id)
-        for thread, error in threads.values():
-            thread.join(timeout=120)
-            assert not thread.is_alive() and not error, error
-    finally:
-        runner.stop_all([router])
-    for run_id, n in sizes.items():
-        s = read_summary(tmp_path / run_id)
+    runs = {name: swarm(C.load(None, [f"swarm.n_robots={sizes[name]}", f"run.duration_s={durations[name]}",
+                                      NEVER_CONVERGES]), connect=zenoh_router)
+            for name in sizes}
+    assert runs["a"].run_id != runs["b"].run_id  # two key spaces on one router
+    done = {name: run.result(timeout=120) for name, run in runs.items()}  # neither failed
+    for name, n in sizes.items():
+        s, run_dir = done[name].summary, runs[name].run_dir
         assert s["alive"] == list(range(n)) and (s["lost"], s["failed"]) == ([], None)
         # robot 3 of run b would be an id run a's robots refuse (and list, below); a pose of
         # run a reaching b would only count on top of the n - 1 copies of each own pose (no
@@ -225,40 +217,36 @@ def test_two_runs_on_one_router_do_not_hear_each_other(tmp_path):
         assert s["malformed"] == 0 and s["malformed_truth"] == 0
         assert 0 < s["received"] <= (n - 1) * s["sent"]
         # run a's stop command did not stop run b: b ran its whole duration
-        assert s["t_end"] >= durations[run_id]
-        assert [e["event"] for e in story(read_events(tmp_path / run_id / "events.jsonl"))] == ["run_start", "run_end"]
-        rows = csvrows(tmp_path / run_id / "trajectories.csv")
+        assert s["t_end"] >= durations[name]
+        assert [e["event"] for e in story(read_events(run_dir / "events.jsonl"))] == ["run_start", "run_end"]
+        rows = csvrows(run_dir / "trajectories.csv")
         assert any(r["neighbors"] for r in rows)  # so the check below is not vacuous
         for r in rows:
             assert all(int(j) < n for j in r["neighbors"].split())
 
 
-def ride_out(tmp_path, fault, cure, by, overrides=()):
-    """A 3-robot run on a router we control: ``fault(router)`` once the run is going, ``cure``
-    (which returns the router now in use) once the supervisor has seen the outage (by
-    ``by``); the run must carry on. Returns the config, the run directory, the events of the
-    outage (start, [router_back,] end) and when the fault and the cure were applied."""
+def ride_out(tmp_path, swarm, fault, cure, by, overrides=()):
+    """A 3-robot run (the ``swarm`` fixture's) on a router we control (the fault is to it, so
+    not the handle's own): ``fault(router)`` once the run is going, ``cure`` (which returns the
+    router now in use) once the supervisor has seen the outage (by ``by``); the run must carry
+    on. Returns the events of the outage (start, [router_back,] end)."""
     endpoint = f"tcp/127.0.0.1:{session.free_port()}"
     router = runner.start_router(tmp_path, endpoint)
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=6", NEVER_CONVERGES, *overrides])
-    out = tmp_path / "emu"
-    thread, error = run_in_background(cfg, out, connect=endpoint)
     try:
-        wait_for(run_started(out), 60, "the run to start")
+        run = swarm(cfg, connect=endpoint)
+        out = run.run_dir
+        run.wait_samples(3, timeout=60)  # some of the run measured: the paths below start before the fault
         broken = time.time()
         fault(router)
-        wait_for(lambda: any(e["event"] == "outage_start" for e in read_events(out / "events.jsonl")),
-                 30, "the supervisor to see the outage")
+        run.wait_event("outage_start", timeout=30)  # the supervisor saw the outage
         router = cure(router, endpoint)
         cured = time.time()
-        thread.join(timeout=120)
-        assert not thread.is_alive()
+        s = run.result(timeout=120).summary  # nobody failed: no robot exited by its watchdog either
     finally:
         if router.proc.poll() is None:
             router.proc.send_signal(signal.SIGCONT)
         runner.stop_all([router])
-    assert not error, error  # nobody failed: no robot exited by its watchdog either
-    s = read_summary(out)
     events = story(read_events(out / "events.jsonl"))
     assert (s["alive"], s["lost"], s["failed"], s["converged"]) == ([0, 1, 2], [], None, False), events
     outage = events[1:-1]
@@ -295,13 +283,14 @@ def kill(router):
     router.proc.wait()
 
 
-def test_a_router_restart_is_ridden_out(tmp_path):
-    outage = ride_out(tmp_path, kill, lambda _, endpoint: runner.start_router(tmp_path, endpoint), "tokens")
+def test_a_router_restart_is_ridden_out(tmp_path, swarm):
+    outage = ride_out(tmp_path, swarm, kill, lambda _, endpoint: runner.start_router(tmp_path, endpoint),
+                      "tokens")
     # zenoh dropped every token; the session saw the router again, then every robot was back
     assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
 
 
-def test_a_router_gone_for_seconds_is_ridden_out(tmp_path):
+def test_a_router_gone_for_seconds_is_ridden_out(tmp_path, swarm):
     """Gone 2.8 s, and back 0.7 s (idle) to 2 s (loaded machine) later, its start-up: after
     zenoh's default retries 1 and 3 s after the loss the next is 7 s after it, past
     run.watchdog_s = 6.5 s; our clients retry every 0.5 s at most."""
@@ -310,19 +299,19 @@ def test_a_router_gone_for_seconds_is_ridden_out(tmp_path):
         return runner.start_router(tmp_path, endpoint)
 
     # slow robots: alone for seconds, fast ones would all reach the one point they then share
-    outage = ride_out(tmp_path, kill, later, "tokens", ["run.watchdog_s=6.5", "control.max_speed=0.02"])
+    outage = ride_out(tmp_path, swarm, kill, later, "tokens", ["run.watchdog_s=6.5", "control.max_speed=0.02"])
     assert [e["event"] for e in outage] == ["outage_start", "router_back", "outage_end"]
     assert outage[-1]["outage_s"] > 2.8
 
 
-def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path):
+def test_a_router_that_stops_routing_for_a_while_is_ridden_out(tmp_path, swarm):
     """A SIGSTOPped router keeps its TCP links (and so every token, until zenoh's lease runs
     out, about 10 s): the robots all fall silent at once, which is the router's doing."""
     def cont(router, _):
         router.proc.send_signal(signal.SIGCONT)
         return router
 
-    outage = ride_out(tmp_path, lambda router: router.proc.send_signal(signal.SIGSTOP), cont, "silence")
+    outage = ride_out(tmp_path, swarm, lambda router: router.proc.send_signal(signal.SIGSTOP), cont, "silence")
     assert [e["event"] for e in outage] == ["outage_start", "outage_end"]
     # found once every robot had been silent for network.staleness_s
     assert outage[0]["t"] - outage[0]["silent_since"] >= 1.0
