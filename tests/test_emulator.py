@@ -18,11 +18,12 @@ import zenoh
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
+from swarm_emulator.experiments.pytest_plugin import SwarmError
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.supervisor.records import read_events, read_metrics, read_summary, read_trajectories
-from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, refused_by_reason,
-                     run_in_background, run_started, run_to_fuzz, spawn, story, swarm_cli, wait_for)
+from helpers import (GRID3, NEVER_CONVERGES, binomial_interval, csvrows, refused_by_reason, run_started,
+                     spawn, story, swarm_cli, wait_for)
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -212,17 +213,16 @@ def test_k_nearest_neighbours_with_bursty_loss(tmp_path):
     assert abs(s["dropped_loss"] - loss * decided) <= Z * sigma, (s["dropped_loss"], decided)
 
 
-def test_a_graph_topology_without_reordering(tmp_path):
+def test_a_graph_topology_without_reordering(swarm, zenoh_router):
     """A path graph 0 - 1 - 2 with a jitter large enough to reorder, and network.reorder = false.
     The reordered count is not in the summary or the run directory: it is read here from the
-    robots' telemetry (their counters), which this test subscribes to."""
+    robots' telemetry (their counters), which this test subscribes to on the run's router."""
     # poses 100 ms apart with delays N(100 ms, (50 ms)^2): consecutive ones would swap with
     # probability P(N(0, 2 * 50^2) > 100) = 8 % if reordering were allowed (measured with
     # network.reorder = true: 6 of 134 deliveries came out of order)
     cfg = C.load(None, ['network.topology="graph"', "network.edges=[[0, 1], [1, 2]]",
                         "network.reorder=false", "network.latency_ms=100", "network.jitter_ms=50",
                         "swarm.n_robots=3", "run.duration_s=3"])
-    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
     latest: dict[int, wire.Truth] = {}
 
     def keep(sample):
@@ -230,18 +230,18 @@ def test_a_graph_topology_without_reordering(tmp_path):
         if m is not None and (m.id not in latest or m.seq > latest[m.id].seq):
             latest[m.id] = m
 
-    try:
-        with zenoh.open(session.config("client", connect=[router.endpoint])) as z:
-            sub = z.declare_subscriber(session.Keys("graph").truth_all, keep)
-            try:
-                s = runner.run(cfg, tmp_path / "emu", connect=router.endpoint, run_id="graph")
-            finally:
-                sub.undeclare()
-    finally:
-        runner.stop_all([router])
+    with zenoh.open(session.config("client", connect=[zenoh_router])) as z:
+        # subscribed as the run starts (its robots are processes yet to start): only the last
+        # telemetry of each robot is kept, its counters of the whole run
+        run = swarm(cfg, connect=zenoh_router)
+        sub = z.declare_subscriber(session.Keys(run.run_id).truth_all, keep)
+        try:
+            s = run.result(timeout=120).summary
+        finally:
+            sub.undeclare()
     assert s["alive"] == [0, 1, 2] and s["delivered"] > 0
     graph = {0: {1}, 1: {0, 2}, 2: {1}}
-    rows = csvrows(tmp_path / "emu" / "trajectories.csv")
+    rows = csvrows(run.run_dir / "trajectories.csv")
     for r in rows:
         assert {int(j) for j in r["neighbors"].split()} <= graph[int(r["id"])], r
     assert any(r["neighbors"].split() == ["0", "2"] for r in rows if r["id"] == "1")
@@ -359,9 +359,10 @@ def test_freeze_silent_and_stop_are_detected(tmp_path):
     assert late and 2 not in others_seen and 1 in others_seen
 
 
-def test_malformed_messages_are_counted_and_dropped(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=6"])
-    with run_to_fuzz(tmp_path, cfg) as (z, keys, result):
+def test_malformed_messages_are_counted_and_dropped(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=4", "run.duration_s=6"]))
+    keys = session.Keys(run.run_id)
+    with zenoh.open(session.config("client", connect=[run.endpoint])) as z:
         live = z.liveliness().declare_subscriber(keys.robot_alive_all, zenoh.handlers.FifoChannel(64),
                                                  history=True)
         sup = z.liveliness().declare_subscriber(keys.supervisor_alive, zenoh.handlers.FifoChannel(8),
@@ -389,7 +390,7 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path):
             z.put(keys.cmd_all, payload)
         z.put(keys.truth(0), b"\x93nonsense")
         live.undeclare()
-    s = result["s"]
+    s = run.result(timeout=120).summary
     assert s["alive"] == [0, 1, 2, 3]  # nobody died
     # each of the 4 robots heard every bad pose (the 7, the foreign-key one, id 99) and command
     expected = 4 * (len(bad_poses) + 2) + 4 * len(bad_cmds)
@@ -425,14 +426,12 @@ def test_processes_started_by_hand_across_hosts(tmp_path):
         runner.stop_all([runner.Child(str(p.pid), p, tmp_path / "router.log") for p in procs], grace=5)
 
 
-def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
+def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path, zenoh_router):
     """Started by hand, so no runner fails the run: the supervisor carries on without it."""
-    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=4", NEVER_CONVERGES])
     conf = tmp_path / "config.toml"
     C.save(cfg, conf)
-    router = runner.start_router(tmp_path, endpoint)
-    common = ["--run", "lost", "--connect", endpoint, "--config", str(conf)]
+    common = ["--run", "lost", "--connect", zenoh_router, "--config", str(conf)]
     run = tmp_path / "run"
     sup = spawn("supervisor", *common, "--out", str(run))
     robots = [spawn("agent", "--id", str(i), *common) for i in range(3)]
@@ -442,7 +441,7 @@ def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
         assert sup.wait(timeout=60) == 0  # two robots are left: the run goes on to its end
         assert [r.wait(timeout=30) for r in robots] == [0, -signal.SIGKILL, 0]
     finally:
-        runner.stop_all([router, *(runner.Child("p", p, tmp_path) for p in (sup, *robots))])
+        runner.stop_all([runner.Child("p", p, tmp_path) for p in (sup, *robots)])
     s = read_summary(run)
     assert (s["lost"], s["alive"], s["failures"], s["undetected"]) == ([1], [0, 2], [], [])
     assert (s["failed"], s["interrupted"]) == (None, False)
@@ -454,38 +453,24 @@ def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
     assert (m["n_alive"] == np.where(m["t"] >= lost["t"] - 1e-6, 2, 3)).all()
 
 
-def is_robot(proc: psutil.Process, i: int) -> bool:
-    """``proc`` runs ``swarm agent --id i``."""
-    try:
-        argv = proc.cmdline()
-    except psutil.Error:  # gone meanwhile
-        return False
-    return "agent" in argv and "--id" in argv and argv[argv.index("--id") + 1] == str(i)
+def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES]))
+    run.wait_samples(3, timeout=60)
+    victim = run.pids()["robot 1"]
+    os.kill(victim, signal.SIGKILL)
+    with pytest.raises(SwarmError) as failed:
+        run.result(timeout=60)
+    error = str(failed.value)  # "the run failed: " and the runner's reason
+    assert error.startswith(f"the run failed: robot 1 (pid {victim}) exited unexpectedly with status "
+                            f"{-signal.SIGKILL}: "), error
+    assert "\n" not in error
 
 
-def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
-    out = tmp_path / "emu"
-    thread, error = run_in_background(cfg, out)
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        (victim,) = [p for p in psutil.Process().children(recursive=True) if is_robot(p, 1)]
-        os.kill(victim.pid, signal.SIGKILL)
-    finally:
-        thread.join(timeout=60)
-    assert not thread.is_alive()
-    assert error["e"].startswith(f"robot 1 (pid {victim.pid}) exited unexpectedly with status "
-                                 f"{-signal.SIGKILL}: "), error
-    assert "\n" not in error["e"]
-
-
-def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path, zenoh_router):
     cfg = C.load(None, ["swarm.n_robots=2", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
     conf = tmp_path / "config.toml"
     C.save(cfg, conf)
-    router = runner.start_router(tmp_path, endpoint)
-    common = ["--run", "orphans", "--connect", endpoint, "--config", str(conf)]
+    common = ["--run", "orphans", "--connect", zenoh_router, "--config", str(conf)]
     sup = spawn("supervisor", *common, "--out", str(tmp_path / "run"))
     robots = [spawn("agent", "--id", str(i), *common, stderr=subprocess.PIPE) for i in range(2)]
     try:
@@ -496,28 +481,22 @@ def test_robots_exit_by_themselves_when_the_supervisor_dies(tmp_path):
         assert codes == [3, 3]
         assert all(b"no word from the supervisor" in r.stderr.read() for r in robots)
     finally:
-        runner.stop_all([router, *(runner.Child("p", p, tmp_path) for p in (sup, *robots))])
+        runner.stop_all([runner.Child("p", p, tmp_path) for p in (sup, *robots)])
 
 
-def test_a_dead_router_fails_the_run_with_a_clear_message(tmp_path):
-    router = runner.start_router(tmp_path, f"tcp/127.0.0.1:{session.free_port()}")
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES])
-    out = tmp_path / "emu"
-    thread, error = run_in_background(cfg, out, connect=router.endpoint)
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        router.proc.kill()
-        router.proc.wait()
-        thread.join(timeout=60)
-        assert not thread.is_alive()
-    finally:
-        runner.stop_all([router])
+def test_a_dead_router_fails_the_run_with_a_clear_message(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=3", "run.duration_s=60", "run.watchdog_s=1.5", NEVER_CONVERGES]))
+    out = run.run_dir
+    run.wait_samples(3, timeout=60)
+    os.kill(run.pids()["router"], signal.SIGKILL)  # the router the handle started for the run
+    with pytest.raises(SwarmError) as failed:
+        run.result(timeout=60)
     # Zenoh drops every robot's token at the supervisor as soon as its router is gone: an outage,
     # not three deaths. The supervisor waits run.watchdog_s for the router (as long as the
     # robots' watchdogs wait for it), then gives up naming the router; the runner reports the
     # supervisor's reason, not the robots that exited by their watchdogs meanwhile
-    gone = f"lost the router at {router.endpoint} and it was not back within run.watchdog_s = 1.5 s"
-    assert error.get("e") == f"supervisor exited with status 1: supervisor: {gone}", error
+    gone = f"lost the router at {run.endpoint} and it was not back within run.watchdog_s = 1.5 s"
+    assert str(failed.value) == f"the run failed: supervisor exited with status 1: supervisor: {gone}"
     # what was measured is kept, and the summary says why the run failed
     s = read_summary(out)
     assert (s["failed"], s["interrupted"], s["converged"], s["lost"]) == (gone, False, False, [])
