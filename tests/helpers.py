@@ -1,10 +1,8 @@
 """What several test modules share."""
 
-import contextlib
 import csv
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -38,7 +36,9 @@ def binomial_interval(n: int, p: float, confidence: float) -> tuple[int, int]:
 
 
 def wait_for(predicate, timeout, what):
-    """Poll ``predicate`` every 20 ms until it holds; fail naming ``what`` after ``timeout`` s."""
+    """Poll ``predicate`` every 20 ms until it holds; fail naming ``what`` after ``timeout`` s.
+    For what the ``swarm`` fixture's waits do not see: processes started by hand, a test's own
+    zenoh client."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
@@ -56,25 +56,9 @@ def spawn(*args, **kw):
 NEVER_CONVERGES = "run.tolerance=1e-12"
 
 
-def run_in_background(cfg, out, **kw):
-    """``runner.run`` in a thread; the message of the RunError it may raise lands in the dict."""
-    from swarm_emulator.experiments import runner
-
-    error = {}
-
-    def go():
-        try:
-            runner.run(cfg, out, **kw)
-        except runner.RunError as exc:
-            error["e"] = str(exc)
-
-    thread = threading.Thread(target=go)
-    thread.start()
-    return thread, error
-
-
 def run_started(run_dir, rows=2):
-    """The supervisor has started the robots and sampled more than ``rows`` times."""
+    """The supervisor of a run started by hand or through the CLI (a run of the ``swarm``
+    fixture has ``wait_samples``) has started the robots and sampled more than ``rows`` times."""
     metrics = run_dir / "metrics.csv"
     return lambda: metrics.exists() and len(metrics.read_text().splitlines()) > rows + 1
 
@@ -94,27 +78,3 @@ def csvrows(path):
 def refused_by_reason(summary: dict) -> dict[str, dict[str, int]]:
     """summary.json's ``refused``, the reasons that counted something only."""
     return {kind: {r: n for r, n in counts.items() if n} for kind, counts in summary["refused"].items()}
-
-
-@contextlib.contextmanager
-def run_to_fuzz(tmp_path, cfg, **kw):
-    """A run (``runner.run`` in a thread, run id "fuzz", on a router of its own) and a zenoh
-    client on that router, for a test to put messages into; yields the client, the run's keys
-    and a dict that holds the summary (``"s"``) once the block has ended and the run with it."""
-    import zenoh
-
-    from swarm_emulator.experiments import runner
-    from swarm_emulator.netmodel import session
-
-    router = runner.start_local_router(tmp_path)
-    result = {}
-    thread = threading.Thread(target=lambda: result.update(
-        s=runner.run(cfg, tmp_path / "emu", connect=router.endpoint, run_id="fuzz", **kw)))
-    try:
-        thread.start()
-        with zenoh.open(session.config("client", connect=[router.endpoint])) as z:
-            yield z, session.Keys("fuzz"), result
-        thread.join(timeout=120)
-        assert not thread.is_alive() and "s" in result
-    finally:
-        runner.stop_all([router])
