@@ -267,7 +267,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             try:
                 _check_children(children, run_dir, injected)
             except RunError:
-                if not _supervisor_gives_up(supervisor, robots):
+                if not _supervisor_gives_up(supervisor, robots, grace=max(2.0, cfg.run.watchdog_s)):
                     raise
                 break  # its reason is reported below
             if progress:
@@ -302,8 +302,11 @@ def _record_pids(run_dir: Path, children: list[Child]) -> None:
 
 def _supervisor_gives_up(supervisor: Child, robots: list[Child], grace: float = 2.0) -> bool:
     """Robots exit by their watchdog when the supervisor fell silent to them (its router gone,
-    say); the supervisor then gives up too, within a tick or two, and its reason is the one
-    to report. Whether it did (non-zero exit within ``grace``) after such a robot exit."""
+    say); the supervisor then gives up too, and its reason is the one to report. Whether it
+    did (non-zero exit within ``grace``) after such a robot exit. The runner gives it
+    ``run.watchdog_s``: the robots' watchdogs run from the last heartbeat, up to half a second
+    before the router went, the supervisor's from the loss itself, and a loaded machine took
+    more than 2 s more to see the supervisor's exit."""
     if not any(c.proc.poll() == EXIT_WATCHDOG for c in robots):
         return False
     try:
