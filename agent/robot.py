@@ -63,10 +63,12 @@ NICENESS = 5
 
 
 def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None,
-         relay: bool = False) -> int:
+         relay: bool = False, ready=None) -> int:
     """Run robot ``robot_id`` until stopped; returns the process exit status. ``auth``: its
     credentials for a secured router (``netmodel.security``); ``relay``: take the other robots'
-    poses from the run's relays (``netmodel.relay``) instead of from every robot's own key."""
+    poses from the run's relays (``netmodel.relay``) instead of from every robot's own key;
+    ``ready``: called once its liveliness token is declared (a fork server's robot tells the
+    runner so, experiments/forkserver.py)."""
     if not 0 <= robot_id < cfg.swarm.n_robots:
         print(f"robot {robot_id}: --id must be in [0, {cfg.swarm.n_robots})", file=sys.stderr)
         return 2
@@ -77,7 +79,7 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
     if z is None:
         return 1
     with z:
-        return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop, relay).loop()
+        return Robot(RobotLogic(cfg, robot_id, time.time()), session.Keys(run), z, stop, relay).loop(ready)
 
 
 def first_deadline(wall: float, mono: float, period: float, robot_id: int) -> float:
@@ -135,7 +137,7 @@ class Robot:
             os.kill(os.getpid(), signal.SIGKILL)  # at once, as between polls; nothing to decide
         self.orders.append(msg)  # every other command takes effect at the tick anyway
 
-    def loop(self) -> int:
+    def loop(self, ready=None) -> int:
         keys, z, logic = self.keys, self.z, self.logic
         period = 1.0 / logic.cfg.control.rate_hz
         poll = logic.cfg.network.poll_ms / 1e3
@@ -151,6 +153,8 @@ class Robot:
                          for k in (keys.cmd(self.id), keys.cmd_all)]
         self.truth_pub = z.declare_publisher(keys.truth(self.id))
         token = z.liveliness().declare_token(keys.robot_alive(self.id))  # last: alive means listening
+        if ready is not None:
+            ready()
         try:
             deadline = first_deadline(time.time(), time.monotonic(), period, self.id)
             last_tick = deadline - period

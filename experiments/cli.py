@@ -308,7 +308,8 @@ def _agent(args) -> int:
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
                       auth=_credentials(args.credentials, security.robot_user(args.id)),
-                      relay=args.relay or cfg.network.relayed(cfg.swarm.n_robots))
+                      relay=args.relay or cfg.network.relayed(cfg.swarm.n_robots),
+                      ready=getattr(args, "ready", None))  # set by experiments/forkserver.py
 
 
 def _relay(args) -> int:
@@ -470,7 +471,11 @@ examples:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    return dispatch(build_parser().parse_args(argv))
+
+
+def dispatch(args: argparse.Namespace) -> int:
+    """Run the parsed command (a fork server's robot enters here, experiments/forkserver.py)."""
     try:
         return args.func(args)
     except config_mod.ConfigError as exc:
