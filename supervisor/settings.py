@@ -17,6 +17,9 @@ from swarm_emulator.netmodel.settings import NetworkConfig, require
 # crash: SIGKILL; stop: a clean exit; freeze: stops moving, keeps talking; silent: keeps moving,
 # stops talking to the other robots
 FailureMode = Literal["crash", "stop", "freeze", "silent"]
+# how `swarm run` starts its robot processes: forked from a pre-imported fork server
+# (experiments/forkserver.py), or each with subprocess (its own interpreter and imports)
+RobotStart = Literal["fork", "spawn"]
 # the mode a robot reports after a failure that leaves it running -> that failure
 REPORTED_FAILURES = {"frozen": "freeze", "silent": "silent"}
 
@@ -30,6 +33,8 @@ class RunConfig:
     watchdog_s: float = 5.0  # a robot exits when its supervisor was silent this long
     startup_timeout_s: float = 60.0
     connect_timeout_s: float = 15.0  # a client waits this long for its router
+    robot_start: RobotStart = "fork"  # "spawn" is the fallback if the fork server cannot start
+    start_window: int = 8  # forked robots connecting at once (0: no limit); runner, docs/benchmarks.md
 
     def validate(self) -> None:
         require(0 < self.duration_s < math.inf, "run.duration_s", f"must be > 0, got {self.duration_s}")
@@ -44,6 +49,7 @@ class RunConfig:
                 f"must be > 0, got {self.startup_timeout_s}")
         require(0 < self.connect_timeout_s <= 3600, "run.connect_timeout_s",
                 f"must be in (0, 3600], got {self.connect_timeout_s}")
+        require(self.start_window >= 0, "run.start_window", f"must be >= 0, got {self.start_window}")
 
 
 @dataclass(frozen=True, slots=True)
