@@ -52,6 +52,8 @@ from swarm_emulator.supervisor.sampling import Sampler
 from swarm_emulator.supervisor.settings import REPORTED_FAILURES, SupervisedScenario
 
 EXIT_FAILED = 1
+# Its line once it listens and has opened its records, before it waits for the robots.
+UP_LINE = "supervisor: up"
 # How long a vanished token waits for the session to say whether its router went too: zenoh
 # drops the tokens and the router's transport on one event, but in either order (a supervisor
 # once drained all three DELETEs of a killed router while its session still listed it)
@@ -137,8 +139,17 @@ class Supervisor:
         self.events = EventLog(self.run_dir / "events.jsonl")
         self.book = FailureBook(self.events)
         try:
-            self._wait_for_robots()
-            return self._supervise()
+            # Opened before the robots start (rerun's import and the file: ~0.4 s of CPU), not
+            # once they are all up: by then a hundred robots tick and it took 3 s of wall time
+            # (docs/benchmarks.md). The runner starts forked robots on the line after it.
+            records = RunRecords(self.run_dir)
+            print(f"{UP_LINE}, waiting for {self.n} robots", file=sys.stderr, flush=True)
+            try:
+                self._wait_for_robots()
+            except BaseException:
+                records.close()
+                raise
+            return self._supervise(records)
         finally:
             self._stop_robots()
             self.events.close()
@@ -167,10 +178,10 @@ class Supervisor:
                                 f"run.startup_timeout_s = {self.cfg.run.startup_timeout_s:g} s")
             self._wait_until(time.time() + 0.02)
 
-    def _supervise(self) -> int:
+    def _supervise(self, records: RunRecords) -> int:
         """Tick at ``run.metrics_hz`` from t0 until converged, out of time, out of robots or
-        stopped; then write the summary (also when the run failed, with the reason)."""
-        records = RunRecords(self.run_dir)  # opening the recording takes ~0.3 s: before t0
+        stopped, into ``records`` (closed here); then write the summary (also when the run
+        failed, with the reason)."""
         self.sampler = Sampler(self.cost, self.grid, records)
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n,
