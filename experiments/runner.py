@@ -1,8 +1,13 @@
 """``swarm run``: start a router, the supervisor and one process per robot; watch; tear down.
 
-Every child is started with ``subprocess`` (fork + exec, never a bare fork of a process that
-has loaded zenoh) in its own session, so it can be ended by its process group, and only the
-processes this runner started are ever signalled. The runner itself opens no zenoh session: it
+Every child runs in its own session, so it can be ended by its process group, and only the
+processes this runner started are ever signalled. The routers, relays and supervisor are
+started with ``subprocess`` (fork + exec); the robots are forked by a fork server
+(``experiments.forkserver``: one process, itself started with ``subprocess``, that has imported
+what a robot needs and opened no zenoh session), at most ``run.start_window`` of them
+connecting at once, which saves each robot its own interpreter start and imports. With
+``run.robot_start = "spawn"``, or when the fork server cannot start (a line on stderr says so),
+each robot is started with ``subprocess`` too. The runner itself opens no zenoh session: it
 follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
 
 With ``secure`` the run's router admits only the run's own processes, each as its own user
@@ -33,8 +38,10 @@ from pathlib import Path
 
 from swarm_emulator.agent.robot import EXIT_WATCHDOG
 from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments import forkserver
 from swarm_emulator.netmodel import security, session
 from swarm_emulator.supervisor.records import last_metrics_row, read_events, read_summary, write_json
+from swarm_emulator.supervisor.supervisor import UP_LINE
 
 
 
@@ -45,7 +52,7 @@ class RunError(RuntimeError):
 @dataclass
 class Child:
     name: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | forkserver.Forked
     log: Path
     endpoint: str | None = None  # a router's
 
@@ -138,10 +145,14 @@ def stop_all(children: list[Child], grace: float = 5.0) -> None:
             c.proc.stdin.close()
 
 
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+def _signal_group(proc: subprocess.Popen | forkserver.Forked, sig: int) -> None:
     """Signal the child's process group if it leads one (our children do), else the child.
-    Never after it was reaped: its pid could then belong to someone else."""
+    Never after it was reaped: its pid could then belong to someone else (a forked robot's
+    signal goes through its fork server, the one that reaps it)."""
     if proc.poll() is not None:
+        return
+    if isinstance(proc, forkserver.Forked):
+        proc.send_signal(sig)
         return
     try:
         if os.getpgid(proc.pid) == proc.pid:
@@ -219,12 +230,16 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
     children: list[Child] = []
     started, launched_at = time.monotonic(), time.time()
+    server: forkserver.ForkServer | None = None
     try:
+        if cfg.run.robot_start == "fork":  # its imports overlap the router's start
+            server = _start_fork_server(run_dir, children)
         if connect is None:
-            children.append(start_local_router(run_dir, secure_dir=secret_dir))
+            first = start_local_router(run_dir, secure_dir=secret_dir)
+            children.append(first)
             for k in range(1, routers):
-                children.append(start_local_router(run_dir, mesh=(children[0].endpoint,), name=f"router {k}"))
-            endpoints = [c.endpoint for c in children]
+                children.append(start_local_router(run_dir, mesh=(first.endpoint,), name=f"router {k}"))
+            endpoints = [c.endpoint for c in children if c.endpoint is not None]
             _record_pids(run_dir, children)
         else:
             endpoints = [session.check_endpoint(connect)]
@@ -242,13 +257,32 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                             run_dir / "logs" / "supervisor.log")
         children.append(supervisor)
         _record_pids(run_dir, children)
+        if server is not None:
+            server = _fork_server_up(server, children)
+
+        def check() -> None:
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
+            _check_children(children, run_dir)
+            if supervisor.proc.poll() is not None:
+                raise RunError(f"supervisor exited with status {supervisor.proc.returncode} before the "
+                               f"robots started: {_why(supervisor.log)}")
+
+        if server is not None:
+            _wait_for_line(supervisor.log, UP_LINE.encode(), cfg.run.connect_timeout_s + 30.0, check)
         robots = []
         for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
-            robots.append(_spawn(f"robot {i}", _swarm("agent", "--id", str(i), "--run", run_id,
-                                                      "--connect", endpoints[i % len(endpoints)],
-                                                      "--config", conf, *login(security.robot_user(i)),
-                                                      *(["--relay"] if relay else [])),
-                                 run_dir / "logs" / f"robot-{i}.log"))
+            args = ["agent", "--id", str(i), "--run", run_id, "--connect", endpoints[i % len(endpoints)],
+                    "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])]
+            log = run_dir / "logs" / f"robot-{i}.log"
+            if server is None:
+                robots.append(_spawn(f"robot {i}", _swarm(*args), log))
+            else:
+                forkserver.pace(server, [r.proc for r in robots], cfg.run.start_window, check)
+                try:
+                    robots.append(Child(f"robot {i}", server.spawn(args, log), log))
+                except forkserver.ForkServerError as exc:
+                    raise RunError(f"robot {i}: {exc} (log: {server.log})") from None
             children.append(robots[-1])
             _record_pids(run_dir, children)
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
@@ -275,9 +309,62 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0)
         return read_summary(run_dir)
     finally:
-        # the routers last, so the others can still say goodbye through them
-        stop_all([c for c in children if not c.name.startswith("router")])
+        # the fork server after its robots (it reports their exits), the routers last, so the
+        # others can still say goodbye through them
+        stop_all([c for c in children if not c.name.startswith("router") and c.name != FORK_SERVER])
+        if server is not None:
+            server.close()  # ends any robot of its own still running
         stop_all([c for c in children if c.name.startswith("router")])
+
+
+FORK_SERVER = "fork server"
+
+
+def _wait_for_line(log: Path, line: bytes, timeout: float, check) -> bool:
+    """Wait until ``log`` holds ``line`` (or ``timeout``: False), calling ``check()``, which
+    raises to abort. Forked robots start once the supervisor is up: the supervisor's start
+    (imports, session, records) is the run's critical path, and robots that start before it
+    only tick idle and take the CPU from it (docs/benchmarks.md)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if line in log.read_bytes():
+                return True
+        except FileNotFoundError:
+            pass
+        check()
+        time.sleep(0.01)
+    return False
+
+
+def _start_fork_server(run_dir: Path, children: list[Child]) -> forkserver.ForkServer | None:
+    """Start the fork server (None, and a line on stderr, if it cannot be: the robots are then
+    started with subprocess); it joins ``children`` as "fork server"."""
+    if not hasattr(os, "fork"):
+        print("swarm run: no os.fork here; starting each robot with subprocess", file=sys.stderr)
+        return None
+    log = run_dir / "logs" / "fork-server.log"
+    try:
+        server = forkserver.ForkServer(log)
+    except OSError as exc:
+        print(f"swarm run: cannot start the fork server ({exc}); starting each robot with "
+              "subprocess", file=sys.stderr)
+        return None
+    children.append(Child(FORK_SERVER, server.proc, log))
+    _record_pids(run_dir, children)
+    return server
+
+
+def _fork_server_up(server: forkserver.ForkServer, children: list[Child]) -> forkserver.ForkServer | None:
+    """The server once it has imported what a robot needs; None (and a line on stderr) if it
+    does not come up: the robots are then started with subprocess."""
+    try:
+        server.wait_up()
+        return server
+    except forkserver.ForkServerError as exc:
+        print(f"swarm run: {exc}; starting each robot with subprocess", file=sys.stderr)
+        children[:] = [c for c in children if c.name != FORK_SERVER]
+        return None
 
 
 def transport(cfg: config_mod.Config, relay: bool | None, secure: bool = False
