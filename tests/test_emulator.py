@@ -539,10 +539,11 @@ def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
     try:
         wait_for(run_started(out, rows=1), 60, "the run to start")
         family = psutil.Process(proc.pid).children(recursive=True)
-        assert len(family) == 5  # router, supervisor, 3 robots
+        assert len(family) == 6  # router, supervisor, fork server, 3 robots (its children)
         proc.send_signal(sig)
         if sig == signal.SIGKILL:
-            # no clean-up code runs: the router sees its stdin close, the others their watchdogs
+            # no clean-up code runs: the router and the fork server see their stdin close
+            # (the server ends its robots), the supervisor loses its router
             assert proc.wait(timeout=30) == -signal.SIGKILL
             gone, alive = psutil.wait_procs(family, timeout=20)
         else:

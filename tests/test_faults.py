@@ -160,13 +160,15 @@ def test_a_killed_runner_leaves_no_process(tmp_path):
         wait_for(run_started(out, rows=1), 60, "the run to start")
         pids = json.loads((out / "pids.json").read_text())
         assert pids["runner"] == proc.pid
-        assert sorted(pids) == sorted(["runner", "router", "supervisor", "robot 0", "robot 1", "robot 2"])
+        assert sorted(pids) == sorted(["runner", "router", "supervisor", "fork server",
+                                       "robot 0", "robot 1", "robot 2"])
         # psutil.Process remembers each one's start time, so a recycled pid is not mistaken for it
         family = [psutil.Process(pid) for name, pid in pids.items() if name != "runner"]
         proc.send_signal(signal.SIGKILL)
         killed = time.time()
         assert proc.wait(timeout=30) == -signal.SIGKILL
-        # the router sees its stdin close, the supervisor loses it, the robots their watchdogs
+        # the router and the fork server see their stdin close (the server ends its robots),
+        # the supervisor loses its router
         gone, alive = psutil.wait_procs(family, timeout=30)
         assert not alive, [(p.pid, p.cmdline()) for p in alive]
         print(f"all {len(family)} recorded processes gone {time.time() - killed:.2f} s after the "

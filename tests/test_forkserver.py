@@ -1,0 +1,180 @@
+"""The fork server (experiments/forkserver.py): robots forked from a pre-imported parent are
+still separate processes, each in its own session with its own log, their exit statuses are the
+runner's to see (a crash is -SIGKILL), and no way of ending a run leaves one behind."""
+
+import json
+import os
+import signal
+import threading
+
+import psutil
+import pytest
+
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments import forkserver, runner
+from swarm_emulator.netmodel import session
+from swarm_emulator.supervisor.records import read_summary
+from helpers import NEVER_CONVERGES, run_in_background, run_started, wait_for
+
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
+
+
+def recorded(run_dir):
+    """Every process in pids.json but the runner (this test process), as psutil remembers it
+    (with its start time, so a recycled pid is not mistaken for it)."""
+    pids = json.loads((run_dir / "pids.json").read_text())
+    return pids, {name: psutil.Process(pid) for name, pid in pids.items() if name != "runner"}
+
+
+def assert_all_gone(procs, timeout=20):
+    gone, alive = psutil.wait_procs(list(procs), timeout=timeout)
+    assert not alive, [(p.pid, p.cmdline()) for p in alive]
+
+
+@pytest.fixture
+def handles(monkeypatch):
+    """robot id -> the Forked handle the runner holds, for the runs of this test."""
+    made = {}
+    spawn = forkserver.ForkServer.spawn
+
+    def keep(self, argv, log, timeout=10.0):
+        h = spawn(self, argv, log, timeout)
+        made[int(argv[argv.index("--id") + 1])] = h
+        return h
+
+    monkeypatch.setattr(forkserver.ForkServer, "spawn", keep)
+    return made
+
+
+def test_a_run_forks_its_robots_as_processes_of_their_own(tmp_path, handles):
+    out = tmp_path / "run"
+    cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=5", NEVER_CONVERGES,
+                        'failures=[{at_s = 2.5, robots = [1], mode = "crash"}]'])
+    thread, error = run_in_background(cfg, out)
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        pids, procs = recorded(out)
+        server = pids["fork server"]
+        robots = {i: pids[f"robot {i}"] for i in range(4)}
+        assert len({os.getpid(), server, *robots.values()}) == 6  # all different
+        for i, pid in robots.items():
+            p = procs[f"robot {i}"]
+            assert p.is_running() and p.ppid() == server  # forked by the server, not spawned by us
+            assert os.getsid(pid) == pid and os.getpgid(pid) == pid  # its own session and group
+            assert handles[i].pid == pid
+            assert (out / "logs" / f"robot-{i}.log").exists()
+        assert os.getsid(server) == server  # the server too: Ctrl-C reaches only the runner
+    finally:
+        thread.join(timeout=120)
+    assert not thread.is_alive() and not error, error
+    s = read_summary(out)
+    # the runner saw robot 1's SIGKILL as what the crash injection explains, and no other exit
+    assert [(f["robot"], f["mode"]) for f in s["failures"]] == [(1, "crash")]
+    assert s["alive"] == [0, 2, 3] and s["failed"] is None
+    assert handles[1].returncode == -signal.SIGKILL
+    assert [handles[i].returncode for i in (0, 2, 3)] == [0, 0, 0]  # the stop command
+    assert_all_gone(procs.values())
+
+
+def test_stopping_a_forked_run_leaves_nothing_behind(tmp_path):
+    out, stop, raised = tmp_path / "run", threading.Event(), []
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
+
+    def go():
+        try:
+            runner.run(cfg, out, stop=stop)
+        except KeyboardInterrupt:  # what Ctrl-C raises in the runner
+            raised.append(True)
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        _, procs = recorded(out)
+        assert len(procs) == 6  # router, supervisor, fork server, 3 robots
+    finally:
+        stop.set()
+        thread.join(timeout=60)
+    assert raised and not thread.is_alive()
+    assert read_summary(out)["interrupted"]
+    assert_all_gone(procs.values(), timeout=10)
+
+
+def test_a_killed_fork_server_fails_the_run_and_takes_its_robots(tmp_path):
+    out = tmp_path / "run"
+    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
+    thread, error = run_in_background(cfg, out)
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        pids, procs = recorded(out)
+        os.kill(pids["fork server"], signal.SIGKILL)
+        # each robot had PR_SET_PDEATHSIG: it gets SIGTERM and exits cleanly at once
+        assert_all_gone([procs[f"robot {i}"] for i in range(3)], timeout=10)
+    finally:
+        thread.join(timeout=60)
+    assert not thread.is_alive()
+    assert error["e"].startswith(f"fork server (pid {pids['fork server']}) exited unexpectedly with status -9")
+    assert_all_gone(procs.values())
+
+
+def test_the_fork_server_reports_each_robot_s_exit_status(tmp_path):
+    conf = tmp_path / "c.toml"
+    C.save(C.load(None, ["swarm.n_robots=2", "run.connect_timeout_s=1"]), conf)
+    slow = tmp_path / "slow.toml"  # waits 60 s for a router that is not there
+    C.save(C.load(None, ["swarm.n_robots=2", "run.connect_timeout_s=60"]), slow)
+    nowhere = f"tcp/127.0.0.1:{session.free_port()}"
+
+    def agent(i, config=conf):
+        return ["agent", "--id", str(i), "--run", "x", "--connect", nowhere, "--config", str(config)]
+
+    server = forkserver.ForkServer(tmp_path / "server.log")
+    try:
+        server.wait_up()
+        assert server.info["threads"] <= 2  # numpy's OpenBLAS pool at most; no zenoh thread
+        bad_id = server.spawn(agent(7), tmp_path / "bad-id.log")
+        bad_arg = server.spawn(["agent", "--no-such-option"], tmp_path / "bad-arg.log")
+        unreachable = server.spawn(agent(1), tmp_path / "unreachable.log")
+        waiting = server.spawn(agent(0, slow), tmp_path / "waiting.log")
+        left = server.spawn(agent(1, slow), tmp_path / "left.log")
+        assert len({bad_id.pid, bad_arg.pid, unreachable.pid, waiting.pid, left.pid}) == 5
+        assert bad_id.wait(timeout=30) == 2 and "--id must be in [0, 2)" in (tmp_path / "bad-id.log").read_text()
+        assert bad_arg.wait(timeout=30) == 2 and "arguments are required" in (tmp_path / "bad-arg.log").read_text()
+        # as `swarm agent` says it: one line, status 1
+        assert unreachable.wait(timeout=30) == 1
+        line = (tmp_path / "unreachable.log").read_text().strip()
+        assert "\n" not in line and line.startswith(f"robot 1: cannot reach a router at {nowhere} within 1 s")
+        assert os.getsid(waiting.pid) == waiting.pid and waiting.poll() is None
+        waiting.kill()  # to its group, through the server
+        assert waiting.wait(timeout=10) == -signal.SIGKILL
+        proc = psutil.Process(left.pid)
+    finally:
+        server.close()  # ends the robot still waiting (SIGTERM, then SIGKILL after its grace)
+    assert server.proc.returncode == 0
+    assert left.poll() is not None and not proc.is_running()
+
+
+@pytest.mark.parametrize("how", ["spawn", "fallback"])
+def test_robots_started_with_subprocess(tmp_path, monkeypatch, capfd, how):
+    """run.robot_start = "spawn", or a fork server that does not come up: the robots are
+    children of the runner, as before the fork server, and the run is the same."""
+    overrides = ["swarm.n_robots=2", "run.duration_s=2", NEVER_CONVERGES]
+    if how == "spawn":
+        overrides.append('run.robot_start="spawn"')
+    else:
+        def broken(self, timeout=0):
+            self.close()
+            raise forkserver.ForkServerError("the fork server did not start (test)")
+        monkeypatch.setattr(forkserver.ForkServer, "wait_up", broken)
+    out = tmp_path / "run"
+    thread, error = run_in_background(C.load(None, overrides), out)
+    try:
+        wait_for(run_started(out), 60, "the run to start")
+        pids, procs = recorded(out)
+        assert "fork server" not in pids
+        assert all(procs[f"robot {i}"].ppid() == os.getpid() for i in range(2))
+    finally:
+        thread.join(timeout=60)
+    assert not error, error
+    assert read_summary(out)["alive"] == [0, 1]
+    said = capfd.readouterr().err
+    assert ("starting each robot with subprocess" in said) == (how == "fallback")
