@@ -60,6 +60,16 @@ COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # instead of the router falling behind and every robot's watchdog firing at once. An idle
 # machine runs everyone as before (niceness only shares out what is contended).
 NICENESS = 5
+_niced = False  # this process has lowered its priority (lower_priority)
+
+
+def lower_priority() -> None:
+    """Lower this process's priority by NICENESS, once (a forked robot does it first thing,
+    before its start-up competes with the fork server's next forks; main does it again)."""
+    global _niced
+    if not _niced:
+        os.nice(NICENESS)
+        _niced = True
 
 
 def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None,
@@ -74,7 +84,7 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
         return 2
     stop = session.stop_on_signals()
     control.tune_allocator()
-    os.nice(NICENESS)
+    lower_priority()
     z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}", auth)
     if z is None:
         return 1

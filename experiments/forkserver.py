@@ -32,6 +32,7 @@ outright takes its robots with it (they exit cleanly, as on Ctrl-C).
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import selectors
@@ -209,6 +210,9 @@ def _child(parser, argv: list[str], log: str, parent: int, ready_w: int, close: 
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
     os.close(null)
+    from swarm_emulator.agent import robot
+
+    robot.lower_priority()  # before its start-up competes with the server's next forks
 
     def ready() -> None:
         try:
@@ -261,7 +265,11 @@ def serve() -> int:
     from swarm_emulator.experiments import cli, config  # noqa: F401
     from swarm_emulator.netmodel import security  # noqa: F401
 
-    return Server(cli.build_parser()).serve()
+    parser = cli.build_parser()
+    # what is imported stays out of the collections of the children: they neither scan nor copy
+    # it (start-up measured the same with or without: no collection ran before "ready")
+    gc.freeze()
+    return Server(parser).serve()
 
 
 # ---- the runner's side -------------------------------------------------------------------------
