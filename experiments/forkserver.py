@@ -399,8 +399,11 @@ class ForkServer:
         self._up.set()
 
     def _send(self, **req) -> bool:
+        return self._write(json.dumps(req) + "\n")
+
+    def _write(self, text: str) -> bool:
         try:
-            self.proc.stdin.write((json.dumps(req) + "\n").encode())
+            self.proc.stdin.write(text.encode())
             self.proc.stdin.flush()
             return True
         except (OSError, ValueError):  # gone, or closed
@@ -408,20 +411,32 @@ class ForkServer:
 
     def spawn(self, argv: list[str], log: Path, timeout: float = 10.0) -> Forked:
         """Fork ``swarm agent ARGV`` (``argv`` without the program) logging to ``log``."""
-        with open(log, "wb"):
-            pass  # created (emptied) here, as the spawn path does, so a failure to create is ours
-        handle = Forked(self, argv)
-        done, result = threading.Event(), []
+        return self.spawn_many([(argv, log)], timeout)[0]
+
+    def spawn_many(self, requests: list[tuple[list[str], Path]], timeout: float = 10.0) -> list[Forked]:
+        """Fork one robot per ``(argv, log)``: the requests go out together and the answers
+        are awaited together (one round trip per robot cost 30 ms on a loaded machine, where
+        each of the two processes waits for a core). Raises :class:`ForkServerError` when an
+        answer does not come within ``timeout`` seconds of the one before."""
+        pending = []
+        for argv, log in requests:
+            with open(log, "wb"):
+                pass  # created (emptied) here, as the spawn path does, so a failure to create is ours
+            pending.append((Forked(self, argv), threading.Event(), [], log))
         with self._lock:
             if self.dead:
                 raise ForkServerError("the fork server has exited")
-            self._seq += 1
-            self._pending[self._seq] = (handle, done, result)
-            seq = self._seq
-        if not self._send(op="spawn", seq=seq, argv=argv, log=str(log)) or not done.wait(timeout) or result:
-            raise ForkServerError(f"the fork server could not fork {' '.join(argv)}: "
-                                  f"{result[0] if result else 'no answer'}")
-        return handle
+            lines = []
+            for handle, done, result, log in pending:
+                self._seq += 1
+                self._pending[self._seq] = (handle, done, result)
+                lines.append(json.dumps({"op": "spawn", "seq": self._seq, "argv": handle.args, "log": str(log)}))
+        sent = self._write("\n".join(lines) + "\n")
+        for handle, done, result, _ in pending:  # each answer within ``timeout`` of the last
+            if not sent or not done.wait(timeout) or result:
+                raise ForkServerError(f"the fork server could not fork {' '.join(handle.args)}: "
+                                      f"{result[0] if result else 'no answer'}")
+        return [handle for handle, *_ in pending]
 
     def signal(self, pid: int, sig: int) -> None:
         if not self._send(op="signal", pid=pid, sig=int(sig)):
@@ -449,22 +464,26 @@ class ForkServer:
 
 
 def pace(server: ForkServer, robots: list[Forked], window: int, check=lambda: None,
-         stall_s: float = 10.0) -> None:
-    """Wait until fewer than ``window`` robots (0: no limit) are starting, i.e. forked but neither
-    ready (their token declared) nor exited; ``check()`` is called while waiting (it raises to
-    abort). A start that made no progress for ``stall_s`` seconds stops the wait: the robots
-    then start anyway, and the supervisor's start-up timeout decides."""
+         stall_s: float = 10.0) -> int | None:
+    """How many robots may be forked now (None: any number, ``window`` 0): wait until fewer
+    than ``window`` are starting, i.e. forked but neither ready (their token declared) nor
+    exited, calling ``check()`` (it raises to abort) while waiting. A start that made no
+    progress for ``stall_s`` seconds ends the wait with one: the robots then start anyway, one
+    at a time, and the supervisor's start-up timeout decides."""
     if window <= 0:
-        return
+        return None
     since = time.monotonic()
-    starting = sum(1 for r in robots if not r.ready and r.returncode is None)
-    while starting >= window and time.monotonic() - since < stall_s and not server.dead:
+    starting = sum(1 for r in robots if not r.ready and r.poll() is None)
+    while starting >= window:
+        if time.monotonic() - since > stall_s or server.dead:
+            return 1
         check()
         server.wait_changed(0.05)
         now_starting = sum(1 for r in robots if not r.ready and r.poll() is None)
         if now_starting < starting:
             since = time.monotonic()
         starting = now_starting
+    return window - starting
 
 
 def _last_line(path: Path) -> str:

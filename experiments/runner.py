@@ -270,20 +270,27 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
         if server is not None:
             _wait_for_line(supervisor.log, UP_LINE.encode(), cfg.run.connect_timeout_s + 30.0, check)
-        robots = []
-        for i in range(cfg.swarm.n_robots):  # each one joins ``children`` as soon as it exists
-            args = ["agent", "--id", str(i), "--run", run_id, "--connect", endpoints[i % len(endpoints)],
-                    "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])]
-            log = run_dir / "logs" / f"robot-{i}.log"
+        def agent(i: int) -> tuple[list[str], Path]:
+            return (["agent", "--id", str(i), "--run", run_id, "--connect", endpoints[i % len(endpoints)],
+                     "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])],
+                    run_dir / "logs" / f"robot-{i}.log")
+
+        robots: list[Child] = []
+        n = cfg.swarm.n_robots
+        while len(robots) < n:  # each one joins ``children`` as soon as it exists
             if server is None:
-                robots.append(_spawn(f"robot {i}", _swarm(*args), log))
+                args, log = agent(len(robots))
+                new = [_spawn(f"robot {len(robots)}", _swarm(*args), log)]
             else:
-                forkserver.pace(server, [r.proc for r in robots], cfg.run.start_window, check)
+                free = forkserver.pace(server, [r.proc for r in robots], cfg.run.start_window, check)
+                ids = range(len(robots), n if free is None else min(n, len(robots) + free))
                 try:
-                    robots.append(Child(f"robot {i}", server.spawn(args, log), log))
+                    handles = server.spawn_many([agent(i) for i in ids])
                 except forkserver.ForkServerError as exc:
-                    raise RunError(f"robot {i}: {exc} (log: {server.log})") from None
-            children.append(robots[-1])
+                    raise RunError(f"robots {ids.start}-{ids.stop - 1}: {exc} (log: {server.log})") from None
+                new = [Child(f"robot {i}", h, agent(i)[1]) for i, h in zip(ids, handles)]
+            robots += new
+            children.extend(new)
             _record_pids(run_dir, children)
         limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
         while supervisor.proc.poll() is None:

@@ -35,14 +35,14 @@ def assert_all_gone(procs, timeout=20):
 def handles(monkeypatch):
     """robot id -> the Forked handle the runner holds, for the runs of this test."""
     made = {}
-    spawn = forkserver.ForkServer.spawn
+    spawn = forkserver.ForkServer.spawn_many
 
-    def keep(self, argv, log, timeout=10.0):
-        h = spawn(self, argv, log, timeout)
-        made[int(argv[argv.index("--id") + 1])] = h
-        return h
+    def keep(self, requests, timeout=10.0):
+        hs = spawn(self, requests, timeout)
+        made.update({int(h.args[h.args.index("--id") + 1]): h for h in hs})
+        return hs
 
-    monkeypatch.setattr(forkserver.ForkServer, "spawn", keep)
+    monkeypatch.setattr(forkserver.ForkServer, "spawn_many", keep)
     return made
 
 
