@@ -270,6 +270,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
         if server is not None:
             _wait_for_line(supervisor.log, UP_LINE.encode(), cfg.run.connect_timeout_s + 30.0, check)
+
         def agent(i: int) -> tuple[list[str], Path]:
             return (["agent", "--id", str(i), "--run", run_id, "--connect", endpoints[i % len(endpoints)],
                      "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])],
