@@ -59,13 +59,23 @@ def _threads() -> int:
         return -1
 
 
-def _set_pdeathsig(sig: int) -> None:
-    """Linux: have the kernel send ``sig`` to this process when its parent dies."""
+def _prctl(option: int, arg) -> None:
     try:
         import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, sig, 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(option, arg, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux, not glibc
         pass
+
+
+def _set_pdeathsig(sig: int) -> None:
+    """Linux: have the kernel send ``sig`` to this process when its parent dies."""
+    _prctl(1, sig)  # PR_SET_PDEATHSIG
+
+
+def _set_name(name: str) -> None:
+    """Linux: the process's name as ps -o comm and top show it (its command line stays the fork
+    server's; pids.json says which pid is which robot)."""
+    _prctl(15, name.encode()[:15])  # PR_SET_NAME
 
 
 class Server:
@@ -224,6 +234,8 @@ def _child(parser, argv: list[str], log: str, parent: int, ready_w: int, close: 
     from swarm_emulator.experiments import cli
 
     args = parser.parse_args(argv)
+    if getattr(args, "id", None) is not None:
+        _set_name(f"robot {args.id}")
     args.ready = ready
     return cli.dispatch(args)
 

@@ -4,6 +4,7 @@ Waits are on events (a router's "listening" line, liveliness tokens, process exi
 fixed sleeps. After every test no process started by it may remain.
 """
 
+import json
 import math
 import os
 import signal
@@ -453,22 +454,16 @@ def test_a_robot_that_dies_unasked_is_recorded_as_lost(tmp_path):
     assert (m["n_alive"] == np.where(m["t"] >= lost["t"] - 1e-6, 2, 3)).all()
 
 
-def is_robot(proc: psutil.Process, i: int) -> bool:
-    """``proc`` runs ``swarm agent --id i``."""
-    try:
-        argv = proc.cmdline()
-    except psutil.Error:  # gone meanwhile
-        return False
-    return "agent" in argv and "--id" in argv and argv[argv.index("--id") + 1] == str(i)
-
-
 def test_a_robot_that_dies_unasked_fails_the_run_and_is_named(tmp_path):
     cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
     out = tmp_path / "emu"
     thread, error = run_in_background(cfg, out)
     try:
         wait_for(run_started(out), 60, "the run to start")
-        (victim,) = [p for p in psutil.Process().children(recursive=True) if is_robot(p, 1)]
+        # a forked robot's command line is its fork server's: pids.json says which one it is
+        pid = json.loads((out / "pids.json").read_text())["robot 1"]
+        (victim,) = [p for p in psutil.Process().children(recursive=True) if p.pid == pid]
+        assert victim.name() == "robot 1"
         os.kill(victim.pid, signal.SIGKILL)
     finally:
         thread.join(timeout=60)
