@@ -5,16 +5,16 @@ runner's to see (a crash is -SIGKILL), and no way of ending a run leaves one beh
 import json
 import os
 import signal
-import threading
 
 import psutil
 import pytest
 
 from swarm_emulator.experiments import config as C
-from swarm_emulator.experiments import forkserver, runner
+from swarm_emulator.experiments import forkserver
+from swarm_emulator.experiments.pytest_plugin import SwarmError
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import read_summary
-from helpers import NEVER_CONVERGES, run_in_background, run_started, wait_for
+from helpers import NEVER_CONVERGES
 
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("no_process_left_behind")]
 
@@ -46,28 +46,24 @@ def handles(monkeypatch):
     return made
 
 
-def test_a_run_forks_its_robots_as_processes_of_their_own(tmp_path, handles):
-    out = tmp_path / "run"
+def test_a_run_forks_its_robots_as_processes_of_their_own(swarm, handles):
     cfg = C.load(None, ["swarm.n_robots=4", "run.duration_s=5", NEVER_CONVERGES,
                         'failures=[{at_s = 2.5, robots = [1], mode = "crash"}]'])
-    thread, error = run_in_background(cfg, out)
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        pids, procs = recorded(out)
-        server = pids["fork server"]
-        robots = {i: pids[f"robot {i}"] for i in range(4)}
-        assert len({os.getpid(), server, *robots.values()}) == 6  # all different
-        for i, pid in robots.items():
-            p = procs[f"robot {i}"]
-            assert p.is_running() and p.ppid() == server  # forked by the server, not spawned by us
-            assert os.getsid(pid) == pid and os.getpgid(pid) == pid  # its own session and group
-            assert handles[i].pid == pid
-            assert (out / "logs" / f"robot-{i}.log").exists()
-        assert os.getsid(server) == server  # the server too: Ctrl-C reaches only the runner
-    finally:
-        thread.join(timeout=120)
-    assert not thread.is_alive() and not error, error
-    s = read_summary(out)
+    run = swarm(cfg)
+    out = run.run_dir
+    run.wait_samples(3, timeout=60)
+    pids, procs = recorded(out)
+    server = pids["fork server"]
+    robots = {i: pids[f"robot {i}"] for i in range(4)}
+    assert len({os.getpid(), server, *robots.values()}) == 6  # all different
+    for i, pid in robots.items():
+        p = procs[f"robot {i}"]
+        assert p.is_running() and p.ppid() == server  # forked by the server, not spawned by us
+        assert os.getsid(pid) == pid and os.getpgid(pid) == pid  # its own session and group
+        assert handles[i].pid == pid
+        assert (out / "logs" / f"robot-{i}.log").exists()
+    assert os.getsid(server) == server  # the server too: Ctrl-C reaches only the runner
+    s = run.result(timeout=120).summary
     # the runner saw robot 1's SIGKILL as what the crash injection explains, and no other exit
     assert [(f["robot"], f["mode"]) for f in s["failures"]] == [(1, "crash")]
     assert s["alive"] == [0, 2, 3] and s["failed"] is None
@@ -76,44 +72,27 @@ def test_a_run_forks_its_robots_as_processes_of_their_own(tmp_path, handles):
     assert_all_gone(procs.values())
 
 
-def test_stopping_a_forked_run_leaves_nothing_behind(tmp_path):
-    out, stop, raised = tmp_path / "run", threading.Event(), []
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
-
-    def go():
-        try:
-            runner.run(cfg, out, stop=stop)
-        except KeyboardInterrupt:  # what Ctrl-C raises in the runner
-            raised.append(True)
-
-    thread = threading.Thread(target=go)
-    thread.start()
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        _, procs = recorded(out)
-        assert len(procs) == 6  # router, supervisor, fork server, 3 robots
-    finally:
-        stop.set()
-        thread.join(timeout=60)
-    assert raised and not thread.is_alive()
-    assert read_summary(out)["interrupted"]
+def test_stopping_a_forked_run_leaves_nothing_behind(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES]))
+    run.wait_samples(3, timeout=60)
+    _, procs = recorded(run.run_dir)
+    assert len(procs) == 5  # supervisor, fork server, 3 robots (the fixture's router apart)
+    run.stop()  # as Ctrl-C stops the runner
+    assert read_summary(run.run_dir)["interrupted"]
     assert_all_gone(procs.values(), timeout=10)
 
 
-def test_a_killed_fork_server_fails_the_run_and_takes_its_robots(tmp_path):
-    out = tmp_path / "run"
-    cfg = C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES])
-    thread, error = run_in_background(cfg, out)
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        pids, procs = recorded(out)
-        os.kill(pids["fork server"], signal.SIGKILL)
-        # each robot had PR_SET_PDEATHSIG: it gets SIGTERM and exits cleanly at once
-        assert_all_gone([procs[f"robot {i}"] for i in range(3)], timeout=10)
-    finally:
-        thread.join(timeout=60)
-    assert not thread.is_alive()
-    assert error["e"].startswith(f"fork server (pid {pids['fork server']}) exited unexpectedly with status -9")
+def test_a_killed_fork_server_fails_the_run_and_takes_its_robots(swarm):
+    run = swarm(C.load(None, ["swarm.n_robots=3", "run.duration_s=60", NEVER_CONVERGES]))
+    run.wait_samples(3, timeout=60)
+    pids, procs = recorded(run.run_dir)
+    os.kill(pids["fork server"], signal.SIGKILL)
+    # each robot had PR_SET_PDEATHSIG: it gets SIGTERM and exits cleanly at once
+    assert_all_gone([procs[f"robot {i}"] for i in range(3)], timeout=10)
+    with pytest.raises(SwarmError) as failed:
+        run.result(timeout=60)
+    assert str(failed.value).startswith(f"the run failed: fork server (pid {pids['fork server']}) "
+                                        "exited unexpectedly with status -9")
     assert_all_gone(procs.values())
 
 
@@ -154,7 +133,7 @@ def test_the_fork_server_reports_each_robot_s_exit_status(tmp_path):
 
 
 @pytest.mark.parametrize("how", ["spawn", "fallback"])
-def test_robots_started_with_subprocess(tmp_path, monkeypatch, capfd, how):
+def test_robots_started_with_subprocess(swarm, monkeypatch, capfd, how):
     """run.robot_start = "spawn", or a fork server that does not come up: the robots are
     children of the runner, as before the fork server, and the run is the same."""
     overrides = ["swarm.n_robots=2", "run.duration_s=2", NEVER_CONVERGES]
@@ -165,16 +144,11 @@ def test_robots_started_with_subprocess(tmp_path, monkeypatch, capfd, how):
             self.close()
             raise forkserver.ForkServerError("the fork server did not start (test)")
         monkeypatch.setattr(forkserver.ForkServer, "wait_up", broken)
-    out = tmp_path / "run"
-    thread, error = run_in_background(C.load(None, overrides), out)
-    try:
-        wait_for(run_started(out), 60, "the run to start")
-        pids, procs = recorded(out)
-        assert "fork server" not in pids
-        assert all(procs[f"robot {i}"].ppid() == os.getpid() for i in range(2))
-    finally:
-        thread.join(timeout=60)
-    assert not error, error
-    assert read_summary(out)["alive"] == [0, 1]
+    run = swarm(C.load(None, overrides))
+    run.wait_samples(2, timeout=60)
+    pids, procs = recorded(run.run_dir)
+    assert "fork server" not in pids
+    assert all(procs[f"robot {i}"].ppid() == os.getpid() for i in range(2))
+    assert run.result(timeout=60).summary["alive"] == [0, 1]
     said = capfd.readouterr().err
     assert ("starting each robot with subprocess" in said) == (how == "fallback")
