@@ -37,7 +37,8 @@ on that router) and ``config`` (the resolved scenario), and:
   an empty cell). After ``wait_started`` the robots are up, but a test that needs some of the
   run measured (a trajectory before a fault it then causes, say) waits for samples;
 * ``pids()``: the pids of the run's processes by name, ``"supervisor"``, ``"robot 0"``...,
-  ``"relay 0"``... as the runner records them in pids.json, and ``"router"`` for the router
+  ``"relay 0"``..., ``"fork server"`` (the robots' parent) as the runner records them in
+  pids.json, and ``"router"`` for the router
   the handle started (none with ``connect``); the processes started so far, all of them once
   ``wait_started`` returned. pids.json's ``"runner"`` is the test's own process (the runner is
   a thread of it) and is left out. For faults the supervisor has no command for, a signal

@@ -226,14 +226,14 @@ def test_a_graph_topology_without_reordering(swarm, zenoh_router):
                         "swarm.n_robots=3", "run.duration_s=3"])
     latest: dict[int, wire.Truth] = {}
 
-    def keep(sample):
+    def keep(sample):  # the newest telemetry with counters (they ride along once a second)
         m = wire.decode_truth(sample.payload.to_bytes(), cfg.swarm.n_robots)
-        if m is not None and (m.id not in latest or m.seq > latest[m.id].seq):
+        if m is not None and m.counters and (m.id not in latest or m.seq > latest[m.id].seq):
             latest[m.id] = m
 
     with zenoh.open(session.config("client", connect=[zenoh_router])) as z:
-        # subscribed as the run starts (its robots are processes yet to start): only the last
-        # telemetry of each robot is kept, its counters of the whole run
+        # subscribed as the run starts (its robots are processes yet to start): the counters
+        # are cumulative, so the newest that came in are those of (nearly) the whole run
         run = swarm(cfg, connect=zenoh_router)
         sub = z.declare_subscriber(session.Keys(run.run_id).truth_all, keep)
         try:

@@ -88,8 +88,8 @@ def test_a_robot_killed_by_its_pid_fails_the_run_and_is_named(swarm):
         run.wait_samples(0)
     run.wait_started(timeout=60)
     pids = run.pids()  # every process of the run, the router the handle started too; not this one
-    assert sorted(pids) == ["robot 0", "robot 1", "robot 2", "router", "supervisor"]
-    assert os.getpid() not in pids.values() and len(set(pids.values())) == 5
+    assert sorted(pids) == ["fork server", "robot 0", "robot 1", "robot 2", "router", "supervisor"]
+    assert os.getpid() not in pids.values() and len(set(pids.values())) == 6
     third = run.wait_samples(3, timeout=60)
     assert list(third) == list(METRICS_COLUMNS) and third["n_alive"] == 3.0
     with open(run.run_dir / "metrics.csv", newline="") as fh:  # the third row, whatever came since
@@ -116,7 +116,7 @@ def test_a_failed_run_says_why_at_once(swarm, zenoh_router):
     with pytest.raises(SwarmError, match="^1 sample of the run .*: the run ended first .it failed: supervisor"):
         run.wait_samples(1)
     # on a router of the test's: no "router" among the run's processes
-    assert sorted(run.pids()) == ["robot 0", "robot 1", "robot 2", "supervisor"]
+    assert sorted(run.pids()) == ["fork server", "robot 0", "robot 1", "robot 2", "supervisor"]
 
 
 def test_a_process_left_running_is_reported_and_killed(no_process_left_behind):
