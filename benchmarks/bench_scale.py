@@ -1,7 +1,7 @@
 """How the multi-process emulator scales with the number of robot processes, next to raw zenoh.
 
     python benchmarks/bench_scale.py [--sizes 10,30,50,100,150,200] [--ranges full,0.3]
-                                     [--extra 200@0.2] [--transports relay]
+                                     [--extra 200@0.2] [--transports auto]
                                      [--duration 20] [--out DIR] [--no-floor]
 
 Each cell is a real ``swarm run`` (its own router, the supervisor, one process per robot, all on
@@ -14,12 +14,20 @@ long over. Per cell it prints
 * the late-tick fraction (ticks that started after their deadline, over all ticks of all robots),
 * the measured pose delay (mean, p50, p99) on the ideal link: transport, router, polling, load,
 * CPU of a robot process (mean, in % of one core), its RSS, the supervisor's and the router's CPU,
-* the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive.
+* the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive;
+* the run's own verdict on itself (``supervisor.fidelity``): the intrinsic delay (measured
+  beyond the configured, here none) and ``ok`` or ``degraded``.
 
-Each cell runs once per transport of ``--transports``: ``relay`` (the default; ``swarm run
---relay``: a slot's poses in one message, ``netmodel.relay``; the relay's CPU is printed next to
-the router's) and ``direct`` (``swarm run``: each pose its own zenoh message to every robot that
-subscribes to it). One transport takes about 9 minutes, both about 18.
+Each cell runs once per transport of ``--transports``: ``auto`` (the default: ``swarm run``
+with no flag, which relays from ``netmodel.settings.AUTO_RELAY_FROM`` robots on), ``relay``
+(``--relay``: a slot's poses in one message, ``netmodel.relay``; the relay's CPU is printed next
+to the router's) and ``direct`` (``network.transport = "direct"``: each pose its own zenoh
+message to every robot that subscribes to it). One transport takes about 9 minutes.
+
+Machines of this kind differ 2-3x in speed from one session to the next, so the benchmark first
+times a stated reference, one robot's Voronoi step (``control.robot_control``, 10 neighbours,
+uniform density, 100^2) as a median of 400 calls, and prints it above the table: tables of two
+machines compare through it.
 
 Once a size fails for a topology, the larger sizes of that topology are not run (each would
 spend its start-up timeout collapsing); the ``--extra`` cells always are.
@@ -44,10 +52,14 @@ import sys
 import tempfile
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import msgpack
+import numpy as np
 
+from swarm_emulator.agent import control
+from swarm_emulator.agent.density import Grid, Uniform
 from swarm_emulator.netmodel import session
 
 SCENARIO = ['control.law="voronoi"', "control.gain=4.0", 'environment.density="uniform"',
@@ -125,13 +137,15 @@ class ProcSampler(threading.Thread):
 
 # ---- one emulator cell -------------------------------------------------------------------------
 
-def emulator_cell(out: Path, n: int, rng: float | None, duration: float, relay: bool) -> dict:
-    run_dir = out / f"run-{n}-{'full' if rng is None else f'r{rng:g}'}{'-relay' if relay else ''}"
+def emulator_cell(out: Path, n: int, rng: float | None, duration: float, transport: str) -> dict:
+    run_dir = out / f"run-{n}-{'full' if rng is None else f'r{rng:g}'}-{transport}"
     sets = SCENARIO + [f"swarm.n_robots={n}", f"run.duration_s={duration:g}"]
     if rng is not None:
         sets.append(f"network.range={rng:g}")
+    if transport == "direct":
+        sets.append('network.transport="direct"')
     argv = [sys.executable, "-m", "swarm_emulator.experiments.cli", "run", "--out", str(run_dir),
-            *(["--relay"] if relay else [])]
+            *(["--relay"] if transport == "relay" else [])]
     for s in sets:
         argv += ["--set", s]
     sampler = ProcSampler(run_dir)
@@ -148,9 +162,17 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float, relay: 
     t0 = started + (summary.get("startup_s") or 0.0)
     steady = t0 + duration / 2
     robots = sampler.cpu_share("robot ", steady)
+    fidelity = summary.get("fidelity") or {}
+    fig = fidelity.get("figures", {})
+    chosen = "?"
+    if (run_dir / "config.toml").exists():  # the transport the run resolved (auto: by its size)
+        chosen = tomllib.loads((run_dir / "config.toml").read_text())["network"]["transport"]
     row = {
         "n": n, "topology": "full" if rng is None else f"range {rng:g}", "status": rc,
-        "transport": "relay" if relay else "direct",
+        "transport": transport if transport == chosen else f"{transport}: {chosen}",
+        "intrinsic_mean_ms": fig.get("intrinsic_delay_mean_ms"),
+        "intrinsic_p99_ms": fig.get("intrinsic_delay_p99_ms"),
+        "fidelity": fidelity.get("verdict", "-"),
         "completed": rc == 0 and len(summary.get("alive", [])) == n,
         "late": summary.get("late_ticks", 0) / max(1, summary.get("ticks", 0)),
         "delay_mean_ms": summary.get("delay_mean_ms"), "delay_p50_ms": summary.get("delay_p50_ms"),
@@ -231,6 +253,20 @@ def floor_cell(out: Path, n: int, duration: float) -> dict:
 
 # ---- the report --------------------------------------------------------------------------------
 
+def reference_step_us(calls: int = 400) -> float:
+    """The machine's speed on one stated workload: the median time (us) of one robot's
+    Voronoi step with 10 neighbours on a uniform density at 100^2, over 8 random layouts."""
+    law, grid = control.Law("voronoi", alpha=-math.inf, gain=4.0), Grid(100, Uniform())
+    layouts = [control.initial_positions(11, seed, "random") for seed in range(8)]
+    times = []
+    for k in range(calls):
+        P = layouts[k % len(layouts)]
+        start = time.perf_counter()
+        control.robot_control(P[0], P[1:], law, grid)
+        times.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(times)
+
+
 def _f(x, fmt: str) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
 
@@ -240,8 +276,9 @@ def main() -> None:
     parser.add_argument("--sizes", default="10,30,50,100,150,200", help="robot counts (comma-separated)")
     parser.add_argument("--ranges", default="full,0.3", help="'full' and/or network.range values")
     parser.add_argument("--extra", default="200@0.2", help="more cells N@RANGE, comma-separated ('' for none)")
-    parser.add_argument("--transports", default="relay",
-                        help="'direct' (every pose its own message) and/or 'relay' (swarm run --relay)")
+    parser.add_argument("--transports", default="auto",
+                        help="'auto' (no flag: the run chooses), 'direct' (every pose its own "
+                             "message) and/or 'relay' (swarm run --relay)")
     parser.add_argument("--duration", type=float, default=20.0, help="run time of each cell, seconds")
     parser.add_argument("--floor-duration", type=float, default=8.0, help="measured seconds of each floor cell")
     parser.add_argument("--no-floor", action="store_true", help="skip the raw zenoh floor")
@@ -260,30 +297,35 @@ def main() -> None:
     extra = [(int(x.split("@")[0]), float(x.split("@")[1]), t)
              for t in transports for x in args.extra.split(",") if x]
     cells += extra
+    print(f"reference: one robot's Voronoi step (10 neighbours, uniform, 100^2) = "
+          f"{reference_step_us():.0f} us (median of 400)\n")
     floors = {} if args.no_floor else {
         n: floor_cell(out, n, args.floor_duration) for n in sorted({n for n, r, _ in cells if r is None})}
     print("| transport | robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "
-          "| ratio | received per robot /s | robot CPU % (RSS MB) | supervisor CPU % | router (relay) CPU % | start-up s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| ratio | received per robot /s | robot CPU % (RSS MB) | supervisor CPU % | router (relay) CPU % | start-up s "
+          "| intrinsic delay mean / p99 ms | fidelity |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     collapsed: dict[tuple, int] = {}  # (topology, transport) -> the size at which it failed
     for n, rng, transport in cells:
         if (rng, transport) in collapsed and n > collapsed[rng, transport] and (n, rng, transport) not in extra:
             print(f"| {transport} | {n} | {'full' if rng is None else f'range {rng:g}'} | not run: "
-                  f"{collapsed[rng, transport]} robots already failed | - | - | - | - | - | - | - | - | - |", flush=True)
+                  f"{collapsed[rng, transport]} robots already failed | - | - | - | - | - | - | - | - | - | - | - |",
+                  flush=True)
             continue
-        r = emulator_cell(out, n, rng, args.duration, transport == "relay")
+        r = emulator_cell(out, n, rng, args.duration, transport)
         if not r["completed"]:
             collapsed.setdefault((rng, transport), n)
         fl = floors.get(n) if rng is None else None
         ratio = r["delay_mean_ms"] / fl["mean_ms"] if fl and r["delay_mean_ms"] else None
-        print(f"| {transport} | {n} | {r['topology']} | {'yes' if r['completed'] else 'no: ' + str(r['failed'])} "
+        print(f"| {r['transport']} | {n} | {r['topology']} | {'yes' if r['completed'] else 'no: ' + str(r['failed'])} "
               f"| {100 * r['late']:.2f} % | {_f(r['delay_mean_ms'], '.1f')} / {_f(r['delay_p50_ms'], '.1f')} / "
               f"{_f(r['delay_p99_ms'], '.1f')} | "
               f"{(_f(fl['mean_ms'], '.1f') + ' / ' + _f(fl['p99_ms'], '.1f')) if fl else '-'} | "
               f"{_f(ratio, '.1f')} | {r['received_per_robot_s']:.0f} | {_f(100 * r['robot_cpu'], '.1f')} "
               f"({_f(r['robot_rss_mb'], '.0f')}) | {_f(100 * r['supervisor_cpu'], '.0f')} | "
-              f"{_f(100 * r['router_cpu'], '.0f')}{'' if transport == 'direct' else ' (' + _f(100 * r['relay_cpu'], '.0f') + ')'} "
-              f"| {_f(r['startup_s'], '.1f')} |", flush=True)
+              f"{_f(100 * r['router_cpu'], '.0f')}{' (' + _f(100 * r['relay_cpu'], '.0f') + ')' if 'relay' in r['transport'] else ''} "
+              f"| {_f(r['startup_s'], '.1f')} | {_f(r['intrinsic_mean_ms'], '.1f')} / {_f(r['intrinsic_p99_ms'], '.1f')} "
+              f"| {r['fidelity']} |", flush=True)
     for n, fl in floors.items():
         print(f"\nfloor, {n} bare clients: {100 * fl['received']:.1f} % of puts received, "
               f"client CPU {100 * fl['cpu']:.1f} %", end="")
