@@ -26,8 +26,8 @@ message to every robot that subscribes to it). One transport takes about 9 minut
 
 Machines of this kind differ 2-3x in speed from one session to the next, so the benchmark first
 times a stated reference, one robot's Voronoi step (``control.robot_control``, 10 neighbours,
-uniform density, 100^2) as a median of 400 calls, and prints it above the table: tables of two
-machines compare through it.
+uniform density, 100^2; ``experiments.capacity.reference_step_us``) as a median of 400 calls,
+and prints it above the table: tables of two machines compare through it.
 
 Once a size fails for a topology, the larger sizes of that topology are not run (each would
 spend its start-up timeout collapsing); the ``--extra`` cells always are.
@@ -56,10 +56,8 @@ import tomllib
 from pathlib import Path
 
 import msgpack
-import numpy as np
 
-from swarm_emulator.agent import control
-from swarm_emulator.agent.density import Grid, Uniform
+from swarm_emulator.experiments import capacity
 from swarm_emulator.netmodel import session
 
 SCENARIO = ['control.law="voronoi"', "control.gain=4.0", 'environment.density="uniform"',
@@ -253,20 +251,6 @@ def floor_cell(out: Path, n: int, duration: float) -> dict:
 
 # ---- the report --------------------------------------------------------------------------------
 
-def reference_step_us(calls: int = 400) -> float:
-    """The machine's speed on one stated workload: the median time (us) of one robot's
-    Voronoi step with 10 neighbours on a uniform density at 100^2, over 8 random layouts."""
-    law, grid = control.Law("voronoi", alpha=-math.inf, gain=4.0), Grid(100, Uniform())
-    layouts = [control.initial_positions(11, seed, "random") for seed in range(8)]
-    times = []
-    for k in range(calls):
-        P = layouts[k % len(layouts)]
-        start = time.perf_counter()
-        control.robot_control(P[0], P[1:], law, grid)
-        times.append(time.perf_counter() - start)
-    return 1e6 * statistics.median(times)
-
-
 def _f(x, fmt: str) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
 
@@ -298,7 +282,7 @@ def main() -> None:
              for t in transports for x in args.extra.split(",") if x]
     cells += extra
     print(f"reference: one robot's Voronoi step (10 neighbours, uniform, 100^2) = "
-          f"{reference_step_us():.0f} us (median of 400)\n")
+          f"{capacity.reference_step_us(budget_s=1.0):.0f} us (median of 400)\n")
     floors = {} if args.no_floor else {
         n: floor_cell(out, n, args.floor_duration) for n in sorted({n for n, r, _ in cells if r is None})}
     print("| transport | robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "

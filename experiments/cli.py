@@ -137,7 +137,7 @@ def _check_law(args) -> int:
 
 
 def _run(args) -> int:
-    from swarm_emulator.experiments import figures, runner
+    from swarm_emulator.experiments import capacity, figures, runner
 
     cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
@@ -152,6 +152,8 @@ def _run(args) -> int:
                                      "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
     cfg, relay = runner.transport(cfg, True if args.relay else None)
+    if (too_much := capacity.warning(cfg, relay)) is not None:
+        print(f"swarm run: {too_much}", file=sys.stderr)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}, "
           f"{cfg.network.transport} transport; run directory {run_dir}",

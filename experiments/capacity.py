@@ -1,0 +1,114 @@
+"""Before a run: whether this machine can carry the swarm, from a quick measurement.
+
+A robot process costs, per control tick, a fixed part (its loop, its own pose and telemetry,
+waking up: more for a direct robot, which polls every ``network.poll_ms``), a part per pose it
+takes in (a direct robot receives each pose as a message; a relayed one decodes every robot's
+pose from a few batches) and its law's step. The fixed and per-pose parts are those measured
+on an idle machine of this project's kind (docs/benchmarks.md, 2026-12-13 and 2026-12-16):
+
+* direct: 2.4 ms + 20 us per pose received (10 robots, full topology: 2.9 % of a core at 10 Hz;
+  50: 3.5 %);
+* relayed: 1.0 ms + 4.6 us per robot of the swarm (30 robots: 1.6 %; 100: 1.7 %);
+
+scaled by this machine's speed against that one's on a stated reference (one robot's Voronoi
+step, :data:`REFERENCE_STEP_US` there, timed here in ~40 ms; machines of this kind differ 2-3x
+from one session to the next, which is why); the law's step is the scenario's
+own law timed here on a view of as many neighbours as the topology gives. When the robots
+together ask more than :data:`ROBOT_SHARE` of the cores (the router, relays and supervisor need
+the rest), ``swarm run`` says so before starting and names the ways out. It is an estimate:
+the run's own fidelity verdict (``supervisor.fidelity``) is what tells afterwards.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_emulator.agent import control, laws
+from swarm_emulator.agent.density import Grid, Uniform, density_from_config
+
+# the reference step where the costs below hold: 57-63 us on 2026-12-16's idle machine, whose
+# 10 direct and 30 relayed robots cost 2.6 % and 1.6 % of a core (benchmarks/bench_scale.py)
+REFERENCE_STEP_US = 60.0
+DIRECT_TICK_S, DIRECT_POSE_S = 2.4e-3, 20e-6
+RELAYED_TICK_S, RELAYED_POSE_S = 1.0e-3, 4.6e-6
+ROBOT_SHARE = 0.6  # of the cores: 100 relayed robots at range 0.3 asked ~0.85 and were degraded
+
+
+@dataclass(frozen=True)
+class Estimate:
+    cores_needed: float  # by the robots, at control.rate_hz
+    cores: int
+    per_tick_ms: float  # one robot's tick
+    speed: float  # this machine's time for the reference step over the reference machine's
+
+    @property
+    def fits(self) -> bool:
+        return self.cores_needed <= ROBOT_SHARE * self.cores
+
+
+def _median_us(call, budget_s: float = 0.04, most: int = 400) -> float:
+    """The median time (us) of ``call(k)`` for k = 0, 1, ... within a time budget."""
+    times, spent = [], 0.0
+    while len(times) < 8 or (spent < budget_s and len(times) < most):
+        start = time.perf_counter()
+        call(len(times))
+        times.append(time.perf_counter() - start)
+        spent += times[-1]
+    return 1e6 * statistics.median(times)
+
+
+def reference_step_us(budget_s: float = 0.04) -> float:
+    """The reference: one robot's Voronoi step with 10 neighbours, uniform density, 100^2,
+    cycling over 8 random layouts (``benchmarks/bench_scale.py`` prints it above its table)."""
+    law, grid = control.Law("voronoi", alpha=-math.inf, gain=4.0), Grid(100, Uniform())
+    layouts = [control.initial_positions(11, seed, "random") for seed in range(8)]
+    return _median_us(lambda k: control.robot_control(layouts[k % 8][0], layouts[k % 8][1:], law, grid),
+                      budget_s)
+
+
+def neighbours(cfg) -> int:
+    """How many poses a robot of the scenario takes in per tick (spread evenly over Q)."""
+    n, net = cfg.swarm.n_robots, cfg.network
+    if net.topology == "knn":
+        return min(n - 1, net.k)
+    if net.topology == "graph":
+        return min(n - 1, math.ceil(2 * len(net.edges) / n))
+    if net.topology == "full" or net.range is None:
+        return n - 1
+    return min(n - 1, math.ceil((n - 1) * min(1.0, math.pi * net.range ** 2)))
+
+
+def estimate(cfg, relay: bool) -> Estimate:
+    """What the scenario's robots ask of this machine (``relay``: the transport it will use)."""
+    n, k = cfg.swarm.n_robots, neighbours(cfg)
+    speed = reference_step_us() / REFERENCE_STEP_US
+    law = laws.make_law(cfg)
+    grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
+    P = control.initial_positions(k + 1, cfg.swarm.seed, "random")
+    ids = np.arange(1, k + 1)
+    view = laws.View(0, 1.0, 1.0 / cfg.control.rate_hz, P[0], ids, P[1:], np.zeros(k), grid)
+    try:
+        step_s = _median_us(lambda k: law.control(view), budget_s=0.02) / 1e6
+    except Exception:  # a law that raises on a made-up view: its errors are the run's to count
+        step_s = 0.0
+    fixed = (RELAYED_TICK_S + RELAYED_POSE_S * n) if relay else (DIRECT_TICK_S + DIRECT_POSE_S * k)
+    per_tick = fixed * speed + step_s
+    return Estimate(n * cfg.control.rate_hz * per_tick, os.cpu_count() or 1, 1e3 * per_tick, speed)
+
+
+def warning(cfg, relay: bool) -> str | None:
+    """The line ``swarm run`` prints before a swarm this machine cannot carry, or None."""
+    e = estimate(cfg, relay)
+    if e.fits:
+        return None
+    return (f"{cfg.swarm.n_robots} robots at {cfg.control.rate_hz:g} Hz ask about "
+            f"{e.cores_needed:.1f} of this machine's {e.cores} cores ({e.per_tick_ms:.2f} ms a "
+            f"tick each; the robots can have about {ROBOT_SHARE * e.cores:.1f}): expect a "
+            "degraded run. Ways out: spread the robots over hosts (swarm router, swarm agent; "
+            "docs: Several hosts), fewer robots or a lower control.rate_hz, or swarm sim")

@@ -1,0 +1,27 @@
+"""The estimate swarm run makes before starting: whether this machine can carry the swarm."""
+
+from swarm_emulator.experiments import capacity, config
+
+
+def scenario(*overrides):
+    return config.load(None, ['control.law="voronoi"', 'environment.density="uniform"', *overrides])
+
+
+def test_the_default_swarm_fits_and_a_large_one_does_not():
+    small = capacity.estimate(scenario(), relay=False)
+    assert small.fits and 0 < small.cores_needed < 0.5 and small.speed > 0
+    # 200 relayed robots decode 200 poses a tick each: several cores on any machine of this kind
+    large = capacity.estimate(scenario("swarm.n_robots=200"), relay=True)
+    assert not large.fits and large.cores_needed > 2
+    assert capacity.warning(scenario(), relay=False) is None
+    line = capacity.warning(scenario("swarm.n_robots=200"), relay=True)
+    assert line.startswith("200 robots at 10 Hz ask about ") and "expect a degraded run" in line
+    assert "hosts" in line and "swarm sim" in line and "\n" not in line
+
+
+def test_neighbours_follow_the_topology():
+    assert capacity.neighbours(scenario("swarm.n_robots=100")) == 99
+    assert capacity.neighbours(scenario("swarm.n_robots=100", "network.range=0.3")) == 28
+    assert capacity.neighbours(scenario("swarm.n_robots=100", 'network.topology="knn"', "network.k=4")) == 4
+    assert capacity.neighbours(scenario("swarm.n_robots=3", 'network.topology="graph"',
+                                        "network.edges=[[0, 1], [1, 2]]")) == 2
