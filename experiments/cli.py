@@ -229,8 +229,10 @@ def _sweep(args) -> int:
             return EXIT_RUN_FAILED
     figures.draw_sweep(out, sweep.read_results(out / "results.csv"), spec.keys)
     converged = sum(1 for r in rows if str(r["converged"]) == "True")
+    degraded = sum(1 for r in rows if r.get("fidelity") == "degraded")
     print(f"{out}: {len(rows)} runs, {converged} converged, in {time.perf_counter() - start:.0f} s; "
-          f"results.csv and figures/")
+          f"results.csv and figures/"
+          + (f"; {degraded} emulated runs degraded (results.csv: fidelity_reasons)" if degraded else ""))
     return 0
 
 

@@ -156,6 +156,12 @@ def test_an_emulator_sweep_end_to_end(tmp_path):
         ("0.0", "emulator", "3"), ("0.5", "emulator", "3")]
     assert int(table[0]["dropped_loss"]) == 0 < int(table[1]["dropped_loss"])
     assert all(float(r["H_final"]) < float(r["H_initial"]) and r["H_ref"] for r in table)
+    # each emulated row says whether the run delivered what it was configured to, and why not;
+    # the last line counts the degraded ones (a busy machine may make these 3-robot runs so)
+    assert all(r["fidelity"] in ("ok", "degraded") for r in table)
+    assert all((r["fidelity"] == "degraded") == bool(r["fidelity_reasons"]) for r in table)
+    degraded = sum(r["fidelity"] == "degraded" for r in table)
+    assert (f"; {degraded} emulated runs degraded" in r.stdout) == (degraded > 0)
 
 
 def test_a_failed_emulated_run_names_its_cell(tmp_path, monkeypatch):
