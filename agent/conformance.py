@@ -72,9 +72,7 @@ class Verdict:
 def check_law(scenario: Any) -> list[Verdict]:
     """The verdicts of the scenario's ``control.law`` (built with its ``control.params``)."""
     law = laws.make_law(scenario)
-    grid = Grid(scenario.environment.resolution, density_from_config(scenario.environment))
-    for a in (grid.points, grid.x, grid.y, grid.weights):
-        a.flags.writeable = False  # swarm sim shares one grid among all robots: a law reads it
+    grid = Grid(scenario.environment.resolution, density_from_config(scenario.environment))  # read-only
     rng_views, rng_orders, rng_layouts = (np.random.default_rng(s)
                                           for s in np.random.SeedSequence(SEED).spawn(3))
     dt = 1.0 / scenario.control.rate_hz

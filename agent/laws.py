@@ -118,9 +118,13 @@ def checked(out: Any) -> control.Control:
         raise LawOutputError("speed", f"returned a speed of {speed:.3g} (more than {ABSURD_SPEED:g})")
     if not whole:
         return control.Control(u, math.nan, np.full(2, np.nan), residual, math.inf)
-    if u is out.u and out.reach >= 0:  # as the built-in laws return it
+    try:
+        reach = float(out.reach)
+    except (TypeError, ValueError):
+        raise LawOutputError("shape", f"returned a Control whose reach is {out.reach!r}") from None
+    if u is out.u and reach >= 0:  # as the built-in laws return it
         return out
-    reach = out.reach if out.reach >= 0 else math.inf  # NaN or negative: none
+    reach = reach if reach >= 0 else math.inf  # NaN or negative: none
     return control.Control(u, out.mass, out.centroid, residual, reach)
 
 

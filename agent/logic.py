@@ -197,8 +197,8 @@ class RobotLogic:
         ctl = None if view is None else view(self.id, ids, others)
         if ctl is None:
             ctl = self._law_control(now, dt, ids, others, self._nb_sent[known])
-            if ctl is None:
-                self.u = np.zeros(2)  # it stays put
+            if ctl is None:  # it stays put, and has no distance to a target to report
+                self.u, self.residual = np.zeros(2), math.nan
                 return
         self.u, self.residual = ctl.u, ctl.residual
         self.pos = control.integrate(self.pos, ctl.u, dt, self.max_speed, ctl.reach)

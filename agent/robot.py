@@ -212,10 +212,11 @@ class Robot:
         return 0
 
     def _stalled(self) -> str | None:
-        """Why the robot must give up if it was itself stopped (SIGSTOP, a frozen VM) for
-        longer than ``run.watchdog_s`` since it last woke: it could not have heard a heartbeat,
-        and the supervisor has lost it by then, so it exits as its watchdog would rather than
-        come back on the strength of heartbeats queued while it slept. None otherwise."""
+        """Why the robot must give up if it did not run for longer than ``run.watchdog_s``
+        since it last woke (stopped by SIGSTOP, a frozen VM, a machine that gave it no CPU for
+        that long, a law's tick that long): it heard no heartbeat meanwhile, and the supervisor
+        has lost it by then, so it exits as its watchdog would rather than come back on the
+        strength of heartbeats queued while it did not run. None otherwise."""
         now = time.monotonic()
         gap, self._awake = now - self._awake, now
         if self._stall is None and gap > self.logic.cfg.run.watchdog_s:

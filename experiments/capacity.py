@@ -55,7 +55,8 @@ class Estimate:
 def _median_us(call, budget_s: float = 0.04, most: int = 400) -> float:
     """The median time (us) of ``call(k)`` for k = 0, 1, ... within a time budget."""
     times, spent = [], 0.0
-    while len(times) < 8 or (spent < budget_s and len(times) < most):
+    # at least 8 calls, unless they are slow: a law that takes a second is timed once
+    while len(times) < most and (spent < budget_s or (len(times) < 8 and spent < 5 * budget_s)):
         start = time.perf_counter()
         call(len(times))
         times.append(time.perf_counter() - start)

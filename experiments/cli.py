@@ -310,7 +310,9 @@ def _agent(args) -> int:
     cfg = config_mod.load(args.config)
     return robot.main(cfg, args.id, _run_id(args.run), [_endpoint(e) for e in args.connect],
                       auth=_credentials(args.credentials, security.robot_user(args.id)),
-                      relay=args.relay or cfg.network.relayed(cfg.swarm.n_robots),
+                      # "auto" is resolved by swarm run, which writes its choice into the run's
+                      # config.toml; a robot started by hand relays only when told to
+                      relay=args.relay or cfg.network.transport == "relay",
                       ready=getattr(args, "ready", None))  # set by experiments/forkserver.py
 
 

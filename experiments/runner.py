@@ -270,7 +270,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         def check() -> None:
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
-            _check_children(children, run_dir)
+            _check_children(children, run_dir, injected)
             if supervisor.proc.poll() is not None:
                 raise RunError(f"supervisor exited with status {supervisor.proc.returncode} before the "
                                f"robots started: {_why(supervisor.log)}")

@@ -252,9 +252,10 @@ class _Simulation:
                 return None
             if not controls:
                 try:
-                    controls.extend(self.law.control_all(P, self.grid) or [None] * len(ids))
+                    batched = list(self.law.control_all(P, self.grid) or [])
                 except Exception:  # a user's batched path: each robot's own step then counts it
-                    controls.extend([None] * len(ids))
+                    batched = []
+                controls.extend(batched if len(batched) == len(ids) else [None] * len(ids))
                 usable.update(_plainly_usable(controls))
             if k in usable:
                 return controls[k]

@@ -4,7 +4,8 @@ An emulator whose own machine is overloaded adds delay no one configured, ticks 
 all, and ends late: a study of the network's effect on a controller then measures the machine.
 The supervisor compares what the run delivered with what was asked and says ``ok`` or
 ``degraded`` (with every reason and the figures) in ``summary.json``, the last line and sweep
-rows; while the run goes, a window past the same thresholds is an ``overloaded`` event.
+rows; while the run goes, a window past the same delay and tick thresholds is an
+``overloaded`` event.
 
 The figures:
 
@@ -116,7 +117,7 @@ class Window:
             return None
         delta = {k: v - old.get(k, 0) for k, v in totals.items()
                  if isinstance(v, (int, float)) and k not in ("delay_min", "delay_max")}
-        why = [r for r in reasons(figures(delta, net, rate_hz)) if "past run.duration_s" not in r]
+        why = reasons(figures(delta, net, rate_hz))
         if why and not self.overloaded:
             self.overloaded = True
             return "overloaded", why

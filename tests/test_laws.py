@@ -253,3 +253,20 @@ def test_a_law_raising_in_robot_processes_leaves_a_completed_run(tmp_path, lawbo
     for i in range(4):
         log = (tmp_path / "logs" / f"robot-{i}.log").read_text()
         assert log.count("Traceback") == 1 and "ZeroDivisionError: the law divided by zero" in log
+
+
+def test_a_failing_tick_reports_no_residual_so_it_cannot_converge(tmp_path):
+    # a tolerance larger than Q, so any residual would do; Failing raises at every tick from
+    # after_s = 0.5 s on, before settle_s = 1 s has passed: the robots keep no residual from
+    # before, so the run is never called converged on one
+    cfg = short('control.law="lawbook:Failing"', "control.params.after_s=0.5", "run.tolerance=2.0",
+                n=3, duration=3)
+    summary = sim.simulate(cfg, tmp_path)
+    assert summary["converged"] is False and summary["law_errors"]["raised"] > 0
+
+
+def test_a_control_whose_reach_is_not_a_number_is_a_shape_error():
+    bad = control.Control(np.zeros(2), 1.0, np.zeros(2), 0.1, None)
+    with pytest.raises(laws.LawOutputError) as info:
+        laws.checked(bad)
+    assert info.value.kind == "shape"
