@@ -171,22 +171,24 @@ def _deterministic(law, scenario, views, first, left_out) -> Verdict:
     name = "deterministic"
     if not views:
         return Verdict(name, False, "no usable view to call it on")
-    for case, view in views.items():
-        again, error = _run(law, view)
-        if error is not None:
-            return Verdict(name, False, f"{case}, called again: {error}")
-        if not _same(again, first[case]):
-            return Verdict(name, False, _differs(f"{case}, called again", again, first[case]))
+
+    def differs(instance, how: str) -> str | None:
+        for case, view in views.items():
+            out, error = _run(instance, view)
+            if error is not None:
+                return f"{case}, {how}: {error}"
+            if not _same(out, first[case]):
+                return _differs(f"{case}, {how}", out, first[case])
+        return None
+
+    if (why := differs(law, "called again")) is not None:
+        return Verdict(name, False, why)
     try:
         fresh = laws.make_law(scenario)
     except ValueError as exc:
         return Verdict(name, False, f"building the law again: {exc}")
-    for case, view in views.items():
-        out, error = _run(fresh, view)
-        if error is not None:
-            return Verdict(name, False, f"{case}, on a fresh instance: {error}")
-        if not _same(out, first[case]):
-            return Verdict(name, False, _differs(f"{case}, on a fresh instance", out, first[case]))
+    if (why := differs(fresh, "on a fresh instance")) is not None:
+        return Verdict(name, False, why)
     return Verdict(name, True, f"{len(views)} views twice and on a fresh instance: identical"
                    + left_out)
 

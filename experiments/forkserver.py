@@ -376,7 +376,7 @@ class ForkServer:
         if not self._up.wait(timeout) or self.dead:
             self.close()
             raise ForkServerError(f"the fork server did not start within {timeout:g} s: "
-                                  f"{_last_line(self.log) or 'no output'}")
+                                  f"{last_line(self.log) or 'no output'}")
 
     # the reader thread: every event the server sends
     def _read(self) -> None:
@@ -498,7 +498,8 @@ def pace(server: ForkServer, robots: list[Forked], window: int, check=lambda: No
     return window - starting
 
 
-def _last_line(path: Path) -> str:
+def last_line(path: Path) -> str:
+    """The last non-blank line of a log ("" if it has none or cannot be read)."""
     try:
         lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()]
     except OSError:

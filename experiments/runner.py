@@ -69,18 +69,10 @@ def _spawn(name: str, argv: list[str], log: Path, stdin=subprocess.DEVNULL) -> C
     return Child(name, proc, log)
 
 
-def _last_line(path: Path) -> str:
-    try:
-        lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()]
-    except FileNotFoundError:
-        return ""
-    return lines[-1].strip() if lines else ""
-
-
 def _why(log: Path) -> str:
     """What a child that failed said last; when it said nothing, whether its log's disk is
     full (then its one-line reason could not be written either)."""
-    if (line := _last_line(log)):
+    if (line := forkserver.last_line(log)):
         return line
     try:
         full = shutil.disk_usage(log.parent).free < 1 << 20
@@ -109,7 +101,8 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tupl
                 child.endpoint = endpoint
                 return child
             if child.proc.poll() is not None:
-                raise RunError(f"router exited with status {child.proc.returncode}: {_last_line(log)}")
+                raise RunError(f"router exited with status {child.proc.returncode}: "
+                               f"{forkserver.last_line(log)}")
             time.sleep(0.01)
         raise RunError(f"router did not start listening on {endpoint} within {timeout:g} s")
     except BaseException:  # Ctrl-C while waiting included
