@@ -64,8 +64,9 @@ class Sampler:
             dt = np.array([when[k] - prev[k][0] for k in moved])
             speed = float((np.sqrt(np.vecdot(d, d)) / dt).max())
         self._prev.update(zip(ids, zip(when, np.asarray(P, float))))
-        worst = max(residuals.values(), default=math.nan)
-        self.any_residual = self.any_residual or any(r == r for r in residuals.values())
+        measured = [r for r in residuals.values() if r == r]  # NaN: no residual (yet)
+        worst = max(measured, default=math.nan)  # max() over NaN would depend on their order
+        self.any_residual = self.any_residual or bool(measured)
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=worst, counters=counters,
                             cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)

@@ -330,3 +330,21 @@ def test_a_trail_keeps_each_robots_last_positions_oldest_first(tmp_path):
     assert sorted(trails) == [0, round(11 * 1e9)]  # the first sample, and the last at close
     for i, trail in zip((0, 7), trails[round(11 * 1e9)]):
         np.testing.assert_array_equal(trail, np.array(seen[i][-5:], np.float32))
+
+
+def test_the_largest_residual_leaves_out_robots_that_have_none_whatever_their_order(tmp_path):
+    import math
+
+    from swarm_emulator.agent.density import Grid, Uniform
+    from swarm_emulator.supervisor.records import RunRecords, read_metrics
+    from swarm_emulator.supervisor.sampling import Sampler
+
+    records = RunRecords(tmp_path)
+    sampler = Sampler(lambda P, grid: 0.0, Grid(10, Uniform()), records)
+    pos = {0: np.array([0.2, 0.2]), 1: np.array([0.8, 0.8])}
+    for t, residuals in ((0.0, {0: math.nan, 1: 0.2}), (0.1, {1: 0.2, 0: math.nan}),
+                         (0.2, {0: math.nan, 1: math.nan})):
+        sampler.sample(t, pos, residuals, {0: [1], 1: [0]}, {})
+    records.close()
+    worst = read_metrics(tmp_path / "metrics.csv")["max_residual"]
+    assert worst[:2].tolist() == [0.2, 0.2] and math.isnan(worst[2])
