@@ -113,16 +113,31 @@ class RobotLogic:
             return
         self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
 
-    def hear_batch(self, poses: wire.PoseBatch, now: float | np.ndarray) -> None:
-        """:meth:`hear` for relayed poses (``netmodel.relay``), one robot's at most once,
-        arrived at ``now`` (one time, or one per pose)."""
-        gap = np.abs(now - poses.t) > MAX_CLOCK_GAP_S
+    def take_decided(self, msg: wire.Deliveries, arrived: float, now: float) -> None:
+        """Take in at ``now`` what a deciding relay (``netmodel.relay``) delivers to this robot
+        in one message, which arrived at ``arrived``: its network model ran at the relay, so
+        the poses go straight into the neighbour table (a sender's newest only, and only if
+        newer than the table's) and the receiver counts them (``Receiver.take_decided``)."""
+        b, available = msg.poses, msg.available
+        gap = np.abs(now - b.t) > MAX_CLOCK_GAP_S
         if gap.any():
             self.refuse("pose", wire.Refusal.CLOCK_GAP, int(gap.sum()))
             keep = ~gap
-            poses = wire.PoseBatch(poses.ids[keep], poses.seqs[keep], poses.t[keep], poses.p[keep])
-            now = now[keep] if isinstance(now, np.ndarray) else now
-        self.receiver.offer_batch(poses.ids, poses.seqs, poses.t, poses.p, self.pos, now)
+            b, available = wire.PoseBatch(b.ids[keep], b.seqs[keep], b.t[keep], b.p[keep]), available[keep]
+        self.receiver.take_decided(b.t, available, arrived, msg.tick, msg.counts)
+        if not len(b.ids):
+            return
+        order = np.lexsort((b.seqs, b.ids))  # by sender, then seq: a sender's newest last
+        ids = b.ids[order]
+        last = np.append(ids[1:] != ids[:-1], True)
+        pick = order[last]
+        pick = pick[b.seqs[pick] > self._nb_seq[b.ids[pick]]]
+        ids = b.ids[pick]
+        self._nb_seq[ids] = b.seqs[pick]
+        self._nb_heard[ids] = now
+        self._nb_sent[ids] = b.t[pick]
+        self._nb_pos[ids] = b.p[pick]
+        self._heard_floor = min(self._heard_floor, now)
 
     def take(self, now: float) -> None:
         """Move what the network model releases by ``now`` into the neighbour table (a pose

@@ -9,14 +9,14 @@ At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
      polled every ``network.poll_ms`` between ticks (no Python in zenoh's threads); with a
      range-limited topology it subscribes only to the cells of Q that can hold a neighbour
      (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
-   * ``--relay``: a phase slot's poses in one message from the run's relays
-     (``netmodel.relay``), stamped on arrival and queued by a trivial callback in zenoh's
-     thread, with the commands; the loop sleeps from tick to tick, and only a crash command
-     acts at once (the callback kills the process). Delays are measured to arrival, so they
-     hold no polling granularity;
-2. offers every pose to the network model, which drops it (range, loss) or holds it until its
-   delivery time, and takes what is due; neighbours not heard from for ``network.staleness_s``
-   are forgotten, which is how survivors learn about failures;
+   * ``--relay``: its relay (``netmodel.relay``) runs its network model and puts it, once a
+     tick, the poses that model delivers, stamped on arrival and queued by a trivial callback
+     in zenoh's thread, with the commands; the loop sleeps from tick to tick, and only a
+     crash command acts at once (the callback kills the process);
+2. direct: offers every pose to the network model, which drops it (range, loss) or holds it
+   until its delivery time, and takes what is due; relayed: takes what the relay delivered.
+   Neighbours not heard from for ``network.staleness_s`` are forgotten, which is how
+   survivors learn about failures;
 3. computes its control from its own pose and those neighbours only (``agent.control``),
    integrates p' = u over the elapsed time with the speed limit, never past the point its law
    drives it to, inside Q;
@@ -131,10 +131,10 @@ class Robot:
         self.pose_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
         self._ring = max(256, 8 * logic.n)  # a few periods of every robot's poses
         self._counters_due = -math.inf
-        # With a relay, zenoh's thread only stamps and queues what arrives (a few batches and
+        # With a relay, zenoh's thread only stamps and queues what arrives (a message and a few
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
         # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
-        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 16 periods of 4 slots
+        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 64 periods' messages
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
         self._awake = time.monotonic()  # when the loop last woke (for _stalled)
@@ -154,9 +154,8 @@ class Robot:
         period = 1.0 / logic.cfg.control.rate_hz
         poll = logic.cfg.network.poll_ms / 1e3
         if self.relay:
-            logic.receiver.stamped = True  # delays measured to arrival, not to the tick
             self.relayed = z.declare_subscriber(
-                keys.relayed_all, zenoh.handlers.Callback(self._stamped, indirect=False))
+                keys.relayed(self.id), zenoh.handlers.Callback(self._stamped, indirect=False))
             self.cmds = [z.declare_subscriber(k, zenoh.handlers.Callback(self._ordered, indirect=False))
                          for k in (keys.cmd(self.id), keys.cmd_all)]
         else:
@@ -260,7 +259,7 @@ class Robot:
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
         if self.relay and self.batches:
-            self._receive_relayed()
+            self._receive_relayed(now)
         for sub in self.pose_subs.values():
             while (sample := sub.try_recv()) is not None:
                 pose = wire.parse_pose(sample.payload.to_bytes(), self.logic.n,
@@ -271,26 +270,19 @@ class Robot:
                 self.logic.hear(pose, now)
         self.logic.take(now)
 
-    def _receive_relayed(self) -> None:
-        """Offer the relayed slots that arrived since the last tick, decoded and checked in one
-        pass and offered as one batch (a few numpy calls whatever the number of slots), each
-        pose with its own arrival stamp; slots that hold a robot twice (a tick a period late)
-        go in turn."""
-        messages = [self.batches.popleft() for _ in range(len(self.batches))]
-        batch, at, sizes, refused = wire.parse_pose_batches(messages, self.logic.n)
-        for reason, count in refused.items():
-            self.logic.refuse("pose", reason, count)
-        seen = np.zeros(self.logic.n, dtype=bool)
-        seen[batch.ids] = True
-        if np.count_nonzero(seen) == len(batch.ids):
-            self.logic.hear_batch(batch, at)
-            return
-        start = 0
-        for k in sizes:
-            part = slice(start, start + k)
-            self.logic.hear_batch(wire.PoseBatch(batch.ids[part], batch.seqs[part], batch.t[part],
-                                                 batch.p[part]), at[part])
-            start += k
+    def _receive_relayed(self, now: float) -> None:
+        """Take in the relay's messages that arrived since the last tick (one a tick, unless
+        one came late), in the order they came."""
+        while self.batches:
+            arrived, payload = self.batches.popleft()
+            got = wire.parse_deliveries(payload, self.logic.n)
+            if isinstance(got, wire.Refusal):
+                self.logic.refuse("pose", got)
+                continue
+            msg, refused = got
+            for reason, count in refused.items():
+                self.logic.refuse("pose", reason, count)
+            self.logic.take_decided(msg, arrived, now)
 
     def _publish(self, final: bool = False) -> None:
         """The pose on its cell's key, and the truth; the counters ride along once every

@@ -317,6 +317,7 @@ def _agent(args) -> int:
 
 
 def _relay(args) -> int:
+    from swarm_emulator.agent.robot import PHASE_SLOTS
     from swarm_emulator.netmodel import relay, security
 
     cfg = config_mod.load(args.config)
@@ -324,9 +325,9 @@ def _relay(args) -> int:
     if not (sep and k.isdigit() and of.isdigit() and int(k) < int(of)):
         raise config_mod.ConfigError(f"--share {args.share!r}: expected K/OF with 0 <= K < OF, e.g. 0/1")
     auth = _credentials(args.credentials, security.relay_user(int(k)))
-    return relay.main(cfg.swarm.n_robots, _run_id(args.run), [_endpoint(e) for e in args.connect],
-                      (int(k), int(of)), cfg.run.watchdog_s, cfg.run.startup_timeout_s,
-                      cfg.run.connect_timeout_s, auth=auth)
+    return relay.main(cfg.network, cfg.swarm.n_robots, cfg.swarm.seed, cfg.control.rate_hz, PHASE_SLOTS,
+                      _run_id(args.run), [_endpoint(e) for e in args.connect], (int(k), int(of)),
+                      cfg.run.watchdog_s, cfg.run.startup_timeout_s, cfg.run.connect_timeout_s, auth=auth)
 
 
 def _supervisor(args) -> int:
@@ -375,8 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start the router with fresh per-run credentials and an ACL (in "
                         "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
     p.add_argument("--relay", action="store_true",
-                   help="a relay per router forwards each phase slot's poses as one message "
-                        "(network.transport = \"relay\"; the default \"auto\" relays from 30 robots)")
+                   help="a relay per router runs its robots' network models and puts each robot "
+                        "its neighbours once a tick (network.transport = \"relay\"; the default "
+                        "\"auto\" relays from 30 robots)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser(
@@ -441,14 +443,15 @@ examples:
     p.add_argument("--robots", type=int, metavar="N", help="with --run: the run's swarm.n_robots")
     p.set_defaults(func=_router)
 
-    p = sub.add_parser("relay", help="forward a run's poses in one message per phase slot "
-                                     "(swarm run --relay starts one per router)")
+    p = sub.add_parser("relay", help="run the network model of a router's robots and put each "
+                                     "robot what reaches it, once a tick (swarm run --relay "
+                                     "starts one per router)")
     p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
     p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--config", required=True, help="the run's resolved config.toml")
     p.add_argument("--share", default="0/1", metavar="K/OF",
-                   help="forward only robots with id %% OF == K, those of router K of OF "
+                   help="serve only robots with id %% OF == K, those of router K of OF "
                         "(default: %(default)s, every robot)")
     p.add_argument("--credentials", metavar="FILE",
                    help="log in to a secured router with this file (relay-K.cred from the "
@@ -460,7 +463,8 @@ examples:
         if name == "agent":
             p.add_argument("--id", type=int, required=True, help="robot id, 0 .. swarm.n_robots - 1")
             p.add_argument("--relay", action="store_true",
-                           help="take the other robots' poses from the run's relays")
+                           help="take the other robots' poses from the run's relay, which "
+                                "decides this robot's network")
         p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
         p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")

@@ -132,15 +132,13 @@ class Receiver:
         self._new_loss = loss_from_config(net)
         self._lossless = self._new_loss().lossless
         self._delay = delay_from_config(net)
-        self._fixed_delay = self._delay.latency if isinstance(self._delay, Constant) else None
+        self.fixed_delay = self._delay.latency if isinstance(self._delay, Constant) else None
         # No loss, one fixed delay and a topology that needs no ranking: every admitted message
         # is released at sent_at + latency, so poses may be handed over in bulk (hand_over).
-        self.deterministic = self._lossless and self._fixed_delay is not None and not self._knn
-        # A driver that takes messages in as they arrive and offers each with its arrival time,
-        # but moves them to its control loop only at its ticks (agent.robot with a relay), sets
-        # this: delays are then measured to when a message became available (the later of its
-        # arrival and its release time) rather than to the take.
-        self.stamped = False
+        self.deterministic = self._lossless and self.fixed_delay is not None and not self._knn
+        # A relay that runs this model for a robot (netmodel.relay) clears this: the robot
+        # measures its delays itself, to the availability the relay tells it.
+        self.measured = True
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
         self._tiebreak = itertools.count()
@@ -155,6 +153,7 @@ class Receiver:
         self._prune_every = net.staleness_s / 8
         self._next_prune = -math.inf
         self._received = self._delivered = self._dropped_loss = self._dropped_range = 0
+        self._decided_queued = 0  # held for this robot by a deciding relay (take_decided)
         self._reordered = 0
         self._delay_n = 0
         # Delay sums in integer nanoseconds: exact, so they do not depend on the order or the
@@ -194,8 +193,8 @@ class Receiver:
         """Loss and delay for a pose the topology admitted (or that knn ranks at release)."""
         link = self._link(sender)
         # The delay first, lost or not, so that delay draws line up across loss settings.
-        if self._fixed_delay is not None:
-            delay = self._fixed_delay
+        if self.fixed_delay is not None:
+            delay = self.fixed_delay
         else:
             if link.delay_rng is None:
                 link.delay_rng = self._stream(sender, 1)
@@ -222,26 +221,30 @@ class Receiver:
         self._dropped_range += count
 
     def offer_batch(self, senders: np.ndarray, seqs: np.ndarray, sent_at: np.ndarray,
-                    positions: np.ndarray, own_pos: Point, now: float | np.ndarray) -> None:
-        """:meth:`offer` for many poses at once (relayed slots, ``netmodel.relay``), offered
-        at ``now`` (one time, or one per pose): this robot's own pose is skipped, the range is
+                    positions: np.ndarray, own_pos: Point, now: float | np.ndarray,
+                    admits: np.ndarray | None = None) -> None:
+        """:meth:`offer` for many poses at once (a relay's, ``netmodel.relay``), offered at
+        ``now`` (one time, or one per pose): this robot's own pose is skipped, the range is
         decided in one vectorised test, and on a :attr:`deterministic` receiver the admitted
         poses are queued as one :class:`Batch`; otherwise each goes on through the loss and
-        delay of :meth:`offer`, in order. Senders must be distinct (a relay sends a robot's
-        pose once per slot)."""
+        delay of :meth:`offer`, in order. Senders must be distinct. ``admits``: this receiver's
+        row of :func:`~netmodel.topology.admit_matrix` for these senders, when the caller has
+        decided the range of many receivers in one matrix (it is the same test)."""
         now = np.broadcast_to(np.asarray(now, float), senders.shape)
         mine = senders == self.robot_id
         if mine.any():
             keep = ~mine
             senders, seqs, sent_at, positions, now = (senders[keep], seqs[keep], sent_at[keep],
                                                       positions[keep], now[keep])
+            admits = None if admits is None else admits[keep]
         if len(senders) and (senders.min() < 0 or senders.max() >= self.n_robots):
             raise ValueError(f"sender ids outside [0, {self.n_robots})")
         self._received += len(senders)
         # knn ranks at release, so only a range (or a graph) is decided here
         if not (self._knn or self._everyone):
-            admits = admit_matrix(self._topology, np.array([self.robot_id]), senders,
-                                  np.asarray(own_pos, float).reshape(1, 2), positions)[0]
+            if admits is None:
+                admits = admit_matrix(self._topology, np.array([self.robot_id]), senders,
+                                      np.asarray(own_pos, float).reshape(1, 2), positions)[0]
             if not admits.all():
                 self._dropped_range += int(len(senders) - admits.sum())
                 senders, seqs, sent_at, positions, now = (senders[admits], seqs[admits], sent_at[admits],
@@ -250,7 +253,7 @@ class Receiver:
             return
         if self.deterministic:
             self._batches.append(Batch(senders, seqs, positions, sent_at,
-                                       float(sent_at.min()) + self._fixed_delay, now))
+                                       float(sent_at.min()) + self.fixed_delay, now))
             self._batched += len(senders)
             return
         for j in range(len(senders)):
@@ -269,9 +272,33 @@ class Receiver:
         if k == 0:
             return
         self._received += k
-        release = sent_at + self._fixed_delay
+        release = sent_at + self.fixed_delay
         self._batches.append(Batch(senders, seqs, positions, sent_at, release))
         self._batched += k
+
+    def link_counts(self) -> tuple[int, int, int, int, int]:
+        """received, dropped_loss, dropped_range, reordered and queued: what a deciding relay
+        (``netmodel.relay``) tells the robot it decides for, which counts the rest itself
+        (:meth:`take_decided`)."""
+        return (self._received, self._dropped_loss, self._dropped_range, self._reordered,
+                len(self._heap) + self._batched)
+
+    def take_decided(self, sent_at: np.ndarray, available: np.ndarray, arrived: float,
+                     tick: float, counts: tuple[int, int, int, int, int]) -> None:
+        """The robot's end of a relay that runs this robot's network model for it: count the
+        poses of one of its messages delivered, and their delays, and take its
+        :meth:`link_counts` as this receiver's (unless they are older than those it has).
+
+        ``available``: when the relay's model made each pose available; ``tick``: the robot's
+        tick the message was put for. A message that arrived by then is on time, so each pose
+        counts from its availability; one that came after it reached the control loop only at
+        the next tick, so its poses count to their arrival at least."""
+        seen = available if arrived <= tick else np.maximum(available, arrived)
+        self._count_delays(seen - sent_at)
+        self._delivered += len(sent_at)
+        if counts[0] >= self._received:  # counts only grow: an older (or stray) message's lag
+            (self._received, self._dropped_loss, self._dropped_range, self._reordered,
+             self._decided_queued) = counts
 
     def _count_delay(self, d: float, k: int = 1) -> None:
         """Record ``k`` measured delays of ``d`` seconds."""
@@ -348,8 +375,8 @@ class Receiver:
                 self._reordered += 1
             else:
                 link.released_seq = msg.seq
-            seen = max(msg.release_time, msg.offered_at) if self.stamped else now
-            self._count_delay(seen - msg.sent_at)
+            if self.measured:
+                self._count_delay(now - msg.sent_at)
         self._delivered += len(due)
         return due
 
@@ -375,7 +402,7 @@ class Receiver:
                 self._count_delay(now - b.sent_at, k)
                 out.append(b)
                 continue
-            release = b.sent_at + self._fixed_delay
+            release = b.sent_at + self.fixed_delay
             due = release <= now
             if not due.all():  # the rest stays queued
                 rest = ~due
@@ -387,8 +414,8 @@ class Receiver:
             k = len(b.senders)
             self._batched -= k
             self._delivered += k
-            seen = np.maximum(release, b.offered_at) if self.stamped else now
-            delays.append(seen - b.sent_at)
+            if self.measured:
+                delays.append(now - b.sent_at)
             out.append(b)
         self._batches = later
         if delays:
@@ -427,7 +454,7 @@ class Receiver:
             "delivered": self._delivered,
             "dropped_loss": self._dropped_loss,
             "dropped_range": self._dropped_range,
-            "queued": len(self._heap) + self._batched,
+            "queued": len(self._heap) + self._batched + self._decided_queued,
             "reordered": self._reordered,
             "delay_n": self._delay_n,
             "delay_sum": self._delay_sum_ns / 1e9,

@@ -1,84 +1,256 @@
-"""A relay per router: ``swarm relay --run RUN --connect EP --config FILE [--share K/OF]``.
+"""A relay per router that decides the network for its robots: ``swarm relay --run RUN
+--connect EP --config FILE [--share K/OF]``.
 
-Every robot puts its own pose on its own key, ten times a second, and on the full topology each
-of those reaches every other robot as a message of its own: n^2 deliveries a period, each one a
-wake-up of the receiver's zenoh thread and a Python decode. On two cores that is what ran out
-first (docs/middleware.md: 100 bare zenoh clients with that fan-out saw 0.83 s of delay). Robots
-tick in phase slots (``agent.robot.first_deadline``), so the poses of a slot are put within a
-millisecond or two of each other; the relay subscribes to all of them, waits ``FLUSH_S`` after
-the first pose of a burst, and puts the burst as one message (``wire.encode_poses``, columns a
-robot decodes in a few numpy calls), a robot at most once in a message (should two of its
-poses meet in one burst, on a starved machine, the later goes in a second message, so that every
-pose still reaches the network model, in order). A robot then receives a handful of messages a period
-instead of n - 1, and its network model still decides every link (range, loss, delay) for every
-pose in them, exactly as for poses that came one by one (``Receiver.offer_batch``).
+Without a relay every robot hears every pose of the swarm (or of the cells near it) and its
+own network model drops most of them; with 100 robots on two cores, decoding, offering and
+taking in those poses was more than half of a robot's tick, and the robots together asked for
+more CPU than the machine has (docs/benchmarks.md). The relay is where every pose passes
+anyway, so it runs the network model of each robot it serves (:class:`Decider`: one
+``netmodel.link.Receiver`` per robot, the very class and streams a robot uses by itself, the
+range of all of them decided in one matrix) and puts to each robot, once per tick of that
+robot, only the poses its model delivers by then, in one message (``wire.encode_deliveries``).
+A robot then decodes its k neighbours once a period instead of the swarm four times.
 
-The relay validates each pose it forwards as a robot would (``wire.parse_pose`` against the id
-of its key) and counts refusals by reason; it reports the counts to the supervisor on its
-report key once a second and when it exits. With ``--share K/OF`` (``swarm run --routers OF``)
-it forwards only the robots with ``id % OF == K``, those of its own router, so that a mesh of
-routers carries each pose through one relay.
+When. Robots tick on the wall clock's grid in ``slots`` phase slots (``agent.robot``), so the
+relay knows each robot's next tick T. It takes in what arrived and puts a robot's message at
+T - ``lead`` (half a slot before), with every pose the model releases by T: with the model's
+delay, a pose that is due between the message and the tick is in the message, as it would
+have been in the robot's own queue at T. What the robot does with a pose happens at its ticks
+only, so a message that arrives before T changes nothing against a pose that arrived earlier:
+each pose's delay counts from its availability (the later of its arrival at the relay and its
+model release), which the message carries. What is not on time is measured as such: a pose
+that reached the relay after T - lead but was available before T is used a tick later than a
+robot of its own would have used it, so its availability counts as just after T (the robot
+would have used it at T + period at the earliest); a message that reaches the robot after T
+counts each pose to its arrival (``Receiver.take_decided``).
 
-It holds a liveliness token, exits cleanly on SIGINT/SIGTERM, and by itself when the
+Whose positions. A receiver's range is decided at its latest pose, which is where the robot
+is between ticks: as a robot's own model decides. A receiver is served from its first pose on
+(before that the relay cannot place it, and it may not yet listen); a silent robot
+(``silent`` failure) is decided at its last pose. Under ``--share K/OF`` (``swarm run
+--routers OF``) the relay serves the robots with ``id % OF == K``, those of its own router, and
+hears every pose through the mesh.
+
+It validates each pose as a robot would (``wire.parse_pose`` against the id of its key) and
+counts refusals by reason; it reports the counts to the supervisor once a second and when it
+exits. It holds a liveliness token, exits cleanly on SIGINT/SIGTERM, and by itself when the
 supervisor's heartbeat (the repeated start command) has been silent for ``run.watchdog_s``
-(before the first: ``run.startup_timeout_s``), like a robot, so that it never outlives its run.
+(before the first: ``run.startup_timeout_s``), like a robot, so it never outlives its run.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
+import numpy as np
 import zenoh
 
 from swarm_emulator.netmodel import session, wire
+from swarm_emulator.netmodel.link import Receiver
+from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
 
-FLUSH_S = 0.002  # how long a burst gathers after its first pose (a slot's puts spread ~1 ms)
 REPORT_EVERY_S = 1.0
+WATCH_EVERY_S = 0.05  # the longest sleep: heartbeats and a stop are seen this often
 
 
-def main(n_robots: int, run: str, connect: list[str], share: tuple[int, int], watchdog_s: float,
-         startup_timeout_s: float, connect_timeout_s: float, auth=None) -> int:
+def main(net: NetworkConfig, n_robots: int, seed: int, rate_hz: float, slots: int, run: str,
+         connect: list[str], share: tuple[int, int], watchdog_s: float, startup_timeout_s: float,
+         connect_timeout_s: float, auth=None) -> int:
     """Relay ``share`` = (K, OF), 0 <= K < OF (the CLI checks it), until stopped; returns the
     exit status."""
     stop = session.stop_on_signals()
     z = session.open_client(connect, connect_timeout_s, f"relay {share[0]}", auth)
     if z is None:
         return 1
+    serves = range(share[0], n_robots, share[1])
     with z:
-        return Relay(n_robots, session.Keys(run), z, share, stop).loop(watchdog_s, startup_timeout_s)
+        return Relay(Decider(serves, n_robots, seed, net, slots), session.Keys(run), z, share[0],
+                     1.0 / rate_hz, slots, stop).loop(watchdog_s, startup_timeout_s)
+
+
+class Decider:
+    """The network models of the robots ``serves`` of a swarm of ``n_robots``, fed every pose.
+
+    Pure: no clock, no zenoh. :meth:`hear` offers poses (each robot at most once per call) to
+    every served receiver; :meth:`due` gives, for the served receivers of one phase slot
+    (``id % slots``), what each one's model delivers by a time, and its counts. Each receiver
+    decides exactly as a robot's own ``Receiver`` fed the same poses at the same times and
+    positions would (tested against it):
+
+    * on a network with no loss, one fixed delay and no knn (``Receiver.deterministic``) a
+      pose's fate is its range and its release ``sent_at + latency``, so every receiver's range
+      is one row of one matrix per lot of poses and nothing is done per link;
+    * otherwise each served robot has its ``Receiver`` (its streams, queue and counters) and
+      the poses go through it, one Python call per admitted pose and link, as in the robot.
+    """
+
+    def __init__(self, serves: Sequence[int], n_robots: int, seed: int, net: NetworkConfig,
+                 slots: int = 1):
+        self.n, self.slots = n_robots, slots
+        self.ids = np.array(sorted(serves), dtype=np.int64)
+        probe = Receiver(0, max(1, n_robots), seed, net)
+        self.bulk = probe.deterministic
+        self.latency = probe.fixed_delay
+        self.topology = topology_from_config(net)
+        self.seq = np.full(n_robots, -1, dtype=np.int64)  # newest pose heard of each robot
+        self.pos = np.zeros((n_robots, 2))  # ... and where it was
+        self._served = np.zeros(len(self.ids), dtype=bool)  # by row: heard from yet
+        if self.bulk:
+            # per row: received, dropped_loss, dropped_range, reordered, queued (link_counts)
+            self.counts = np.zeros((len(self.ids), 5), dtype=np.int64)
+            # per slot: lots not yet delivered whole to its receivers, with what is left of each
+            self.pending: list[list[tuple[_Lot, np.ndarray]]] = [[] for _ in range(slots)]
+        else:
+            self.rx = {int(i): Receiver(int(i), n_robots, seed, net) for i in self.ids}
+            for rx in self.rx.values():
+                rx.measured = False  # the robot measures its delays itself
+
+    def served(self) -> np.ndarray:
+        """The ids of the receivers heard from so far (a receiver is served from its first
+        pose on)."""
+        return self.ids[self._served]
+
+    def hear(self, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
+             at: np.ndarray) -> None:
+        """Offer poses (distinct ``ids``) that reached the relay at ``at`` to every served
+        receiver, each receiver at its latest position (its own pose among these included)."""
+        newer = seqs > self.seq[ids]
+        self.seq[ids[newer]], self.pos[ids[newer]] = seqs[newer], p[newer]
+        self._served |= self.seq[self.ids] >= 0
+        rows = np.flatnonzero(self._served)
+        if not len(ids) or not len(rows):
+            return
+        receivers = self.ids[rows]
+        admits = admit_matrix(self.topology, receivers, ids, self.pos[receivers], p)
+        if not self.bulk:
+            for row, r in enumerate(receivers.tolist()):
+                self.rx[r].offer_batch(ids, seqs, t, p, self.pos[r], at,
+                                       None if admits is None else admits[row])
+            return
+        own = receivers[:, None] == ids[None, :]  # a receiver's own pose is not offered to it
+        admits &= ~own
+        offered = len(ids) - own.sum(axis=1)
+        taken = admits.sum(axis=1)
+        self.counts[rows, 0] += offered
+        self.counts[rows, 2] += offered - taken
+        self.counts[rows, 4] += taken
+        full = np.zeros((len(self.ids), len(ids)), dtype=bool)
+        full[rows] = admits
+        lot = _Lot(ids, seqs, t, p, t + self.latency, at, full)
+        for pending in self.pending:
+            pending.append((lot, np.ones(len(ids), dtype=bool)))
+
+    def due(self, slot: int, by: float) -> list[tuple[int, wire.PoseBatch, np.ndarray, tuple]]:
+        """For each served receiver of phase slot ``slot``: its id, the poses its model
+        releases by ``by`` (in release order), when each became available, and its counts
+        (``Receiver.link_counts``) after that release."""
+        rows = np.flatnonzero(self._served & (self.ids % self.slots == slot))
+        if not self.bulk:
+            return [self._released(int(r), by) for r in self.ids[rows]]
+        got: list[list[tuple[_Lot, np.ndarray]]] = [[] for _ in rows]
+        keep = []
+        for lot, left in self.pending[slot]:
+            now_due = left & (lot.release <= by)
+            if now_due.any():
+                cols = np.flatnonzero(now_due)
+                sub = lot.admits[np.ix_(rows, cols)]
+                for j in np.flatnonzero(sub.any(axis=1)).tolist():
+                    got[j].append((lot, cols[sub[j]]))
+                left &= ~now_due
+            if left.any():
+                keep.append((lot, left))
+        self.pending[slot] = keep
+        out = []
+        for j, row in enumerate(rows.tolist()):
+            parts = got[j]
+            cols = [tuple(getattr(lot, f)[c] for f in _Lot.COLUMNS) for lot, c in parts]
+            joined = [np.concatenate(c) for c in zip(*cols)] if cols else \
+                [np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)),
+                 np.zeros(0), np.zeros(0)]
+            ids, seqs, t, p, release, at = joined
+            self.counts[row, 4] -= len(ids)
+            out.append((int(self.ids[row]), wire.PoseBatch(ids, seqs, t, p), np.maximum(release, at),
+                        tuple(self.counts[row].tolist())))
+        return out
+
+    def _released(self, r: int, by: float) -> tuple[int, wire.PoseBatch, np.ndarray, tuple]:
+        """:meth:`due` for one receiver with a ``Receiver`` of its own."""
+        rx, ids, seqs, sent, xy, avail = self.rx[r], [], [], [], [], []
+        for d in rx.release(by, self.pos[r]):
+            ids.append(d.sender), seqs.append(d.seq), sent.append(d.sent_at), xy.append(d.position)
+            avail.append(max(d.release_time, d.offered_at))
+        parts = [(np.array(ids, np.int64), np.array(seqs, np.int64), np.array(sent, float),
+                  np.array(xy, float).reshape(-1, 2), np.array(avail, float))]
+        for b in rx.release_bulk(by):  # offered in bulk: each pose due at sent_at + the delay
+            parts.append((b.senders, b.seqs, b.sent_at, b.positions,
+                          np.maximum(b.sent_at + rx.fixed_delay, b.offered_at)))
+        cols = parts[0] if len(parts) == 1 else [np.concatenate(c) for c in zip(*parts)]
+        return r, wire.PoseBatch(*cols[:4]), cols[4], rx.link_counts()
+
+
+@dataclass(frozen=True, slots=True)
+class _Lot:
+    """Poses heard together on a deterministic network, and which receiver admits which."""
+
+    COLUMNS: ClassVar[tuple[str, ...]] = ("ids", "seqs", "t", "p", "release", "at")
+    ids: np.ndarray
+    seqs: np.ndarray
+    t: np.ndarray
+    p: np.ndarray
+    release: np.ndarray  # sent_at + the fixed delay
+    at: np.ndarray  # arrival at the relay
+    admits: np.ndarray  # (receivers, poses): the range, rows of receivers not served yet False
+
+
+def next_tick(now: float, period: float, phase: float) -> float:
+    """The first wall-clock time after ``now`` on the grid of ``period`` at ``phase``."""
+    return phase + period * math.floor((now - phase) / period + 1.0)
 
 
 class Relay:
-    def __init__(self, n_robots: int, keys: session.Keys, z: zenoh.Session, share: tuple[int, int],
-                 stop: threading.Event):
-        self.n, self.keys, self.z, self.stop = n_robots, keys, z, stop
-        self.k, self.of = share
-        self.inbox: list[tuple[bytes, str]] = []
-        self.burst = threading.Event()
+    """The zenoh driver of a :class:`Decider`: poses in by a callback, a message per served
+    robot per tick, refusals reported, heartbeat watched."""
+
+    def __init__(self, decider: Decider, keys: session.Keys, z: zenoh.Session, k: int,
+                 period: float, slots: int, stop: threading.Event):
+        self.decider, self.keys, self.z, self.k, self.stop = decider, keys, z, k, stop
+        self.period, self.slots = period, slots
+        self.lead = period / slots / 2  # a message goes this long before its robot's tick
+        self.inbox: list[tuple[float, bytes, str]] = []
         self.counts: dict[str, int] = {}
+        self.pubs: dict[int, zenoh.Publisher] = {}
 
     def _arrived(self, sample: zenoh.Sample) -> None:
-        # in zenoh's thread: only take the bytes and wake the loop
-        self.inbox.append((sample.payload.to_bytes(), str(sample.key_expr)))
-        self.burst.set()
+        # in zenoh's thread: only stamp and take the bytes
+        self.inbox.append((time.time(), sample.payload.to_bytes(), str(sample.key_expr)))
 
     def loop(self, watchdog_s: float, startup_timeout_s: float) -> int:
         keys, z = self.keys, self.z
         poses = z.declare_subscriber(keys.pose_all, zenoh.handlers.Callback(self._arrived, indirect=False))
         beats = z.declare_subscriber(keys.cmd_all, zenoh.handlers.RingChannel(16))
-        out = z.declare_publisher(keys.relayed(self.k))
         report = z.declare_publisher(keys.relay_report(self.k))
         token = z.liveliness().declare_token(keys.relay_alive(self.k))
         started, heard = time.monotonic(), None
         report_due = started + REPORT_EVERY_S
+        phase = self.period / self.slots
+        ticks = [next_tick(time.time(), self.period, s * phase) for s in range(self.slots)]
         try:
             while not self.stop.is_set():
-                if self.burst.wait(0.05):
-                    time.sleep(FLUSH_S)
-                    self.burst.clear()
-                    self._forward(out)
+                s = min(range(self.slots), key=ticks.__getitem__)
+                left = ticks[s] - self.lead - time.time()
+                if left > 0:
+                    time.sleep(min(left, WATCH_EVERY_S))
+                else:
+                    self.take_in()
+                    self.put_due(s, ticks[s])
+                    ticks[s] = next_tick(max(ticks[s], time.time() - self.lead), self.period, s * phase)
                 now = time.monotonic()
                 while beats.try_recv() is not None:
                     heard = now
@@ -93,26 +265,41 @@ class Relay:
             report.put(wire.encode_relay_report(self.counts))
             return 0
         finally:
-            for entity in (token, poses, beats, out, report):
+            for entity in (token, poses, beats, report, *self.pubs.values()):
                 entity.undeclare()
 
-    def _forward(self, out: zenoh.Publisher) -> None:
-        """Validate what arrived and put it on as batches, each holding a robot at most once
-        (a robot's n-th pose of the burst goes in the n-th batch, so batches keep send order)."""
+    def take_in(self) -> None:
+        """Validate what arrived and offer it to the models, a robot at most once per offer
+        (a robot's n-th pose of the lot in the n-th offer, so each link sees send order)."""
         got = self.inbox[:]
         del self.inbox[:len(got)]  # the callback may have appended meanwhile: keep those
-        batches: list[list[wire.Pose]] = []
-        times: dict[int, int] = {}  # robot -> its poses so far in this burst
-        for payload, key in got:
-            pose = wire.parse_pose(payload, self.n, key_id=session.key_id(key))
+        rounds: list[list[tuple[float, wire.Pose]]] = []
+        times: dict[int, int] = {}  # robot -> its poses so far in this lot
+        for at, payload, key in got:
+            pose = wire.parse_pose(payload, self.decider.n, key_id=session.key_id(key))
             if isinstance(pose, wire.Refusal):
                 name = wire.refusal_key("pose", pose)
                 self.counts[name] = self.counts.get(name, 0) + 1
-            elif pose.id % self.of == self.k:  # another relay forwards the others' robots
-                n = times[pose.id] = times.get(pose.id, -1) + 1
-                if n == len(batches):
-                    batches.append([])
-                batches[n].append(pose)
-        for batch in batches:
-            for i in range(0, len(batch), wire.MAX_BATCH):
-                out.put(wire.encode_poses(batch[i:i + wire.MAX_BATCH]))
+                continue
+            n = times[pose.id] = times.get(pose.id, -1) + 1
+            if n == len(rounds):
+                rounds.append([])
+            rounds[n].append((at, pose))
+        for lot in rounds:
+            self.decider.hear(np.array([q.id for _, q in lot], np.int64),
+                              np.array([q.seq for _, q in lot], np.int64),
+                              np.array([q.t for _, q in lot]), np.array([q.p for _, q in lot]),
+                              np.array([at for at, _ in lot]))
+
+    def put_due(self, slot: int, tick: float) -> None:
+        """Put to each served robot of phase slot ``slot`` what its model delivers by its tick
+        at ``tick``."""
+        held_over = np.nextafter(tick - self.period, math.inf)  # see the module docstring
+        for r, poses, available, counts in self.decider.due(slot, tick):
+            if (pub := self.pubs.get(r)) is None:
+                pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r))
+            available = np.maximum(available, held_over)
+            for a in range(0, max(1, len(poses.ids)), wire.MAX_BATCH):
+                part = slice(a, a + wire.MAX_BATCH)
+                pub.put(wire.encode_deliveries(tick, poses.ids[part], poses.seqs[part], poses.t[part],
+                                               poses.p[part], available[part], counts))

@@ -9,8 +9,9 @@ in its password file, and lets each say only what its part of the run needs:
 * ``supervisor`` may put commands, hold its token, and subscribe to truth, to the robots'
   liveliness and to the relays' reports;
 * ``relay-<k>`` (``netmodel.relay``, one per router) may subscribe to the poses and the
-  broadcast commands (its heartbeat), put its own batches of poses and its report, and hold
-  its own token; robots may subscribe to the relays' batches.
+  broadcast commands (its heartbeat), put what it delivers to the robots it serves (``id %
+  relays == k``) and its report, and hold its own token; a robot may subscribe to what is
+  delivered to it.
 
 Everything else is denied, in both directions (zenoh's ``default_permission = "deny"``): a
 robot's put on another robot's pose key or on a command key is dropped by the router and never
@@ -108,9 +109,9 @@ def acl(run: str, n_robots: int, relays: int = 1) -> dict:
             _rule(f"{u}-says", ["put"], "ingress", [own(keys.pose_all, i), keys.truth(i)]),
             _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.robot_alive(i)]),
             _rule(f"{u}-listens", ["declare_subscriber"], "ingress",
-                  [subtree(keys.pose_all), subtree(keys.relayed_all), keys.cmd(i), keys.cmd_all]),
+                  [subtree(keys.pose_all), keys.relayed(i), keys.cmd(i), keys.cmd_all]),
             _rule(f"{u}-hears", ["put"], "egress",
-                  [subtree(keys.pose_all), subtree(keys.relayed_all), keys.cmd(i), keys.cmd_all]),
+                  [subtree(keys.pose_all), keys.relayed(i), keys.cmd(i), keys.cmd_all]),
             # a client sends a put only where it knows of a subscriber: it must learn of those
             # on the keys it publishes (the declarations say only who listens where)
             _rule(f"{u}-is-heard", ["declare_subscriber"], "egress",
@@ -130,13 +131,13 @@ def acl(run: str, n_robots: int, relays: int = 1) -> dict:
     ])
     for k in range(relays):
         u = relay_user(k)
+        served = [keys.relayed(i) for i in range(k, n_robots, relays)]  # netmodel.relay's share
         grant(u, [
-            _rule(f"{u}-says", ["put"], "ingress", [keys.relayed(k), keys.relay_report(k)]),
+            _rule(f"{u}-says", ["put"], "ingress", [*served, keys.relay_report(k)]),
             _rule(f"{u}-alive", ["liveliness_token"], "ingress", [keys.relay_alive(k)]),
             _rule(f"{u}-listens", ["declare_subscriber"], "ingress", [subtree(keys.pose_all), keys.cmd_all]),
             _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.pose_all), keys.cmd_all]),
-            _rule(f"{u}-is-heard", ["declare_subscriber"], "egress",
-                  [subtree(keys.relayed_all), subtree(keys.relay_report_all)]),
+            _rule(f"{u}-is-heard", ["declare_subscriber"], "egress", [*served, keys.relay_report(k)]),
         ])
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

@@ -109,7 +109,7 @@ class Keys:
         self.truth_all = f"{base}/truth/*"
         self.cmd_all = f"{base}/cmd/all"
         self.robot_alive_all = f"{base}/alive/robot/*"
-        self.relayed_all = f"{base}/relayed/*"  # every relay's batches of poses
+        self.relayed_all = f"{base}/relayed/*"  # what the relays deliver to every robot
         self.relay_report_all = f"{base}/relay/*"
         self.supervisor_alive = f"{base}/alive/supervisor"
         self._base = base
@@ -131,9 +131,9 @@ class Keys:
     def robot_alive(self, i: int) -> str:
         return f"{self._base}/alive/robot/{i}"
 
-    def relayed(self, k: int) -> str:
-        """Relay ``k``'s batches of poses (netmodel.relay)."""
-        return f"{self._base}/relayed/{k}"
+    def relayed(self, i: int) -> str:
+        """What a relay delivers to robot ``i`` (netmodel.relay)."""
+        return f"{self._base}/relayed/{i}"
 
     def relay_report(self, k: int) -> str:
         return f"{self._base}/relay/{k}"

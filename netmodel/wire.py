@@ -1,16 +1,19 @@
 """Wire format: msgpack maps with a schema version, encoded and decoded defensively.
 
-Three message kinds travel over zenoh:
+Four message kinds travel over zenoh:
 
 * pose (robot -> robots, through the network model): ``v, id, seq, t, p``;
 * truth (robot -> supervisor, not through it): the pose plus ``u`` (commanded control), ``mode``,
   ``pid``, ``neighbors`` (ids used in this control step), ``residual`` (distance to the point its
   law drives it to; nil before its first step) and ``counters``;
 * command (supervisor -> robot): ``v, cmd, t`` plus free fields;
-* poses (relay -> robots, ``netmodel.relay``): a phase slot's poses in one message, ``v, n`` and
-  the columns ``id`` (int32), ``seq`` (int64), ``t`` and ``p`` (float64, ``p`` as x, y pairs),
-  each the little-endian bytes of its array, so a robot decodes a whole slot in a few numpy
-  calls; and the relay's own ``counters`` (refusals by reason) to the supervisor.
+* deliveries (relay -> one robot, ``netmodel.relay``): the poses the relay's network model
+  delivers to that robot for one of its ticks, ``v, n, tick, c`` (the model's five counts for
+  it) and the columns ``id`` (int32), ``seq`` (int64), ``t``, ``p`` and ``avail`` (float64,
+  ``p`` as x, y pairs), each the little-endian bytes of its array, so a robot decodes its
+  neighbours in a few numpy calls; and the relay's own ``counters`` (refusals by reason) to
+  the supervisor. ``encode_poses``/``parse_poses`` are the same columns without ``tick``,
+  ``c`` and ``avail``.
 
 Every parser (``parse_pose``, ``parse_truth``, ``parse_command``) returns the message or the
 :class:`Refusal` that says why it was refused, and never raises on any input: a malformed,
@@ -289,10 +292,11 @@ def encode_poses(poses: Sequence[Pose]) -> bytes:
     return msgpack.packb({"v": SCHEMA, "n": len(poses), **{k: v.tobytes() for k, v in cols.items()}})
 
 
-def _batch_columns(payload: Any) -> tuple[int, tuple[bytes, ...]] | Refusal:
-    """The entry count and raw columns of a batch of poses, checked for shape only, or why it
-    is refused."""
-    m = _unpack(payload, BATCH_MAX_BYTES)
+def _batch_columns(payload: Any, max_bytes: int = BATCH_MAX_BYTES
+                   ) -> tuple[int, tuple[bytes, ...], dict] | Refusal:
+    """The entry count, raw columns and map of a batch of poses, checked for shape only, or
+    why it is refused."""
+    m = _unpack(payload, max_bytes)
     if isinstance(m, Refusal):
         return m
     n = m.get("n")
@@ -302,7 +306,7 @@ def _batch_columns(payload: Any) -> tuple[int, tuple[bytes, ...]] | Refusal:
     for raw, (_, dtype, width) in zip(cols, _COLUMNS):
         if not isinstance(raw, bytes) or len(raw) != n * width * np.dtype(dtype).itemsize:
             return Refusal.MALFORMED
-    return n, cols
+    return n, cols, m
 
 
 def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
@@ -333,34 +337,52 @@ def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, i
     return batch, refused
 
 
-def parse_pose_batches(messages: Sequence[tuple[float, Any]], n_robots: int
-                       ) -> tuple[PoseBatch, np.ndarray, list[int], dict[Refusal, int]]:
-    """:func:`parse_poses` of several ``(stamp, payload)`` messages at once, their entries
-    joined and checked in one pass: the entries kept, the stamp of each, how many of them
-    came from each message accepted whole (in order), and the refusals by reason (a message
-    refused whole counts once)."""
-    refused: dict[Refusal, int] = {}
-    joined: list[list[bytes]] = [[] for _ in _COLUMNS]
-    stamps, sizes = [], []
-    for stamp, payload in messages:
-        got = _batch_columns(payload)
-        if isinstance(got, Refusal):
-            refused[got] = refused.get(got, 0) + 1
-            continue
-        n, cols = got
-        for into, raw in zip(joined, cols):
-            into.append(raw)
-        stamps.append(stamp)
-        sizes.append(n)
-    batch, keep, bad = _check_entries([b"".join(c) for c in joined], n_robots)
-    for r, count in bad.items():
-        refused[r] = refused.get(r, 0) + count
-    at = np.repeat(np.array(stamps, float), sizes)
+@dataclass(frozen=True, slots=True)
+class Deliveries:
+    """A deciding relay's message to one robot (``netmodel.relay``): the poses its network
+    model delivers to that robot for its tick at ``tick`` (wall clock), when each became
+    available, and the model's counts for that robot (``Receiver.link_counts``)."""
+
+    tick: float
+    poses: PoseBatch
+    available: np.ndarray
+    counts: tuple[int, int, int, int, int]
+
+
+def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
+                      available: np.ndarray, counts: Sequence[int]) -> bytes:
+    """One :class:`Deliveries` message (at most MAX_BATCH poses), columns as in a batch of
+    poses plus ``available`` (float64)."""
+    if len(ids) > MAX_BATCH:
+        raise ValueError(f"{len(ids)} poses in one message, at most {MAX_BATCH}")
+    cols = {"id": np.asarray(ids, "<i4"), "seq": np.asarray(seqs, "<i8"), "t": np.asarray(t, "<f8"),
+            "p": np.asarray(p, "<f8"), "avail": np.asarray(available, "<f8")}
+    return msgpack.packb({"v": SCHEMA, "n": len(ids), "tick": float(tick), "c": [int(c) for c in counts],
+                          **{k: v.tobytes() for k, v in cols.items()}})
+
+
+def parse_deliveries(payload: Any, n_robots: int) -> tuple[Deliveries, dict[Refusal, int]] | Refusal:
+    """The entries of a :class:`Deliveries` message that pass a pose's checks (and a finite
+    ``available``) and the count of those refused, by reason; or the refusal of the whole
+    message (its shape, a non-finite ``tick``, counts that are not five non-negative ints)."""
+    got = _batch_columns(payload, BATCH_MAX_BYTES + MAX_BATCH * 8)
+    if isinstance(got, Refusal):
+        return got
+    n, cols, m = got
+    tick, counts, avail = _finite(m.get("tick")), m.get("c"), m.get("avail")
+    if tick is None or not isinstance(counts, list) or len(counts) != 5 \
+            or not all(_is_int(c) and c >= 0 for c in counts) \
+            or not isinstance(avail, bytes) or len(avail) != 8 * n:
+        return Refusal.MALFORMED
+    batch, keep, refused = _check_entries(list(cols), n_robots)
+    available = np.frombuffer(avail, "<f8")
     if keep is not None:
-        bounds = np.cumsum([0, *sizes])
-        sizes = [int(keep[a:b].sum()) for a, b in zip(bounds[:-1], bounds[1:])]
-        at = at[keep]
-    return batch, at, sizes, refused
+        available = available[keep]
+    if not np.isfinite(available.sum()):
+        ok = np.isfinite(available)
+        refused[Refusal.MALFORMED] = refused.get(Refusal.MALFORMED, 0) + int((~ok).sum())
+        batch, available = PoseBatch(batch.ids[ok], batch.seqs[ok], batch.t[ok], batch.p[ok]), available[ok]
+    return Deliveries(float(tick), batch, available, tuple(counts)), refused
 
 
 def encode_relay_report(counters: Mapping[str, int]) -> bytes:

@@ -76,8 +76,9 @@ def test_neighbours_come_from_the_network_model_and_go_stale():
 
 def test_a_batch_of_everyone_else_fills_the_table_as_poses_one_by_one_and_goes_stale_alike():
     # The simulator hands a full network's poses over as one batch per receiver, which goes
-    # into the table by slices; a relay's batch has a send time per pose. Either must leave
-    # the table, the counters and what goes stale when, as the same poses heard one by one.
+    # into the table by slices; a deciding relay's message has a send time per pose and is
+    # taken straight in. Either must leave the table and what goes stale when as the same
+    # poses heard one by one (and the hand-over the counters too).
     n, me, staleness = 7, 3, 0.5
     cfg = C.load(None, [f"swarm.n_robots={n}", 'network.topology="full"',
                         f"network.staleness_s={staleness}"])
@@ -91,7 +92,8 @@ def test_a_batch_of_everyone_else_fills_the_table_as_poses_one_by_one_and_goes_s
         seqs = np.full(len(senders), k + 1)
         sent = t - rng.uniform(0, 0.01, len(senders))
         handed.receiver.hand_over(senders, seqs, t, xy)
-        relayed.hear_batch(wire.PoseBatch(senders, seqs, sent, xy), t)
+        relayed.take_decided(wire.Deliveries(t + 0.005, wire.PoseBatch(senders, seqs, sent, xy),
+                                             np.full(len(senders), t), (0,) * 5), t, t + 0.005)
         for j, q, p in zip(senders.tolist(), sent.tolist(), xy.tolist()):
             each.hear(wire.Pose(j, k + 1, t, tuple(p)), t)
             heard_at[j] = t

@@ -456,10 +456,9 @@ def _release_all(rx, t, stamped_deliveries):
 def test_a_relayed_batch_is_decided_as_its_poses_one_by_one(name, seed, arrive):
     # Four slots of five robots a period, for a second; robot 0 hears every slot as one batch
     # (offer_batch, its own pose in it) or pose by pose (offer): the same counters and the
-    # same deliveries at each tick, and, stamped, delays measured to availability
+    # same deliveries at each tick
     n, rng = 20, np.random.default_rng(seed)
     one, bulk = (Receiver(0, n, seed=seed, net=net(**NETS[name])) for _ in range(2))
-    one.stamped = bulk.stamped = True
     got_one, got_bulk = [], []
     for tick in range(10):
         for slot in range(4):
@@ -482,16 +481,18 @@ def test_a_relayed_batch_is_decided_as_its_poses_one_by_one(name, seed, arrive):
     assert got_one and balanced(one.counters())
 
 
-def test_a_stamped_receiver_measures_to_arrival_or_release_whichever_is_later():
+def test_a_robot_measures_what_its_relay_decided_from_availability_or_from_a_late_arrival():
+    # a message on time for its tick (at 10.1) counts each pose from its availability; one
+    # that came after its tick reached the control loop at the next, so counts to its arrival
     rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
-    rx.stamped = True
-    rx.offer_batch(np.array([1]), np.array([0]), np.array([10.0]), np.array([[0.5, 0.5]]), O, 10.002)
-    rx.offer_batch(np.array([2]), np.array([0]), np.array([10.0]), np.array([[0.5, 0.5]]), O, 10.08)
-    assert rx.release_bulk(10.02) == []  # neither is due
-    assert len(rx.release_bulk(10.2)) == 2  # taken late, at a tick
+    counts = (5, 1, 1, 0, 1)  # received, lost, out of range, reordered, queued at the relay
+    rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, counts)
     c = rx.counters()
-    # 50 ms for the one that came early (held to its release), 80 ms for the late one
-    assert (c["delay_min"], c["delay_max"]) == (pytest.approx(0.05), pytest.approx(0.08))
+    assert (c["delay_min"], c["delay_max"]) == (pytest.approx(0.05), pytest.approx(0.05))
+    assert (c["received"], c["dropped_loss"], c["dropped_range"], c["queued"], c["delivered"]) == (5, 1, 1, 1, 2)
+    assert balanced(c)
+    rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (6, 1, 1, 0, 1))
+    assert rx.counters()["delay_max"] == pytest.approx(0.11) and balanced(rx.counters())
 
 
 def test_a_batch_skips_the_receivers_own_pose_and_refuses_foreign_ids():

@@ -11,6 +11,8 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
@@ -61,8 +63,10 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
         for payload in bad_poses:
             z.put(keys.pose(1), payload)
         z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key
-        z.put(keys.relayed(7), b"\x93not a batch")  # every robot decodes the relays' batches
-        z.put(keys.relayed(7), wire.encode_poses([wire.Pose(1, 10**6, time.time(), (0.5, math.inf))]))
+        for i in range(4):  # what a relay delivers to each robot, refused by the robot
+            z.put(keys.relayed(i), b"\x93not a batch")
+            z.put(keys.relayed(i), wire.encode_deliveries(time.time(), [1], [10**6], [time.time()],
+                                                          [[0.5, math.inf]], [time.time()], (0,) * 5))
         # the relay reports its four refusals, and the supervisor hears that report too
         relayed = {f"refused_pose_{r}": 1 for r in ("malformed", "version", "outside_q", "key_mismatch")}
         last = {}
@@ -77,55 +81,97 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
     s = run.result(timeout=120).summary
     assert s["alive"] == [0, 1, 2, 3]
     by_reason = refused_by_reason(s)
-    # the relay's refusals once each, the bad batches by each of the 4 robots
+    # the relay's refusals once each, the bad messages by the robot each was put to
     assert by_reason["pose"] == {"malformed": 1 + 4 + 4, "version": 1, "outside_q": 1, "key_mismatch": 1}
 
 
-@pytest.mark.parametrize("late", [False, True])
-def test_a_robot_takes_in_its_relayed_slots_at_once_as_it_would_one_by_one(late):
-    # Robot 0's driver merges the slots that arrived since its last tick into one batch; with
-    # a tick late by a period, a robot is in two of them and they go one by one. Either way
-    # the neighbour table and the counters are those of the slots offered one at a time.
-    from swarm_emulator.agent.logic import RobotLogic
-    from swarm_emulator.agent.robot import Robot
-
-    cfg = C.load(None, ["swarm.n_robots=12", "network.range=0.5", "network.latency_ms=30"])
-    merged, alone = RobotLogic(cfg, 0, 0.0), RobotLogic(cfg, 0, 0.0)
-    merged.receiver.stamped = alone.receiver.stamped = True
-    robot = Robot(merged, session.Keys("t"), None, threading.Event(), relay=True)
-    rng = np.random.default_rng(3)
-    for period in range(2 if late else 1):
-        for slot in range(4):
-            sent = 100.0 + period * 0.1 + slot * 0.025
-            poses = [wire.Pose(j, period + 1, sent, tuple(rng.uniform(0, 1, 2))) for j in range(slot, 12, 4)]
-            payload, at = wire.encode_poses(poses), sent + 0.002
-            robot.batches.append((at, payload))
-            alone.hear_batch(wire.parse_poses(payload, 12)[0], at)
-    robot._receive_relayed()
-    for logic in (merged, alone):
-        logic.take(100.3)
-    assert merged.used() == alone.used() and len(merged.used()) > 0
-    assert np.array_equal(merged._nb_pos, alone._nb_pos) and np.array_equal(merged._nb_seq, alone._nb_seq)
-    assert merged.counters() == alone.counters()
+NETS = {"ideal": {}, "range": {"network.range": 0.4}, "graph": {"network.topology": '"graph"',
+                                                                  "network.edges": "[[0, 1], [1, 2], [2, 5]]"},
+        "latency": {"network.latency_ms": 40, "network.range": 0.6},
+        "lossy": {"network.loss": 0.3, "network.latency_ms": 20, "network.jitter_ms": 15, "network.range": 0.5},
+        "knn": {"network.topology": '"knn"', "network.k": 2, "network.latency_ms": 30}}
 
 
-def test_a_relay_puts_a_robot_at_most_once_in_a_message():
-    # two poses of robot 1 in one burst (a starved relay): the later goes in a second message,
-    # so every batch holds each robot once and the batches keep send order; a bad pose is
-    # counted, and robot 2 belongs to the other relay of two
-    from swarm_emulator.netmodel.relay import Relay
+@pytest.mark.parametrize("name", NETS)
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
+    # Robots 0, 2, 3, 5 of 6 are served (robot 4 is silent); each lot of poses reaches the
+    # relay together and every robot's own Receiver is offered the same poses one by one, at
+    # its latest position. At the ticks of each phase slot, the same poses come out, with the
+    # same availability, and the same counts.
+    from swarm_emulator.netmodel.link import Receiver
+    from swarm_emulator.netmodel.relay import Decider
+
+    n, slots, serves = 6, 2, [0, 2, 3, 5]
+    cfg = C.load(None, [f"swarm.n_robots={n}", *(f"{k}={v}" for k, v in NETS[name].items())])
+    seed = data.draw(st.integers(0, 10**6))
+    decider = Decider(serves, n, seed, cfg.network, slots)
+    own = {r: Receiver(r, n, seed, cfg.network) for r in serves}
+    latest: dict[int, np.ndarray] = {}
+    seq = dict.fromkeys(range(n), 0)
+    t = 100.0
+    for _ in range(data.draw(st.integers(1, 8))):
+        t += data.draw(st.floats(0.001, 0.06))
+        ids = np.array(data.draw(st.lists(st.sampled_from([0, 1, 2, 3, 5]), min_size=1, unique=True)))
+        for i in ids.tolist():
+            seq[i] += 1
+        seqs = np.array([seq[i] for i in ids.tolist()])
+        sent = t - np.array(data.draw(st.lists(st.floats(0, 0.01), min_size=len(ids), max_size=len(ids))))
+        xy = np.array(data.draw(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=len(ids),
+                                         max_size=len(ids)))).reshape(-1, 2)
+        decider.hear(ids, seqs, sent, xy, np.full(len(ids), t))
+        latest.update(zip(ids.tolist(), xy))
+        for r, rx in own.items():
+            if r in latest:  # served from its first pose on
+                for j in range(len(ids)):
+                    rx.offer(int(ids[j]), int(seqs[j]), float(sent[j]), tuple(xy[j]), tuple(latest[r]), t)
+        by = t + data.draw(st.floats(0, 0.05))
+        for slot in range(slots):
+            got = {r: (b, avail, counts) for r, b, avail, counts in decider.due(slot, by)}
+            assert sorted(got) == [r for r in serves if r % slots == slot and r in latest]
+            for r, (b, avail, counts) in got.items():
+                want = sorted((d.sender, d.seq, d.sent_at, d.position, max(d.release_time, d.offered_at))
+                              for d in own[r].release(by, tuple(latest[r])))
+                assert sorted(zip(b.ids.tolist(), b.seqs.tolist(), b.t.tolist(), map(tuple, b.p.tolist()),
+                                  avail.tolist())) == want
+                assert counts == own[r].link_counts()
+
+
+def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
+    # two poses of robot 1 in one lot (a starved relay) are offered in turn; a bad pose is
+    # counted; robot 2 belongs to the other relay of two, robot 3 has not been heard yet; a
+    # pose that reached the relay after the previous tick's message counts as available
+    # only after that tick
+    from swarm_emulator.netmodel.relay import Decider, Relay
 
     keys, put = session.Keys("t"), []
-    relay = Relay(6, keys, None, (1, 2), threading.Event())
-    for pose in (wire.Pose(1, 4, 1.0, (0.1, 0.1)), wire.Pose(5, 4, 1.0, (0.5, 0.5)),
-                 wire.Pose(1, 5, 1.1, (0.2, 0.2)), wire.Pose(2, 5, 1.1, (0.3, 0.3))):
-        relay.inbox.append((wire.encode_pose(pose.id, pose.seq, pose.t, pose.p), keys.pose(pose.id)))
-    relay.inbox.append((b"\x00", keys.pose(1)))
+    cfg = C.load(None, ["swarm.n_robots=6"])
+    relay = Relay(Decider([1, 3, 5], 6, 0, cfg.network, slots=2), keys, None, 1, 0.1, 2, threading.Event())
+    for at, pose in ((9.9, wire.Pose(1, 4, 9.9, (0.1, 0.1))), (9.95, wire.Pose(5, 4, 9.95, (0.5, 0.5))),
+                     (10.0, wire.Pose(1, 5, 10.0, (0.2, 0.2))), (10.0, wire.Pose(2, 5, 10.0, (0.3, 0.3)))):
+        relay.inbox.append((at, wire.encode_pose(pose.id, pose.seq, pose.t, pose.p), keys.pose(pose.id)))
+    relay.inbox.append((10.0, b"\x00", keys.pose(1)))
 
-    class Out:
+    class Publisher:
+        def __init__(self, key):
+            self.key = key
+
         def put(self, payload):
-            put.append(wire.parse_poses(payload, 6)[0])
+            put.append((self.key, wire.parse_deliveries(payload, 6)[0]))
 
-    relay._forward(Out())
-    assert [(b.ids.tolist(), b.seqs.tolist()) for b in put] == [([1, 5], [4, 4]), ([1], [5])]
+    class Session:
+        declare_publisher = Publisher
+
+    relay.z = Session()
+    relay.take_in()
     assert relay.counts == {"refused_pose_malformed": 1} and relay.inbox == []
+    relay.put_due(1, 10.05)
+    assert [key for key, _ in put] == [keys.relayed(1), keys.relayed(5)]
+    to_1, to_5 = put[0][1], put[1][1]
+    assert (to_1.tick, to_1.poses.ids.tolist(), to_1.poses.seqs.tolist()) == (10.05, [5, 2], [4, 5])
+    assert to_5.poses.ids.tolist() == [1, 2, 1] and to_5.poses.seqs.tolist() == [4, 5, 5]  # offered in turn
+    assert to_5.available.tolist() == [np.nextafter(10.05 - 0.1, 10), 10.0, 10.0]
+    assert to_1.counts == (2, 0, 0, 0, 0) and to_5.counts == (3, 0, 0, 0, 0)
+
+

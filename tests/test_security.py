@@ -63,10 +63,11 @@ def test_each_process_may_use_exactly_its_own_keys():
             (rl, "ingress", "declare_subscriber", keys.pose_all),
             (rl, "ingress", "declare_subscriber", keys.cmd_all),
             (rl, "egress", "put", keys.pose(2, (3, 1))), (rl, "egress", "put", keys.cmd_all),
-            (rl, "ingress", "put", keys.relayed(0)), (rl, "ingress", "put", keys.relay_report(0)),
+            (rl, "ingress", "put", keys.relayed(0)), (rl, "ingress", "put", keys.relayed(2)),
+            (rl, "ingress", "put", keys.relay_report(0)),
             (rl, "ingress", "liveliness_token", keys.relay_alive(0)),
             (rl, "egress", "declare_subscriber", keys.relayed(0)),
-            (r0, "ingress", "declare_subscriber", keys.relayed_all),
+            (r0, "ingress", "declare_subscriber", keys.relayed(0)),
             (r0, "egress", "put", keys.relayed(0)),
             (sup, "ingress", "declare_subscriber", keys.relay_report_all),
             (sup, "egress", "put", keys.relay_report(0))]:
@@ -99,12 +100,20 @@ def test_each_process_may_use_exactly_its_own_keys():
             # a relay forwards poses: it forges none, commands none, and reads no truth
             (rl, "ingress", "put", keys.pose(0)), (rl, "ingress", "put", keys.cmd_all),
             (rl, "ingress", "put", keys.cmd(0)), (rl, "ingress", "put", keys.truth(0)),
-            (rl, "ingress", "put", keys.relayed(1)), (rl, "ingress", "put", keys.relay_report(1)),
+            (rl, "ingress", "put", keys.relayed(n)), (rl, "ingress", "put", keys.relay_report(1)),
             (rl, "ingress", "declare_subscriber", keys.truth_all),
             (rl, "ingress", "liveliness_token", keys.robot_alive(0)),
             (security.relay_user(1), "ingress", "put", keys.relayed(1)),  # no such relay
-            (r0, "ingress", "put", keys.relayed(0)), (sup, "ingress", "put", keys.relayed(0))]:
+            (r0, "ingress", "put", keys.relayed(0)), (sup, "ingress", "put", keys.relayed(0)),
+            # a robot hears only what its relay delivers to it
+            (r0, "ingress", "declare_subscriber", keys.relayed(1)), (r0, "egress", "put", keys.relayed(1)),
+            (r0, "ingress", "declare_subscriber", keys.relayed_all)]:
         assert not allowed(acl, user, flow, message, key), (user, flow, message, key)
+    # two relays (two routers): each delivers to its own router's robots, id % 2 == k
+    two = security.acl(RUN, 4, relays=2)
+    for k in range(2):
+        for i in range(4):
+            assert allowed(two, security.relay_user(k), "ingress", "put", keys.relayed(i)) == (i % 2 == k)
 
 
 def test_secrets_are_private_and_one_user_per_file(tmp_path):

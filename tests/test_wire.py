@@ -424,22 +424,30 @@ def test_a_batch_keeps_exactly_the_entries_parse_pose_accepts(entries):
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.one_of(st.lists(st.tuples(st.integers(-1, N), st.integers(-1, 9), st.floats(-1, 1),
-                                             st.floats(-0.1, 1.1)), max_size=6)
-                          .map(lambda es: encode_poses([Pose(i, s, t, (x, 0.5)) for i, s, t, x in es])),
-                          st.binary(max_size=20)), max_size=5))
-def test_several_batches_parse_at_once_as_each_alone(payloads):
-    from swarm_emulator.netmodel.wire import parse_pose_batches
+@given(st.lists(st.tuples(st.integers(-1, N), st.integers(-1, 9), st.floats(-1, 1), st.floats(-0.1, 1.1),
+                          st.one_of(st.floats(0, 2), st.just(math.inf), st.just(math.nan))), max_size=6))
+def test_a_relays_deliveries_keep_the_entries_a_pose_would_pass_with_a_finite_availability(entries):
+    from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries
 
-    batch, at, sizes, refused = parse_pose_batches([(float(k), b) for k, b in enumerate(payloads)], N)
-    alone = [(k, parse_poses(b, N)) for k, b in enumerate(payloads)]
-    kept = [(k, got[0]) for k, got in alone if not isinstance(got, Refusal)]
-    assert batch.ids.tolist() == [i for _, b in kept for i in b.ids.tolist()]
-    assert batch.p.tolist() == [q for _, b in kept for q in b.p.tolist()]
-    assert at.tolist() == [float(k) for k, b in kept for _ in b.ids]
-    assert sizes == [len(b.ids) for _, b in kept]
-    want = {}
-    for _, got in alone:
-        for r, c in ({got: 1} if isinstance(got, Refusal) else got[1]).items():
-            want[r] = want.get(r, 0) + c
-    assert refused == want
+    cols = list(zip(*entries)) or [(), (), (), (), ()]
+    ids, seqs, t, x, avail = (np.array(c, dtype) for c, dtype in zip(cols, (int, int, float, float, float)))
+    p = np.stack([x, np.full(len(x), 0.5)], axis=1)
+    msg, refused = parse_deliveries(encode_deliveries(7.5, ids, seqs, t, p, avail, (3, 2, 1, 0, 4)), N)
+    alone = parse_poses(encode_poses([Pose(*e[:3], (e[3], 0.5)) for e in entries]), N)
+    kept = [e for e in entries if not isinstance(parse_pose(encode_pose(e[0], e[1], e[2], (e[3], 0.5)), N), Refusal)
+            and math.isfinite(e[4])]
+    assert (msg.tick, msg.counts) == (7.5, (3, 2, 1, 0, 4))
+    assert msg.poses.ids.tolist() == [e[0] for e in kept] and msg.available.tolist() == [e[4] for e in kept]
+    assert sum(refused.values()) == len(entries) - len(kept)
+    assert refused.get(Refusal.MALFORMED, 0) >= alone[1].get(Refusal.MALFORMED, 0)
+
+
+@pytest.mark.parametrize("change", [{"tick": math.nan}, {"tick": "now"}, {"c": [1, 2, 3]}, {"c": [1, 2, 3, 4, -5]},
+                                    {"c": [True, 0, 0, 0, 0]}, {"avail": b"\x00" * 3}])
+def test_a_relays_message_with_a_bad_header_is_refused_whole(change):
+    from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries
+
+    good = msgpack.unpackb(encode_deliveries(1.0, np.array([1]), np.array([2]), np.array([1.0]),
+                                             np.array([[0.5, 0.5]]), np.array([1.0]), (1, 0, 0, 0, 0)))
+    assert not isinstance(parse_deliveries(msgpack.packb(good), N), Refusal)
+    assert parse_deliveries(msgpack.packb({**good, **change}), N) == Refusal.MALFORMED
