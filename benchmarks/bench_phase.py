@@ -15,7 +15,9 @@ the wall clock's grid, and takes in and decodes every client's poses as a robot 
   zenoh-python's (its default) or in zenoh's own thread (``indirect=False``); the main thread
   sleeps until its next put;
 * ``relay``: as ``direct``, but from the run's relay (``netmodel.relay.Relay`` in a process of
-  its own, as ``swarm run --relay`` starts it), decoded with ``wire.parse_pose_batches``.
+  its own, as ``swarm run --relay`` starts it, on an ideal full network), which puts each
+  client its deliveries once a tick, decoded with ``wire.parse_deliveries``; delays measured
+  as a relayed robot measures them (``Receiver.take_decided``).
 
 Per mode and slot count it prints the mean CPU of a client (all its threads), the relay's, and
 the delay from put to arrival. ``--slots`` equal to ``--clients`` is evenly spread; 1 is one
@@ -31,6 +33,8 @@ import statistics
 import subprocess
 import sys
 import time
+
+import numpy as np
 
 from swarm_emulator.netmodel import session, wire
 
@@ -49,7 +53,7 @@ def client(i: int, n: int, endpoint: str, start: float, seconds: float, phase: f
     else:  # stamp and enqueue; the main thread wakes only to publish
         stamp = zenoh.handlers.Callback(lambda s: inbox.append((time.time(), s.payload.to_bytes())),
                                         indirect=receive == "thread")
-        sub = z.declare_subscriber(KEYS.relayed_all if receive == "relay" else KEYS.pose_all, stamp)
+        sub = z.declare_subscriber(KEYS.relayed(i) if receive == "relay" else KEYS.pose_all, stamp)
     pub = z.declare_publisher(KEYS.pose(i))
     delays: list[float] = []
     while time.time() < start:  # everybody subscribed before anyone is measured
@@ -63,9 +67,11 @@ def client(i: int, n: int, endpoint: str, start: float, seconds: float, phase: f
                 delays.append(time.time() - wire.parse_pose(s.payload.to_bytes(), n).t)
         if inbox:
             arrived, inbox[:] = inbox[:], []
-            if receive == "relay":  # a robot's decode of its relayed slots
-                batch, at, _, _ = wire.parse_pose_batches(arrived, n)
-                delays.extend((at - batch.t).tolist())
+            if receive == "relay":  # a robot's decode of its relay's deliveries
+                for at, b in arrived:
+                    msg = wire.parse_deliveries(b, n)[0]
+                    seen = msg.available if at <= msg.tick else np.maximum(msg.available, at)
+                    delays.extend((seen - msg.poses.t).tolist())
             else:
                 delays.extend(at - wire.parse_pose(b, n).t for at, b in arrived)
         seq += 1
@@ -78,13 +84,14 @@ def client(i: int, n: int, endpoint: str, start: float, seconds: float, phase: f
     print(json.dumps({"cpu": cpu, "mean": statistics.fmean(delays), "p99": delays[int(0.99 * (len(delays) - 1))]}))
 
 
-def relay(n: int, endpoint: str, start: float, seconds: float) -> None:
+def relay(n: int, slots: int, endpoint: str, start: float, seconds: float) -> None:
     """The run's relay itself (``netmodel.relay.Relay``), its CPU measured over the window."""
     import threading
 
     import zenoh
 
-    from swarm_emulator.netmodel.relay import Relay
+    from swarm_emulator.netmodel.relay import Decider, Relay
+    from swarm_emulator.netmodel.settings import NetworkConfig
 
     stop, cpu = threading.Event(), []
 
@@ -97,7 +104,8 @@ def relay(n: int, endpoint: str, start: float, seconds: float) -> None:
 
     threading.Thread(target=window, daemon=True).start()
     with zenoh.open(session.config("client", connect=[endpoint])) as z:
-        Relay(n, KEYS, z, (0, 1), stop).loop(math.inf, math.inf)
+        Relay(Decider(range(n), n, 0, NetworkConfig(), slots), KEYS, z, 0, PERIOD, slots,
+              stop).loop(math.inf, math.inf)
     print(json.dumps({"cpu": (cpu[1] - cpu[0]) / seconds}))
 
 
@@ -117,7 +125,7 @@ def wakeups(n: int = 200, period: float = 0.01) -> None:
 def measure(endpoint: str, clients: int, slots: int, seconds: float, receive: str) -> dict:
     start = time.time() + 4 + 0.05 * clients
     relayed = None if receive != "relay" else subprocess.Popen(
-        [sys.executable, __file__, "--relay", str(clients), endpoint, repr(start), repr(seconds)],
+        [sys.executable, __file__, "--relay", str(clients), str(slots), endpoint, repr(start), repr(seconds)],
         stdout=subprocess.PIPE, start_new_session=True)
     procs = [subprocess.Popen([sys.executable, __file__, "--client", str(i), str(clients), endpoint, repr(start),
                                repr(seconds), repr((i % slots) * PERIOD / slots), receive],
@@ -138,18 +146,18 @@ def main() -> None:
                         help="how clients take poses in, comma-separated: poll (a ring channel "
                              "every 5 ms), thread (a callback in a thread of zenoh-python's), "
                              "direct (a callback in zenoh's own thread), relay (direct, from a "
-                             "relay that puts a burst as one message)")
+                             "relay that puts each client its deliveries once a tick)")
     parser.add_argument("--wakeups", action="store_true",
                         help="only print the CPU a timed wake-up costs a thread, and exit")
-    parser.add_argument("--relay", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--relay", nargs=5, help=argparse.SUPPRESS)
     parser.add_argument("--client", nargs=7, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.wakeups:
         wakeups()
         return
     if args.relay:
-        n, endpoint, start, seconds = args.relay
-        relay(int(n), endpoint, float(start), float(seconds))
+        n, slots, endpoint, start, seconds = args.relay
+        relay(int(n), int(slots), endpoint, float(start), float(seconds))
         return
     if args.client:
         i, n, endpoint, start, seconds, phase, receive = args.client

@@ -43,8 +43,8 @@ class NetworkConfig:
     reorder: bool = True  # False: each link delivers in send order
     staleness_s: float = 1.0  # a robot forgets a neighbour not heard from for this long
     poll_ms: float = 5.0  # a robot takes messages in this often between control ticks
-    # how poses travel between robot processes: each on its own key ("direct"), or a phase
-    # slot's in one message from a relay per router ("relay", netmodel.relay); "auto": the relay
+    # how poses travel between robot processes: each on its own key ("direct"), or from a relay
+    # per router that decides each robot's network for it ("relay", netmodel.relay); "auto": the relay
     # from AUTO_RELAY_FROM robots on. swarm run writes the choice into the run's config.toml.
     transport: TransportName = "auto"
 
