@@ -199,9 +199,9 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     start the router with them, each process logging in as its own user (only with one router
     started here: not with ``connect``, and secured routers do not mesh yet).
 
-    ``relay``: a relay per router (``netmodel.relay``) forwards the poses of its router's robots
-    to all robots in one message per phase slot, and the robots take their neighbours' poses
-    from the relays; None: as ``network.transport`` says (:func:`transport`). The choice is
+    ``relay``: a relay per router (``netmodel.relay``) runs the network model of its router's
+    robots and puts each of them what reaches it once a tick; None: as ``network.transport``
+    says (:func:`transport`). The choice is
     written into the run's config.toml, which every process reads.
 
     ``injected``: failures put to robots from outside the supervisor (robot id -> mode, as the

@@ -117,7 +117,8 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
         for i in ids.tolist():
             seq[i] += 1
         seqs = np.array([seq[i] for i in ids.tolist()])
-        sent = t - np.array(data.draw(st.lists(st.floats(0, 0.01), min_size=len(ids), max_size=len(ids))))
+        # sent up to 0.9 ms before reaching the relay, less than the step: each robot's in order
+        sent = t - np.array(data.draw(st.lists(st.floats(0, 0.0009), min_size=len(ids), max_size=len(ids))))
         xy = np.array(data.draw(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=len(ids),
                                          max_size=len(ids)))).reshape(-1, 2)
         decider.hear(ids, seqs, sent, xy, np.full(len(ids), t))
