@@ -297,7 +297,7 @@ class Relay:
         held_over = np.nextafter(tick - self.period, math.inf)  # see the module docstring
         for r, poses, available, counts in self.decider.due(slot, tick):
             if (pub := self.pubs.get(r)) is None:
-                pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r))
+                pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r), **session.DELIVERY_QOS)
             available = np.maximum(available, held_over)
             for a in range(0, max(1, len(poses.ids)), wire.MAX_BATCH):
                 part = slice(a, a + wire.MAX_BATCH)

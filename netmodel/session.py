@@ -71,6 +71,9 @@ EXIT_WATCHDOG = 3
 # wait for a batch. A robot whose link is backed up with poses then still hears its supervisor
 # and does not give up on its watchdog.
 COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
+# What a relay delivers to a robot must reach it before its tick (netmodel.relay): ahead of the
+# poses on the robot's link, and not held for a batch; below the commands.
+DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH, "express": True}
 
 
 def stop_on_signals() -> threading.Event:

@@ -155,8 +155,9 @@ def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
     relay.inbox.append((10.0, b"\x00", keys.pose(1)))
 
     class Publisher:
-        def __init__(self, key):
+        def __init__(self, key, **qos):
             self.key = key
+            assert qos == session.DELIVERY_QOS
 
         def put(self, payload):
             put.append((self.key, wire.parse_deliveries(payload, 6)[0]))
