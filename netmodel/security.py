@@ -28,6 +28,8 @@ A run's secret directory holds ``passwords`` (the router's ``user:password`` lin
 
 from __future__ import annotations
 
+import datetime
+import ipaddress
 import json
 import os
 import secrets
@@ -35,11 +37,21 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from cryptography import x509
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
 from swarm_emulator.netmodel.session import Keys
 
 PASSWORDS = "passwords"
 ACL = "acl.json"
 SUPERVISOR = "supervisor"
+ROUTER = "router"  # the user a router logs in as when it joins another's mesh
+CA_CERT, ROUTER_CERT, ROUTER_KEY = "ca.pem", "router.pem", "router.key"
+ROUTER_CN = "swarm-router"  # the routers' certificate's common name, which the ACL names
+CERT_DAYS = 30
 
 
 class SecurityError(ValueError):
@@ -139,31 +151,92 @@ def acl(run: str, n_robots: int, relays: int = 1) -> dict:
             _rule(f"{u}-hears", ["put"], "egress", [subtree(keys.pose_all), keys.cmd_all]),
             _rule(f"{u}-is-heard", ["declare_subscriber"], "egress", [*served, keys.relay_report(k)]),
         ])
+    # Routers of a mesh forward whatever their clients may say and hear, so the link between two
+    # of them carries the run's every key both ways. That link is named by the certificate it
+    # proved (mutual TLS with the run's CA), not by a user: the login is one-way, the router that
+    # dialled sees no user on it (docs/middleware.md), and a client could claim any zid.
+    rules.append({"id": "routers-relay", "messages": MESH_MESSAGES, "flows": ["ingress", "egress"],
+                  "permission": "allow", "key_exprs": [keys.everything]})
+    subjects.append({"id": "routers", "cert_common_names": [ROUTER_CN], "link_protocols": ["tls"]})
+    policies.append({"rules": ["routers-relay"], "subjects": ["routers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
 
-def _write_secret(path: Path, text: str) -> None:
+MESH_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
+
+
+def _write_secret(path: Path, text: str | bytes) -> None:
     """Create ``path`` readable by its owner only, from the first byte (no window at 0644)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(text.encode() if isinstance(text, str) else text)
 
 
-def write_run_secrets(secret_dir: Path, run: str, n_robots: int, relays: int = 1) -> list[str]:
-    """Write fresh random credentials and the ACL for a run into the new or empty directory
-    ``secret_dir`` (mode 0700, files 0600); returns the users."""
+def write_router_certificates(secret_dir: Path, hosts: list[str] | tuple[str, ...] = ()) -> None:
+    """Write a fresh CA's certificate ``ca.pem`` and a certificate ``router.pem`` with its key
+    ``router.key`` signed by it into ``secret_dir`` (files 0600). Every router of the run gets
+    all three: it shows ``router.pem`` on either end of a mesh link and accepts only a peer whose
+    certificate ``ca.pem`` signed. The CA's own key is never written: no further certificate can
+    be made for this run, so a router of another run (another CA) cannot join. The certificate
+    names 127.0.0.1, localhost and ``hosts`` (names or addresses the other routers dial)."""
+    secret_dir = Path(secret_dir)
+    now = datetime.datetime.now(datetime.timezone.utc)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=CERT_DAYS)  # hosts' clocks differ
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "swarm-run-ca")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
+          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+          .not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False,
+                                       key_encipherment=False, data_encipherment=False, key_agreement=False,
+                                       key_cert_sign=True, crl_sign=True, encipher_only=False,
+                                       decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    names: list[x509.GeneralName] = []
+    for host in dict.fromkeys(["127.0.0.1", "localhost", *hosts]):
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(host)))
+        except ValueError:
+            names.append(x509.DNSName(host))
+    key = ec.generate_private_key(ec.SECP256R1())
+    cert = (x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ROUTER_CN)]))
+            .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(start).not_valid_after(end)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.SubjectAlternativeName(names), critical=False)
+            # a router is the TLS server of the links it accepts and the client of those it opens
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                  ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    pem = serialization.Encoding.PEM
+    _write_secret(secret_dir / CA_CERT, ca.public_bytes(pem))
+    _write_secret(secret_dir / ROUTER_CERT, cert.public_bytes(pem))
+    _write_secret(secret_dir / ROUTER_KEY, key.private_bytes(pem, serialization.PrivateFormat.PKCS8,
+                                                            serialization.NoEncryption()))
+
+
+def write_run_secrets(secret_dir: Path, run: str, n_robots: int, relays: int = 1,
+                      tls_hosts: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Write fresh random credentials, the ACL and the routers' certificates
+    (:func:`write_router_certificates`, naming ``tls_hosts`` too) for a run into the new or
+    empty directory ``secret_dir`` (mode 0700, files 0600); returns the users."""
     secret_dir = Path(secret_dir)
     if secret_dir.exists() and any(secret_dir.iterdir()):
         raise SecurityError(f"{secret_dir}: exists and is not empty; not overwriting secrets")
     secret_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(secret_dir, 0o700)
-    users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR] + [relay_user(k) for k in range(relays)]
+    users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR] + [relay_user(k) for k in range(relays)] \
+        + [ROUTER]
     creds = {u: Credentials(u, secrets.token_urlsafe(24)) for u in users}  # no ':' in urlsafe
     _write_secret(secret_dir / PASSWORDS, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
     _write_secret(secret_dir / ACL, json.dumps(acl(run, n_robots, relays), indent=1) + "\n")
     for c in creds.values():
         _write_secret(cred_path(secret_dir, c.user), f"{c.user}:{c.password}\n")
+    write_router_certificates(secret_dir, tls_hosts)
     return users
 
 
@@ -196,13 +269,54 @@ def read_credentials(path: Path) -> Credentials:
 
 
 @dataclass(frozen=True)
+class TlsFiles:
+    """What a router shows and trusts on ``tls/`` links (``session.config(tls=...)``)."""
+    ca: Path
+    cert: Path
+    key: Path
+
+
+def read_tls_files(secret_dir: Path) -> TlsFiles:
+    """``ca.pem``, ``router.pem`` and ``router.key`` of ``secret_dir``, checked before zenoh
+    sees them (zenoh's own errors do not name the file): private, PEM, the certificate signed by
+    the CA and matching the key."""
+    secret_dir = Path(secret_dir)
+    files = TlsFiles(*(secret_dir / name for name in (CA_CERT, ROUTER_CERT, ROUTER_KEY)))
+    certs = {}
+    for path in (files.ca, files.cert):
+        try:
+            certs[path] = x509.load_pem_x509_certificate(_private_text(path).encode())
+        except ValueError as exc:
+            if isinstance(exc, SecurityError):
+                raise
+            raise SecurityError(f"{path}: not a PEM certificate") from None
+    try:
+        key = serialization.load_pem_private_key(_private_text(files.key).encode(), password=None)
+    except (ValueError, TypeError) as exc:
+        if isinstance(exc, SecurityError):
+            raise
+        raise SecurityError(f"{files.key}: not an unencrypted PEM private key") from None
+    try:
+        certs[files.cert].verify_directly_issued_by(certs[files.ca])
+    except (ValueError, TypeError, InvalidSignature):
+        raise SecurityError(f"{files.cert}: not signed by {files.ca} (files of different runs?)") from None
+    if key.public_key() != certs[files.cert].public_key():
+        raise SecurityError(f"{files.key}: not the key of {files.cert}")
+    return TlsFiles(files.ca.resolve(), files.cert.resolve(), files.key.resolve())
+
+
+@dataclass(frozen=True)
 class RouterSecrets:
     passwords: Path  # zenoh reads it itself (``dictionary_file``)
     acl: dict
+    tls: TlsFiles | None = None  # for a router with tls/ endpoints (its mesh links)
+    login: Credentials | None = None  # for a router that joins another's mesh
 
 
-def read_router_secrets(secret_dir: Path) -> RouterSecrets:
-    """The password file and ACL of ``secret_dir``, checked before zenoh sees them."""
+def read_router_secrets(secret_dir: Path, tls: bool = False, joins: bool = False) -> RouterSecrets:
+    """The password file and ACL of ``secret_dir``, checked before zenoh sees them; with
+    ``tls`` its certificates (:func:`read_tls_files`), with ``joins`` (the router connects to
+    another) the router user's ``router.cred``, which the other router's password file asks."""
     secret_dir = Path(secret_dir)
     passwords = secret_dir / PASSWORDS
     for k, line in enumerate(_private_text(passwords).splitlines(), 1):
@@ -214,4 +328,7 @@ def read_router_secrets(secret_dir: Path) -> RouterSecrets:
         raise SecurityError(f"{secret_dir / ACL}: not JSON ({exc})") from None
     if not isinstance(rules, dict) or rules.get("enabled") is not True:
         raise SecurityError(f"{secret_dir / ACL}: expected an access_control object with enabled = true")
-    return RouterSecrets(passwords.resolve(), rules)
+    login = read_credentials(cred_path(secret_dir, ROUTER)) if joins else None
+    if login is not None and login.user != ROUTER:
+        raise SecurityError(f"{cred_path(secret_dir, ROUTER)}: user {login.user!r}, expected {ROUTER!r}")
+    return RouterSecrets(passwords.resolve(), rules, read_tls_files(secret_dir) if tls else None, login)

@@ -33,13 +33,15 @@ RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), " \
 
 def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
            connect_timeout_s: float = 15.0, auth=None, passwords_file=None,
-           access_control: dict | None = None) -> zenoh.Config:
+           access_control: dict | None = None, tls=None) -> zenoh.Config:
     """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints; a
     client waits up to ``connect_timeout_s`` for its router.
 
     Security (``netmodel.security``): a client logs in with ``auth`` (its ``.user`` and
     ``.password``); a router admits the users of ``passwords_file`` (``user:password`` lines)
-    and enforces ``access_control``, the section of that name in zenoh's config."""
+    and enforces ``access_control``, the section of that name in zenoh's config. ``tls`` (its
+    ``.ca``, ``.cert`` and ``.key`` paths, ``security.TlsFiles``): on ``tls/`` links show that
+    certificate on both ends and accept only a peer whose certificate the CA signed (mutual TLS)."""
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -59,6 +61,12 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
         conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(passwords_file)))
     if access_control is not None:
         conf.insert_json5("access_control", json.dumps(access_control))
+    if tls is not None:
+        for key, path in (("root_ca_certificate", tls.ca), ("listen_certificate", tls.cert),
+                          ("listen_private_key", tls.key), ("connect_certificate", tls.cert),
+                          ("connect_private_key", tls.key)):
+            conf.insert_json5(f"transport/link/tls/{key}", json.dumps(str(path)))
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
     return conf
 
 
@@ -112,6 +120,7 @@ class Keys:
         self.relayed_all = f"{base}/relayed/*"  # what the relays deliver to every robot
         self.relay_report_all = f"{base}/relay/*"
         self.supervisor_alive = f"{base}/alive/supervisor"
+        self.everything = f"{base}/**"
         self._base = base
 
     def pose(self, i: int, cell: tuple[int, int] = (0, 0)) -> str:

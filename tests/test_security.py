@@ -32,7 +32,7 @@ def allowed(acl: dict, user: str, flow: str, message: str, key: str) -> bool:
     """zenoh's decision with default_permission = deny and allow rules only: some rule of a
     policy naming ``user`` covers the flow and message and has a key expression including ``key``."""
     assert acl["default_permission"] == "deny"
-    subjects = {s["id"] for s in acl["subjects"] if user in s["usernames"]}
+    subjects = {s["id"] for s in acl["subjects"] if user in s.get("usernames", [])}
     rule_ids = {r for p in acl["policies"] if subjects & set(p["subjects"]) for r in p["rules"]}
     return any(r["id"] in rule_ids and flow in r["flows"] and message in r["messages"]
                and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in r["key_exprs"])
