@@ -95,9 +95,8 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
     cfg = load_scenario(scenario, overrides)
     if routers < 1 or (connect is not None and routers != 1):
         raise ValueError(f"routers = {routers}: must be >= 1, and 1 with connect")
-    if secure and (connect is not None or routers != 1):
-        raise ValueError("secure: the run starts its own single router with fresh secrets, "
-                         "so no connect, routers = 1")
+    if secure and connect is not None:
+        raise ValueError("secure: the run starts its own routers with fresh secrets, so no connect")
     with _new_run_dir(out) as run_dir:
         runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
         return Run._made(run_dir, temporary=out is None)

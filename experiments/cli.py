@@ -147,9 +147,6 @@ def _run(args) -> int:
                                          "--connect, start that router with --secure-dir instead")
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
-    if args.secure and args.routers != 1:
-        raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
-                                     "(secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
     cfg, relay = runner.transport(cfg, True if args.relay else None)
     if (too_much := capacity.warning(cfg, relay)) is not None:
@@ -265,10 +262,10 @@ def _endpoint(text: str) -> str:
 def _router(args) -> int:
     from swarm_emulator.netmodel import router, security
 
-    endpoint = _endpoint(args.listen)
+    listen = [_endpoint(e) for e in args.listen or ["tcp/127.0.0.1:7447"]]
     mesh = [_endpoint(e) for e in args.connect]
-    if args.secure_dir is not None and mesh:
-        raise config_mod.ConfigError("--secure-dir with --connect: secured routers do not mesh yet")
+    if args.tls_host and args.run is None:
+        raise config_mod.ConfigError("--tls-host goes into the certificates --run/--robots write")
     if (args.run is None) != (args.robots is None):
         raise config_mod.ConfigError("--run and --robots go together (they write fresh secrets)")
     if args.run is not None:
@@ -277,12 +274,15 @@ def _router(args) -> int:
         if args.robots < 1:
             raise config_mod.ConfigError(f"--robots {args.robots}: must be >= 1")
         try:
-            security.write_run_secrets(Path(args.secure_dir), _run_id(args.run), args.robots)
+            security.write_run_secrets(Path(args.secure_dir), _run_id(args.run), args.robots,
+                                       tls_hosts=args.tls_host)
         except security.SecurityError as exc:
             raise config_mod.ConfigError(f"--secure-dir {exc}") from None
-        print(f"router: wrote passwords, ACL and one .cred file per process for run {args.run} "
-              f"into {args.secure_dir}; give each host only its own .cred file", file=sys.stderr)
-    return router.main(endpoint, until_stdin_closes=args.until_stdin_closes, connect=mesh,
+        print(f"router: wrote passwords, ACL, one .cred file per process and the routers' "
+              f"certificates for run {args.run} into {args.secure_dir}; give each host only its own "
+              f".cred file, and each further router passwords, acl.json, router.cred, ca.pem, "
+              f"router.pem and router.key", file=sys.stderr)
+    return router.main(listen, until_stdin_closes=args.until_stdin_closes, connect=mesh,
                        secure_dir=None if args.secure_dir is None else Path(args.secure_dir))
 
 
@@ -373,8 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start K meshed routers and spread the robots over them, as on K hosts "
                         "(default: 1)")
     p.add_argument("--secure", action="store_true",
-                   help="start the router with fresh per-run credentials and an ACL (in "
-                        "RUN_DIR/secrets, mode 0600): only this run's processes may speak")
+                   help="start the routers with fresh per-run credentials, an ACL and certificates "
+                        "(in RUN_DIR/secrets, mode 0600): only this run's processes may speak, "
+                        "and routers mesh over mutual TLS")
     p.add_argument("--relay", action="store_true",
                    help="a relay per router runs its robots' network models and puts each robot "
                         "its neighbours once a tick (network.transport = \"relay\"; the default "
@@ -429,10 +430,12 @@ examples:
     p.set_defaults(func=_reproduce)
 
     p = sub.add_parser("router", help="a zenoh router (one per run or shared by several runs)")
-    p.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
-                   help="endpoint to listen on (default: %(default)s; tcp/0.0.0.0:PORT for other hosts)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="another router to mesh with, e.g. on another host (repeatable)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (default: tcp/127.0.0.1:7447; tcp/0.0.0.0:PORT for other "
+                        "hosts; repeatable: a secured router also listens on tls/HOST:PORT for other routers)")
+    p.add_argument("--connect", "--mesh", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to mesh with, e.g. on another host (repeatable; with "
+                        "--secure-dir a tls/ endpoint)")
     p.add_argument("--until-stdin-closes", action="store_true",
                    help="also exit when stdin reaches its end (the runner holds it as a pipe)")
     p.add_argument("--secure-dir", metavar="DIR",
@@ -441,6 +444,9 @@ examples:
     p.add_argument("--run", help="with --robots: first write fresh secrets for this run id into "
                                  "the new or empty --secure-dir")
     p.add_argument("--robots", type=int, metavar="N", help="with --run: the run's swarm.n_robots")
+    p.add_argument("--tls-host", action="append", default=[], metavar="HOST",
+                   help="with --run: a name or address other routers dial this run's routers by, "
+                        "written into the routers' certificate besides 127.0.0.1 and localhost (repeatable)")
     p.set_defaults(func=_router)
 
     p = sub.add_parser("relay", help="run the network model of a router's robots and put each "

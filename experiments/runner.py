@@ -10,8 +10,9 @@ connecting at once, which saves each robot its own interpreter start and imports
 each robot is started with ``subprocess`` too. The runner itself opens no zenoh session: it
 follows the run through the supervisor's ``metrics.csv`` and ``events.jsonl``.
 
-With ``secure`` the run's router admits only the run's own processes, each as its own user
-and allowed only its own keys (``netmodel.security``); the secrets live in ``RUN_DIR/secrets``.
+With ``secure`` the run's routers admit only the run's own processes, each as its own user
+and allowed only its own keys, and mesh over mutual TLS with the run's certificates
+(``netmodel.security``); the secrets live in ``RUN_DIR/secrets``.
 
 Every process's pid is in the run directory's ``pids.json`` as soon as it is started (the
 runner's own included), so whoever kills the runner can check that nothing was left behind.
@@ -56,6 +57,7 @@ class Child:
     proc: subprocess.Popen | forkserver.Forked
     log: Path
     endpoint: str | None = None  # a router's
+    mesh_endpoint: str | None = None  # a secured router's tls/ endpoint for other routers
 
 
 def _swarm(*args: str) -> list[str]:
@@ -82,23 +84,26 @@ def _why(log: Path) -> str:
 
 
 def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tuple[str, ...] = (),
-                 name: str = "router", secure_dir: Path | None = None) -> Child:
+                 name: str = "router", secure_dir: Path | None = None,
+                 mesh_endpoint: str | None = None) -> Child:
     """Start ``swarm router`` (meshed with the routers at ``mesh``) and wait for the
     "listening" line in its log (the event that it accepts connections, and is linked to its
     mesh; a log file rather than a pipe, which could fill and block it). ``secure_dir``: the
-    run's secrets (``netmodel.security``), which the router enforces."""
+    run's secrets (``netmodel.security``), which the router enforces; ``mesh_endpoint``: a
+    ``tls/`` endpoint it also listens on, for secured routers to mesh with."""
     log = run_dir / "logs" / f"{name.replace(' ', '-')}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     secure = [] if secure_dir is None else ["--secure-dir", str(secure_dir)]
     # stdin is a pipe only we hold: if this process dies, even by SIGKILL, the router sees EOF
-    argv = _swarm("router", "--listen", endpoint, "--until-stdin-closes",
+    also = [] if mesh_endpoint is None else ["--listen", mesh_endpoint]
+    argv = _swarm("router", "--listen", endpoint, *also, "--until-stdin-closes",
                   *[a for m in mesh for a in ("--connect", m)], *secure)
     child = _spawn(name, argv, log, stdin=subprocess.PIPE)
     try:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if b"router listening on" in log.read_bytes():
-                child.endpoint = endpoint
+                child.endpoint, child.mesh_endpoint = endpoint, mesh_endpoint
                 return child
             if child.proc.poll() is not None:
                 raise RunError(f"router exited with status {child.proc.returncode}: "
@@ -111,13 +116,16 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tupl
 
 
 def start_local_router(run_dir: Path, attempts: int = 3, mesh: tuple[str, ...] = (),
-                       name: str = "router", secure_dir: Path | None = None) -> Child:
-    """A router on a free loopback port; another run may take the port between our choice and
-    the router's bind, so a port found busy is replaced by another."""
+                       name: str = "router", secure_dir: Path | None = None,
+                       mesh_listen: bool = False) -> Child:
+    """A router on a free loopback port (and with ``mesh_listen`` a ``tls/`` one for other
+    secured routers); another run may take a port between our choice and the router's bind,
+    so ports found busy are replaced by others."""
     for attempt in range(attempts):
+        tls = f"tls/127.0.0.1:{session.free_port()}" if mesh_listen else None
         try:
             return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", mesh=mesh, name=name,
-                                secure_dir=secure_dir)
+                                secure_dir=secure_dir, mesh_endpoint=tls)
         except RunError as exc:
             if "in use" not in str(exc) or attempt == attempts - 1:
                 raise
@@ -196,8 +204,9 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     a run spread over that many hosts would be.
 
     ``secure``: write fresh credentials and the ACL of this run into ``run_dir/secrets`` and
-    start the router with them, each process logging in as its own user (only with one router
-    started here: not with ``connect``, and secured routers do not mesh yet).
+    start the routers with them, each process logging in as its own user (not with ``connect``);
+    the routers mesh over mutual TLS with the run's certificates, the first listening on a
+    ``tls/`` endpoint the others dial.
 
     ``relay``: a relay per router (``netmodel.relay``) runs the network model of its router's
     robots and puts each of them what reaches it once a tick; None: as ``network.transport``
@@ -212,8 +221,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
     started here are ended before it returns or raises."""
-    if secure and (connect is not None or routers != 1):
-        raise ValueError("a secure run starts its own single router: no connect, routers = 1")
+    if secure and connect is not None:
+        raise ValueError("a secure run starts its own routers: no connect")
     cfg, relay = transport(cfg, relay)
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)
@@ -222,7 +231,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
     secret_dir = run_dir / "secrets" if secure else None
     if secret_dir is not None:
-        security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots)
+        security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots, relays=routers)
 
     def login(user: str) -> list[str]:
         return [] if secret_dir is None else ["--credentials", str(security.cred_path(secret_dir, user))]
@@ -234,10 +243,12 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         if cfg.run.robot_start == "fork":  # its imports overlap the router's start
             server = _start_fork_server(run_dir, children)
         if connect is None:
-            first = start_local_router(run_dir, secure_dir=secret_dir)
+            meshed = secret_dir is not None and routers > 1  # plain routers mesh over their tcp/ one
+            first = start_local_router(run_dir, secure_dir=secret_dir, mesh_listen=meshed)
             children.append(first)
             for k in range(1, routers):
-                children.append(start_local_router(run_dir, mesh=(first.endpoint,), name=f"router {k}"))
+                children.append(start_local_router(run_dir, mesh=(first.mesh_endpoint or first.endpoint,),
+                                                   name=f"router {k}", secure_dir=secret_dir))
             endpoints = [c.endpoint for c in children if c.endpoint is not None]
             _record_pids(run_dir, children)
         else:
