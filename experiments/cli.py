@@ -264,6 +264,8 @@ def _router(args) -> int:
 
     listen = [_endpoint(e) for e in args.listen or ["tcp/127.0.0.1:7447"]]
     mesh = [_endpoint(e) for e in args.connect]
+    if not args.mesh_timeout > 0:
+        raise config_mod.ConfigError(f"--mesh-timeout {args.mesh_timeout:g}: must be > 0")
     if args.tls_host and args.run is None:
         raise config_mod.ConfigError("--tls-host goes into the certificates --run/--robots write")
     if (args.run is None) != (args.robots is None):
@@ -283,6 +285,7 @@ def _router(args) -> int:
               f".cred file, and each further router passwords, acl.json, router.cred, ca.pem, "
               f"router.pem and router.key", file=sys.stderr)
     return router.main(listen, until_stdin_closes=args.until_stdin_closes, connect=mesh,
+                       mesh_timeout_s=args.mesh_timeout,
                        secure_dir=None if args.secure_dir is None else Path(args.secure_dir))
 
 
@@ -436,6 +439,8 @@ examples:
     p.add_argument("--connect", "--mesh", action="append", default=[], metavar="ENDPOINT",
                    help="another router to mesh with, e.g. on another host (repeatable; with "
                         "--secure-dir a tls/ endpoint)")
+    p.add_argument("--mesh-timeout", type=float, default=20.0, metavar="S",
+                   help="with --connect: exit 1 if no router is linked within S seconds (default: %(default)g)")
     p.add_argument("--until-stdin-closes", action="store_true",
                    help="also exit when stdin reaches its end (the runner holds it as a pipe)")
     p.add_argument("--secure-dir", metavar="DIR",

@@ -34,9 +34,11 @@ MESH_TIMEOUT_S = 20.0
 
 
 def main(listen: str | list[str] | tuple[str, ...], until_stdin_closes: bool = False,
-         connect: list[str] | tuple[str, ...] = (), secure_dir: Path | None = None) -> int:
+         connect: list[str] | tuple[str, ...] = (), secure_dir: Path | None = None,
+         mesh_timeout_s: float = MESH_TIMEOUT_S) -> int:
     """Route until SIGINT/SIGTERM, or (``until_stdin_closes``) until the parent that holds our
     stdin pipe goes away, however it died: a runner killed with SIGKILL leaves no router.
+    ``connect``: give up after ``mesh_timeout_s`` without a link to one of them.
     ``listen``: one endpoint or several (a secured router's ``tcp/`` one for clients and
     ``tls/`` one for routers). ``connect``: other routers to mesh with. ``secure_dir``: admit
     only its users, with its ACL (``security.read_router_secrets``), and mesh over ``tls/`` with
@@ -73,12 +75,12 @@ def main(listen: str | list[str] | tuple[str, ...], until_stdin_closes: bool = F
         print(f"router: cannot start on {', '.join(listen)}: {exc}", file=sys.stderr)
         return 1
     with z:
-        deadline = time.monotonic() + MESH_TIMEOUT_S
+        deadline = time.monotonic() + mesh_timeout_s
         while connect and not list(z.info.routers_zid()):
             if done.wait(0.01) or time.monotonic() > deadline:
                 # a refused certificate or login looks like silence from here
                 hint = " (are its ca.pem and router.pem of this run?)" if secure else ""
-                print(f"router: no router reached at {', '.join(connect)} within {MESH_TIMEOUT_S:g} s{hint}",
+                print(f"router: no router reached at {', '.join(connect)} within {mesh_timeout_s:g} s{hint}",
                       file=sys.stderr)
                 return 1
         print(f"router listening on {' and '.join(listen)}"

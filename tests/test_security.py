@@ -15,12 +15,14 @@ import time
 
 import pytest
 import zenoh
+from cryptography import x509
 
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments import runner
 from swarm_emulator.netmodel import security, session
 from swarm_emulator.supervisor.records import read_events, read_summary
 from helpers import swarm_cli
+from test_mesh import run_across_two_routers
 
 RUN = "sec"
 pytestmark = pytest.mark.usefixtures("no_process_left_behind")
@@ -118,12 +120,23 @@ def test_each_process_may_use_exactly_its_own_keys():
 
 def test_secrets_are_private_and_one_user_per_file(tmp_path):
     d = tmp_path / "secrets"
-    users = security.write_run_secrets(d, RUN, 3)
-    assert users == ["robot-0", "robot-1", "robot-2", "supervisor", "relay-0"]
+    users = security.write_run_secrets(d, RUN, 3, tls_hosts=["10.0.0.5", "host-b.lab"])
+    assert users == ["robot-0", "robot-1", "robot-2", "supervisor", "relay-0", "router"]
     assert stat.S_IMODE(d.stat().st_mode) == 0o700
     assert sorted(p.name for p in d.iterdir()) == sorted(
-        [security.PASSWORDS, security.ACL] + [f"{u}.cred" for u in users])
+        [security.PASSWORDS, security.ACL, "ca.pem", "router.pem", "router.key"] + [f"{u}.cred" for u in users])
     assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in d.iterdir())
+    # the router certificate: signed by the run's CA, naming loopback and the hosts asked for
+    ca, cert = (x509.load_pem_x509_certificate((d / f).read_bytes()) for f in ("ca.pem", "router.pem"))
+    cert.verify_directly_issued_by(ca)
+    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert {str(n.value) for n in names} == {"127.0.0.1", "localhost", "10.0.0.5", "host-b.lab"}
+    assert security.read_tls_files(d).cert == (d / "router.pem").resolve()
+    other = tmp_path / "other"
+    security.write_run_secrets(other, RUN, 3)
+    os.replace(other / "ca.pem", d / "ca.pem")  # another run's CA beside this run's certificate
+    with pytest.raises(security.SecurityError, match=f"{d / 'router.pem'}: not signed by {d / 'ca.pem'}"):
+        security.read_tls_files(d)
     table = dict(line.split(":", 1) for line in (d / security.PASSWORDS).read_text().splitlines())
     creds = [security.read_credentials(security.cred_path(d, u)) for u in users]
     assert {c.user: c.password for c in creds} == table
@@ -154,15 +167,23 @@ def test_the_cli_refuses_bad_security_options_in_one_line(tmp_path):
     open_cred = tmp_path / "robot-1.cred"
     open_cred.write_text("robot-1:pw\n")
     os.chmod(open_cred, 0o644)
+    no_certs = tmp_path / "secrets"  # a run's secrets written before routers had certificates
+    security.write_run_secrets(no_certs, RUN, 2)
+    for name in ("ca.pem", "router.pem", "router.key"):
+        (no_certs / name).unlink()
     cases = [(["router", "--secure-dir", str(tmp_path / "none")], f"{tmp_path / 'none' / 'passwords'}"),
              (["router", "--run", "x", "--robots", "2"], "--secure-dir"),
              (["router", "--secure-dir", str(tmp_path), "--run", "x"], "--run and --robots"),
              (["run", "--secure", "--connect", "tcp/127.0.0.1:7447"], "--secure"),
-             (["run", "--secure", "--routers", "2"], "secured routers do not mesh yet"),
              (["relay", "--run", "x", "--connect", "tcp/127.0.0.1:7447", "--config", str(conf),
                "--share", "2/2"], "--share '2/2'"),
              (["router", "--secure-dir", str(tmp_path), "--connect", "tcp/127.0.0.1:7447"],
-              "secured routers do not mesh yet"),
+              "--connect tcp/127.0.0.1:7447: a secured router meshes over tls/ only"),
+             (["router", "--listen", "tls/127.0.0.1:7448"], "tls/127.0.0.1:7448: a tls/ endpoint needs --secure-dir"),
+             (["router", "--secure-dir", str(no_certs), "--listen", "tls/127.0.0.1:7448"],
+              f"{no_certs / 'ca.pem'}: cannot read"),
+             (["router", "--secure-dir", str(no_certs), "--connect", "tls/127.0.0.1:7448"],
+              f"{no_certs / 'ca.pem'}: cannot read"),
              (["agent", "--id", "1", "--run", "x", "--connect", "tcp/127.0.0.1:7447", "--config", str(conf),
                "--credentials", str(open_cred)], f"{open_cred}: readable by others")]
     procs = [subprocess.Popen(swarm_cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -284,8 +305,10 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
     assert {p for _, p in seen_cmd} == {b"start"} and heard_own_cmd == [] and nosy_heard == []
 
 
-@pytest.mark.parametrize("relay", [[], ["--relay"]])
+@pytest.mark.integration
+@pytest.mark.parametrize("relay", [[], ["--relay", "--routers", "2"]])
 def test_a_secure_run_converges(tmp_path, relay):
+    """Secured, directly and with a relay per router on two meshed routers (relay-1's rights)."""
     out = tmp_path / "run"
     r = subprocess.run(swarm_cli("run", "--secure", *relay, "--set", "swarm.n_robots=3", "--set",
                                  "run.duration_s=20", "--out", str(out)),
@@ -300,6 +323,60 @@ def test_a_secure_run_converges(tmp_path, relay):
     files = list(secret_dir.iterdir())
     assert {security.PASSWORDS, security.ACL, "supervisor.cred", "robot-0.cred"} <= {p.name for p in files}
     assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in files)
+
+
+@pytest.mark.integration
+def test_a_secured_run_across_two_routers_matches_the_simulation(tmp_path):
+    """test_mesh's scenario, secured: the routers' link is mutual TLS with the run's certificates."""
+    run_across_two_routers(tmp_path, relay=False, secure=True)
+    assert "its certificates on tls/" in (tmp_path / "emu" / "logs" / "router-1.log").read_text()
+
+
+@pytest.mark.integration
+def test_a_router_with_another_runs_certificate_cannot_join_the_mesh(tmp_path):
+    """An intruding router holds the run's passwords, ACL and router login, but a certificate
+    of another run's CA: the run's router refuses its link, so its clients' poses never reach
+    the run's subscribers, while those of a router with the run's certificate do (the
+    control). The wait ends on an event: the intruder gives up on its link and exits."""
+    d, stolen = tmp_path / "secrets", tmp_path / "intruder"
+    security.write_run_secrets(d, RUN, 3)
+    security.write_run_secrets(stolen, "another-run", 3)
+    for name in (security.PASSWORDS, security.ACL, "robot-2.cred", "router.cred"):
+        (stolen / name).unlink()
+        security._write_secret(stolen / name, (d / name).read_text())
+    first = runner.start_local_router(tmp_path, secure_dir=d, mesh_listen=True)
+    log = tmp_path / "intruder.log"
+    intruder_ep = f"tcp/127.0.0.1:{session.free_port()}"
+    with open(log, "wb") as fh:
+        intruder = subprocess.Popen(swarm_cli("router", "--listen", intruder_ep, "--connect", first.mesh_endpoint,
+                                              "--secure-dir", str(stolen), "--mesh-timeout", "10",
+                                              "--until-stdin-closes"),
+                                    stdin=subprocess.PIPE, stdout=fh, stderr=fh, start_new_session=True)
+    routers = [first, runner.Child("intruder", intruder, log)]
+    keys = session.Keys(RUN)
+    try:
+        with _login(intruder_ep, stolen, "robot-2") as outsider:  # while its router lives
+            routers.append(runner.start_local_router(tmp_path, mesh=(first.mesh_endpoint,), secure_dir=d,
+                                                     name="router 1"))
+            with _login(first.endpoint, d, "robot-0") as listener, \
+                    _login(routers[2].endpoint, d, "robot-1") as member:
+                poses = listener.declare_subscriber(keys.pose_all, zenoh.handlers.FifoChannel(1024))
+                seen = _until(poses, b"member", lambda: (member.put(keys.pose(1), b"member"),
+                                                         outsider.put(keys.pose(2), b"outsider")))
+                deadline = time.monotonic() + 60
+                while intruder.poll() is None:
+                    assert time.monotonic() < deadline, "the intruding router never gave up"
+                    outsider.put(keys.pose(2), b"outsider")
+                    time.sleep(0.02)
+                    seen += _drain(poses)
+                seen += _drain(poses)
+                poses.undeclare()
+    finally:
+        runner.stop_all(routers)
+    assert {k for k, _ in seen} == {keys.pose(1)}
+    assert intruder.returncode == 1, log.read_text()
+    assert f"no router reached at {first.mesh_endpoint} within 10 s (are its ca.pem and router.pem of " \
+           "this run?)" in log.read_text()
 
 
 def test_a_router_that_cannot_start_exits_cleanly_with_one_line(tmp_path):
