@@ -20,10 +20,20 @@ space; a robot's pose rule is ``.../pose/**/<id>``, which covers its pose whatev
 partitioning sits between ``pose`` and the id (robot ids end every per-robot key, see
 ``session.key_id``).
 
+Routers mesh over ``tls/`` links with mutual TLS: both ends show the run's router certificate
+and accept only one signed by the run's CA, whose key is dropped once it has signed, so a router
+of another run, or one holding only stolen passwords, cannot join. The ACL names that link by
+the certificate it proved (``cert_common_names`` on ``tls``) and lets it carry all the run's
+keys; the dialling router also logs in as the user ``router``, as every link to a router with
+a password file must.
+
 A run's secret directory holds ``passwords`` (the router's ``user:password`` lines), ``acl.json``
-(the ``access_control`` section) and one ``<user>.cred`` per process (its own single
-``user:password`` line), all mode 0600 in a 0700 directory: hand each host only its own
-``.cred`` file. docs/middleware.md says how the zenoh behaviour this relies on was measured.
+(the ``access_control`` section), one ``<user>.cred`` per process (its own single
+``user:password`` line, ``router.cred`` for a router that dials another) and ``ca.pem``,
+``router.pem`` and ``router.key``, all mode 0600 in a 0700 directory: hand each robot,
+relay or supervisor host only its own ``.cred`` file, and each router host ``passwords``,
+``acl.json``, ``router.cred``, ``ca.pem``, ``router.pem`` and ``router.key``.
+docs/middleware.md says how the zenoh behaviour this relies on was measured.
 """
 
 from __future__ import annotations
