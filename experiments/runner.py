@@ -33,7 +33,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,6 +56,10 @@ class Child:
     proc: subprocess.Popen | forkserver.Forked
     log: Path
     endpoint: str | None = None  # a router's
+    worker: str | None = None  # the Dask worker it runs on (experiments.cluster), None: here
+
+    def __str__(self) -> str:
+        return self.name if self.worker is None else f"{self.name} on worker {self.worker}"
 
 
 def _swarm(*args: str) -> list[str]:
@@ -111,12 +115,14 @@ def start_router(run_dir: Path, endpoint: str, timeout: float = 20.0, mesh: tupl
 
 
 def start_local_router(run_dir: Path, attempts: int = 3, mesh: tuple[str, ...] = (),
-                       name: str = "router", secure_dir: Path | None = None) -> Child:
-    """A router on a free loopback port; another run may take the port between our choice and
-    the router's bind, so a port found busy is replaced by another."""
+                       name: str = "router", secure_dir: Path | None = None,
+                       host: str = "127.0.0.1") -> Child:
+    """A router on a free port of ``host`` (loopback unless told otherwise); another run may
+    take the port between our choice and the router's bind, so a port found busy is replaced
+    by another."""
     for attempt in range(attempts):
         try:
-            return start_router(run_dir, f"tcp/127.0.0.1:{session.free_port()}", mesh=mesh, name=name,
+            return start_router(run_dir, f"tcp/{host}:{session.free_port(host)}", mesh=mesh, name=name,
                                 secure_dir=secure_dir)
         except RunError as exc:
             if "in use" not in str(exc) or attempt == attempts - 1:
@@ -276,56 +282,96 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
                      "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])],
                     run_dir / "logs" / f"robot-{i}.log")
 
-        robots: list[Child] = []
-        n = cfg.swarm.n_robots
-        while len(robots) < n:  # each one joins ``children`` as soon as it exists
-            if server is None:
-                args, log = agent(len(robots))
-                new = [_spawn(f"robot {len(robots)}", _swarm(*args), log)]
-            else:
-                free = forkserver.pace(server, [r.proc for r in robots], cfg.run.start_window, check)
-                ids = range(len(robots), n if free is None else min(n, len(robots) + free))
-                try:
-                    handles = server.spawn_many([agent(i) for i in ids])
-                except forkserver.ForkServerError as exc:
-                    raise RunError(f"robots {ids.start}-{ids.stop - 1}: {exc} (log: {server.log})") from None
-                new = [Child(f"robot {i}", h, agent(i)[1]) for i, h in zip(ids, handles)]
-            robots += new
+        def started_some(new: list[Child]) -> None:  # each one joins ``children`` as soon as it exists
             children.extend(new)
             _record_pids(run_dir, children)
-        limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
-        while supervisor.proc.poll() is None:
-            if stop is not None and stop.is_set():
-                raise KeyboardInterrupt
-            if time.monotonic() - started > limit:
-                raise RunError(f"supervisor did not finish within {limit:g} s")
-            try:
-                _check_children(children, run_dir, injected)
-            except RunError:
-                if not _supervisor_gives_up(supervisor, robots, grace=max(2.0, cfg.run.watchdog_s)):
-                    raise
-                break  # its reason is reported below
-            if progress:
-                progress.show(run_dir, started)
-            time.sleep(0.1)
-        if progress:
-            progress.show(run_dir, started)
-            progress.done()
-        if supervisor.proc.returncode != 0:
-            raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
-                           f"{_why(supervisor.log)}")
-        _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0, injected=injected)
+
+        robots = start_robots(range(cfg.swarm.n_robots), agent, server, cfg.run.start_window, check,
+                              started_some)
+        watch(cfg, supervisor, children, robots, run_dir, started, stop, progress, injected)
         return read_summary(run_dir)
     finally:
-        # the fork server after its robots (it reports their exits), the routers last, so the
-        # others can still say goodbye through them
-        stop_all([c for c in children if not c.name.startswith("router") and c.name != FORK_SERVER])
-        if server is not None:
-            server.close()  # ends any robot of its own still running
-        stop_all([c for c in children if c.name.startswith("router")])
+        stop_run(children, server)
 
 
 FORK_SERVER = "fork server"
+
+
+def stop_run(children: list[Child], server: forkserver.ForkServer | None) -> None:
+    """End every child: the fork server after its robots (it reports their exits), the routers
+    last, so the others can still say goodbye through them. Only children of this process: a
+    pid reported by a worker names a process of another host (its host task ends it)."""
+    children = [c for c in children if c.worker is None]
+    stop_all([c for c in children if not c.name.startswith(("router", FORK_SERVER))])
+    if server is not None:
+        server.close()  # ends any robot of its own still running
+    stop_all([c for c in children if c.name.startswith("router")])
+
+
+def start_robots(ids, agent, server: forkserver.ForkServer | None, window: int, check,
+                 started: Callable[[list[Child]], None]) -> list[Child]:
+    """Start robots ``ids`` (``agent(i)``: the ``swarm agent`` arguments and log of robot i):
+    forked by ``server``, at most ``window`` connecting at once (``forkserver.pace``, calling
+    ``check()``, which raises to abort), or each spawned when there is no server. ``started``
+    gets every group of new robots as soon as they exist."""
+    robots: list[Child] = []
+    todo = list(ids)
+    while todo:
+        if server is None:
+            i = todo.pop(0)
+            args, log = agent(i)
+            new = [_spawn(f"robot {i}", _swarm(*args), log)]
+        else:
+            free = forkserver.pace(server, [r.proc for r in robots], window, check)
+            batch, todo = (todo, []) if free is None else (todo[:free], todo[free:])
+            try:
+                handles = server.spawn_many([agent(i) for i in batch])
+            except forkserver.ForkServerError as exc:
+                raise RunError(f"robots {_id_list(batch)}: {exc} (log: {server.log})") from None
+            new = [Child(f"robot {i}", h, agent(i)[1]) for i, h in zip(batch, handles)]
+        robots += new
+        started(new)
+    return robots
+
+
+def _id_list(ids: list[int]) -> str:
+    """``0-15`` for a run of consecutive ids, else ``1, 3, 5``."""
+    if ids == list(range(ids[0], ids[0] + len(ids))):
+        return f"{ids[0]}-{ids[-1]}" if len(ids) > 1 else str(ids[0])
+    return ", ".join(map(str, ids))
+
+
+def watch(cfg: config_mod.Config, supervisor: Child, children: list[Child], robots: list[Child],
+          run_dir: Path, started: float, stop: threading.Event | None, progress: Progress | None,
+          injected: Mapping[int, str] | None, check=lambda: None) -> None:
+    """Follow the run until the supervisor exits, then wait for the robots to exit after its
+    stop command; raise :class:`RunError` when a child ends in a way the run does not explain,
+    or ``check()`` (called every round; the cluster's hosts) raises it, and KeyboardInterrupt
+    when ``stop`` is set. ``children`` and ``robots`` may grow meanwhile."""
+    limit = cfg.run.startup_timeout_s + cfg.run.duration_s + 30.0
+    while supervisor.proc.poll() is None:
+        if stop is not None and stop.is_set():
+            raise KeyboardInterrupt
+        if time.monotonic() - started > limit:
+            raise RunError(f"supervisor did not finish within {limit:g} s")
+        try:
+            check()
+            _check_children(children, run_dir, injected)
+        except RunError:
+            if not _supervisor_gives_up(supervisor, robots, grace=max(2.0, cfg.run.watchdog_s)):
+                raise
+            break  # its reason is reported below
+        if progress:
+            progress.show(run_dir, started)
+        time.sleep(0.1)
+    if progress:
+        progress.show(run_dir, started)
+        progress.done()
+    if supervisor.proc.returncode != 0:
+        raise RunError(f"supervisor exited with status {supervisor.proc.returncode}: "
+                       f"{_why(supervisor.log)}")
+    check()
+    _wait_robots(robots, run_dir, timeout=cfg.run.watchdog_s + 5.0, injected=injected)
 
 
 def _wait_for_line(log: Path, line: bytes, timeout: float, check) -> bool:
@@ -426,7 +472,7 @@ def _check_children(children: list[Child], run_dir: Path, injected: Mapping[int,
                 continue
         elif c.name == "supervisor":
             continue  # handled by the caller
-        raise RunError(f"{c.name} (pid {c.proc.pid}) exited unexpectedly with status {rc}: "
+        raise RunError(f"{c} (pid {c.proc.pid}) exited unexpectedly with status {rc}: "
                        f"{_why(c.log)} (log: {c.log})")
 
 
@@ -438,5 +484,5 @@ def _wait_robots(robots: list[Child], run_dir: Path, timeout: float = 10.0,
         try:
             c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            raise RunError(f"{c.name} (pid {c.proc.pid}) did not exit after the stop command") from None
+            raise RunError(f"{c} (pid {c.proc.pid}) did not exit after the stop command") from None
     _check_children(robots, run_dir, injected)
