@@ -150,19 +150,34 @@ def _run(args) -> int:
     if args.secure and args.routers != 1:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
+    if args.cluster is not None:
+        from swarm_emulator.experiments import cluster
+
+        cluster.check_address(args.cluster)
+        cluster.require()  # before the run directory is made: a missing extra is one line
+        for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers"),
+                            (args.secure, "--secure")):
+            if given:
+                raise config_mod.ConfigError(f"--cluster with {flag}: a run on a cluster starts a router "
+                                             "per worker and one here (and secured routers do not mesh yet)")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
     cfg, relay = runner.transport(cfg, True if args.relay else None)
-    if (too_much := capacity.warning(cfg, relay)) is not None:
+    # the estimate is of this machine's cores: on a cluster the robots run elsewhere
+    if args.cluster is None and (too_much := capacity.warning(cfg, relay)) is not None:
         print(f"swarm run: {too_much}", file=sys.stderr)
     print(f"swarm run: {cfg.swarm.n_robots} robots, {cfg.control.law}"
           f"{f' alpha = {cfg.alpha:g}' if cfg.control.law in ('mixing', 'voronoi') else ''}, "
-          f"{cfg.network.transport} transport; run directory {run_dir}",
+          f"{cfg.network.transport} transport"
+          f"{f' on the workers of {args.cluster}' if args.cluster else ''}; run directory {run_dir}",
           file=sys.stderr)
 
     _interrupt_on_signals()
     try:
-        summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
-                             routers=args.routers, secure=args.secure, relay=relay)
+        if args.cluster is not None:
+            summary = cluster.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay)
+        else:
+            summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
+                                 routers=args.routers, secure=args.secure, relay=relay)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
@@ -377,6 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--relay", action="store_true",
                    help="a relay per router forwards each phase slot's poses as one message "
                         "(network.transport = \"relay\"; the default \"auto\" relays from 30 robots)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="spread the robots over the workers of the Dask cluster whose scheduler is at "
+                        "ADDRESS (e.g. tcp://10.0.0.5:8786): robot i on worker i %% W (sorted by "
+                        "address), a router (and relay) per worker, the supervisor and run directory "
+                        "here; needs pip install \"swarm-emulator[cluster]\"")
     p.set_defaults(func=_run)
 
     p = sub.add_parser(

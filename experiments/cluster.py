@@ -1,0 +1,582 @@
+"""``swarm run --cluster ADDRESS``: one swarm spread over the workers of a Dask cluster, as over hosts.
+
+Where each process runs
+    This process, the client, keeps the supervisor, the run directory and a router of its own,
+    the hub, which listens on the address this host reaches the first worker from. On every
+    worker taking part, one long-running Dask task (:func:`host`) starts, each in its own
+    session (so it ends by its process group): a router listening on the worker's own address
+    and meshed with the hub, a relay when the run's transport is the relay, and the worker's
+    share of the robots, forked by a fork server of its own (``run.robot_start = "spawn"``: each
+    spawned), every robot a client of its worker's router. The mesh is a star around the hub,
+    as ``--routers K`` meshes K routers with the first: the supervisor is a client of the hub,
+    so a worker that is lost costs it that worker's robots, never its own router.
+
+Which robot runs where
+    The workers sorted by address (at most ``swarm.n_robots`` of them take part); robot ``i``
+    runs on worker ``i % W``. It is the rule ``--routers K`` uses for its routers, so relay k
+    (``--share k/W``, on worker k) forwards exactly the robots of worker k. ``pids.json`` names
+    every remote process with ``{"host", "worker", "pid"}`` (the local ones by pid alone, as
+    ``swarm run`` does), and ``summary.json`` has a ``cluster`` section: the rule, each worker's
+    robots, router, and log directory, each robot's host, worker and pid, and the workers lost.
+
+Start-up
+    The hub first; then the host tasks (their routers, relays, fork servers) and the supervisor
+    start together; each host reports its processes on a Dask ``Queue`` and waits for the word
+    "go", which the client gives once the supervisor listens and every host is up (robots that
+    start before the supervisor only take the CPU from it, as in ``swarm run``).
+
+Teardown is total
+    The client's word to its hosts is one Dask ``Variable``, ``{"beat", "go", "stop"}``, set
+    again every ``BEAT_S`` by a thread of the client. The run ending, failing, or being
+    interrupted (Ctrl-C, SIGTERM) sets ``stop``: each host task ends its processes (robots,
+    relay and fork server, its router last), sends back their logs and returns; the client
+    waits for that, then ends its supervisor and hub. If the client dies, or the scheduler,
+    the beat stops and every host task ends its processes ``run.watchdog_s`` later; if a worker
+    dies, its router sees its stdin pipe close and its fork server likewise, which ends its
+    robots; the robots' and relays' own watchdogs (the supervisor's heartbeat) remain the last
+    resort.
+
+A worker lost mid-run
+    The scheduler drops it at once, and the hub the tokens of its robots, which the supervisor
+    records as ``robot_lost`` as for any robot that died unasked; the run goes on with the
+    others, the client says so in one line, and ``summary.json``'s ``cluster.lost_workers``
+    names the worker, when it was noticed and its robots. A worker lost before the robots were
+    started fails the run in one line naming it. Its task is cancelled, so it never runs again.
+
+Logs
+    Each host keeps its processes' logs in ``<worker's local directory>/swarm-run-<run id>/logs``
+    and returns them (the last ``LOG_TAIL_BYTES`` of each) at the end, into the run directory's
+    ``logs/``; a lost worker's stay where it kept them (``cluster.workers[].logs``). A remote
+    process that fails is reported with its log's last line as it happens.
+
+Every worker needs swarm-emulator installed, and the scenario's own files and modules (a
+density raster, a user's law) at the same paths.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments import forkserver, runner
+from swarm_emulator.experiments.runner import Child, RunError
+from swarm_emulator.supervisor.records import read_events, read_summary, write_json
+from swarm_emulator.supervisor.supervisor import UP_LINE
+
+INSTALL = 'pip install "swarm-emulator[cluster]"'
+PLACEMENT = "robot i on worker i % W, the W workers sorted by address"
+BEAT_S = 0.5  # how often the client repeats its word to the hosts
+POLL_S = 0.2  # how often a host looks at its processes and at the client's word
+PUMP_S = 0.1  # how often the client reads the hosts' reports
+MEMBERS_S = 0.5  # how often the client asks the scheduler which workers are still there
+TEARDOWN_S = 30.0  # a host's stop: SIGTERM, 5 s of grace, SIGKILL, per kind of process
+LOG_TAIL_BYTES = 1 << 20
+_ADDRESS = re.compile(r"^(?:[a-z][a-z0-9+]*://)?(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):\d{1,5}$")
+
+
+def require():
+    """Dask's ``distributed``, or a one-line ConfigError saying how to install it."""
+    try:
+        import distributed
+    except ImportError:
+        raise config_mod.ConfigError(f"--cluster needs Dask's distributed: {INSTALL}") from None
+    return distributed
+
+
+def check_address(text: str) -> str:
+    """A scheduler address as Dask takes it (``tcp://10.0.0.5:8786``), or a ConfigError naming it."""
+    if not _ADDRESS.match(text):
+        raise config_mod.ConfigError(f"--cluster {text!r}: expected a Dask scheduler address, "
+                                     "e.g. tcp://10.0.0.5:8786")
+    return text
+
+
+def host_of(address: str) -> str:
+    """The host of a Dask address: ``tcp://127.0.0.1:4567`` -> ``127.0.0.1``."""
+    return address.partition("://")[2].rpartition(":")[0].strip("[]") or address.rpartition(":")[0]
+
+
+@dataclass(frozen=True)
+class Share:
+    """One worker's part of the run."""
+    worker: str  # its Dask address
+    index: int  # k: its relay forwards the robots with id % of == k
+    of: int
+    robots: tuple[int, ...]
+
+
+def assign(workers, n_robots: int) -> list[Share]:
+    """Robot i on worker i % W, the workers sorted by address, at most ``n_robots`` of them."""
+    chosen = sorted(workers)[:n_robots]
+    return [Share(w, k, len(chosen), tuple(range(k, n_robots, len(chosen)))) for k, w in enumerate(chosen)]
+
+
+@dataclass(frozen=True)
+class HostJob:
+    """What a host task is told (pickled to its worker)."""
+    share: Share
+    run_id: str
+    config_toml: str  # the run's resolved config.toml
+    hub: str  # the client's router, which the host's router meshes with
+    relay: bool
+    robot_start: str
+    start_window: int
+    word: str  # the Dask Variable of the client's word ({"beat", "go", "stop"})
+    reports: str  # the Dask Queue the host reports on
+    silence_s: float  # the client silent this long: the host ends its processes
+    startup_timeout_s: float  # how long the host waits for "go"
+
+
+# ---- the worker's side ---------------------------------------------------------------------
+
+
+class _Over(Exception):
+    """The client ended the run, or fell silent: end this host's processes."""
+
+
+class _Word:
+    """The client's word as a host task hears it."""
+
+    def __init__(self, variable, silence_s: float):
+        self.variable, self.silence_s = variable, silence_s
+        self.state: dict = {}
+        self.heard = time.monotonic()
+        self._asked = -1e9
+
+    def check(self) -> None:
+        """Raise _Over when the client said stop, or nothing new for ``silence_s``."""
+        now = time.monotonic()
+        if now - self._asked >= POLL_S:
+            self._asked = now
+            try:
+                state = self.variable.get(timeout=max(1.0, self.silence_s / 5))
+            except Exception:  # noqa: BLE001 - whatever keeps us from hearing the client is silence
+                state = self.state
+            if state.get("beat") != self.state.get("beat"):
+                self.heard = time.monotonic()
+            self.state = state
+        if self.state.get("stop"):
+            raise _Over("the client ended the run")
+        if time.monotonic() - self.heard > self.silence_s:
+            raise _Over(f"no word from the client for {self.silence_s:g} s")
+
+    def go(self) -> bool:
+        self.check()
+        return bool(self.state.get("go"))
+
+
+class _Reports:
+    """A host's reports to the client: its processes as they start, and how each ended."""
+
+    def __init__(self, queue, k: int):
+        self.queue, self.k = queue, k
+        self.told: set[str] = set()
+
+    def put(self, kind: str, **fields) -> None:
+        try:
+            self.queue.put({"k": self.k, "kind": kind, **fields}, timeout=5)
+        except Exception:  # noqa: BLE001 - the client or scheduler gone: _Word.check ends us
+            pass
+
+    def exits(self, children: list[Child]) -> None:
+        for c in children:
+            if c.name not in self.told and (rc := c.proc.poll()) is not None:
+                self.told.add(c.name)
+                self.put("exit", name=c.name, rc=rc, last=forkserver.last_line(c.log))
+
+
+def _pids(children: list[Child]) -> dict[str, int]:
+    return {c.name: c.proc.pid for c in children}
+
+
+def host(job: HostJob) -> dict:
+    """The Dask task of one worker: start its router, relay and robots, report them, and end
+    them when the client says stop or falls silent. Returns where its logs are and their
+    tails, by file name."""
+    from distributed import Queue, Variable, get_worker
+
+    worker = get_worker()
+    home = Path(worker.local_directory) / f"swarm-run-{job.run_id}"
+    logs = home / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    conf = home / "config.toml"
+    conf.write_text(job.config_toml)
+    k = job.share.index
+    word = _Word(Variable(job.word), job.silence_s)
+    reports = _Reports(Queue(job.reports), k)
+    children: list[Child] = []
+    server: forkserver.ForkServer | None = None
+    try:
+        word.check()  # a task that runs after its run ended (its worker came back) starts nothing
+        if job.robot_start == "fork":  # its imports overlap the router's start
+            server = forkserver.ForkServer(logs / f"fork-server-w{k}.log")
+            children.append(Child(f"{runner.FORK_SERVER} w{k}", server.proc, server.log))
+        router = runner.start_local_router(home, mesh=(job.hub,), name=f"router w{k}",
+                                           host=host_of(worker.address))
+        children.append(router)
+        if job.relay:
+            children.append(runner._spawn(
+                f"relay {k}", runner._swarm("relay", "--run", job.run_id, "--connect", router.endpoint,
+                                            "--config", str(conf), "--share", f"{k}/{job.share.of}"),
+                logs / f"relay-{k}.log"))
+        if server is not None:
+            server.wait_up()
+        reports.put("up", router=router.endpoint, logs=str(logs), pids=_pids(children))
+
+        def check() -> None:
+            word.check()
+            reports.exits(children)
+
+        deadline = time.monotonic() + job.startup_timeout_s
+        while not word.go():
+            if time.monotonic() > deadline:
+                raise RunError(f"no word to start the robots within {job.startup_timeout_s:g} s")
+            reports.exits(children)
+            time.sleep(POLL_S / 4)
+
+        def agent(i: int) -> tuple[list[str], Path]:
+            return (["agent", "--id", str(i), "--run", job.run_id, "--connect", router.endpoint,
+                     "--config", str(conf), *(["--relay"] if job.relay else [])], logs / f"robot-{i}.log")
+
+        def started(new: list[Child]) -> None:
+            children.extend(new)
+            reports.put("started", pids=_pids(new))
+
+        runner.start_robots(job.share.robots, agent, server, job.start_window, check, started)
+        while True:
+            check()
+            time.sleep(POLL_S)
+    except _Over:
+        pass
+    except (RunError, forkserver.ForkServerError, OSError) as exc:
+        reports.put("failed", why=str(exc))
+    finally:
+        runner.stop_run(children, server)
+        reports.exits(children)
+    return {"logs": str(logs), "tails": _tails(logs)}
+
+
+def _tails(logs: Path) -> dict[str, bytes]:
+    out = {}
+    for path in sorted(logs.glob("*.log")):
+        try:
+            with open(path, "rb") as fh:
+                fh.seek(max(0, path.stat().st_size - LOG_TAIL_BYTES))
+                out[path.name] = fh.read()
+        except OSError:
+            pass  # best effort: the rest still comes back
+    return out
+
+
+# ---- the client's side ---------------------------------------------------------------------
+
+
+class Remote:
+    """A ``Popen``-like handle of a process on a worker: its pid there and, once its host
+    reports it, its exit status. It is never signalled from here: its host task ends it."""
+
+    stdin = None
+
+    def __init__(self, hosts: "Hosts", pid: int):
+        self.hosts, self.pid = hosts, pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        self.hosts.pump()
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout)
+            time.sleep(PUMP_S / 2)
+        return self.returncode
+
+
+class _Beat:
+    """The client's word to its hosts: one Dask Variable, repeated every BEAT_S by a thread."""
+
+    def __init__(self, variable):
+        self.variable = variable
+        self.state = {"beat": 0, "go": False, "stop": False}
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="swarm cluster beat")
+
+    def say(self, **change) -> None:
+        with self._lock:
+            self.state.update(change)
+            self.variable.set(dict(self.state), timeout=10)
+
+    def start(self) -> None:
+        self.say()
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._done.wait(BEAT_S):
+            try:
+                self.say(beat=self.state["beat"] + 1)
+            except Exception:  # noqa: BLE001 - the main loop notices a scheduler that is gone
+                pass
+
+    def close(self) -> None:
+        self._done.set()
+        if self._thread.ident is not None:
+            self._thread.join()
+        try:
+            self.variable.delete()
+        except Exception:  # noqa: BLE001 - best effort: a scheduler that is gone took it along
+            pass
+
+
+class Hosts:
+    """The client's view of its host tasks: the processes they report (as :class:`Child`
+    handles on ``children`` and ``robots``, the lists ``runner.watch`` follows), their exits,
+    the workers lost."""
+
+    def __init__(self, client, address: str, shares: list[Share], run_dir: Path, queue,
+                 children: list[Child]):
+        self.client, self.address, self.shares, self.run_dir, self.queue = client, address, shares, run_dir, queue
+        self.children = children  # the local ones and the remote ones reported so far
+        self.robots: list[Child] = []
+        self.up: dict[int, dict] = {}  # host k -> its "up" report
+        self.by_name: dict[str, Child] = {}
+        self.failed: str | None = None
+        self.lost: list[dict] = []
+        self.futures: list = []
+        self.results: dict[int, dict] = {}
+        self._pumped = self._asked = -1e9
+
+    def pump(self) -> None:
+        """Take in the hosts' reports (at most every PUMP_S)."""
+        if time.monotonic() - self._pumped < PUMP_S:
+            return
+        self._pumped = time.monotonic()
+        try:
+            items = self.queue.get(batch=True)
+        except Exception as exc:  # noqa: BLE001 - a scheduler gone, in whatever way
+            self.failed = f"lost the Dask scheduler at {self.address} ({type(exc).__name__}: {exc})"
+            return
+        for m in items:
+            self._take(m)
+
+    def _take(self, m: dict) -> None:
+        share = self.shares[m["k"]]
+        if any(lost["worker"] == share.worker for lost in self.lost):
+            return
+        if m["kind"] in ("up", "started"):
+            for name, pid in m["pids"].items():
+                child = Child(name, Remote(self, pid), self.run_dir / "logs" / f"{name.replace(' ', '-')}.log",
+                              worker=share.worker)
+                self.by_name[name] = child
+                self.children.append(child)
+                if name.startswith("robot"):
+                    self.robots.append(child)
+            if m["kind"] == "up":
+                self.up[m["k"]] = m
+            self.record()
+        elif m["kind"] == "exit" and (child := self.by_name.get(m["name"])) is not None:
+            if m["rc"] != 0 and m["last"] and not child.log.exists():
+                # what it said last, for the runner's one-line reason; the whole log comes at the end
+                child.log.write_text(m["last"] + "\n")
+            child.proc.returncode = m["rc"]
+        elif m["kind"] == "failed":
+            self.failed = f"worker {share.worker}: {m['why']}"
+
+    def check(self) -> None:
+        """Raise RunError for a host that failed or a scheduler gone; a worker that left is
+        lost (before the robots were started: RunError naming it)."""
+        self.pump()
+        if self.failed:
+            raise RunError(self.failed)
+        if time.monotonic() - self._asked < MEMBERS_S:
+            return
+        self._asked = time.monotonic()
+        try:
+            present = set(self.client.scheduler_info()["workers"])
+        except Exception as exc:  # noqa: BLE001
+            raise RunError(f"lost the Dask scheduler at {self.address} ({type(exc).__name__}: {exc})") from None
+        for share in self.shares:
+            if share.worker not in present and not any(x["worker"] == share.worker for x in self.lost):
+                self._lose(share)
+
+    def _lose(self, share: Share) -> None:
+        events = read_events(self.run_dir / "events.jsonl")
+        start = next((e for e in events if e["event"] == "run_start"), None)
+        if start is None:
+            raise RunError(f"worker {share.worker} (host {host_of(share.worker)}) left the Dask cluster "
+                           f"before the robots were started (robots {runner._id_list(list(share.robots))})")
+        t = round(time.time() - start["t0_unix"], 3)
+        self.lost.append({"worker": share.worker, "t": t, "robots": list(share.robots)})
+        if self.futures:
+            self.client.cancel([self.futures[share.index]])  # never to run again
+        gone = {id(c) for c in self.children if c.worker == share.worker}
+        self.children[:] = [c for c in self.children if id(c) not in gone]
+        self.robots[:] = [c for c in self.robots if id(c) not in gone]
+        print(f"swarm run: worker {share.worker} left the Dask cluster at t = {t:.1f} s; its robots "
+              f"{runner._id_list(list(share.robots))} are lost with it", file=sys.stderr)
+
+    def all_up(self) -> bool:
+        return len(self.up) == len(self.shares)
+
+    def record(self) -> None:
+        write_json(self.run_dir / "pids.json", {"runner": os.getpid(), **{
+            c.name: c.proc.pid if c.worker is None else
+            {"host": host_of(c.worker), "worker": c.worker, "pid": c.proc.pid} for c in self.children}})
+
+    def collect(self, timeout: float) -> None:
+        """Wait for the hosts to end their processes; their logs into the run directory's logs/."""
+        deadline = time.monotonic() + timeout
+        for k, f in enumerate(self.futures):
+            if f.cancelled():  # its worker was lost
+                continue
+            try:
+                self.results[k] = f.result(timeout=max(0.1, deadline - time.monotonic()))
+            except Exception as exc:  # noqa: BLE001 - out of time, the task failed, the scheduler gone
+                print(f"swarm run: worker {self.shares[k].worker} did not report its processes ended "
+                      f"({type(exc).__name__}: {exc}); it ends them once it hears nothing from here",
+                      file=sys.stderr)
+        for result in self.results.values():
+            for name, data in result["tails"].items():
+                try:
+                    (self.run_dir / "logs" / name).write_bytes(data)
+                except OSError as exc:
+                    print(f"swarm run: cannot copy log {name} ({exc}); it is in {result['logs']}",
+                          file=sys.stderr)
+        try:
+            self.client.cancel(self.futures)
+        except Exception:  # noqa: BLE001 - a scheduler gone forgot them anyway
+            pass
+
+    def describe(self) -> dict:
+        """summary.json's ``cluster`` section."""
+        lost = {x["worker"] for x in self.lost}
+        robots = {c.name.split()[1]: {"host": host_of(c.worker), "worker": c.worker, "pid": c.proc.pid}
+                  for c in self.by_name.values() if c.name.startswith("robot")}
+        return {
+            "scheduler": self.address,
+            "placement": PLACEMENT,
+            "workers": [{"worker": s.worker, "host": host_of(s.worker), "robots": list(s.robots),
+                         "router": self.up.get(s.index, {}).get("router"),
+                         "logs": self.up.get(s.index, {}).get("logs"), "lost": s.worker in lost}
+                        for s in self.shares],
+            "robots": dict(sorted(robots.items(), key=lambda kv: int(kv[0]))),
+            "lost_workers": self.lost,
+        }
+
+
+def _connect(distributed, address: str, timeout_s: float):
+    try:
+        return distributed.Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError) as exc:
+        raise RunError(f"cannot reach the Dask scheduler at {address} within {timeout_s:g} s ({exc})") from None
+
+
+def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Progress | None = None,
+        run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None) -> dict:
+    """Run the scenario over the workers of the Dask cluster at ``address`` (see the module
+    docstring); returns summary.json's content, with its ``cluster`` section. Raises
+    RunError and KeyboardInterrupt as ``runner.run`` does; in every case every process of the
+    run, here and on the workers, is ended (or told to end) before it returns or raises."""
+    distributed = require()
+    cfg, relay = runner.transport(cfg, relay)
+    run_dir = Path(run_dir)
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    config_mod.save(cfg, run_dir / "config.toml")
+    run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
+    started, launched_at = time.monotonic(), time.time()
+    client = _connect(distributed, address, cfg.run.connect_timeout_s)
+    try:
+        shares = assign(client.scheduler_info()["workers"], cfg.swarm.n_robots)
+        if not shares:
+            raise RunError(f"the Dask cluster at {address} has no workers")
+        _run(distributed, client, address, shares, cfg, run_dir, run_id, relay, started, launched_at,
+             progress, stop)
+        return read_summary(run_dir)
+    finally:
+        client.close()
+
+
+def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod.Config, run_dir: Path,
+         run_id: str, relay: bool, started: float, launched_at: float, progress, stop) -> None:
+    names = f"swarm-run-{run_id}"
+    beat = _Beat(distributed.Variable(f"{names}-word", client=client))
+    queue = distributed.Queue(f"{names}-reports", client=client)
+    local: list[Child] = []
+    hosts = Hosts(client, address, shares, run_dir, queue, children=[])
+    try:
+        # the hub listens where this host reaches the workers from (loopback for a local cluster)
+        from distributed.utils import get_ip
+
+        hub = runner.start_local_router(run_dir, host=get_ip(host_of(shares[0].worker)))
+        local.append(hub)
+        hosts.children.append(hub)
+        hosts.record()
+        beat.start()
+        job = HostJob(shares[0], run_id, (run_dir / "config.toml").read_text(), hub.endpoint, relay,
+                      cfg.run.robot_start, cfg.run.start_window, f"{names}-word", f"{names}-reports",
+                      cfg.run.watchdog_s, cfg.run.startup_timeout_s)
+        hosts.futures = [client.submit(host, dataclasses.replace(job, share=s), key=f"{names}-host-{s.index}",
+                                       workers=[s.worker], allow_other_workers=False, pure=False, retries=0)
+                         for s in shares]
+        supervisor = runner._spawn("supervisor", runner._swarm(
+            "supervisor", "--run", run_id, "--connect", hub.endpoint, "--config", str(run_dir / "config.toml"),
+            "--out", str(run_dir), "--launched-at", repr(launched_at)), run_dir / "logs" / "supervisor.log")
+        local.append(supervisor)
+        hosts.children.append(supervisor)
+        hosts.record()
+
+        def check() -> None:
+            if stop is not None and stop.is_set():
+                raise KeyboardInterrupt
+            hosts.check()
+            runner._check_children(hosts.children, run_dir)
+            if supervisor.proc.poll() is not None:
+                raise RunError(f"supervisor exited with status {supervisor.proc.returncode} before the "
+                               f"robots started: {runner._why(supervisor.log)}")
+
+        timeout = cfg.run.connect_timeout_s + 30.0
+        if not runner._wait_for_line(supervisor.log, UP_LINE.encode(), timeout, check):
+            raise RunError(f"supervisor did not come up within {timeout:g} s: {runner._why(supervisor.log)}")
+        deadline = time.monotonic() + cfg.run.startup_timeout_s
+        while not hosts.all_up():
+            check()
+            if time.monotonic() > deadline:
+                missing = [s.worker for s in shares if s.index not in hosts.up]
+                raise RunError(f"workers {', '.join(missing)} did not start their routers within "
+                               f"run.startup_timeout_s = {cfg.run.startup_timeout_s:g} s (busy with other tasks?)")
+            time.sleep(PUMP_S / 2)
+        beat.say(go=True)
+        runner.watch(cfg, supervisor, hosts.children, hosts.robots, run_dir, started, stop, progress, None,
+                     check=hosts.check)
+    finally:
+        _teardown(beat, hosts, local, run_dir)
+
+
+def _teardown(beat: _Beat, hosts: Hosts, local: list[Child], run_dir: Path) -> None:
+    """Tell the hosts to stop and end the supervisor meanwhile; wait for the hosts (their
+    processes can still say goodbye through the hub), then end the hub; the records last."""
+    try:
+        beat.say(stop=True)
+    except Exception:  # noqa: BLE001 - the hosts end by the silence rule instead
+        pass
+    runner.stop_all([c for c in local if c.name == "supervisor"])
+    if hosts.futures:
+        hosts.collect(TEARDOWN_S)
+    beat.close()
+    runner.stop_run(local, None)
+    hosts.record()
+    if (run_dir / "summary.json").exists():
+        summary = read_summary(run_dir)
+        summary["cluster"] = hosts.describe()
+        write_json(run_dir / "summary.json", summary)
