@@ -350,7 +350,7 @@ class Hosts:
         self.children = children  # the local ones and the remote ones reported so far
         self.robots: list[Child] = []
         self.up: dict[int, dict] = {}  # host k -> its "up" report
-        self.by_name: dict[str, Child] = {}
+        self.by_name: dict[str, Child] = {}  # every remote process reported, a lost worker's too
         self.failed: str | None = None
         self.lost: list[dict] = []
         self.futures: list = []
@@ -399,6 +399,13 @@ class Hosts:
         self.pump()
         if self.failed:
             raise RunError(self.failed)
+        for share, f in zip(self.shares, self.futures):
+            if f.status == "error":  # e.g. swarm-emulator missing on that worker
+                exc = f.exception()
+                raise RunError(f"worker {share.worker}: its host task failed ({type(exc).__name__}: {exc})")
+            if f.status == "finished":  # it ends only when told to, or when it heard nothing from here
+                raise RunError(f"worker {share.worker}: its host task ended its processes before the run "
+                               f"did (it heard nothing from here for run.watchdog_s)")
         if time.monotonic() - self._asked < MEMBERS_S:
             return
         self._asked = time.monotonic()
@@ -430,9 +437,12 @@ class Hosts:
         return len(self.up) == len(self.shares)
 
     def record(self) -> None:
-        write_json(self.run_dir / "pids.json", {"runner": os.getpid(), **{
-            c.name: c.proc.pid if c.worker is None else
-            {"host": host_of(c.worker), "worker": c.worker, "pid": c.proc.pid} for c in self.children}})
+        """pids.json: the local processes by pid, every remote one reported (a lost worker's
+        too: they may outlive it) by host, worker and pid."""
+        local = {c.name: c.proc.pid for c in self.children if c.worker is None}
+        remote = {c.name: {"host": host_of(c.worker), "worker": c.worker, "pid": c.proc.pid}
+                  for c in self.by_name.values()}
+        write_json(self.run_dir / "pids.json", {"runner": os.getpid(), **local, **remote})
 
     def collect(self, timeout: float) -> None:
         """Wait for the hosts to end their processes; their logs into the run directory's logs/."""
@@ -574,6 +584,10 @@ def _teardown(beat: _Beat, hosts: Hosts, local: list[Child], run_dir: Path) -> N
     if hosts.futures:
         hosts.collect(TEARDOWN_S)
     beat.close()
+    try:
+        hosts.queue.close()
+    except Exception:  # noqa: BLE001 - a scheduler gone took it along
+        pass
     runner.stop_run(local, None)
     hosts.record()
     if (run_dir / "summary.json").exists():

@@ -1,0 +1,202 @@
+"""``swarm run --cluster``: one swarm over the two workers of a real local Dask cluster, each
+worker standing in for a host (its own router on its own loopback port, its share of the
+robots as its own processes), the supervisor and the run directory here."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import psutil
+import pytest
+
+from swarm_emulator.experiments import cli, cluster
+from swarm_emulator.experiments import config as C
+from swarm_emulator.experiments.sim import simulate
+from swarm_emulator.supervisor.records import read_events, read_summary
+from helpers import GRID3, NEVER_CONVERGES, run_started, swarm_cli, wait_for
+
+# the scenario and the bound of tests/test_mesh.py (itself test_emulator's one-router comparison)
+START = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
+MESH_SCENARIO = ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
+                 'environment.density="uniform"', f"swarm.initial={START.tolist()}",
+                 "run.tolerance=1e-3", "run.duration_s=40"]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    distributed = pytest.importorskip("distributed")  # a guard: CI installs the [cluster] extra
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, scheduler_port=0,
+                                  dashboard_address=None, host="127.0.0.1",
+                                  local_directory=str(tmp_path_factory.mktemp("dask"))) as local:
+        yield local
+
+
+def worker_pids(address: str) -> dict[str, int]:
+    import distributed
+
+    with distributed.Client(address, set_as_default=False) as client:
+        return client.run(os.getpid)
+
+
+def ended(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def recorded_pids(run_dir) -> dict[str, int]:
+    """Every process of pids.json but the runner (the test itself), remote ones included."""
+    pids = json.loads((run_dir / "pids.json").read_text())
+    pids.pop("runner")
+    return {name: p if isinstance(p, int) else p["pid"] for name, p in pids.items()}
+
+
+@pytest.fixture(scope="module")
+def two_workers(dask_cluster, tmp_path_factory):
+    """The mesh test's run across the two workers, relayed (a relay per worker), and its
+    simulation; and the workers' pids, taken before (a worker must be the one that ran)."""
+    out = tmp_path_factory.mktemp("cluster-run")
+    cfg = C.load(None, MESH_SCENARIO)
+    workers = worker_pids(dask_cluster.scheduler_address)
+    emu = cluster.run(cfg, out / "emu", dask_cluster.scheduler_address, relay=True)
+    (out / "sim").mkdir()
+    return out / "emu", emu, simulate(cfg, out / "sim"), workers
+
+
+@pytest.mark.integration
+def test_a_run_across_two_workers_matches_the_simulation_as_the_mesh_test_does(two_workers):
+    run_dir, emu, ref, _ = two_workers
+    assert emu["converged"] and ref["converged"] and emu["alive"] == list(range(9))
+    a = np.array([emu["final_positions"][str(i)] for i in range(9)])
+    b = np.array([ref["final_positions"][str(i)] for i in range(9)])
+    assert np.abs(a - b).max() < 0.02
+    assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["lost"] == []
+    # each worker's router meshed with the hub here; each worker's logs came back
+    hub = (run_dir / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
+    for k in (0, 1):
+        assert f"meshed with {hub}" in (run_dir / "logs" / f"router-w{k}.log").read_text()
+    assert {f"robot-{i}.log" for i in range(9)} | {"relay-0.log", "relay-1.log"} <= \
+        {p.name for p in (run_dir / "logs").iterdir()}
+
+
+@pytest.mark.integration
+def test_robot_i_runs_on_worker_i_mod_2_and_pids_json_and_the_summary_say_host_and_pid(two_workers):
+    run_dir, emu, _, workers = two_workers
+    first, second = sorted(workers)
+    pids = json.loads((run_dir / "pids.json").read_text())
+    where = emu["cluster"]["robots"]
+    assert sorted(where, key=int) == [str(i) for i in range(9)]
+    for i in range(9):
+        worker = (first, second)[i % 2]
+        assert pids[f"robot {i}"] == {"host": "127.0.0.1", "worker": worker, "pid": where[str(i)]["pid"]}
+        assert where[str(i)]["worker"] == worker and where[str(i)]["host"] == "127.0.0.1"
+    assert len({where[str(i)]["pid"] for i in range(9)}) == 9
+    assert [(w["worker"], w["robots"], w["lost"]) for w in emu["cluster"]["workers"]] == \
+        [(first, [0, 2, 4, 6, 8], False), (second, [1, 3, 5, 7], False)]
+    # a router and a relay per worker there, on ports of their own; the hub and supervisor here
+    routers = [w["router"] for w in emu["cluster"]["workers"]]
+    assert len(set(routers)) == 2 and all(r.startswith("tcp/127.0.0.1:") for r in routers)
+    assert pids["relay 0"]["worker"] == first and pids["relay 1"]["worker"] == second
+    assert isinstance(pids["router"], int) and isinstance(pids["supervisor"], int)
+    assert emu["cluster"]["placement"] == cluster.PLACEMENT and emu["cluster"]["lost_workers"] == []
+
+
+@pytest.mark.integration
+def test_the_run_leaves_no_process_on_either_worker(two_workers):
+    run_dir, _, _, workers = two_workers
+    left = {name: pid for name, pid in recorded_pids(run_dir).items() if not ended(pid)}
+    assert not left, f"still running: {left}"
+    for address, pid in workers.items():  # and nothing else of theirs: the workers had no children
+        assert not psutil.Process(pid).children(recursive=True), address
+
+
+@pytest.mark.integration
+def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_process(dask_cluster, tmp_path):
+    cfg = C.load(None, ["swarm.n_robots=4", "environment.resolution=40", NEVER_CONVERGES,
+                        "run.duration_s=60"])
+    run_dir, stop, outcome = tmp_path / "emu", threading.Event(), {}
+
+    def go():
+        try:
+            outcome["summary"] = cluster.run(cfg, run_dir, dask_cluster.scheduler_address, stop=stop)
+        except BaseException as exc:  # noqa: BLE001 - the test looks at what it was
+            outcome["error"] = exc
+
+    runner = threading.Thread(target=go)
+    runner.start()
+    try:
+        wait_for(run_started(run_dir), 60, "the run's first samples")
+        victim = json.loads((run_dir / "pids.json").read_text())["robot 1"]["worker"]
+        os.kill(worker_pids(dask_cluster.scheduler_address)[victim], signal.SIGKILL)
+        # robots 1 and 3 ran there: lost as robots that died unasked; 0 and 2 go on
+        wait_for(lambda: {e["robot"] for e in read_events(run_dir / "events.jsonl")
+                          if e["event"] == "robot_lost"} == {1, 3}, 20, "robots 1 and 3 lost")
+        rows = len((run_dir / "metrics.csv").read_text().splitlines()) - 1
+        wait_for(run_started(run_dir, rows=rows + 5), 20, "samples after the loss")
+    finally:
+        stop.set()  # as Ctrl-C does
+        runner.join(timeout=90)
+    assert isinstance(outcome.get("error"), KeyboardInterrupt), outcome
+    summary = read_summary(run_dir)
+    assert summary["interrupted"] and summary["lost"] == [1, 3] and sorted(summary["alive"]) == [0, 2]
+    assert [(x["worker"], x["robots"]) for x in summary["cluster"]["lost_workers"]] == [(victim, [1, 3])]
+    # the killed worker's router and fork server see their stdin close and end its robots; the
+    # other worker's host task ends its own, and the runner its supervisor and hub
+    pids = recorded_pids(run_dir)
+    lost_host = {f"router w{k}" for k in (0, 1)} & {n for n, p in json.loads((run_dir / "pids.json").read_text()).items()
+                                                    if isinstance(p, dict) and p["worker"] == victim}
+    assert {"robot 1", "robot 3"} <= set(pids) and len(lost_host) == 1  # the lost worker's are listed too
+    wait_for(lambda: all(ended(p) for p in pids.values()), 20, f"every process of {pids} to end")
+
+
+@pytest.mark.integration
+def test_a_client_killed_leaves_no_process_on_the_workers(dask_cluster, tmp_path):
+    run_dir = tmp_path / "emu"
+    client = subprocess.Popen(
+        swarm_cli("run", "--cluster", dask_cluster.scheduler_address, "--out", str(run_dir),
+                  "--set", "swarm.n_robots=2", "--set", "environment.resolution=40",
+                  "--set", NEVER_CONVERGES, "--set", "run.watchdog_s=2"),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_for(run_started(run_dir), 60, "the run's first samples")
+    finally:
+        client.kill()  # the client alone, as a crash would end it
+        client.wait()
+    pids = recorded_pids(run_dir)
+    assert {name for name in pids if name.startswith("robot")} == {"robot 0", "robot 1"}
+    # the hosts hear no beat and end theirs within run.watchdog_s; the hub sees its pipe close
+    # and the supervisor gives up on it
+    wait_for(lambda: all(ended(p) for p in pids.values()), 30, f"every process of {pids} to end")
+
+
+def test_without_distributed_run_cluster_says_how_to_install_it(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now fails
+    assert cli.main(["run", "--cluster", "tcp://127.0.0.1:8786", "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip()
+    assert err == 'swarm run: --cluster needs Dask\'s distributed: pip install "swarm-emulator[cluster]"'
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("args, named", [(["--cluster", "8786"], "--cluster '8786'"),
+                                         (["--cluster", "tcp://h:1", "--connect", "tcp/h:7447"], "--connect"),
+                                         (["--cluster", "tcp://h:1", "--routers", "2"], "--routers"),
+                                         (["--cluster", "tcp://h:1", "--secure"], "--secure")])
+def test_run_cluster_refuses_what_it_cannot_do_in_one_line_naming_it(args, named, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    assert cli.main(["run", *args, "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and named in err
+
+
+def test_robot_i_goes_to_worker_i_mod_w_of_the_workers_sorted_by_address_and_spare_workers_get_none():
+    shares = cluster.assign(["tcp://10.0.0.9:1", "tcp://10.0.0.1:1", "tcp://10.0.0.5:1"], 7)
+    assert [(s.worker, s.index, s.of, s.robots) for s in shares] == [
+        ("tcp://10.0.0.1:1", 0, 3, (0, 3, 6)), ("tcp://10.0.0.5:1", 1, 3, (1, 4)),
+        ("tcp://10.0.0.9:1", 2, 3, (2, 5))]
+    assert [s.robots for s in cluster.assign(["tcp://b:1", "tcp://a:1", "tcp://c:1"], 2)] == [(0,), (1,)]
+    assert cluster.host_of("tcp://127.0.0.1:4567") == "127.0.0.1"
