@@ -78,7 +78,9 @@ BEAT_S = 0.5  # how often the client repeats its word to the hosts
 POLL_S = 0.2  # how often a host looks at its processes and at the client's word
 PUMP_S = 0.1  # how often the client reads the hosts' reports
 MEMBERS_S = 0.5  # how often the client asks the scheduler which workers are still there
-TEARDOWN_S = 30.0  # a host's stop: SIGTERM, 5 s of grace, SIGKILL, per kind of process
+# how long the client waits for its hosts to end their processes: runner.stop_run's rounds of
+# SIGTERM, 5 s of grace and SIGKILL (robots and relay, fork server, router) at their slowest
+TEARDOWN_S = 30.0
 LOG_TAIL_BYTES = 1 << 20
 _ADDRESS = re.compile(r"^(?:[a-z][a-z0-9+]*://)?(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):\d{1,5}$")
 
@@ -510,6 +512,9 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
         shares = assign(client.scheduler_info()["workers"], cfg.swarm.n_robots)
         if not shares:
             raise RunError(f"the Dask cluster at {address} has no workers")
+        if ipv6 := [s.worker for s in shares if ":" in host_of(s.worker)]:
+            # our routers' endpoints and free ports are IPv4's (netmodel.session.free_port)
+            raise RunError(f"workers {', '.join(ipv6)}: IPv6 addresses are not supported yet")
         _run(distributed, client, address, shares, cfg, run_dir, run_id, relay, started, launched_at,
              progress, stop)
         return read_summary(run_dir)
