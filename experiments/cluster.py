@@ -154,6 +154,16 @@ class _Word:
         self.heard = time.monotonic()
         self._asked = -1e9
 
+    def first(self) -> None:
+        """The client's word before anything is started; _Over if it said stop, or nothing
+        within ``silence_s`` (a task run again after its run ended: the word is deleted then)."""
+        try:
+            self.state = self.variable.get(timeout=self.silence_s)
+        except Exception:  # noqa: BLE001 - as in check()
+            raise _Over(f"no word from the client within {self.silence_s:g} s") from None
+        self.heard = time.monotonic()
+        self.check()
+
     def check(self) -> None:
         """Raise _Over when the client said stop, or nothing new for ``silence_s``."""
         now = time.monotonic()
@@ -218,7 +228,7 @@ def host(job: HostJob) -> dict:
     children: list[Child] = []
     server: forkserver.ForkServer | None = None
     try:
-        word.check()  # a task that runs after its run ended (its worker came back) starts nothing
+        word.first()
         if job.robot_start == "fork":  # its imports overlap the router's start
             server = forkserver.ForkServer(logs / f"fork-server-w{k}.log")
             children.append(Child(f"{runner.FORK_SERVER} w{k}", server.proc, server.log))
