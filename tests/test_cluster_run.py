@@ -75,7 +75,7 @@ def test_a_run_across_two_workers_matches_the_simulation_as_the_mesh_test_does(t
     a = np.array([emu["final_positions"][str(i)] for i in range(9)])
     b = np.array([ref["final_positions"][str(i)] for i in range(9)])
     assert np.abs(a - b).max() < 0.02
-    assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["lost"] == []
+    assert emu["delivered"] > 0 and emu["malformed"] == 0 and emu["delay_mean_ms"] > 0
     # each worker's router meshed with the hub here; each worker's logs came back
     hub = (run_dir / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
     for k in (0, 1):
@@ -151,6 +151,31 @@ def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_proc
     lost_host = {f"router w{k}" for k in (0, 1)} & {n for n, p in json.loads((run_dir / "pids.json").read_text()).items()
                                                     if isinstance(p, dict) and p["worker"] == victim}
     assert {"robot 1", "robot 3"} <= set(pids) and len(lost_host) == 1  # the lost worker's are listed too
+    wait_for(lambda: all(ended(p) for p in pids.values()), 20, f"every process of {pids} to end")
+
+
+@pytest.mark.integration
+def test_a_robot_that_dies_unasked_on_a_worker_fails_the_run_naming_it_and_its_worker(dask_cluster, tmp_path):
+    cfg = C.load(None, ["swarm.n_robots=2", "environment.resolution=40", NEVER_CONVERGES, "run.duration_s=60"])
+    run_dir, outcome = tmp_path / "emu", {}
+
+    def go():
+        try:
+            cluster.run(cfg, run_dir, dask_cluster.scheduler_address)
+        except BaseException as exc:  # noqa: BLE001 - the test looks at what it was
+            outcome["error"] = exc
+
+    runner = threading.Thread(target=go)
+    runner.start()
+    try:
+        wait_for(run_started(run_dir), 60, "the run's first samples")
+        robot = json.loads((run_dir / "pids.json").read_text())["robot 1"]
+        os.kill(robot["pid"], signal.SIGKILL)  # a local pid: the cluster's workers run on this machine
+    finally:
+        runner.join(timeout=90)
+    assert str(outcome.get("error")).startswith(
+        f"robot 1 on worker {robot['worker']} (pid {robot['pid']}) exited unexpectedly with status -9")
+    pids = recorded_pids(run_dir)
     wait_for(lambda: all(ended(p) for p in pids.values()), 20, f"every process of {pids} to end")
 
 
