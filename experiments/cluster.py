@@ -30,7 +30,8 @@ Teardown is total
     again every ``BEAT_S`` by a thread of the client. The run ending, failing, or being
     interrupted (Ctrl-C, SIGTERM) sets ``stop``: each host task ends its processes (robots,
     relay and fork server, its router last), sends back their logs and returns; the client
-    waits for that, then ends its supervisor and hub. If the client dies, or the scheduler,
+    ends its supervisor meanwhile, waits for the hosts (``TEARDOWN_S`` at most, then a line
+    names a worker that did not confirm), and ends its hub last. If the client dies, or the scheduler,
     the beat stops and every host task ends its processes ``run.watchdog_s`` later; if a worker
     dies, its router sees its stdin pipe close and its fork server likewise, which ends its
     robots; the robots' and relays' own watchdogs (the supervisor's heartbeat) remain the last
