@@ -14,7 +14,7 @@ Where each process runs
 Which robot runs where
     The workers sorted by address (at most ``swarm.n_robots`` of them take part); robot ``i``
     runs on worker ``i % W``. It is the rule ``--routers K`` uses for its routers, so relay k
-    (``--share k/W``, on worker k) forwards exactly the robots of worker k. ``pids.json`` names
+    (``--share k/W``, on worker k) serves exactly the robots of worker k. ``pids.json`` names
     every remote process with ``{"host", "worker", "pid"}`` (the local ones by pid alone, as
     ``swarm run`` does), and ``summary.json`` has a ``cluster`` section: the rule, each worker's
     robots, router, and log directory, each robot's host, worker and pid, and the workers lost.
@@ -112,7 +112,7 @@ def host_of(address: str) -> str:
 class Share:
     """One worker's part of the run."""
     worker: str  # its Dask address
-    index: int  # k: its relay forwards the robots with id % of == k
+    index: int  # k: its relay serves the robots with id % of == k
     of: int
     robots: tuple[int, ...]
 

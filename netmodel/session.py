@@ -71,6 +71,9 @@ EXIT_WATCHDOG = 3
 # wait for a batch. A robot whose link is backed up with poses then still hears its supervisor
 # and does not give up on its watchdog.
 COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
+# What a relay delivers to a robot must reach it before its tick (netmodel.relay): ahead of the
+# poses on the robot's link, and not held for a batch; below the commands.
+DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH, "express": True}
 
 
 def stop_on_signals() -> threading.Event:
@@ -109,7 +112,7 @@ class Keys:
         self.truth_all = f"{base}/truth/*"
         self.cmd_all = f"{base}/cmd/all"
         self.robot_alive_all = f"{base}/alive/robot/*"
-        self.relayed_all = f"{base}/relayed/*"  # every relay's batches of poses
+        self.relayed_all = f"{base}/relayed/*"  # what the relays deliver to every robot
         self.relay_report_all = f"{base}/relay/*"
         self.supervisor_alive = f"{base}/alive/supervisor"
         self._base = base
@@ -131,9 +134,9 @@ class Keys:
     def robot_alive(self, i: int) -> str:
         return f"{self._base}/alive/robot/{i}"
 
-    def relayed(self, k: int) -> str:
-        """Relay ``k``'s batches of poses (netmodel.relay)."""
-        return f"{self._base}/relayed/{k}"
+    def relayed(self, i: int) -> str:
+        """What a relay delivers to robot ``i`` (netmodel.relay)."""
+        return f"{self._base}/relayed/{i}"
 
     def relay_report(self, k: int) -> str:
         return f"{self._base}/relay/{k}"
