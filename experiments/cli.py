@@ -151,10 +151,10 @@ def _run(args) -> int:
         raise config_mod.ConfigError(f"--routers {args.routers}: a secured run has one router "
                                      "(secured routers do not mesh yet)")
     if args.cluster is not None:
-        from swarm_emulator.experiments import cluster
+        from swarm_emulator.experiments import cluster_run
 
-        cluster.check_address(args.cluster)
-        cluster.require()  # before the run directory is made: a missing extra is one line
+        cluster_run.check_address(args.cluster)
+        cluster_run.require()  # before the run directory is made: a missing extra is one line
         for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers"),
                             (args.secure, "--secure")):
             if given:
@@ -174,7 +174,7 @@ def _run(args) -> int:
     _interrupt_on_signals()
     try:
         if args.cluster is not None:
-            summary = cluster.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay)
+            summary = cluster_run.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay)
         else:
             summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
                                  routers=args.routers, secure=args.secure, relay=relay)

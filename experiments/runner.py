@@ -56,7 +56,7 @@ class Child:
     proc: subprocess.Popen | forkserver.Forked
     log: Path
     endpoint: str | None = None  # a router's
-    worker: str | None = None  # the Dask worker it runs on (experiments.cluster), None: here
+    worker: str | None = None  # the Dask worker it runs on (experiments.cluster_run), None: here
 
     def __str__(self) -> str:
         return self.name if self.worker is None else f"{self.name} on worker {self.worker}"

@@ -13,7 +13,8 @@ import numpy as np
 import psutil
 import pytest
 
-from swarm_emulator.experiments import cli, cluster
+from swarm_emulator.experiments import cli
+from swarm_emulator.experiments import cluster_run as cluster
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.supervisor.records import read_events, read_summary
