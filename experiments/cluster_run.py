@@ -422,28 +422,36 @@ class Hosts:
         if time.monotonic() - self._asked < MEMBERS_S:
             return
         self._asked = time.monotonic()
+        for share in self._gone():
+            self._lose(share)
+
+    def _gone(self) -> list[Share]:
+        """The workers that left the cluster and are not counted lost yet; RunError if the
+        scheduler cannot say."""
         try:
             present = set(self.client.scheduler_info()["workers"])
         except Exception as exc:  # noqa: BLE001
             raise RunError(f"lost the Dask scheduler at {self.address} ({type(exc).__name__}: {exc})") from None
-        for share in self.shares:
-            if share.worker not in present and not any(x["worker"] == share.worker for x in self.lost):
-                self._lose(share)
+        lost = {x["worker"] for x in self.lost}
+        return [s for s in self.shares if s.worker not in present and s.worker not in lost]
 
-    def _lose(self, share: Share) -> None:
+    def _lose(self, share: Share, ending: bool = False) -> None:
+        """Count ``share``'s worker lost, its robots with it; before the robots were started
+        that fails the run (RunError naming it), unless the run is ``ending`` anyway."""
         events = read_events(self.run_dir / "events.jsonl")
         start = next((e for e in events if e["event"] == "run_start"), None)
-        if start is None:
+        if start is None and not ending:
             raise RunError(f"worker {share.worker} (host {host_of(share.worker)}) left the Dask cluster "
                            f"before the robots were started (robots {runner._id_list(list(share.robots))})")
-        t = round(time.time() - start["t0_unix"], 3)
+        t = None if start is None else round(time.time() - start["t0_unix"], 3)
         self.lost.append({"worker": share.worker, "t": t, "robots": list(share.robots)})
         if self.futures:
             self.client.cancel([self.futures[share.index]])  # never to run again
         gone = {id(c) for c in self.children if c.worker == share.worker}
         self.children[:] = [c for c in self.children if id(c) not in gone]
         self.robots[:] = [c for c in self.robots if id(c) not in gone]
-        print(f"swarm run: worker {share.worker} left the Dask cluster at t = {t:.1f} s; its robots "
+        when = "" if t is None else f" at t = {t:.1f} s"
+        print(f"swarm run: worker {share.worker} left the Dask cluster{when}; its robots "
               f"{runner._id_list(list(share.robots))} are lost with it", file=sys.stderr)
 
     def all_up(self) -> bool:
@@ -460,15 +468,30 @@ class Hosts:
     def collect(self, timeout: float) -> None:
         """Wait for the hosts to end their processes; their logs into the run directory's logs/."""
         deadline = time.monotonic() + timeout
-        for k, f in enumerate(self.futures):
-            if f.cancelled():  # its worker was lost
-                continue
+        # a lost worker's task never ends: it waits for a worker that is gone
+        pending = {k: f for k, f in enumerate(self.futures) if not f.cancelled()}
+        why = f"not within {timeout:g} s"
+        while pending and time.monotonic() < deadline:
+            for k, f in list(pending.items()):
+                if f.done():
+                    del pending[k]
+                    try:
+                        self.results[k] = f.result()
+                    except Exception as exc:  # noqa: BLE001 - named, and the others still come back
+                        print(f"swarm run: worker {self.shares[k].worker}: its host task failed "
+                              f"({type(exc).__name__}: {exc})", file=sys.stderr)
             try:
-                self.results[k] = f.result(timeout=max(0.1, deadline - time.monotonic()))
-            except Exception as exc:  # noqa: BLE001 - out of time, the task failed, the scheduler gone
-                print(f"swarm run: worker {self.shares[k].worker} did not report its processes ended "
-                      f"({type(exc).__name__}: {exc}); it ends them once it hears nothing from here",
-                      file=sys.stderr)
+                gone = self._gone()  # lost while the run ended, or just before it noticed
+            except RunError as exc:
+                why = str(exc)
+                break
+            for share in gone:
+                self._lose(share, ending=True)
+                pending.pop(share.index, None)
+            time.sleep(PUMP_S)
+        for k in pending:
+            print(f"swarm run: worker {self.shares[k].worker} did not report its processes ended ({why}); "
+                  "it ends them once it hears nothing from here", file=sys.stderr)
         for result in self.results.values():
             for name, data in result["tails"].items():
                 try:

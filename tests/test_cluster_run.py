@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import psutil
@@ -137,12 +138,13 @@ def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_proc
         # robots 1 and 3 ran there: lost as robots that died unasked; 0 and 2 go on
         wait_for(lambda: {e["robot"] for e in read_events(run_dir / "events.jsonl")
                           if e["event"] == "robot_lost"} == {1, 3}, 20, "robots 1 and 3 lost")
-        rows = len((run_dir / "metrics.csv").read_text().splitlines()) - 1
-        wait_for(run_started(run_dir, rows=rows + 5), 20, "samples after the loss")
     finally:
-        stop.set()  # as Ctrl-C does
+        stop.set()  # as Ctrl-C does, at once: the client may not have seen the worker go yet
+        stopping = time.monotonic()
         runner.join(timeout=90)
     assert isinstance(outcome.get("error"), KeyboardInterrupt), outcome
+    # it did not wait for the lost worker's task (that never ends) as for the other's
+    assert time.monotonic() - stopping < cluster.TEARDOWN_S / 2
     summary = read_summary(run_dir)
     assert summary["interrupted"] and summary["lost"] == [1, 3] and sorted(summary["alive"]) == [0, 2]
     assert [(x["worker"], x["robots"]) for x in summary["cluster"]["lost_workers"]] == [(victim, [1, 3])]
