@@ -7,22 +7,25 @@ taking in those poses was more than half of a robot's tick, and the robots toget
 more CPU than the machine has (docs/benchmarks.md). The relay is where every pose passes
 anyway, so it runs the network model of each robot it serves (:class:`Decider`: one
 ``netmodel.link.Receiver`` per robot, the very class and streams a robot uses by itself, the
-range of all of them decided in one matrix) and puts to each robot, once per tick of that
-robot, only the poses its model delivers by then, in one message (``wire.encode_deliveries``).
-A robot then decodes its k neighbours once a period instead of the swarm four times.
+range of all of them decided in one matrix) and puts to each robot, in two messages a tick of
+that robot (``wire.encode_deliveries``), only the poses its model delivers by then. A robot then
+decodes its k neighbours once a period instead of the swarm four times.
 
 When. Robots tick on the wall clock's grid in ``slots`` phase slots (``agent.robot``), so the
-relay knows each robot's next tick T. It takes in what arrived and puts a robot's message at
-T - ``lead`` (half a slot before), with every pose the model releases by T: with the model's
-delay, a pose that is due between the message and the tick is in the message, as it would
-have been in the robot's own queue at T. What the robot does with a pose happens at its ticks
-only, so a message that arrives before T changes nothing against a pose that arrived earlier:
-each pose's delay counts from its availability (the later of its arrival at the relay and its
-model release), which the message carries. What is not on time is measured as such: a pose
-that reached the relay after T - lead but was available before T is used a tick later than a
-robot of its own would have used it, so its availability counts as just after T (the robot
-would have used it at T + period at the earliest); a message that reaches the robot after T
-counts each pose to its arrival (``Receiver.take_decided``).
+relay knows each robot's next tick T. What the robot does with a pose happens at its ticks
+only, so a pose that arrives before T serves it as well as one that arrived earlier: each
+pose's delay counts from its availability (the later of its arrival at the relay and its model
+release), which the message carries. The relay takes in what arrived and puts a robot what its
+model releases by T (a pose due between the message and the tick included: it would have been
+in the robot's own queue at T) twice a tick: half a period before T, and half a slot before T
+(``lead``), when the slot before has ticked and published. Both are timed to reach the robot
+before T; what misses that is measured as such. A message that reaches the robot after T
+counts each pose to its arrival (``Receiver.take_decided``); with only the late message per
+tick, the poses sent just after the robot's previous tick, available long before, were the ones
+that message made a period older on a loaded machine, and the early message carries them. A
+pose that reached the relay after the last message for T but was available before T is used a
+tick later than a robot of its own would have used it, so its availability counts as just
+after T.
 
 Whose positions. A receiver's range is decided at its latest pose, which is where the robot
 is between ticks: as a robot's own model decides. A receiver is served from its first pose on
@@ -222,7 +225,8 @@ class Relay:
                  period: float, slots: int, stop: threading.Event):
         self.decider, self.keys, self.z, self.k, self.stop = decider, keys, z, k, stop
         self.period, self.slots = period, slots
-        self.lead = period / slots / 2  # a message goes this long before its robot's tick
+        self.lead = period / slots / 2  # the last message goes this long before its robot's tick
+        self.early = period / 2  # and the first this long (see the module docstring)
         self.inbox: list[tuple[float, bytes, str]] = []
         self.counts: dict[str, int] = {}
         self.pubs: dict[int, zenoh.Publisher] = {}
@@ -241,16 +245,25 @@ class Relay:
         report_due = started + REPORT_EVERY_S
         phase = self.period / self.slots
         ticks = [next_tick(time.time(), self.period, s * phase) for s in range(self.slots)]
+        first = [True] * self.slots  # the first of a tick's two messages is still to go
+
+        def when(s: int) -> float:
+            return ticks[s] - (self.early if first[s] else self.lead)
+
         try:
             while not self.stop.is_set():
-                s = min(range(self.slots), key=ticks.__getitem__)
-                left = ticks[s] - self.lead - time.time()
+                s = min(range(self.slots), key=when)
+                left = when(s) - time.time()
                 if left > 0:
                     time.sleep(min(left, WATCH_EVERY_S))
                 else:
                     self.take_in()
-                    self.put_due(s, ticks[s])
-                    ticks[s] = next_tick(max(ticks[s], time.time() - self.lead), self.period, s * phase)
+                    self.put_due(s, ticks[s], last=not first[s])
+                    if first[s]:
+                        first[s] = False
+                    else:
+                        ticks[s] = next_tick(max(ticks[s], time.time() - self.lead), self.period, s * phase)
+                        first[s] = True
                 now = time.monotonic()
                 while beats.try_recv() is not None:
                     heard = now
@@ -291,11 +304,14 @@ class Relay:
                               np.array([q.t for _, q in lot]), np.array([q.p for _, q in lot]),
                               np.array([at for at, _ in lot]))
 
-    def put_due(self, slot: int, tick: float) -> None:
+    def put_due(self, slot: int, tick: float, last: bool = True) -> None:
         """Put to each served robot of phase slot ``slot`` what its model delivers by its tick
-        at ``tick``."""
+        at ``tick`` and has not yet delivered; in the ``last`` message of that tick even when
+        that is nothing (its counts are news)."""
         held_over = np.nextafter(tick - self.period, math.inf)  # see the module docstring
         for r, poses, available, counts in self.decider.due(slot, tick):
+            if not (last or len(poses.ids)):
+                continue
             if (pub := self.pubs.get(r)) is None:
                 pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r), **session.DELIVERY_QOS)
             available = np.maximum(available, held_over)
