@@ -104,7 +104,8 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
 
 
 def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | None = None,
-          out: str | Path | None = None, resume: bool = False) -> pandas.DataFrame:
+          out: str | Path | None = None, resume: bool = False, client=None,
+          keep_remote: str | Path | None = None) -> pandas.DataFrame:
     """Run a sweep (``swarm sweep``, without its figures) and return its results.csv as a
     DataFrame, one row per (cell, seed): numbers as numbers, true/false as bool, empty cells
     NaN. ``spec``: a sweep file, a built-in study's name, or a dict of a sweep file's keys
@@ -114,13 +115,21 @@ def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | N
     ``out``: the sweep directory (``resume`` continues one). With ``out`` the ``run_dir``
     column is each run's absolute path (``Run(row.run_dir)`` opens it); without, the sweep
     runs in a temporary directory removed before this returns, so the table is all that is
-    kept and ``run_dir`` is None. An emulated run that fails raises ``sweep.CellFailed``."""
+    kept and ``run_dir`` is None. An emulated run that fails raises ``sweep.CellFailed``.
+
+    ``client``: a ``distributed.Client`` (or a scheduler address, ``"tcp://host:8786"``): each
+    (cell, seed) is then a task on that Dask cluster, ``jobs`` does not apply, and the run
+    directories come back into ``out`` (experiments/cluster.py; needs the ``cluster`` extra).
+    ``keep_remote``: with ``client``, each run directory stays on its worker under this
+    directory instead, the table's ``host`` and ``path`` say where, and ``run_dir`` is None."""
     from swarm_emulator.experiments import sweep as sweep_mod
 
     if backend not in sweep_mod.BACKENDS:
         raise ValueError(f"backend {backend!r}: expected one of {', '.join(sweep_mod.BACKENDS)}")
     if jobs is not None and jobs < 1:
         raise ValueError(f"jobs = {jobs}: must be >= 1")
+    if client is not None and jobs is not None:
+        raise ValueError("jobs: not with client (the workers' threads and resources decide)")
     if isinstance(spec, dict):
         plan = sweep_mod.from_dict(spec)
     elif isinstance(spec, (str, Path)):
@@ -136,12 +145,14 @@ def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | N
         if not resume:
             _refuse_used(where)
     try:
-        sweep_mod.run_sweep(plan, where, backend, jobs, resume)
+        sweep_mod.run_sweep(plan, where, backend, jobs, resume, client=client,
+                            keep_remote=None if keep_remote is None else str(keep_remote))
         table = _read_csv(where / "results.csv")
     finally:
         if out is None:
             shutil.rmtree(where, ignore_errors=True)
-    table["run_dir"] = None if out is None else [str((where / d).resolve()) for d in table["run_dir"]]
+    local = out is not None and keep_remote is None
+    table["run_dir"] = [str((where / d).resolve()) for d in table["run_dir"]] if local else None
     return table
 
 

@@ -188,13 +188,35 @@ def _interrupt_on_signals() -> None:
 
 
 def _sweep(args) -> int:
-    from tqdm import tqdm
-
-    from swarm_emulator.experiments import figures, sweep
+    from swarm_emulator.experiments import sweep
 
     spec = sweep.load_sweep(sweep.sweep_path(args.sweep))
     if args.jobs is not None and args.jobs < 1:
         raise config_mod.ConfigError(f"--jobs {args.jobs}: must be >= 1")
+    if args.cluster and args.jobs is not None:
+        raise config_mod.ConfigError("--jobs: not with --cluster (there the workers' threads and "
+                                     "robots resources decide how many run at once)")
+    if args.keep_remote is not None and not args.cluster:
+        raise config_mod.ConfigError("--keep-remote: only with --cluster (a local sweep's run "
+                                     "directories are in --out already)")
+    client = None
+    if args.cluster:  # before --overwrite deletes anything: the scheduler must answer first
+        from swarm_emulator.experiments import cluster
+
+        client = cluster.connect(args.cluster)
+    try:
+        return _sweep_on(args, spec, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _sweep_on(args, spec, client) -> int:
+    """``swarm sweep`` once its file is read and its cluster, if any, connected."""
+    from tqdm import tqdm
+
+    from swarm_emulator.experiments import figures, sweep
+
     out = Path(args.out) if args.out else Path("sweeps") / \
         f"{Path(args.sweep).stem}-{args.backend}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.resume and args.overwrite:
@@ -207,20 +229,32 @@ def _sweep(args) -> int:
         replace_dir(out)
     cells = sweep.expand(spec)
     done = len(sweep.read_results(out / "results.csv")) if args.resume else 0
-    jobs = args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))
+    jobs = args.jobs
+    if client is not None:
+        from swarm_emulator.experiments import cluster
+
+        where = f"on the cluster at {args.cluster} ({cluster.describe(client)})"
+    else:
+        jobs = jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))
+        where = f"{jobs} at once"
     print(f"swarm sweep: {len(cells)} runs ({len(cells) // len(spec.seeds)} cells x "
-          f"{len(spec.seeds)} seeds) on the {args.backend} backend, {jobs} at once; {out}",
+          f"{len(spec.seeds)} seeds) on the {args.backend} backend, {where}; {out}",
           file=sys.stderr)
     _interrupt_on_signals()
     start = time.perf_counter()
     with tqdm(total=len(cells), initial=min(done, len(cells)), unit="run", file=sys.stderr) as bar:
+        def status(running: int, failed: int) -> None:
+            bar.set_postfix_str(f"running {running}, failed {failed}")
+
         try:
             rows = sweep.run_sweep(spec, out, args.backend, jobs, args.resume,
-                                   progress=lambda row: bar.update())
+                                   progress=lambda row: bar.update(), client=client,
+                                   keep_remote=args.keep_remote, status=status)
         except KeyboardInterrupt:
             bar.close()
             print(f"swarm sweep: interrupted; finished rows are in {out / 'results.csv'}; "
-                  f"continue with --resume", file=sys.stderr)
+                  f"continue with --resume"
+                  + ("; the cluster's runs were cancelled" if client else ""), file=sys.stderr)
             return EXIT_INTERRUPTED
         except sweep.CellFailed as exc:
             bar.close()
@@ -417,6 +451,14 @@ examples:
                    help="continue an interrupted sweep in --out: keep its rows, redo the rest")
     p.add_argument("--overwrite", action="store_true",
                    help="replace --out if it holds a sweep (its rows and runs are deleted)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="run each (cell, seed) as a task on the Dask cluster whose scheduler is at "
+                        "ADDRESS, e.g. tcp://10.0.0.5:8786 (needs swarm-emulator[cluster]; emulator "
+                        "workers need --resources \"robots=N\", N = 12 x their cores); results.csv "
+                        "and runs/ are written here")
+    p.add_argument("--keep-remote", nargs="?", const="~/swarm-sweeps", metavar="DIR",
+                   help="with --cluster: leave each run directory on its worker under DIR "
+                        "(default: %(const)s on the worker), results.csv naming host and path")
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("reproduce", help="the paper's figures 5-7 in its layout")

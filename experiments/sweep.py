@@ -62,6 +62,7 @@ OUTCOMES = (
 RECOVERED = 0.01  # recovery_H_s: H back within this fraction of its final value, for good
 STUDIES = "swarm_emulator.experiments.studies"  # the built-in sweep files
 ID_COLUMNS = ("cell", "seed", "backend", "run_dir")
+REMOTE_COLUMNS = ("host", "path")  # where a run directory kept on a cluster's worker is
 
 
 class SweepError(config_mod.ConfigError):
@@ -201,8 +202,14 @@ def largest_swarm(sweep: Sweep) -> int:
 
 
 def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = None,
-              resume: bool = False, progress=None) -> list[dict]:
-    """Run every (cell, seed) not yet in ``out/results.csv``; returns all rows in cell order."""
+              resume: bool = False, progress=None, client=None, keep_remote: str | None = None,
+              status=None) -> list[dict]:
+    """Run every (cell, seed) not yet in ``out/results.csv``; returns all rows in cell order.
+
+    ``client``: a ``distributed.Client`` or a scheduler address; the runs are then tasks on
+    that Dask cluster (experiments/cluster.py), ``jobs`` does not apply, and ``status`` is
+    told how many are running and failed. ``keep_remote``: with ``client``, leave each run
+    directory on its worker under this directory, the row naming ``host`` and ``path``."""
     if backend not in BACKENDS:
         raise SweepError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
     out = Path(out)
@@ -210,18 +217,29 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
     if out.exists() and any(out.iterdir()) and not resume:
         raise SweepError(f"--out {out}: exists and is not empty (use --resume to continue it)")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES]
-    done = {(int(r["cell"]), int(r["seed"])): r for r in read_results(results)
-            if r.get("backend") == backend}
+    if keep_remote is not None and client is None:
+        raise SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
+    kept = read_results(results)
+    remote = keep_remote is not None or any(REMOTE_COLUMNS[0] in r for r in kept[:1])
+    columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES, *(REMOTE_COLUMNS if remote else ())]
+    done = {(int(r["cell"]), int(r["seed"])): r for r in kept if r.get("backend") == backend}
     if done:  # rows of an older version may lack columns: one header for all from here on
         _rewrite(results, columns, list(done.values()))
     todo = [c for c in expand(sweep) if (c.index, c.seed) not in done]
     for cell in todo:  # a run directory without its row was cut short: redo it
         shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
     writer = CsvLog(results, tuple(columns), append=True)  # one row per finished run
-    jobs = jobs or default_jobs(backend, largest_swarm(sweep))
+    if client is not None:
+        from swarm_emulator.experiments import cluster  # imports Dask: only for a cluster
+
+        finishing = cluster.rows_as_they_finish(client, sweep, todo, out, backend, keep_remote, status)
+    else:
+        finishing = _rows_as_they_finish(sweep, todo, out, backend,
+                                         jobs or default_jobs(backend, largest_swarm(sweep)))
     try:
-        for row in _rows_as_they_finish(sweep, todo, out, backend, jobs):
+        for row in finishing:
+            if (row["cell"], row["seed"]) in done:  # a cell that ran twice (a cluster's retry) counts once
+                continue
             done[(row["cell"], row["seed"])] = row
             writer.row(**_texts(row))
             if progress:
@@ -265,7 +283,14 @@ def _run_cell_args(args: tuple) -> dict:
 def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
              stop: threading.Event | None = None) -> dict:
     """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run)."""
-    cfg = scenario(sweep, cell)
+    return run_config(scenario(sweep, cell), cell, out, backend, stop)
+
+
+def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
+               stop: threading.Event | None = None, refs: Path | None = None) -> dict:
+    """:func:`run_cell` given the cell's resolved config (what a cluster's worker receives: it
+    may not have the sweep's files), its run in ``out/runs``, its references cached in
+    ``refs`` (default ``out/refs``)."""
     run_dir = out / "runs" / cell.name
     run_dir.mkdir(parents=True)
     if backend == "sim":
@@ -275,7 +300,7 @@ def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
             summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
         except runner.RunError as exc:
             raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
-    refs = out / "refs"
+    refs = out / "refs" if refs is None else refs
     # on an ideal full network a simulated run is its own full-knowledge reference
     H_ref = summary["H_final"] if backend == "sim" and _ideal(cfg.network) else \
         _reference(cfg, refs)["H_final"]

@@ -1,0 +1,287 @@
+"""``swarm sweep SPEC --cluster ADDRESS``: a sweep's runs as tasks on a Dask cluster.
+
+Why: one 2-core host carries about two emulated 10-robot runs at once, so a sweep of a hundred
+emulated cells takes most of an hour there; users who go further have several workstations or
+a SLURM cluster. Dask's ``distributed`` (the optional extra ``swarm-emulator[cluster]``)
+reaches those, reschedules the tasks of a worker that dies, and is light enough to run a real
+local cluster in the tests. Nothing here imports it until a cluster is asked for.
+
+How:
+
+* Each (cell, seed), the unit a local sweep runs (``sweep.run_cell``), is one task. It gets
+  the cell's resolved config, not the sweep file (a worker's host need not have the sweep's
+  files; it needs the package, and any law or density module a scenario names), and runs
+  ``sweep.run_config`` in a scratch directory of its own under the worker's local directory.
+  A simulated cell runs in the worker's thread; an emulated cell starts its own router on a
+  free loopback port of the worker's host, its supervisor and its robots, as ``runner.run``
+  always does.
+* Packing: the local rule (``sweep.default_jobs``) is at most ``PROCESSES_PER_CORE``
+  processes per core, a run of n robots counting n + 2 (its robots, router and supervisor),
+  and at most one run per core. Per worker: a worker started with ``--resources
+  "robots=R"``, R = PROCESSES_PER_CORE x its cores (``python -m
+  swarm_emulator.experiments.cluster`` prints it for its host), carries emulated cells that
+  each take ``robots = n + 2`` of it, and Dask's default of one thread per core caps the runs
+  per core. A simulated cell asks for no resource. An emulator sweep is refused in one line
+  before anything is submitted when no worker has room for its largest cell (workers without
+  the resource included): tasks Dask could never place would otherwise wait forever.
+* The task returns the row (the columns of a local sweep, from the same ``run_config``) and
+  the run directory as a tar.gz, which the client unpacks into ``DIR/runs/<cell>`` before it
+  writes the row; with ``keep_remote`` the directory is moved to ``KEEP/<sweep>/runs/<cell>``
+  on the worker instead and the row gains ``host`` and ``path``. The scratch directory goes
+  either way, so an attempt cut short leaves nothing behind, here or in DIR.
+* Rows reach the client as tasks finish (``distributed.as_completed``), and ``run_sweep``
+  writes each once, by cell key, as locally: a worker that dies mid-cell has its task
+  rescheduled by Dask (up to the scheduler's ``allowed-failures``), and only the attempt
+  that finishes comes back. A cell that fails on its own (``CellFailed``: Dask retries a
+  task that raised, never) or killed its workers too often (``KilledWorker``) gets no row, so
+  ``--resume`` retries it as locally; unlike a local sweep the others go on, and at the end
+  ``CellFailed`` names the first failure and how many there were.
+* Cancellation: Dask cannot stop a task's running thread, so a simulated cell that is
+  cancelled (Ctrl-C on the client, or the client gone) finishes its few seconds in its
+  scratch directory and is dropped. An emulated cell is watched: once its task is no longer
+  wanted on the worker, or the worker closes, the runner's ``stop`` event is set and the
+  runner ends its process groups as on Ctrl-C locally. A worker killed outright takes the
+  runner with it; then the router sees its stdin close and the robots and supervisor their
+  watchdogs, as when ``swarm run`` is killed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import re
+import shutil
+import socket
+import tarfile
+import tempfile
+import threading
+import uuid
+from pathlib import Path
+
+from swarm_emulator.experiments import config as config_mod
+from swarm_emulator.experiments import sweep as sweep_mod
+from swarm_emulator.experiments.sweep import CellFailed, SweepError
+
+ROBOTS = "robots"  # the worker resource emulated cells take, n_robots + 2 each
+TOPIC = "swarm-sweep"  # the tasks' "started" events, for the progress bar's running count
+CONNECT_TIMEOUT_S = 10  # for the scheduler to answer
+WORKERS_TIMEOUT_S = 60  # for a first worker to join it
+WATCH_EVERY_S = 0.5  # how often an emulated cell checks whether it is still wanted
+ADDRESS = re.compile(r"(?:(?:tcp|tls|ws|wss|ucx)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})")
+
+
+def worker_robots(cores: int | None = None) -> int:
+    """The ``robots`` resource a worker on a host of ``cores`` cores should advertise."""
+    return sweep_mod.PROCESSES_PER_CORE * max(1, cores or os.cpu_count() or 1)
+
+
+def need(cfg: config_mod.Config, backend: str) -> dict[str, int]:
+    """The worker resources one cell takes: an emulated run of n robots is n + 2 processes."""
+    return {ROBOTS: cfg.swarm.n_robots + 2} if backend == "emulator" else {}
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise SweepError("--cluster needs Dask's distributed, which is not installed: "
+                         'pip install "swarm-emulator[cluster]"') from None
+    return distributed
+
+
+def connect(address: str):
+    """A client of the scheduler at ``address`` (``tcp://host:port``); a bad address, a missing
+    extra or a scheduler that does not answer within CONNECT_TIMEOUT_S is one line."""
+    m = ADDRESS.fullmatch(address)
+    if m is None or not 0 < int(m.group(2)) < 65536:
+        raise SweepError(f"--cluster {address!r}: expected a scheduler address such as tcp://10.0.0.5:8786")
+    distributed = _distributed()
+    try:
+        return distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except (OSError, TimeoutError):
+        raise SweepError(f"--cluster {address}: no Dask scheduler answered within "
+                         f"{CONNECT_TIMEOUT_S} s") from None
+
+
+def describe(client) -> str:
+    """The cluster as it is now: "2 workers, 4 threads, robots 24-48"."""
+    workers = _workers(client)
+    robots = sorted(w.get("resources", {}).get(ROBOTS, 0) for w in workers.values())
+    threads = sum(w.get("nthreads", 0) for w in workers.values())
+    shown = f", {ROBOTS} {robots[0]:g}-{robots[-1]:g}" if robots and robots[-1] else ""
+    return f"{len(workers)} workers, {threads} threads{shown}"
+
+
+def _workers(client) -> dict:
+    try:
+        return client.scheduler_info(n_workers=-1)["workers"]
+    except TypeError:  # before distributed 2025.1 it listed every worker unasked
+        return client.scheduler_info()["workers"]
+
+
+def _check_capacity(client, needs: list[dict[str, int]], address: str) -> None:
+    """A worker has joined, and one has room for the largest cell."""
+    try:
+        client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
+    except TimeoutError:
+        raise SweepError(f"--cluster {address}: no worker joined the scheduler within "
+                         f"{WORKERS_TIMEOUT_S} s") from None
+    largest = max((n.get(ROBOTS, 0) for n in needs), default=0)
+    if not largest:
+        return
+    most = max((w.get("resources", {}).get(ROBOTS, 0) for w in _workers(client).values()), default=0)
+    if most < largest:
+        raise SweepError(f"--cluster {address}: an emulated cell of {largest - 2} robots takes "
+                         f"{ROBOTS}={largest} of a worker and no worker has that many (most: {most:g}); "
+                         f'start each worker with --resources "{ROBOTS}=N", N = '
+                         f"{sweep_mod.PROCESSES_PER_CORE} x its cores")
+
+
+def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cell], out: Path,
+                        backend: str, keep_remote: str | None = None, status=None):
+    """Run ``todo`` on the cluster, yielding each row as its task finishes, its run directory
+    unpacked under ``out/runs`` first. ``client``: a ``distributed.Client`` (left open) or a
+    scheduler address (connected to here, closed at the end). ``status(running, failed)`` is
+    called as cells start, finish and fail (from Dask's thread, for a progress bar)."""
+    distributed = _distributed()
+    own = isinstance(client, str)
+    address = client if own else getattr(client.scheduler, "address", "the scheduler")
+    client = connect(client) if own else client
+    tag = uuid.uuid4().hex[:12]  # this submission's task keys and events
+    futures: dict = {}
+    started: set[str] = set()
+    ended: set[str] = set()
+    failures: list[str] = []
+    subscribed = False
+
+    def tell() -> None:
+        if status:
+            status(len(started - ended), len(failures))
+
+    def on_start(event) -> None:
+        msg = event[1]
+        if isinstance(msg, dict) and msg.get("sweep") == tag:
+            started.add(msg["key"])
+            tell()
+
+    try:
+        configs = {c: sweep_mod.scenario(sweep, c) for c in todo}
+        _check_capacity(client, [need(cfg, backend) for cfg in configs.values()], address)
+        client.subscribe_topic(TOPIC, on_start)
+        subscribed = True
+        where = _remote_tag(out) if keep_remote is not None else None
+        for cell, cfg in configs.items():
+            future = client.submit(run_task, cfg, cell, backend, tag, keep_remote, where,
+                                   key=f"swarm-{tag}-{cell.name}", resources=need(cfg, backend) or None,
+                                   pure=False)
+            futures[future] = cell
+        for future in distributed.as_completed(list(futures)):
+            ended.add(future.key)
+            if future.status == "cancelled":  # not by us: the scheduler restarted, or dropped it
+                raise SweepError(f"--cluster {address}: the task of {futures[future].name} was "
+                                 "cancelled on the cluster; the finished rows are kept")
+            if future.status == "error":
+                exc = future.exception()
+                if not isinstance(exc, (CellFailed, distributed.KilledWorker)):
+                    future.result()  # a bug, not a failed run: raise it with its traceback
+                failures.append(str(exc) if isinstance(exc, CellFailed) else
+                                f"{futures[future].name}: its worker died {_tries()} times running it ({exc})")
+                tell()
+                continue
+            result = future.result()
+            future.release()  # the archive's bytes, off the cluster
+            if result["archive"] is not None:
+                _unpack(result["archive"], out / "runs" / futures[future].name)
+            tell()
+            yield result["row"]
+        if failures:
+            raise CellFailed(f"{len(failures)} of {len(futures)} runs failed, first {failures[0]}")
+    finally:  # Ctrl-C, an error, or a consumer that stopped early: nothing left queued or running
+        client.cancel([f for f in futures if not f.done()])
+        if subscribed:
+            client.unsubscribe_topic(TOPIC)
+        if own:
+            client.close()
+
+
+def _tries() -> str:
+    import dask
+
+    return str(dask.config.get("distributed.scheduler.allowed-failures", "several"))
+
+
+def _remote_tag(out: Path) -> str:
+    """Where on a worker a kept sweep's run directories go: the sweep directory's name and a
+    hash of the client's host and path, so two sweeps named alike do not share one."""
+    origin = f"{socket.gethostname()}:{Path(out).resolve()}"
+    return f"{Path(out).name}-{hashlib.sha256(origin.encode()).hexdigest()[:8]}"
+
+
+def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: str,
+             keep_remote: str | None, where: str | None) -> dict:
+    """On a worker: run one cell in a scratch directory and return ``{"row", "archive"}``."""
+    import distributed
+
+    worker = distributed.get_worker()
+    key = worker.get_current_task()
+    worker.log_event(TOPIC, {"sweep": tag, "key": key, "worker": worker.address})
+    base = Path(worker.local_directory)
+    scratch = Path(tempfile.mkdtemp(prefix=f"swarm-{cell.name}-", dir=base))
+    stop, finished = threading.Event(), threading.Event()
+    if backend == "emulator":
+        threading.Thread(target=_watch, args=(worker, key, stop, finished), daemon=True,
+                         name=f"watch {cell.name}").start()
+    try:
+        try:
+            # the references are cached per worker, shared by the cells it runs
+            row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=base / "swarm-refs")
+        except KeyboardInterrupt:  # stop was set: the task is dropped, its processes ended
+            raise CellFailed(f"{cell.name}: cancelled on {socket.gethostname()}") from None
+        except CellFailed as exc:
+            raise CellFailed(f"{exc} (on {socket.gethostname()})") from None
+        run_dir = scratch / "runs" / cell.name
+        if keep_remote is None:
+            return {"row": row, "archive": _pack(run_dir)}
+        kept = Path(keep_remote).expanduser() / where / "runs" / cell.name
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(kept, ignore_errors=True)  # an earlier attempt's, whose row was never written
+        shutil.move(run_dir, kept)
+        return {"row": {**row, "host": socket.gethostname(), "path": str(kept.resolve())}, "archive": None}
+    finally:
+        finished.set()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _watch(worker, key: str, stop: threading.Event, finished: threading.Event) -> None:
+    """Set ``stop`` once the task ``key`` is no longer executing on ``worker`` (cancelled, or
+    released because its client went) or the worker is shutting down."""
+    while not finished.wait(WATCH_EVERY_S):
+        task = worker.state.tasks.get(key)
+        if task is None or task.state not in ("executing", "long-running") or \
+                worker.status.name not in ("running", "paused"):
+            stop.set()
+            return
+
+
+def _pack(run_dir: Path) -> bytes:
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=1) as tar:
+        tar.add(run_dir, arcname=".")
+    return buf.getvalue()
+
+
+def _unpack(archive: bytes, run_dir: Path) -> None:
+    """The run directory from its archive, complete or not at all (unpacked beside it first)."""
+    tmp = run_dir.with_name(f".{run_dir.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
+            tar.extractall(tmp, filter="data")  # names outside the directory are refused
+        shutil.rmtree(run_dir, ignore_errors=True)
+        os.replace(tmp, run_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":  # the resources a worker on this host advertises
+    print(f"{ROBOTS}={worker_robots()}")
