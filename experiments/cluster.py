@@ -166,17 +166,17 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
             tell()
 
     try:
-        configs = {c: sweep_mod.scenario(sweep, c) for c in todo}
-        _check_capacity(client, [need(cfg, backend) for cfg in configs.values()], address)
+        configs = [(c, sweep_mod.scenario(sweep, c)) for c in todo]
+        _check_capacity(client, [need(cfg, backend) for _, cfg in configs], address)
         client.subscribe_topic(TOPIC, on_start)
         subscribed = True
         where = _remote_tag(out) if keep_remote is not None else None
-        for cell, cfg in configs.items():
+        for cell, cfg in configs:
             future = client.submit(run_task, cfg, cell, backend, tag, keep_remote, where,
                                    key=f"swarm-{tag}-{cell.name}", resources=need(cfg, backend) or None,
                                    pure=False)
             futures[future] = cell
-        for future in distributed.as_completed(list(futures)):
+        for future in distributed.as_completed(list(futures), loop=client.loop):
             ended.add(future.key)
             if future.status == "cancelled":  # not by us: the scheduler restarted, or dropped it
                 raise SweepError(f"--cluster {address}: the task of {futures[future].name} was "
