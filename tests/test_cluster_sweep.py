@@ -29,8 +29,10 @@ WALL_CLOCK_FILES = {"recording.rrd"}
 
 @pytest.fixture(scope="module")
 def dask_client():
+    # dashboard_address=None would still start the scheduler's HTTP server, on 8787 first,
+    # which may be another's on a shared machine: a free loopback port instead
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, scheduler_port=0,
-                                  dashboard_address=None, host="127.0.0.1",
+                                  dashboard_address="127.0.0.1:0", host="127.0.0.1",
                                   resources={cluster.ROBOTS: cluster.worker_robots(cores=1)}) as lc, \
             distributed.Client(lc) as client:
         yield client
