@@ -30,7 +30,7 @@ removed too: give ``out`` to keep a failed run's logs.
 
 Importing this module starts nothing and loads neither zenoh, rerun, pandas nor matplotlib:
 pandas is imported when a table is first built, matplotlib in :meth:`Run.plot`, zenoh by
-:func:`emulate` and :func:`sweep`.
+:func:`emulate` and :func:`sweep`, Dask only by a :func:`sweep` given a ``client``.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ scenario and kept under ``DIR/refs``.
 Rows are appended as runs finish, so nothing measured is lost when a sweep is interrupted;
 ``--resume`` keeps the finished rows, redoes runs whose row is missing (a half-written run
 directory is replaced) and finally rewrites ``results.csv`` in cell order.
+
+``--cluster ADDRESS`` runs each (cell, seed) as a task on a Dask cluster instead of here
+(experiments/cluster.py); the rows, their columns and the resume rules are the same.
 """
 
 from __future__ import annotations
