@@ -131,6 +131,38 @@ def test_keep_remote_leaves_run_directories_on_the_workers_and_names_them(tmp_pa
     assert list(csvrows(tmp_path / "s" / "results.csv")[0])[-2:] == ["host", "path"]
 
 
+def test_a_cell_that_fails_on_its_own_is_not_retried_and_the_others_go_on(tmp_path, two_workers):
+    def patch(failing_loss):  # in each worker: an "emulated" run is the simulator's, one fails
+        from swarm_emulator.experiments import runner, sim
+
+        def run(cfg, run_dir, **kw):
+            if cfg.network.loss == failing_loss:
+                raise runner.RunError("robot 2 (pid 1234) exited unexpectedly with status -9")
+            return sim.simulate(cfg, run_dir)
+
+        runner.real_run, runner.run = runner.run, run
+
+    def unpatch():
+        from swarm_emulator.experiments import runner
+
+        runner.run = runner.__dict__.pop("real_run", runner.run)
+
+    spec = {**SPEC, "seeds": [0], "grid": {"network.loss": [0.0, 0.5, 0.7]}}
+    plan, out, seen = S.from_dict(spec), tmp_path / "f", []
+    since = len(started(two_workers))
+    two_workers.run(patch, 0.5)
+    try:
+        with pytest.raises(S.CellFailed, match=r"^1 of 3 runs failed, first cell-0001-seed-0 \(network.loss = "
+                                               r"0.5\): robot 2 \(pid 1234\) exited .* \(on [^)]+\)$"):
+            S.run_sweep(plan, out, "emulator", client=two_workers, status=lambda r, f: seen.append((r, f)))
+    finally:
+        two_workers.run(unpatch)
+    assert [(r["cell"], r["network.loss"]) for r in csvrows(out / "results.csv")] in (
+        [("0", "0.0"), ("2", "0.7")], [("2", "0.7"), ("0", "0.0")])  # as they finished
+    assert [cell_of(e) for e in started(two_workers, since)].count("cell-0001-seed-0") == 1
+    assert seen[-1] == (0, 1) and not (out / "runs" / "cell-0001-seed-0").exists()
+
+
 def test_an_emulated_cell_too_big_for_every_worker_is_refused_before_anything_runs(tmp_path, two_workers):
     spec = {"base": "fig5_min_variance", "set": {"swarm.n_robots": 30}}
     since = len(started(two_workers))
