@@ -185,8 +185,9 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
                 exc = future.exception()
                 if not isinstance(exc, (CellFailed, distributed.KilledWorker)):
                     future.result()  # a bug, not a failed run: raise it with its traceback
+                # KilledWorker: its worker died at every one of the scheduler's allowed-failures tries
                 failures.append(str(exc) if isinstance(exc, CellFailed) else
-                                f"{futures[future].name}: its worker died {_tries()} times running it ({exc})")
+                                f"{futures[future].name}: the workers running it died each time ({exc})")
                 tell()
                 continue
             result = future.result()
@@ -203,12 +204,6 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
             client.unsubscribe_topic(TOPIC)
         if own:
             client.close()
-
-
-def _tries() -> str:
-    import dask
-
-    return str(dask.config.get("distributed.scheduler.allowed-failures", "several"))
 
 
 def _remote_tag(out: Path) -> str:
