@@ -14,7 +14,9 @@ How:
   ``sweep.run_config`` in a scratch directory of its own under the worker's local directory.
   A simulated cell runs in the worker's thread; an emulated cell starts its own router on a
   free loopback port of the worker's host, its supervisor and its robots, as ``runner.run``
-  always does.
+  always does. Each distinct H_ref reference (``sweep._reference``) is a task of its own that
+  the cells sharing it depend on, so it runs once on the cluster, not once per worker; the
+  workers cache references (and H_opt_n's, which depend on a run's survivors) for their life.
 * Packing: the local rule (``sweep.default_jobs``) is at most ``PROCESSES_PER_CORE``
   processes per core, a run of n robots counting n + 2 (its robots, router and supervisor),
   and at most one run per core. Per worker: a worker started with ``--resources
@@ -62,6 +64,7 @@ from pathlib import Path
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.experiments import sweep as sweep_mod
 from swarm_emulator.experiments.sweep import CellFailed, SweepError
+from swarm_emulator.supervisor.records import write_json
 
 ROBOTS = "robots"  # the worker resource emulated cells take, n_robots + 2 each
 TOPIC = "swarm-sweep"  # the tasks' "started" events, for the progress bar's running count
@@ -154,6 +157,7 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
     ended: set[str] = set()
     failures: list[str] = []
     subscribed = False
+    references: dict = {}  # one task per distinct reference, whichever cells share it
 
     def tell() -> None:
         if status:
@@ -172,7 +176,14 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
         subscribed = True
         where = _remote_tag(out) if keep_remote is not None else None
         for cell, cfg in configs:
-            future = client.submit(run_task, cfg, cell, backend, tag, keep_remote, where,
+            ref = None
+            if sweep_mod.needs_reference(cfg, backend):
+                name = sweep_mod.reference_name(sweep_mod.reference_config(cfg))
+                if name not in references:
+                    references[name] = client.submit(reference_task, cfg, key=f"swarm-{tag}-ref-{name}",
+                                                     pure=False)
+                ref = references[name]
+            future = client.submit(run_task, cfg, cell, backend, tag, keep_remote, where, ref,
                                    key=f"swarm-{tag}-{cell.name}", resources=need(cfg, backend) or None,
                                    pure=False)
             futures[future] = cell
@@ -199,7 +210,7 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
         if failures:
             raise CellFailed(f"{len(failures)} of {len(futures)} runs failed, first {failures[0]}")
     finally:  # Ctrl-C, an error, or a consumer that stopped early: nothing left queued or running
-        client.cancel([f for f in futures if not f.done()])
+        client.cancel([f for f in [*futures, *references.values()] if not f.done()])
         if subscribed:
             client.unsubscribe_topic(TOPIC)
         if own:
@@ -213,15 +224,45 @@ def _remote_tag(out: Path) -> str:
     return f"{Path(out).name}-{hashlib.sha256(origin.encode()).hexdigest()[:8]}"
 
 
+def _refs(worker) -> Path:
+    """The worker's cache of reference runs, shared by the cells it runs (sweep._reference)."""
+    return Path(worker.local_directory) / "swarm-refs"
+
+
+def reference_task(cfg: config_mod.Config) -> dict:
+    """On a worker: the summary of ``cfg``'s full-knowledge reference (H_ref's run). A task of
+    its own, so the cells that share it wait for one run of it, not one per worker."""
+    import distributed
+
+    return sweep_mod._reference(cfg, _refs(distributed.get_worker()))
+
+
+def _cache_reference(refs: Path, cfg: config_mod.Config, summary: dict) -> None:
+    """Put a reference computed elsewhere into this worker's cache, where run_config looks."""
+    path = refs / sweep_mod.reference_name(sweep_mod.reference_config(cfg))
+    if (path / "summary.json").exists():
+        return
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    tmp.mkdir(parents=True)
+    write_json(tmp / "summary.json", summary)
+    try:
+        os.replace(tmp, path)
+    except OSError:  # another cell of this worker put it there first
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: str,
-             keep_remote: str | None, where: str | None) -> dict:
-    """On a worker: run one cell in a scratch directory and return ``{"row", "archive"}``."""
+             keep_remote: str | None, where: str | None, reference: dict | None = None) -> dict:
+    """On a worker: run one cell in a scratch directory and return ``{"row", "archive"}``
+    (``reference``: the summary of its H_ref run, from :func:`reference_task`)."""
     import distributed
 
     worker = distributed.get_worker()
     key = worker.get_current_task()
     worker.log_event(TOPIC, {"sweep": tag, "key": key, "worker": worker.address})
     base = Path(worker.local_directory)
+    if reference is not None:
+        _cache_reference(_refs(worker), cfg, reference)
     scratch = Path(tempfile.mkdtemp(prefix=f"swarm-{cell.name}-", dir=base))
     stop, finished = threading.Event(), threading.Event()
     if backend == "emulator":
@@ -229,8 +270,7 @@ def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: st
                          name=f"watch {cell.name}").start()
     try:
         try:
-            # the references are cached per worker, shared by the cells it runs
-            row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=base / "swarm-refs")
+            row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=_refs(worker))
         except KeyboardInterrupt:  # stop was set: the task is dropped, its processes ended
             raise CellFailed(f"{cell.name}: cancelled on {socket.gethostname()}") from None
         except CellFailed as exc:

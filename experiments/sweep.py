@@ -305,8 +305,7 @@ def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
             raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
     refs = out / "refs" if refs is None else refs
     # on an ideal full network a simulated run is its own full-knowledge reference
-    H_ref = summary["H_final"] if backend == "sim" and _ideal(cfg.network) else \
-        _reference(cfg, refs)["H_final"]
+    H_ref = _reference(cfg, refs)["H_final"] if needs_reference(cfg, backend) else summary["H_final"]
     alive = len(summary["alive"])
     if alive == cfg.swarm.n_robots and not cfg.failures:
         H_opt_n = H_ref
@@ -324,21 +323,35 @@ def _ideal(net: NetworkConfig) -> bool:
     return full and net.loss == 0 and net.latency_ms == 0 and net.jitter_ms == 0
 
 
+def needs_reference(cfg: config_mod.Config, backend: str) -> bool:
+    """Whether a cell's H_ref takes a simulation of its own (:func:`_reference`)."""
+    return not (backend == "sim" and _ideal(cfg.network))
+
+
+def reference_config(cfg: config_mod.Config) -> config_mod.Config:
+    """The full-knowledge scenario H_ref is of: ``cfg`` with every robot hearing every other."""
+    return dataclasses.replace(cfg, network=NetworkConfig(topology="full"))
+
+
+def reference_name(ref: config_mod.Config) -> str:
+    """A reference run's directory name under ``refs``: its config's hash."""
+    return hashlib.sha256(config_mod.dumps(ref).encode()).hexdigest()[:16]
+
+
 def _reference(cfg: config_mod.Config, refs: Path, failures: bool = True,
                n_robots: int | None = None) -> dict:
     """The summary of the full-knowledge simulation of ``cfg`` (every robot hearing every other
     at once), optionally without its failures and with only ``n_robots`` of its robots; cached
     under ``refs`` by its config, so cells that differ only in the network share one."""
-    changes: dict[str, Any] = {"network": NetworkConfig(topology="full")}
+    changes: dict[str, Any] = {}
     if not failures:
         changes["failures"] = ()
     if n_robots is not None and n_robots != cfg.swarm.n_robots:
         initial = cfg.swarm.initial if isinstance(cfg.swarm.initial, str) else \
             cfg.swarm.initial[:n_robots]
         changes["swarm"] = dataclasses.replace(cfg.swarm, n_robots=n_robots, initial=initial)
-    ref = dataclasses.replace(cfg, **changes)
-    text = config_mod.dumps(ref)
-    path = refs / hashlib.sha256(text.encode()).hexdigest()[:16]
+    ref = dataclasses.replace(reference_config(cfg), **changes)
+    path = refs / reference_name(ref)
     if (path / "summary.json").exists():
         return read_summary(path)
     # a directory of its own: emulated cells run in threads of one process, and two of them
