@@ -3,11 +3,13 @@ its own process standing in for a host, started once for the module. The simulat
 deterministic, so a cluster sweep must give a local sweep's results.csv byte for byte."""
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import psutil
 import pytest
@@ -50,6 +52,11 @@ def started(client, since: int = 0) -> list[dict]:
     return [msg for _, msg in client.get_events(cluster.TOPIC)[since:]]
 
 
+def cache(dask_worker) -> Path:
+    """A worker's cache of reference runs."""
+    return Path(dask_worker.local_directory) / "swarm-refs"
+
+
 def cell_of(event: dict) -> str:
     """The cell a "started" event is of: its task key is swarm-<submission>-<cell name>."""
     return event["key"].split("-", 2)[2]
@@ -64,6 +71,7 @@ def test_a_sim_sweep_on_the_cluster_gives_the_local_sweeps_rows_and_run_director
     plan = S.from_dict(SPEC)
     since = len(started(two_workers))
     seen = []
+    two_workers.run(lambda dask_worker: shutil.rmtree(cache(dask_worker), ignore_errors=True))
     S.run_sweep(plan, tmp_path / "cluster", client=two_workers, status=lambda r, f: seen.append((r, f)))
     S.run_sweep(plan, tmp_path / "local", jobs=2)
     local, remote = tmp_path / "local", tmp_path / "cluster"
@@ -78,6 +86,13 @@ def test_a_sim_sweep_on_the_cluster_gives_the_local_sweeps_rows_and_run_director
     assert len({e["worker"] for e in events}) == 2
     assert max(r for r, _ in seen) >= 1 and seen[-1] == (0, 0)
     assert not (remote / "refs").exists()  # the references are the workers' cache
+    # and each H_ref reference ran on one worker only (a run directory; the other worker got
+    # its summary.json); H_opt_n's references, of the survivors, each cell runs where it is
+    ran = two_workers.run(lambda dask_worker: [p.parent.name for p in cache(dask_worker).glob("*/trajectories.csv")])
+    ran = [name for names in ran.values() for name in names]
+    shared = {S.reference_name(S.reference_config(cfg)) for cfg in map(lambda c: S.scenario(plan, c), S.expand(plan))
+              if S.needs_reference(cfg, "sim")}
+    assert len(shared) == 4 and all(ran.count(name) == 1 for name in shared)
 
 
 def test_a_worker_killed_mid_cell_loses_no_row_and_doubles_none(tmp_path, two_workers):
