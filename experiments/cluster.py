@@ -119,7 +119,7 @@ def describe(client) -> str:
 def _workers(client) -> dict:
     try:
         return client.scheduler_info(n_workers=-1)["workers"]
-    except TypeError:  # before distributed 2025.1 it listed every worker unasked
+    except TypeError:  # an older distributed takes no n_workers: it lists every worker
         return client.scheduler_info()["workers"]
 
 

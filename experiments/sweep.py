@@ -215,15 +215,16 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
     directory on its worker under this directory, the row naming ``host`` and ``path``."""
     if backend not in BACKENDS:
         raise SweepError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
+    if keep_remote is not None and client is None:
+        raise SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
     out = Path(out)
     results = out / "results.csv"
     if out.exists() and any(out.iterdir()) and not resume:
         raise SweepError(f"--out {out}: exists and is not empty (use --resume to continue it)")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    if keep_remote is not None and client is None:
-        raise SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
     kept = read_results(results)
-    remote = keep_remote is not None or any(REMOTE_COLUMNS[0] in r for r in kept[:1])
+    # the columns of runs kept on workers, for as long as a sweep has any
+    remote = keep_remote is not None or (bool(kept) and REMOTE_COLUMNS[0] in kept[0])
     columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES, *(REMOTE_COLUMNS if remote else ())]
     done = {(int(r["cell"]), int(r["seed"])): r for r in kept if r.get("backend") == backend}
     if done:  # rows of an older version may lack columns: one header for all from here on
@@ -241,7 +242,9 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
                                          jobs or default_jobs(backend, largest_swarm(sweep)))
     try:
         for row in finishing:
-            if (row["cell"], row["seed"]) in done:  # a cell that ran twice (a cluster's retry) counts once
+            # one row per cell whatever happens: a cluster returns a retried task's row once,
+            # and this holds even if it did not
+            if (row["cell"], row["seed"]) in done:
                 continue
             done[(row["cell"], row["seed"])] = row
             writer.row(**_texts(row))
