@@ -205,7 +205,9 @@ def _descendants(client) -> list[psutil.Process]:
 
 
 @pytest.mark.integration
-def test_ctrl_c_on_the_client_ends_an_emulated_cell_on_its_worker(tmp_path, two_workers, no_process_left_behind):
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "client-killed"])
+def test_an_emulated_cell_ends_on_its_worker_when_the_client_is_interrupted_or_dies(
+        tmp_path, two_workers, no_process_left_behind, how):
     sweep_file = tmp_path / "e.toml"
     sweep_file.write_text('base = "fig5_min_variance"\n[set]\n"swarm.n_robots" = 3\n"run.duration_s" = 60\n'
                           f'"run.tolerance" = {NEVER_CONVERGES.split("=")[1]}\n')
@@ -217,13 +219,16 @@ def test_ctrl_c_on_the_client_ends_an_emulated_cell_on_its_worker(tmp_path, two_
         wait_for(lambda: proc.poll() is not None or len(_descendants(two_workers)) >= 6, 90,
                  "the emulated cell's processes")
         assert proc.poll() is None, proc.communicate()[1]
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(how)  # SIGKILL: nothing cancels; the scheduler sees its client gone
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == cli.EXIT_INTERRUPTED and "the cluster's runs were cancelled" in err
+    if how == signal.SIGINT:
+        assert proc.returncode == cli.EXIT_INTERRUPTED and "the cluster's runs were cancelled" in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
     wait_for(lambda: _descendants(two_workers) == [], 30, "the cell's processes to end")
     assert not (tmp_path / "out" / "runs" / "cell-0000-seed-0").exists()
 
