@@ -186,6 +186,18 @@ def test_an_emulated_cell_too_big_for_every_worker_is_refused_before_anything_ru
     assert started(two_workers, since) == [] and "\n" not in str(err.value)
 
 
+def test_an_emulator_sweep_on_workers_without_the_robots_resource_is_refused(tmp_path):
+    spec = {"base": "fig5_min_variance", "set": {"swarm.n_robots": 3}}
+    # a worker thread of this process, over Dask's in-process transport: no port but the HTTP server's
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address="127.0.0.1:0") as lc, \
+            distributed.Client(lc) as client:
+        with pytest.raises(S.SweepError, match=r"takes robots=5 of a worker and no worker has that many "
+                                               r"\(most: 0\); start each worker with --resources"):
+            api.sweep(spec, backend="emulator", out=tmp_path / "e", client=client)
+        assert api.sweep(spec, out=tmp_path / "s", client=client)["n_alive"].tolist() == [3]  # sim: no resource
+
+
 @pytest.mark.integration
 def test_an_emulated_cell_runs_on_a_worker_and_its_run_directory_comes_back(tmp_path, two_workers,
                                                                           no_process_left_behind):
