@@ -34,8 +34,8 @@ How:
 * Rows reach the client as tasks finish (``distributed.as_completed``), and ``run_sweep``
   writes each once, by cell key, as locally: a worker that dies mid-cell has its task
   rescheduled by Dask (up to the scheduler's ``allowed-failures``), and only the attempt
-  that finishes comes back. A cell that fails on its own (``CellFailed``: Dask retries a
-  task that raised, never) or killed its workers too often (``KilledWorker``) gets no row, so
+  that finishes comes back. A cell that fails on its own (``CellFailed``; Dask never
+  retries a task that raised) or killed its workers too often (``KilledWorker``) gets no row, so
   ``--resume`` retries it as locally; unlike a local sweep the others go on, and at the end
   ``CellFailed`` names the first failure and how many there were.
 * Cancellation: Dask cannot stop a task's running thread, so a simulated cell that is
@@ -292,6 +292,8 @@ def _watch(worker, key: str, stop: threading.Event, finished: threading.Event) -
     """Set ``stop`` once the task ``key`` is no longer executing on ``worker`` (cancelled, or
     released because its client went) or the worker is shutting down."""
     while not finished.wait(WATCH_EVERY_S):
+        # the worker's state machine (distributed.worker_state_machine): a running task has no
+        # cancellation hook of its own, but its state leaves "executing" once it is cancelled
         task = worker.state.tasks.get(key)
         if task is None or task.state not in ("executing", "long-running") or \
                 worker.status.name not in ("running", "paused"):
