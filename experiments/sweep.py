@@ -24,6 +24,9 @@ scenario and kept under ``DIR/refs``.
 Rows are appended as runs finish, so nothing measured is lost when a sweep is interrupted;
 ``--resume`` keeps the finished rows, redoes runs whose row is missing (a half-written run
 directory is replaced) and finally rewrites ``results.csv`` in cell order.
+
+``--cluster ADDRESS`` runs each (cell, seed) as a task on a Dask cluster instead of here
+(experiments/cluster.py); the rows, their columns and the resume rules are the same.
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ OUTCOMES = (
 RECOVERED = 0.01  # recovery_H_s: H back within this fraction of its final value, for good
 STUDIES = "swarm_emulator.experiments.studies"  # the built-in sweep files
 ID_COLUMNS = ("cell", "seed", "backend", "run_dir")
+REMOTE_COLUMNS = ("host", "path")  # where a run directory kept on a cluster's worker is
 
 
 class SweepError(config_mod.ConfigError):
@@ -201,27 +205,47 @@ def largest_swarm(sweep: Sweep) -> int:
 
 
 def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = None,
-              resume: bool = False, progress=None) -> list[dict]:
-    """Run every (cell, seed) not yet in ``out/results.csv``; returns all rows in cell order."""
+              resume: bool = False, progress=None, client=None, keep_remote: str | None = None,
+              status=None) -> list[dict]:
+    """Run every (cell, seed) not yet in ``out/results.csv``; returns all rows in cell order.
+
+    ``client``: a ``distributed.Client`` or a scheduler address; the runs are then tasks on
+    that Dask cluster (experiments/cluster.py), ``jobs`` does not apply, and ``status`` is
+    told how many are running and failed. ``keep_remote``: with ``client``, leave each run
+    directory on its worker under this directory, the row naming ``host`` and ``path``."""
     if backend not in BACKENDS:
         raise SweepError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
+    if keep_remote is not None and client is None:
+        raise SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
     out = Path(out)
     results = out / "results.csv"
     if out.exists() and any(out.iterdir()) and not resume:
         raise SweepError(f"--out {out}: exists and is not empty (use --resume to continue it)")
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES]
-    done = {(int(r["cell"]), int(r["seed"])): r for r in read_results(results)
-            if r.get("backend") == backend}
+    kept = read_results(results)
+    # the columns of runs kept on workers, for as long as a sweep has any
+    remote = keep_remote is not None or (bool(kept) and REMOTE_COLUMNS[0] in kept[0])
+    columns = [*sweep.keys, *ID_COLUMNS, *OUTCOMES, *(REMOTE_COLUMNS if remote else ())]
+    done = {(int(r["cell"]), int(r["seed"])): r for r in kept if r.get("backend") == backend}
     if done:  # rows of an older version may lack columns: one header for all from here on
         _rewrite(results, columns, list(done.values()))
     todo = [c for c in expand(sweep) if (c.index, c.seed) not in done]
     for cell in todo:  # a run directory without its row was cut short: redo it
         shutil.rmtree(out / "runs" / cell.name, ignore_errors=True)
     writer = CsvLog(results, tuple(columns), append=True)  # one row per finished run
-    jobs = jobs or default_jobs(backend, largest_swarm(sweep))
+    if client is not None:
+        from swarm_emulator.experiments import cluster  # imports Dask: only for a cluster
+
+        finishing = cluster.rows_as_they_finish(client, sweep, todo, out, backend, keep_remote, status)
+    else:
+        finishing = _rows_as_they_finish(sweep, todo, out, backend,
+                                         jobs or default_jobs(backend, largest_swarm(sweep)))
     try:
-        for row in _rows_as_they_finish(sweep, todo, out, backend, jobs):
+        for row in finishing:
+            # one row per cell whatever happens: a cluster returns a retried task's row once,
+            # and this holds even if it did not
+            if (row["cell"], row["seed"]) in done:
+                continue
             done[(row["cell"], row["seed"])] = row
             writer.row(**_texts(row))
             if progress:
@@ -265,7 +289,14 @@ def _run_cell_args(args: tuple) -> dict:
 def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
              stop: threading.Event | None = None) -> dict:
     """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run)."""
-    cfg = scenario(sweep, cell)
+    return run_config(scenario(sweep, cell), cell, out, backend, stop)
+
+
+def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
+               stop: threading.Event | None = None, refs: Path | None = None) -> dict:
+    """:func:`run_cell` given the cell's resolved config (what a cluster's worker receives: it
+    may not have the sweep's files), its run in ``out/runs``, its references cached in
+    ``refs`` (default ``out/refs``)."""
     run_dir = out / "runs" / cell.name
     run_dir.mkdir(parents=True)
     if backend == "sim":
@@ -275,10 +306,9 @@ def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
             summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
         except runner.RunError as exc:
             raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
-    refs = out / "refs"
+    refs = out / "refs" if refs is None else refs
     # on an ideal full network a simulated run is its own full-knowledge reference
-    H_ref = summary["H_final"] if backend == "sim" and _ideal(cfg.network) else \
-        _reference(cfg, refs)["H_final"]
+    H_ref = _reference(cfg, refs)["H_final"] if needs_reference(cfg, backend) else summary["H_final"]
     alive = len(summary["alive"])
     if alive == cfg.swarm.n_robots and not cfg.failures:
         H_opt_n = H_ref
@@ -296,21 +326,35 @@ def _ideal(net: NetworkConfig) -> bool:
     return full and net.loss == 0 and net.latency_ms == 0 and net.jitter_ms == 0
 
 
+def needs_reference(cfg: config_mod.Config, backend: str) -> bool:
+    """Whether a cell's H_ref takes a simulation of its own (:func:`_reference`)."""
+    return not (backend == "sim" and _ideal(cfg.network))
+
+
+def reference_config(cfg: config_mod.Config) -> config_mod.Config:
+    """The full-knowledge scenario H_ref is of: ``cfg`` with every robot hearing every other."""
+    return dataclasses.replace(cfg, network=NetworkConfig(topology="full"))
+
+
+def reference_name(ref: config_mod.Config) -> str:
+    """A reference run's directory name under ``refs``: its config's hash."""
+    return hashlib.sha256(config_mod.dumps(ref).encode()).hexdigest()[:16]
+
+
 def _reference(cfg: config_mod.Config, refs: Path, failures: bool = True,
                n_robots: int | None = None) -> dict:
     """The summary of the full-knowledge simulation of ``cfg`` (every robot hearing every other
     at once), optionally without its failures and with only ``n_robots`` of its robots; cached
     under ``refs`` by its config, so cells that differ only in the network share one."""
-    changes: dict[str, Any] = {"network": NetworkConfig(topology="full")}
+    changes: dict[str, Any] = {}
     if not failures:
         changes["failures"] = ()
     if n_robots is not None and n_robots != cfg.swarm.n_robots:
         initial = cfg.swarm.initial if isinstance(cfg.swarm.initial, str) else \
             cfg.swarm.initial[:n_robots]
         changes["swarm"] = dataclasses.replace(cfg.swarm, n_robots=n_robots, initial=initial)
-    ref = dataclasses.replace(cfg, **changes)
-    text = config_mod.dumps(ref)
-    path = refs / hashlib.sha256(text.encode()).hexdigest()[:16]
+    ref = dataclasses.replace(reference_config(cfg), **changes)
+    path = refs / reference_name(ref)
     if (path / "summary.json").exists():
         return read_summary(path)
     # a directory of its own: emulated cells run in threads of one process, and two of them
