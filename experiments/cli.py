@@ -148,10 +148,10 @@ def _run(args) -> int:
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
     if args.cluster is not None:
-        from swarm_emulator.experiments import cluster_run
+        from swarm_emulator.experiments import cluster
 
-        cluster_run.check_address(args.cluster)
-        cluster_run.require()  # before the run directory is made: a missing extra is one line
+        cluster.check_address(args.cluster)
+        cluster.require()  # before the run directory is made: a missing extra is one line
         for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers"),
                             (args.secure, "--secure")):
             if given:
@@ -172,6 +172,8 @@ def _run(args) -> int:
     _interrupt_on_signals()
     try:
         if args.cluster is not None:
+            from swarm_emulator.experiments import cluster_run
+
             summary = cluster_run.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay)
         else:
             summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),

@@ -84,7 +84,9 @@ def need(cfg: config_mod.Config, backend: str) -> dict[str, int]:
     return {ROBOTS: cfg.swarm.n_robots + 2} if backend == "emulator" else {}
 
 
-def _distributed():
+def require():
+    """Dask's ``distributed``, or a one-line error saying how to install it (swarm sweep and
+    swarm run --cluster, experiments.cluster_run, share it)."""
     try:
         import distributed
     except ImportError:
@@ -93,13 +95,19 @@ def _distributed():
     return distributed
 
 
-def connect(address: str):
-    """A client of the scheduler at ``address`` (``tcp://host:port``); a bad address, a missing
-    extra or a scheduler that does not answer within CONNECT_TIMEOUT_S is one line."""
+def check_address(address: str) -> str:
+    """A scheduler address as Dask takes it (``tcp://10.0.0.5:8786``), or a one-line error."""
     m = ADDRESS.fullmatch(address)
     if m is None or not 0 < int(m.group(2)) < 65536:
         raise SweepError(f"--cluster {address!r}: expected a scheduler address such as tcp://10.0.0.5:8786")
-    distributed = _distributed()
+    return address
+
+
+def connect(address: str):
+    """A client of the scheduler at ``address`` (``tcp://host:port``); a bad address, a missing
+    extra or a scheduler that does not answer within CONNECT_TIMEOUT_S is one line."""
+    check_address(address)
+    distributed = require()
     try:
         return distributed.Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError):
@@ -147,7 +155,7 @@ def rows_as_they_finish(client, sweep: sweep_mod.Sweep, todo: list[sweep_mod.Cel
     unpacked under ``out/runs`` first. ``client``: a ``distributed.Client`` (left open) or a
     scheduler address (connected to here, closed at the end). ``status(running, failed)`` is
     called as cells start, finish and fail (from Dask's thread, for a progress bar)."""
-    distributed = _distributed()
+    distributed = require()
     own = isinstance(client, str)
     address = client if own else getattr(client.scheduler, "address", "the scheduler")
     client = connect(client) if own else client

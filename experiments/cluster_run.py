@@ -68,12 +68,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
-from swarm_emulator.experiments import forkserver, runner
+from swarm_emulator.experiments import cluster, forkserver, runner
 from swarm_emulator.experiments.runner import Child, RunError
 from swarm_emulator.supervisor.records import read_events, read_summary, write_json
 from swarm_emulator.supervisor.supervisor import UP_LINE
 
-INSTALL = 'pip install "swarm-emulator[cluster]"'
 PLACEMENT = "robot i on worker i % W, the W workers sorted by address"
 BEAT_S = 0.5  # how often the client repeats its word to the hosts
 POLL_S = 0.2  # how often a host looks at its processes and at the client's word
@@ -83,24 +82,6 @@ MEMBERS_S = 0.5  # how often the client asks the scheduler which workers are sti
 # SIGTERM, 5 s of grace and SIGKILL (robots and relay, fork server, router) at their slowest
 TEARDOWN_S = 30.0
 LOG_TAIL_BYTES = 1 << 20
-_ADDRESS = re.compile(r"^(?:[a-z][a-z0-9+]*://)?(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):\d{1,5}$")
-
-
-def require():
-    """Dask's ``distributed``, or a one-line ConfigError saying how to install it."""
-    try:
-        import distributed
-    except ImportError:
-        raise config_mod.ConfigError(f"--cluster needs Dask's distributed: {INSTALL}") from None
-    return distributed
-
-
-def check_address(text: str) -> str:
-    """A scheduler address as Dask takes it (``tcp://10.0.0.5:8786``), or a ConfigError naming it."""
-    if not _ADDRESS.match(text):
-        raise config_mod.ConfigError(f"--cluster {text!r}: expected a Dask scheduler address, "
-                                     "e.g. tcp://10.0.0.5:8786")
-    return text
 
 
 def host_of(address: str) -> str:
@@ -534,7 +515,7 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
     docstring); returns summary.json's content, with its ``cluster`` section. Raises
     RunError and KeyboardInterrupt as ``runner.run`` does; in every case every process of the
     run, here and on the workers, is ended (or told to end) before it returns or raises."""
-    distributed = require()
+    distributed = cluster.require()
     cfg, relay = runner.transport(cfg, relay)
     run_dir = Path(run_dir)
     (run_dir / "logs").mkdir(parents=True, exist_ok=True)

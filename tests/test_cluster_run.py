@@ -206,7 +206,8 @@ def test_without_distributed_run_cluster_says_how_to_install_it(monkeypatch, tmp
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now fails
     assert cli.main(["run", "--cluster", "tcp://127.0.0.1:8786", "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT
     err = capsys.readouterr().err.strip()
-    assert err == 'swarm run: --cluster needs Dask\'s distributed: pip install "swarm-emulator[cluster]"'
+    assert err == ('swarm run: --cluster needs Dask\'s distributed, which is not installed: '
+                   'pip install "swarm-emulator[cluster]"')
     assert not (tmp_path / "r").exists()
 
 
