@@ -9,8 +9,8 @@ At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
      polled every ``network.poll_ms`` between ticks (no Python in zenoh's threads); with a
      range-limited topology it subscribes only to the cells of Q that can hold a neighbour
      (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
-   * ``--relay``: its relay (``netmodel.relay``) runs its network model and puts it, once a
-     tick, the poses that model delivers, stamped on arrival and queued by a trivial callback
+   * ``--relay``: its relay (``netmodel.relay``) runs its network model and puts it, twice
+     a tick, the poses that model delivers, stamped on arrival and queued by a trivial callback
      in zenoh's thread, with the commands; the loop sleeps from tick to tick, and only a
      crash command acts at once (the callback kills the process);
 2. direct: offers every pose to the network model, which drops it (range, loss) or holds it
@@ -134,7 +134,7 @@ class Robot:
         # With a relay, zenoh's thread only stamps and queues what arrives (a message and a few
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
         # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
-        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 64 periods' messages
+        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 32 periods' messages
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
         self._awake = time.monotonic()  # when the loop last woke (for _stalled)
@@ -271,8 +271,8 @@ class Robot:
         self.logic.take(now)
 
     def _receive_relayed(self, now: float) -> None:
-        """Take in the relay's messages that arrived since the last tick (one a tick, unless
-        one came late), in the order they came."""
+        """Take in the relay's messages that arrived since the last tick (two a tick), in the
+        order they came."""
         while self.batches:
             arrived, payload = self.batches.popleft()
             got = wire.parse_deliveries(payload, self.logic.n)

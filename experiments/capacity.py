@@ -98,7 +98,7 @@ def estimate(cfg, relay: bool) -> Estimate:
         step_s = _median_us(lambda k: law.control(view), budget_s=0.02) / 1e6
     except Exception:  # a law that raises on a made-up view: its errors are the run's to count
         step_s = 0.0
-    fixed = (RELAYED_TICK_S + RELAYED_POSE_S * n) if relay else (DIRECT_TICK_S + DIRECT_POSE_S * k)
+    fixed = (RELAYED_TICK_S + RELAYED_POSE_S * k) if relay else (DIRECT_TICK_S + DIRECT_POSE_S * k)
     per_tick = fixed * speed + step_s
     return Estimate(n * cfg.control.rate_hz * per_tick, os.cpu_count() or 1, 1e3 * per_tick, speed)
 

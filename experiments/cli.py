@@ -433,7 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "and routers mesh over mutual TLS")
     p.add_argument("--relay", action="store_true",
                    help="a relay per router runs its robots' network models and puts each robot "
-                        "its neighbours once a tick (network.transport = \"relay\"; the default "
+                        "only its neighbours (network.transport = \"relay\"; the default "
                         "\"auto\" relays from 30 robots)")
     p.add_argument("--cluster", metavar="ADDRESS",
                    help="spread the robots over the workers of the Dask cluster whose scheduler is at "
@@ -520,8 +520,8 @@ examples:
     p.set_defaults(func=_router)
 
     p = sub.add_parser("relay", help="run the network model of a router's robots and put each "
-                                     "robot what reaches it, once a tick (swarm run --relay "
-                                     "starts one per router)")
+                                     "robot what reaches it (swarm run --relay starts one "
+                                     "per router)")
     p.add_argument("--run", required=True, help="run id: the key namespace shared by one run's processes")
     p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")

@@ -213,7 +213,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     ``tls/`` endpoint the others dial.
 
     ``relay``: a relay per router (``netmodel.relay``) runs the network model of its router's
-    robots and puts each of them what reaches it once a tick; None: as ``network.transport``
+    robots and puts each of them only what reaches it; None: as ``network.transport``
     says (:func:`transport`). The choice is
     written into the run's config.toml, which every process reads.
 
