@@ -2,13 +2,15 @@
 
 A robot process costs, per control tick, a fixed part (its loop, its own pose and telemetry,
 waking up: more for a direct robot, which polls every ``network.poll_ms``), a part per pose it
-takes in (a direct robot receives each pose as a message; a relayed one decodes every robot's
-pose from a few batches) and its law's step. The fixed and per-pose parts are those measured
-on an idle machine of this project's kind (docs/benchmarks.md, 2026-12-13 and 2026-12-16):
+takes in (a direct robot receives each pose as a message; a relayed one gets only the poses
+its relay's model delivers to it, in two messages a tick) and its law's step. The fixed and
+per-pose parts are those measured on an idle machine of this project's kind
+(docs/benchmarks.md, 2026-12-13 and 2026-12-16):
 
 * direct: 2.4 ms + 20 us per pose received (10 robots, full topology: 2.9 % of a core at 10 Hz;
   50: 3.5 %);
-* relayed: 1.0 ms + 4.6 us per robot of the swarm (30 robots: 1.6 %; 100: 1.7 %);
+* relayed: 0.95 ms + 1 us per pose delivered (30 robots: 1.1 %; 100 at range 0.3: 0.9 %; 100
+  on the full topology: 1.0 %);
 
 scaled by this machine's speed against that one's on a stated reference (one robot's Voronoi
 step, :data:`REFERENCE_STEP_US` there, timed here in ~40 ms; machines of this kind differ 2-3x
@@ -32,12 +34,14 @@ import numpy as np
 from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, Uniform, density_from_config
 
-# the reference step where the costs below hold: 57-63 us on 2026-12-16's idle machine, whose
-# 10 direct and 30 relayed robots cost 2.6 % and 1.6 % of a core (benchmarks/bench_scale.py)
+# the reference step where the costs below hold: 57-63 us on 2026-12-16's idle machines, whose
+# 10 direct and 30 relayed robots cost 2.2-2.6 % and 1.1 % of a core (benchmarks/bench_scale.py)
 REFERENCE_STEP_US = 60.0
 DIRECT_TICK_S, DIRECT_POSE_S = 2.4e-3, 20e-6
-RELAYED_TICK_S, RELAYED_POSE_S = 1.0e-3, 4.6e-6
-ROBOT_SHARE = 0.6  # of the cores: 100 relayed robots at range 0.3 asked ~0.85 and were degraded
+RELAYED_TICK_S, RELAYED_POSE_S = 0.95e-3, 1.0e-6
+# of the cores: 100 relayed robots at range 0.3 asked ~0.9 and ran ok; 200 at range 0.2 asked
+# ~1.4 (their share of 2 cores with the supervisor's, relay's and router's ~0.45) and were degraded
+ROBOT_SHARE = 0.6
 
 
 @dataclass(frozen=True)
