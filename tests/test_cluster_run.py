@@ -117,20 +117,27 @@ def test_the_run_leaves_no_process_on_either_worker(two_workers):
         assert not psutil.Process(pid).children(recursive=True), address
 
 
+def _in_background(cfg, run_dir, address, stop=None):
+    """cluster.run in a thread: the thread, and a dict that gets its "summary" or "error"."""
+    outcome = {}
+
+    def go():
+        try:
+            outcome["summary"] = cluster.run(cfg, run_dir, address, stop=stop)
+        except BaseException as exc:  # noqa: BLE001 - the test looks at what it was
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=go)
+    thread.start()
+    return thread, outcome
+
+
 @pytest.mark.integration
 def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_process(dask_cluster, tmp_path):
     cfg = C.load(None, ["swarm.n_robots=4", "environment.resolution=40", NEVER_CONVERGES,
                         "run.duration_s=60"])
-    run_dir, stop, outcome = tmp_path / "emu", threading.Event(), {}
-
-    def go():
-        try:
-            outcome["summary"] = cluster.run(cfg, run_dir, dask_cluster.scheduler_address, stop=stop)
-        except BaseException as exc:  # noqa: BLE001 - the test looks at what it was
-            outcome["error"] = exc
-
-    runner = threading.Thread(target=go)
-    runner.start()
+    run_dir, stop = tmp_path / "emu", threading.Event()
+    runner, outcome = _in_background(cfg, run_dir, dask_cluster.scheduler_address, stop)
     try:
         wait_for(run_started(run_dir), 60, "the run's first samples")
         victim = json.loads((run_dir / "pids.json").read_text())["robot 1"]["worker"]
@@ -160,16 +167,8 @@ def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_proc
 @pytest.mark.integration
 def test_a_robot_that_dies_unasked_on_a_worker_fails_the_run_naming_it_and_its_worker(dask_cluster, tmp_path):
     cfg = C.load(None, ["swarm.n_robots=2", "environment.resolution=40", NEVER_CONVERGES, "run.duration_s=60"])
-    run_dir, outcome = tmp_path / "emu", {}
-
-    def go():
-        try:
-            cluster.run(cfg, run_dir, dask_cluster.scheduler_address)
-        except BaseException as exc:  # noqa: BLE001 - the test looks at what it was
-            outcome["error"] = exc
-
-    runner = threading.Thread(target=go)
-    runner.start()
+    run_dir = tmp_path / "emu"
+    runner, outcome = _in_background(cfg, run_dir, dask_cluster.scheduler_address)
     try:
         wait_for(run_started(run_dir), 60, "the run's first samples")
         robot = json.loads((run_dir / "pids.json").read_text())["robot 1"]
