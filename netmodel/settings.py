@@ -15,9 +15,13 @@ TopologyName = Literal["disk", "knn", "graph", "full"]
 LossName = Literal["bernoulli", "gilbert_elliott", "distance"]
 JitterName = Literal["normal", "uniform", "exponential"]
 TransportName = Literal["auto", "direct", "relay"]
-# "auto" relays from this many robots on: at 30 robots a relayed robot cost 2.1 % of a core
-# against 3.2 % with every pose a message of its own, for the same delay (7.1 against 7.3 ms);
-# at 10 the relay is one more process for no gain in delay (docs/benchmarks.md, "relay")
+# "auto" relays from this many robots on. Set when a relayed robot still decoded the whole
+# swarm: at 30 robots it cost 2.1 % of a core against 3.2 % direct, for the same delay, and at 10
+# the relay was one more process for no gain. Since the relay decides each robot's network
+# (docs/benchmarks.md, 2026-12-16, late) 10 robots on the full topology cost 1.5 % each plus the
+# relay's 7 % against 2.9 % each direct, at 0.9 against 3.5 ms: the relay is cheaper there too,
+# but direct stays the small swarms' transport (the worked example's, and the one that puts
+# zenoh's per-pose path and the spatial key partitioning to work) until that is decided.
 AUTO_RELAY_FROM = 30
 
 
