@@ -327,9 +327,11 @@ def _router(args) -> int:
             raise config_mod.ConfigError("--run/--robots write secrets into --secure-dir DIR: give it")
         if args.robots < 1:
             raise config_mod.ConfigError(f"--robots {args.robots}: must be >= 1")
+        if args.routers < 1:
+            raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1")
         try:
             security.write_run_secrets(Path(args.secure_dir), _run_id(args.run), args.robots,
-                                       tls_hosts=args.tls_host)
+                                       relays=args.routers, tls_hosts=args.tls_host)
         except security.SecurityError as exc:
             raise config_mod.ConfigError(f"--secure-dir {exc}") from None
         print(f"router: wrote passwords, ACL, one .cred file per process and the routers' "
@@ -514,6 +516,9 @@ examples:
     p.add_argument("--run", help="with --robots: first write fresh secrets for this run id into "
                                  "the new or empty --secure-dir")
     p.add_argument("--robots", type=int, metavar="N", help="with --run: the run's swarm.n_robots")
+    p.add_argument("--routers", type=int, default=1, metavar="K",
+                   help="with --run: the run's routers, one relay user relay-0 .. relay-(K-1) each "
+                        "(relay k serves the robots with id %% K == k; default: 1)")
     p.add_argument("--tls-host", action="append", default=[], metavar="HOST",
                    help="with --run: a name or address other routers dial this run's routers by, "
                         "written into the routers' certificate besides 127.0.0.1 and localhost (repeatable)")

@@ -433,7 +433,7 @@ def test_a_secured_run_started_by_hand_as_across_hosts(tmp_path):
     log = tmp_path / "router.log"
     with open(log, "wb") as fh:
         router = subprocess.Popen(swarm_cli("router", "--listen", endpoint, "--secure-dir", str(d),
-                                            "--run", "byhand", "--robots", "3"),
+                                            "--run", "byhand", "--robots", "3", "--routers", "2"),
                                   stdout=fh, stderr=fh, start_new_session=True)
     procs = [router]
     try:
@@ -442,6 +442,8 @@ def test_a_secured_run_started_by_hand_as_across_hosts(tmp_path):
             assert router.poll() is None and time.monotonic() < deadline, log.read_text()
             time.sleep(0.02)
         assert "one .cred file per process" in log.read_text()
+        # a relay user per router of the mesh it is to be, relay k serving robots k, k + 2, ...
+        assert {f.name for f in d.glob("relay-*.cred")} == {"relay-0.cred", "relay-1.cred"}
         common = ["--run", "byhand", "--connect", endpoint, "--config", str(conf)]
         sup = subprocess.Popen(swarm_cli("supervisor", *common, "--out", str(tmp_path / "run"),
                                          "--credentials", str(d / "supervisor.cred")), start_new_session=True)
