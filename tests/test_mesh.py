@@ -41,7 +41,7 @@ def run_across_two_routers(tmp_path, relay: bool, secure: bool = False) -> None:
     rows = csvrows(tmp_path / "emu" / "trajectories.csv")
     final = {int(r["id"]): set(map(int, r["neighbors"].split())) for r in rows if r["t"] == rows[-1]["t"]}
     # robot i is a client of router i % 2; on the full topology it hears all 8 others (through
-    # both relays: relay k forwards the robots of router k only)
+    # its router's relay: relay k decides for the robots of router k, hearing every robot)
     assert all(final[i] == set(range(9)) - {i} for i in range(9))
 
 

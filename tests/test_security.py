@@ -306,11 +306,10 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("relay", [[], ["--relay", "--routers", "2"]])
-def test_a_secure_run_converges(tmp_path, relay):
-    """Secured, directly and with a relay per router on two meshed routers (relay-1's rights)."""
+def test_a_secure_run_converges(tmp_path):
+    """Secured on one router (two, relayed: the next test)."""
     out = tmp_path / "run"
-    r = subprocess.run(swarm_cli("run", "--secure", *relay, "--set", "swarm.n_robots=3", "--set",
+    r = subprocess.run(swarm_cli("run", "--secure", "--set", "swarm.n_robots=3", "--set",
                                  "run.duration_s=20", "--out", str(out)),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
@@ -327,8 +326,9 @@ def test_a_secure_run_converges(tmp_path, relay):
 
 @pytest.mark.integration
 def test_a_secured_run_across_two_routers_matches_the_simulation(tmp_path):
-    """test_mesh's scenario, secured: the routers' link is mutual TLS with the run's certificates."""
-    run_across_two_routers(tmp_path, relay=False, secure=True)
+    """test_mesh's scenario, secured and relayed: the routers' link is mutual TLS with the run's
+    certificates, and relay-1 serves router 1's robots with its own rights."""
+    run_across_two_routers(tmp_path, relay=True, secure=True)
     assert "its certificates on tls/" in (tmp_path / "emu" / "logs" / "router-1.log").read_text()
 
 
