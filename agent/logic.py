@@ -27,7 +27,7 @@ from swarm_emulator.agent.settings import RobotScenario
 from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import Receiver
 
-MAX_CLOCK_GAP_S = 60.0  # a pose sent further from our clock than this is refused
+MAX_CLOCK_GAP_S = wire.MAX_CLOCK_GAP_S  # a pose sent further from our clock than this is refused
 # (robot id, neighbour ids, their positions) -> that view's control, if the driver has it
 ViewControl = Callable[[int, np.ndarray, np.ndarray], control.Control | None]
 

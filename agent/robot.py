@@ -272,7 +272,9 @@ class Robot:
 
     def _receive_relayed(self, now: float) -> None:
         """Take in the relay's messages that arrived since the last tick (two a tick), in the
-        order they came."""
+        order they came; one put for a later tick (the next tick's first message, which a tick
+        run late finds waiting) waits for it, as its poses may not be due yet."""
+        ahead = 0.5 / (self.logic.cfg.control.rate_hz * PHASE_SLOTS)  # clocks a few ms apart
         while self.batches:
             arrived, payload = self.batches.popleft()
             got = wire.parse_deliveries(payload, self.logic.n)
@@ -280,6 +282,9 @@ class Robot:
                 self.logic.refuse("pose", got)
                 continue
             msg, refused = got
+            if msg.tick > now + ahead:
+                self.batches.appendleft((arrived, payload))  # parsed again at its tick
+                return
             for reason, count in refused.items():
                 self.logic.refuse("pose", reason, count)
             self.logic.take_decided(msg, arrived, now)

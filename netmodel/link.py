@@ -154,6 +154,7 @@ class Receiver:
         self._next_prune = -math.inf
         self._received = self._delivered = self._dropped_loss = self._dropped_range = 0
         self._decided_queued = 0  # held for this robot by a deciding relay (take_decided)
+        self._decided_delivered: int | None = None  # ... and delivered by it (None: no relay)
         self._reordered = 0
         self._delay_n = 0
         # Delay sums in integer nanoseconds: exact, so they do not depend on the order or the
@@ -276,18 +277,20 @@ class Receiver:
         self._batches.append(Batch(senders, seqs, positions, sent_at, release))
         self._batched += k
 
-    def link_counts(self) -> tuple[int, int, int, int, int]:
-        """received, dropped_loss, dropped_range, reordered and queued: what a deciding relay
-        (``netmodel.relay``) tells the robot it decides for, which counts the rest itself
-        (:meth:`take_decided`)."""
+    def link_counts(self) -> tuple[int, int, int, int, int, int]:
+        """received, dropped_loss, dropped_range, reordered, queued and delivered: what a
+        deciding relay (``netmodel.relay``) tells the robot it decides for, which counts its
+        own deliveries and delays (:meth:`take_decided`)."""
         return (self._received, self._dropped_loss, self._dropped_range, self._reordered,
-                len(self._heap) + self._batched)
+                len(self._heap) + self._batched, self._delivered)
 
     def take_decided(self, sent_at: np.ndarray, available: np.ndarray, arrived: float,
-                     tick: float, counts: tuple[int, int, int, int, int]) -> None:
+                     tick: float, counts: tuple[int, ...]) -> None:
         """The robot's end of a relay that runs this robot's network model for it: count the
         poses of one of its messages delivered, and their delays, and take its
-        :meth:`link_counts` as this receiver's (unless they are older than those it has).
+        :meth:`link_counts` as this receiver's (the newest message's are the newest; a stray
+        one's last until the relay's next). What the relay delivered and the robot did not
+        take in (a message lost on the way, entries the robot refused) is ``undelivered``.
 
         ``available``: when the relay's model made each pose available; ``tick``: the robot's
         tick the message was put for. A message that arrived by then is on time, so each pose
@@ -296,9 +299,8 @@ class Receiver:
         seen = available if arrived <= tick else np.maximum(available, arrived)
         self._count_delays(seen - sent_at)
         self._delivered += len(sent_at)
-        if counts[0] >= self._received:  # counts only grow: an older (or stray) message's lag
-            (self._received, self._dropped_loss, self._dropped_range, self._reordered,
-             self._decided_queued) = counts
+        (self._received, self._dropped_loss, self._dropped_range, self._reordered,
+         self._decided_queued, self._decided_delivered) = counts
 
     def _count_delay(self, d: float, k: int = 1) -> None:
         """Record ``k`` measured delays of ``d`` seconds."""
@@ -443,7 +445,8 @@ class Receiver:
                 self._delay_sum_ns / 1e9, self._delay_sumsq_ns / 1e18, self._hist)
 
     def counters(self) -> dict[str, int | float]:
-        """Counts since creation; received == delivered + dropped_loss + dropped_range + queued.
+        """Counts since creation; received == delivered + dropped_loss + dropped_range + queued
+        (+ ``undelivered``, for a robot whose relay decides: :meth:`take_decided`).
 
         ``delay_min`` and ``delay_max`` are 0.0 while ``delay_n`` is 0 (finite, so the dict
         survives JSON and the wire format); aggregate with :func:`merge_counters`.
@@ -462,6 +465,8 @@ class Receiver:
             "delay_min": 0.0 if empty else self._delay_min,
             "delay_max": 0.0 if empty else self._delay_max,
             **self._hist,
+            **({} if self._decided_delivered is None else
+               {"undelivered": max(0, self._decided_delivered - self._delivered)}),
         }
 
 

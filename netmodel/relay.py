@@ -106,8 +106,9 @@ class Decider:
         self.pos = np.zeros((n_robots, 2))  # ... and where it was
         self._served = np.zeros(len(self.ids), dtype=bool)  # by row: heard from yet
         if self.bulk:
-            # per row: received, dropped_loss, dropped_range, reordered, queued (link_counts)
-            self.counts = np.zeros((len(self.ids), 5), dtype=np.int64)
+            # per row: received, dropped_loss, dropped_range, reordered, queued, delivered
+            # (Receiver.link_counts)
+            self.counts = np.zeros((len(self.ids), 6), dtype=np.int64)
             # per slot: lots not yet delivered whole to its receivers, with what is left of each
             self.pending: list[list[tuple[_Lot, np.ndarray]]] = [[] for _ in range(slots)]
         else:
@@ -152,8 +153,8 @@ class Decider:
 
     def due(self, slot: int, by: float) -> list[tuple[int, wire.PoseBatch, np.ndarray, tuple]]:
         """For each served receiver of phase slot ``slot``: its id, the poses its model
-        releases by ``by`` (in release order), when each became available, and its counts
-        (``Receiver.link_counts``) after that release."""
+        releases by ``by`` (each sender's in send order), when each became available, and its
+        counts (``Receiver.link_counts``) after that release."""
         rows = np.flatnonzero(self._served & (self.ids % self.slots == slot))
         if not self.bulk:
             return [self._released(int(r), by) for r in self.ids[rows]]
@@ -179,6 +180,7 @@ class Decider:
                  np.zeros(0), np.zeros(0)]
             ids, seqs, t, p, release, at = joined
             self.counts[row, 4] -= len(ids)
+            self.counts[row, 5] += len(ids)
             out.append((int(self.ids[row]), wire.PoseBatch(ids, seqs, t, p), np.maximum(release, at),
                         tuple(self.counts[row].tolist())))
         return out
@@ -189,13 +191,9 @@ class Decider:
         for d in rx.release(by, self.pos[r]):
             ids.append(d.sender), seqs.append(d.seq), sent.append(d.sent_at), xy.append(d.position)
             avail.append(max(d.release_time, d.offered_at))
-        parts = [(np.array(ids, np.int64), np.array(seqs, np.int64), np.array(sent, float),
-                  np.array(xy, float).reshape(-1, 2), np.array(avail, float))]
-        for b in rx.release_bulk(by):  # offered in bulk: each pose due at sent_at + the delay
-            parts.append((b.senders, b.seqs, b.sent_at, b.positions,
-                          np.maximum(b.sent_at + rx.fixed_delay, b.offered_at)))
-        cols = parts[0] if len(parts) == 1 else [np.concatenate(c) for c in zip(*parts)]
-        return r, wire.PoseBatch(*cols[:4]), cols[4], rx.link_counts()
+        # (such a Receiver is not deterministic: offer_batch queued each pose on its heap)
+        return r, wire.PoseBatch(np.array(ids, np.int64), np.array(seqs, np.int64), np.array(sent, float),
+                                 np.array(xy, float).reshape(-1, 2)), np.array(avail, float), rx.link_counts()
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,7 +216,7 @@ def next_tick(now: float, period: float, phase: float) -> float:
 
 
 class Relay:
-    """The zenoh driver of a :class:`Decider`: poses in by a callback, a message per served
+    """The zenoh driver of a :class:`Decider`: poses in by a callback, two messages per served
     robot per tick, refusals reported, heartbeat watched."""
 
     def __init__(self, decider: Decider, keys: session.Keys, z: zenoh.Session, k: int,
@@ -290,6 +288,8 @@ class Relay:
         times: dict[int, int] = {}  # robot -> its poses so far in this lot
         for at, payload, key in got:
             pose = wire.parse_pose(payload, self.decider.n, key_id=session.key_id(key))
+            if not isinstance(pose, wire.Refusal) and abs(at - pose.t) > wire.MAX_CLOCK_GAP_S:
+                pose = wire.Refusal.CLOCK_GAP  # as a robot refuses it (it would never be due)
             if isinstance(pose, wire.Refusal):
                 name = wire.refusal_key("pose", pose)
                 self.counts[name] = self.counts.get(name, 0) + 1

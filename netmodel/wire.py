@@ -8,7 +8,7 @@ Four message kinds travel over zenoh:
   law drives it to; nil before its first step) and ``counters``;
 * command (supervisor -> robot): ``v, cmd, t`` plus free fields;
 * deliveries (relay -> one robot, ``netmodel.relay``): the poses the relay's network model
-  delivers to that robot for one of its ticks, ``v, n, tick, c`` (the model's five counts for
+  delivers to that robot for one of its ticks, ``v, n, tick, c`` (the model's six counts for
   it) and the columns ``id`` (int32), ``seq`` (int64), ``t``, ``p`` and ``avail`` (float64,
   ``p`` as x, y pairs), each the little-endian bytes of its array, so a robot decodes its
   neighbours in a few numpy calls; and the relay's own ``counters`` (refusals by reason) to
@@ -41,8 +41,9 @@ and refused whole as ``malformed`` if its shape is wrong; then entry by entry, i
 as a single pose (``malformed`` for a negative seq or a non-finite number, ``foreign_id``,
 ``outside_q``), dropping only the entries refused.
 
-``clock_gap`` (a send time too far from the receiver's clock) is the receiver's to judge: the
-robot refuses such poses (``agent.logic``) and the supervisor such telemetry.
+``clock_gap`` (a send time more than :data:`MAX_CLOCK_GAP_S` from the receiver's clock) is the
+receiver's to judge: the robot and the relay refuse such poses (``agent.logic``,
+``netmodel.relay``) and the supervisor such telemetry.
 
 Extra keys are ignored, so a later schema can add fields without breaking older readers as long
 as it keeps the meaning of the existing ones (otherwise it must bump ``v``).
@@ -61,6 +62,7 @@ import msgpack
 import numpy as np
 
 SCHEMA = 1
+MAX_CLOCK_GAP_S = 60.0  # a pose sent further than this from the receiver's clock is refused
 MAX_BYTES = 1024  # a pose is about 40 bytes
 TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
@@ -346,7 +348,7 @@ class Deliveries:
     tick: float
     poses: PoseBatch
     available: np.ndarray
-    counts: tuple[int, int, int, int, int]
+    counts: tuple[int, int, int, int, int, int]
 
 
 def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
@@ -364,13 +366,13 @@ def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndar
 def parse_deliveries(payload: Any, n_robots: int) -> tuple[Deliveries, dict[Refusal, int]] | Refusal:
     """The entries of a :class:`Deliveries` message that pass a pose's checks (and a finite
     ``available``) and the count of those refused, by reason; or the refusal of the whole
-    message (its shape, a non-finite ``tick``, counts that are not five non-negative ints)."""
+    message (its shape, a non-finite ``tick``, counts that are not six non-negative ints)."""
     got = _batch_columns(payload, BATCH_MAX_BYTES + MAX_BATCH * 8)
     if isinstance(got, Refusal):
         return got
     n, cols, m = got
     tick, counts, avail = _finite(m.get("tick")), m.get("c"), m.get("avail")
-    if tick is None or not isinstance(counts, list) or len(counts) != 5 \
+    if tick is None or not isinstance(counts, list) or len(counts) != 6 \
             or not all(_is_int(c) and c >= 0 for c in counts) \
             or not isinstance(avail, bytes) or len(avail) != 8 * n:
         return Refusal.MALFORMED

@@ -41,7 +41,6 @@ import zenoh
 
 from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, density_from_config
-from swarm_emulator.agent.logic import MAX_CLOCK_GAP_S
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.supervisor import fidelity
@@ -425,7 +424,7 @@ class Supervisor:
         while budget and (s := self.truth_sub.try_recv()) is not None:
             budget -= 1
             m = wire.parse_truth(s.payload.to_bytes(), self.n, key_id=session.key_id(s.key_expr))
-            if not isinstance(m, wire.Refusal) and abs(now - m.t) > MAX_CLOCK_GAP_S:
+            if not isinstance(m, wire.Refusal) and abs(now - m.t) > wire.MAX_CLOCK_GAP_S:
                 m = wire.Refusal.CLOCK_GAP  # as a robot refuses such poses
             if isinstance(m, wire.Refusal):
                 self._refuse_truth(m)

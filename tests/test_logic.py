@@ -93,7 +93,7 @@ def test_a_batch_of_everyone_else_fills_the_table_as_poses_one_by_one_and_goes_s
         sent = t - rng.uniform(0, 0.01, len(senders))
         handed.receiver.hand_over(senders, seqs, t, xy)
         relayed.take_decided(wire.Deliveries(t + 0.005, wire.PoseBatch(senders, seqs, sent, xy),
-                                             np.full(len(senders), t), (0,) * 5), t, t + 0.005)
+                                             np.full(len(senders), t), (0,) * 6), t, t + 0.005)
         for j, q, p in zip(senders.tolist(), sent.tolist(), xy.tolist()):
             each.hear(wire.Pose(j, k + 1, t, tuple(p)), t)
             heard_at[j] = t

@@ -485,14 +485,18 @@ def test_a_robot_measures_what_its_relay_decided_from_availability_or_from_a_lat
     # a message on time for its tick (at 10.1) counts each pose from its availability; one
     # that came after its tick reached the control loop at the next, so counts to its arrival
     rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
-    counts = (5, 1, 1, 0, 1)  # received, lost, out of range, reordered, queued at the relay
-    rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, counts)
+    # received, lost, out of range, reordered, queued and delivered at the relay
+    rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, (5, 1, 1, 0, 1, 2))
     c = rx.counters()
     assert (c["delay_min"], c["delay_max"]) == (pytest.approx(0.05), pytest.approx(0.05))
     assert (c["received"], c["dropped_loss"], c["dropped_range"], c["queued"], c["delivered"]) == (5, 1, 1, 1, 2)
-    assert balanced(c)
-    rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (6, 1, 1, 0, 1))
-    assert rx.counters()["delay_max"] == pytest.approx(0.11) and balanced(rx.counters())
+    assert c["undelivered"] == 0 and balanced(c)
+    rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (7, 1, 1, 0, 1, 4))
+    c = rx.counters()
+    assert c["delay_max"] == pytest.approx(0.11)
+    # the relay delivered four, the robot took three in: one was lost on the way
+    assert c["undelivered"] == 1 and c["received"] == c["delivered"] + c["undelivered"] + 1 + 1 + 1
+    assert "undelivered" not in Receiver(0, 3, seed=0, net=net()).counters()  # a robot of its own
 
 
 def test_a_batch_skips_the_receivers_own_pose_and_refuses_foreign_ids():

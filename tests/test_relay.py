@@ -66,7 +66,7 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
         for i in range(4):  # what a relay delivers to each robot, refused by the robot
             z.put(keys.relayed(i), b"\x93not a batch")
             z.put(keys.relayed(i), wire.encode_deliveries(time.time(), [1], [10**6], [time.time()],
-                                                          [[0.5, math.inf]], [time.time()], (0,) * 5))
+                                                          [[0.5, math.inf]], [time.time()], (0,) * 6))
         # the relay reports its four refusals, and the supervisor hears that report too
         relayed = {f"refused_pose_{r}": 1 for r in ("malformed", "version", "outside_q", "key_mismatch")}
         last = {}
@@ -140,8 +140,8 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
 
 
 def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
-    # two poses of robot 1 in one lot (a starved relay) are offered in turn; a bad pose is
-    # counted; robot 2 belongs to the other relay of two, robot 3 has not been heard yet; a
+    # two poses of robot 1 in one lot (a starved relay) are offered in turn; a bad pose and
+    # one from an impossible clock are counted; robot 2 belongs to the other relay of two, robot 3 has not been heard yet; a
     # pose that reached the relay after the previous tick's message counts as available
     # only after that tick
     from swarm_emulator.netmodel.relay import Decider, Relay
@@ -153,6 +153,7 @@ def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
                      (10.0, wire.Pose(1, 5, 10.0, (0.2, 0.2))), (10.0, wire.Pose(2, 5, 10.0, (0.3, 0.3)))):
         relay.inbox.append((at, wire.encode_pose(pose.id, pose.seq, pose.t, pose.p), keys.pose(pose.id)))
     relay.inbox.append((10.0, b"\x00", keys.pose(1)))
+    relay.inbox.append((10.0, wire.encode_pose(5, 9, 1e9, (0.5, 0.5)), keys.pose(5)))  # a clock 31 years off
 
     class Publisher:
         def __init__(self, key, **qos):
@@ -167,13 +168,30 @@ def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
 
     relay.z = Session()
     relay.take_in()
-    assert relay.counts == {"refused_pose_malformed": 1} and relay.inbox == []
+    assert relay.counts == {"refused_pose_malformed": 1, "refused_pose_clock_gap": 1} and relay.inbox == []
     relay.put_due(1, 10.05)
     assert [key for key, _ in put] == [keys.relayed(1), keys.relayed(5)]
     to_1, to_5 = put[0][1], put[1][1]
     assert (to_1.tick, to_1.poses.ids.tolist(), to_1.poses.seqs.tolist()) == (10.05, [5, 2], [4, 5])
     assert to_5.poses.ids.tolist() == [1, 2, 1] and to_5.poses.seqs.tolist() == [4, 5, 5]  # offered in turn
     assert to_5.available.tolist() == [np.nextafter(10.05 - 0.1, 10), 10.0, 10.0]
-    assert to_1.counts == (2, 0, 0, 0, 0) and to_5.counts == (3, 0, 0, 0, 0)
+    assert to_1.counts == (2, 0, 0, 0, 0, 2) and to_5.counts == (3, 0, 0, 0, 0, 3)
 
 
+
+
+def test_a_robot_whose_tick_runs_late_leaves_the_next_ticks_message_for_that_tick():
+    # robot 0's tick due at 10.0 runs at 10.06: the first message for its tick at 10.1 (put at
+    # 10.05) is already there, with a pose due only at 10.09; it waits for the tick at 10.1
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.agent.robot import Robot
+
+    logic = RobotLogic(C.load(None, ["swarm.n_robots=3"]), 0, 0.0)
+    robot = Robot(logic, session.Keys("t"), None, threading.Event(), relay=True)
+    for tick, sender, available in ((10.0, 1, 9.98), (10.1, 2, 10.09)):
+        robot.batches.append((tick - 0.05, wire.encode_deliveries(
+            tick, [sender], [1], [available - 0.01], [[0.5, 0.5]], [available], (1, 0, 0, 0, 0, 1))))
+    robot._receive(10.06)
+    assert logic.used() == [1] and len(robot.batches) == 1
+    robot._receive(10.1)
+    assert logic.used() == [1, 2] and not robot.batches

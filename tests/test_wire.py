@@ -432,22 +432,22 @@ def test_a_relays_deliveries_keep_the_entries_a_pose_would_pass_with_a_finite_av
     cols = list(zip(*entries)) or [(), (), (), (), ()]
     ids, seqs, t, x, avail = (np.array(c, dtype) for c, dtype in zip(cols, (int, int, float, float, float)))
     p = np.stack([x, np.full(len(x), 0.5)], axis=1)
-    msg, refused = parse_deliveries(encode_deliveries(7.5, ids, seqs, t, p, avail, (3, 2, 1, 0, 4)), N)
+    msg, refused = parse_deliveries(encode_deliveries(7.5, ids, seqs, t, p, avail, (3, 2, 1, 0, 4, 7)), N)
     alone = parse_poses(encode_poses([Pose(*e[:3], (e[3], 0.5)) for e in entries]), N)
     kept = [e for e in entries if not isinstance(parse_pose(encode_pose(e[0], e[1], e[2], (e[3], 0.5)), N), Refusal)
             and math.isfinite(e[4])]
-    assert (msg.tick, msg.counts) == (7.5, (3, 2, 1, 0, 4))
+    assert (msg.tick, msg.counts) == (7.5, (3, 2, 1, 0, 4, 7))
     assert msg.poses.ids.tolist() == [e[0] for e in kept] and msg.available.tolist() == [e[4] for e in kept]
     assert sum(refused.values()) == len(entries) - len(kept)
     assert refused.get(Refusal.MALFORMED, 0) >= alone[1].get(Refusal.MALFORMED, 0)
 
 
-@pytest.mark.parametrize("change", [{"tick": math.nan}, {"tick": "now"}, {"c": [1, 2, 3]}, {"c": [1, 2, 3, 4, -5]},
-                                    {"c": [True, 0, 0, 0, 0]}, {"avail": b"\x00" * 3}])
+@pytest.mark.parametrize("change", [{"tick": math.nan}, {"tick": "now"}, {"c": [1, 2, 3]}, {"c": [1, 2, 3, 4, -5, 0]},
+                                    {"c": [True, 0, 0, 0, 0, 0]}, {"avail": b"\x00" * 3}])
 def test_a_relays_message_with_a_bad_header_is_refused_whole(change):
     from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries
 
     good = msgpack.unpackb(encode_deliveries(1.0, np.array([1]), np.array([2]), np.array([1.0]),
-                                             np.array([[0.5, 0.5]]), np.array([1.0]), (1, 0, 0, 0, 0)))
+                                             np.array([[0.5, 0.5]]), np.array([1.0]), (1, 0, 0, 0, 0, 1)))
     assert not isinstance(parse_deliveries(msgpack.packb(good), N), Refusal)
     assert parse_deliveries(msgpack.packb({**good, **change}), N) == Refusal.MALFORMED
