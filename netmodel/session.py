@@ -80,8 +80,11 @@ EXIT_WATCHDOG = 3
 # and does not give up on its watchdog.
 COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
 # What a relay delivers to a robot must reach it before its tick (netmodel.relay): ahead of the
-# poses on the robot's link, and not held for a batch; below the commands.
-DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH, "express": True}
+# poses on the robot's link, below the commands. Not express: a relay puts a slot's messages in
+# a burst, and express ones (each its own batch) overflowed the link's queue, which drops under
+# zenoh's default congestion control: up to 40 % of some robots' messages lost with 30 robots,
+# none without express (docs/middleware.md). BLOCK instead of drop stalled the whole run.
+DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH}
 
 
 def stop_on_signals() -> threading.Event:

@@ -16,7 +16,9 @@ The figures:
 * missed ticks: ticks skipped by a schedule that fell behind (a late robot skips to its grid);
 * heartbeat slip: the longest gap between the supervisor's heartbeats beyond their period
   (robots' watchdogs count on them);
-* end overshoot: how far past ``run.duration_s`` the run ended (only a run that ran to its end).
+* end overshoot: how far past ``run.duration_s`` the run ended (only a run that ran to its end);
+* undelivered (relayed runs): the poses a relay's model delivered that their robot never took
+  in (a message lost between relay and robot), as a fraction of those delivered.
 
 The thresholds are :data:`LIMITS`; a simulated run is exact by construction.
 """
@@ -37,6 +39,7 @@ LIMITS = {
     "missed_ticks": 0.01,  # fraction of ticks
     "heartbeat_slip_s": 1.0,  # the default watchdog (5 s) waits five of these
     "end_overshoot_s": 2.0,
+    "undelivered": 0.01,  # fraction of the poses a relay delivered
 }
 
 
@@ -47,13 +50,17 @@ def figures(totals: Mapping[str, float], net, rate_hz: float) -> dict[str, float
     p99 = delay_percentile(totals, 0.99)
     ticks = totals.get("ticks", 0)
     due = ticks + totals.get("missed_ticks", 0)
-    return {
+    fig = {
         "intrinsic_delay_mean_ms": None if math.isnan(mean) else round(1e3 * (mean - configured), 3),
         "intrinsic_delay_p99_ms": None if math.isnan(p99) else round(1e3 * (p99 - configured), 3),
         "late_ticks": round(totals.get("late_ticks", 0) / ticks, 5) if ticks else None,
         "missed_ticks": round(totals.get("missed_ticks", 0) / due, 5) if due else None,
         "period_ms": 1e3 / rate_hz,
     }
+    if "undelivered" in totals:  # robots whose relay decides (netmodel.link.Receiver.take_decided)
+        handed = totals.get("delivered", 0) + totals["undelivered"]
+        fig["undelivered"] = round(totals["undelivered"] / handed, 5) if handed else None
+    return fig
 
 
 def reasons(fig: Mapping[str, float | None]) -> list[str]:
@@ -65,7 +72,8 @@ def reasons(fig: Mapping[str, float | None]) -> list[str]:
     limit_p99 = LIMITS["intrinsic_delay_p99_periods"] * fig["period_ms"]
     if p99 is not None and p99 > limit_p99:
         out.append(f"intrinsic delay {p99:.0f} ms p99 > one control period ({limit_p99:g} ms)")
-    for key, what in (("late_ticks", "late ticks"), ("missed_ticks", "missed ticks")):
+    for key, what in (("late_ticks", "late ticks"), ("missed_ticks", "missed ticks"),
+                      ("undelivered", "relayed poses not taken in")):
         v = fig.get(key)
         if v is not None and v > LIMITS[key]:
             out.append(f"{what} {100 * v:.1f} % > {100 * LIMITS[key]:g} %")

@@ -29,6 +29,13 @@ def test_an_emulation_that_delivers_what_was_configured_is_ok():
         {"verdict": "ok", "reasons": [], "figures": {**fig, "heartbeat_slip_s": 0.01, "end_overshoot_s": 0.2}}
 
 
+def test_poses_a_relay_delivered_that_robots_never_took_in_degrade_a_run():
+    fig = fidelity.figures({**counters([54.0] * 100), "delivered": 970, "undelivered": 30}, NET, 10.0)
+    assert fig["undelivered"] == 0.03
+    assert fidelity.verdict(fig)["reasons"] == ["relayed poses not taken in 3.0 % > 1 %"]
+    assert "undelivered" not in fidelity.figures(counters([54.0]), NET, 10.0)  # direct robots
+
+
 def test_each_shortfall_is_a_reason_with_its_figure_and_limit():
     fig = fidelity.figures(counters([80.0] * 90 + [400.0] * 10, late=30, missed=20), NET, 10.0)
     fig.update(heartbeat_slip_s=2.5, end_overshoot_s=26.0)
