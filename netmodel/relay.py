@@ -69,7 +69,7 @@ def main(net: NetworkConfig, n_robots: int, seed: int, rate_hz: float, slots: in
     """Relay ``share`` = (K, OF), 0 <= K < OF (the CLI checks it), until stopped; returns the
     exit status."""
     stop = session.stop_on_signals()
-    z = session.open_client(connect, connect_timeout_s, f"relay {share[0]}", auth)
+    z = session.open_client(connect, connect_timeout_s, f"relay {share[0]}", auth, burst_queue=True)
     if z is None:
         return 1
     serves = range(share[0], n_robots, share[1])

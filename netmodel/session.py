@@ -33,7 +33,7 @@ RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), " \
 
 def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
            connect_timeout_s: float = 15.0, auth=None, passwords_file=None,
-           access_control: dict | None = None, tls=None) -> zenoh.Config:
+           access_control: dict | None = None, tls=None, burst_queue: bool = False) -> zenoh.Config:
     """A zenoh config for ``mode`` ("router", "client" or "peer") on the given endpoints; a
     client waits up to ``connect_timeout_s`` for its router.
 
@@ -41,7 +41,9 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     ``.password``); a router admits the users of ``passwords_file`` (``user:password`` lines)
     and enforces ``access_control``, the section of that name in zenoh's config. ``tls`` (its
     ``.ca``, ``.cert`` and ``.key`` paths, ``security.TlsFiles``): on ``tls/`` links show that
-    certificate on both ends and accept only a peer whose certificate the CA signed (mutual TLS)."""
+    certificate on both ends and accept only a peer whose certificate the CA signed (mutual TLS).
+    ``burst_queue``: a transmit queue of BURST_QUEUE batches at ``DELIVERY_QOS``'s priority
+    instead of zenoh's 2, for a relay that puts a slot's deliveries at once."""
     os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -54,6 +56,8 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         conf.insert_json5("connect/retry", json.dumps(
             {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}))
+    if burst_queue:
+        conf.insert_json5("transport/link/tx/queue/size/data_high", str(BURST_QUEUE))
     if auth is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(auth.user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(auth.password))
@@ -83,8 +87,12 @@ COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
 # poses on the robot's link, below the commands. Not express: a relay puts a slot's messages in
 # a burst, and express ones (each its own batch) overflowed the link's queue, which drops under
 # zenoh's default congestion control: up to 40 % of some robots' messages lost with 30 robots,
-# none without express (docs/middleware.md). BLOCK instead of drop stalled the whole run.
+# none without express (docs/middleware.md). BLOCK instead of drop stalled the whole run. A
+# slot's deliveries on the full topology (25 robots x 99 poses, ~110 kB) still overflowed
+# zenoh's 2 batches of 64 kB at this priority (1.4 % lost at 100 robots): a relay's session
+# queues BURST_QUEUE of them (16 is zenoh's most).
 DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH}
+BURST_QUEUE = 16
 
 
 def stop_on_signals() -> threading.Event:
@@ -163,12 +171,15 @@ def key_id(key: str) -> int | None:
     return int(tail) if tail.isdigit() and len(tail) < 7 else None
 
 
-def open_client(connect: list[str], timeout_s: float, who: str, auth=None) -> zenoh.Session | None:
+def open_client(connect: list[str], timeout_s: float, who: str, auth=None,
+                burst_queue: bool = False) -> zenoh.Session | None:
     """A client session, or None after printing one line that names ``who`` and the endpoints.
     ``auth`` (``security.Credentials``) logs in to a secured router; a secured router refuses a
-    client without or with wrong credentials by letting its connect time out."""
+    client without or with wrong credentials by letting its connect time out. ``burst_queue``:
+    as :func:`config`'s."""
     try:
-        return zenoh.open(config("client", connect=connect, connect_timeout_s=timeout_s, auth=auth))
+        return zenoh.open(config("client", connect=connect, connect_timeout_s=timeout_s, auth=auth,
+                                 burst_queue=burst_queue))
     except zenoh.ZError as exc:
         hint = "" if auth is None else f" as user {auth.user} (are the credentials right?)"
         print(f"{who}: cannot reach a router at {', '.join(connect)} within {timeout_s:g} s{hint} ({exc})",
