@@ -90,7 +90,7 @@ COMMAND_QOS = {"priority": zenoh.Priority.INTERACTIVE_HIGH, "express": True}
 # none without express (docs/middleware.md). BLOCK instead of drop stalled the whole run. A
 # slot's deliveries on the full topology (25 robots x 99 poses, ~110 kB) still overflowed
 # zenoh's 2 batches of 64 kB at this priority (1.4 % lost at 100 robots): a relay's session
-# queues BURST_QUEUE of them (16 is zenoh's most).
+# queues BURST_QUEUE of them.
 DELIVERY_QOS = {"priority": zenoh.Priority.DATA_HIGH}
 BURST_QUEUE = 16
 
