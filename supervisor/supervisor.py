@@ -260,12 +260,13 @@ class Supervisor:
         return self.alive - self.down.keys()
 
     def _check_robots(self, now: float) -> None:
-        """A robot with a token but no telemetry for ``network.staleness_s`` (stopped, say) is
-        lost, as its neighbours forget it then; one lost that holds a token and talks again
-        has rejoined (its neighbours re-admit it at its next pose)."""
+        """A robot with a token but no telemetry for ``network.staleness_s`` and a control period
+        (stopped, say) is lost, as its neighbours forget it then; one lost that holds a token
+        and talks again has rejoined (its neighbours re-admit it at its next pose)."""
         if self.stopping_robots or self.outage is not None:
             return
         stale, t = self.cfg.network.staleness_s, self._t(now)
+        period = 1.0 / self.cfg.control.rate_hz
         up = self._up() - self.book.awaiting.keys()
         silent = {i for i in up if now - self.heard.get(i, self.t0) > stale}
         if len(silent) > 1 and 2 * len(silent) > len(up):
@@ -282,7 +283,10 @@ class Supervisor:
                     del self.down[i]
                     self.rejoined.append(i)
                     self.events.write("robot_rejoined", t, robot=i)
-            elif quiet > stale and i not in self.book.awaiting:
+            elif quiet > stale + period and i not in self.book.awaiting:
+                # a period more than the outage test above: robots tick in phase slots, so when
+                # the router stops, the first slot's robots go stale up to a period before the
+                # last's, and a robot of three was lost just before the outage was seen
                 self._lose(i, now, "telemetry", silent_s=round(quiet, 6))
 
     def _lose(self, i: int, now: float, by: str, **fields) -> None:
