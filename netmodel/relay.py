@@ -116,11 +116,6 @@ class Decider:
             for rx in self.rx.values():
                 rx.measured = False  # the robot measures its delays itself
 
-    def served(self) -> np.ndarray:
-        """The ids of the receivers heard from so far (a receiver is served from its first
-        pose on)."""
-        return self.ids[self._served]
-
     def hear(self, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
              at: np.ndarray) -> None:
         """Offer poses (distinct ``ids``) that reached the relay at ``at`` to every served
