@@ -117,14 +117,16 @@ def connect(address: str):
 
 def describe(client) -> str:
     """The cluster as it is now: "2 workers, 4 threads, robots 24-48"."""
-    workers = _workers(client)
+    workers = all_workers(client)
     robots = sorted(w.get("resources", {}).get(ROBOTS, 0) for w in workers.values())
     threads = sum(w.get("nthreads", 0) for w in workers.values())
     shown = f", {ROBOTS} {robots[0]:g}-{robots[-1]:g}" if robots and robots[-1] else ""
     return f"{len(workers)} workers, {threads} threads{shown}"
 
 
-def _workers(client) -> dict:
+def all_workers(client) -> dict:
+    """Every worker the scheduler knows, by address (some releases of distributed list five
+    unless asked for all)."""
     try:
         return client.scheduler_info(n_workers=-1)["workers"]
     except TypeError:  # an older distributed takes no n_workers: it lists every worker
@@ -141,7 +143,7 @@ def _check_capacity(client, needs: list[dict[str, int]], address: str) -> None:
     largest = max((n.get(ROBOTS, 0) for n in needs), default=0)
     if not largest:
         return
-    most = max((w.get("resources", {}).get(ROBOTS, 0) for w in _workers(client).values()), default=0)
+    most = max((w.get("resources", {}).get(ROBOTS, 0) for w in all_workers(client).values()), default=0)
     if most < largest:
         raise SweepError(f"--cluster {address}: an emulated cell of {largest - 2} robots takes "
                          f"{ROBOTS}={largest} of a worker and no worker has that many (most: {most:g}); "

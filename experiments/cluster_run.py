@@ -410,7 +410,7 @@ class Hosts:
         """The workers that left the cluster and are not counted lost yet; RunError if the
         scheduler cannot say."""
         try:
-            present = set(self.client.scheduler_info()["workers"])
+            present = set(cluster.all_workers(self.client))
         except Exception as exc:  # noqa: BLE001
             raise RunError(f"lost the Dask scheduler at {self.address} ({type(exc).__name__}: {exc})") from None
         lost = {x["worker"] for x in self.lost}
@@ -524,7 +524,7 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
     started, launched_at = time.monotonic(), time.time()
     client = _connect(distributed, address, cfg.run.connect_timeout_s)
     try:
-        shares = assign(client.scheduler_info()["workers"], cfg.swarm.n_robots)
+        shares = assign(cluster.all_workers(client), cfg.swarm.n_robots)
         if not shares:
             raise RunError(f"the Dask cluster at {address} has no workers")
         if ipv6 := [s.worker for s in shares if ":" in host_of(s.worker)]:
