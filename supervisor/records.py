@@ -22,6 +22,7 @@ import io
 import json
 import math
 import os
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -310,18 +311,24 @@ def last_metrics_row(path: Path) -> dict | None:
 FLUSH_TIMEOUT_S = 60.0  # a healthy recording flushes in well under a second
 # rerun's batcher gathers what is logged into one chunk per entity and writes it at least this
 # often (its default, 0.2 s, cut a 10-robot run into ten chunks a second per entity), or
-# sooner once this much is pending. A process that dies loses at most the last FLUSH_S
-# seconds of the recording; close() writes the rest.
+# sooner once this much is pending. The positions and H_alpha of every sample are kept here
+# and sent as columns (one chunk each) as often, or every PENDING_SAMPLES samples. A process
+# that dies loses at most the last FLUSH_S seconds of the recording; close() writes the rest.
 FLUSH_S = 2.0
 FLUSH_BYTES = 16 << 20
+# One rr.log of 100 points costs ~0.6 ms (rerun converts and batches each call); the same
+# points sent as one column of many samples cost ~10 us a sample (benchmarks/bench_sim_network.py
+# shows the recording's share of a simulated step).
+PENDING_SAMPLES = 256
 
 
 class Recording:
     """A rerun recording saved to a file: positions and trails, cells, edges used, H_alpha.
 
-    Written in few large chunks (rerun's batcher flushing every :data:`FLUSH_S`), robots'
-    labels, class ids and radii only when the set of robots changes (the viewer keeps a
-    component until it is logged again), cells and links as one array each."""
+    Written in few large chunks (rerun's batcher flushing every :data:`FLUSH_S`; the positions
+    and H_alpha of many samples sent as one column each), robots' labels, class ids and radii
+    only when the set of robots changes (the viewer keeps a component until it is logged
+    again), cells and links as one array each."""
 
     def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0,
                  flush_s: float = FLUSH_S):
@@ -346,6 +353,12 @@ class Recording:
         self._next_trail = -math.inf
         self._last: tuple[float, list[int]] | None = None
         self._labelled: list[int] | None = None  # the robots whose labels were logged last
+        self._flush_s = flush_s
+        # samples not sent yet: times, positions (float32, as the viewer gets them), H_alpha
+        self._pending_t: list[float] = []
+        self._pending_pts: list[np.ndarray] = []
+        self._pending_H: tuple[list[float], list[float]] = ([], [])
+        self._pending_since = math.inf  # wall time of the oldest pending sample
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
                   H: float | None = None) -> None:
@@ -359,10 +372,15 @@ class Recording:
         if ids != self._labelled:  # labels, class ids and radii hold until the robots change
             self._labelled = ids
             # ids as a numpy array: rerun converts a Python list of them ~100x slower
-            rec.log("world/robots", rr.Points2D(pts, radii=0.012, labels=[str(i) for i in ids],
-                                                class_ids=np.asarray(ids, np.uint16)))
-        else:
-            rec.log("world/robots", rr.Points2D.from_fields(positions=pts))
+            rec.log("world/robots", rr.Points2D.from_fields(
+                radii=0.012, labels=[str(i) for i in ids], class_ids=np.asarray(ids, np.uint16)))
+        if not self._pending_t:
+            self._pending_since = time.monotonic()
+        self._pending_t.append(t)
+        self._pending_pts.append(pts.astype(np.float32))
+        if H is not None and math.isfinite(H):
+            self._pending_H[0].append(t)
+            self._pending_H[1].append(H)
         self._remember(ids, pts)
         self._last = (t, ids)
         if t >= self._next_trail:
@@ -376,8 +394,23 @@ class Recording:
             # one (k, 2, 2) array: rerun converts a list of small strips 4x slower
             rec.log("world/links", rr.LineStrips2D(_segments(ids, pts, edges), radii=0.0015,
                                                    colors=[(60, 140, 220)]))
-        if H is not None and math.isfinite(H):
-            rec.log("metrics/H_alpha", rr.Scalars(H))
+        if (len(self._pending_t) >= PENDING_SAMPLES
+                or time.monotonic() - self._pending_since >= self._flush_s):
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        """The pending samples' positions and H_alpha, as one column each."""
+        rr, rec = self._rr, self._rec
+        if self._pending_t:
+            pts = self._pending_pts
+            rec.send_columns("world/robots", indexes=[rr.TimeColumn("t", duration=self._pending_t)],
+                             columns=rr.Points2D.columns(positions=np.concatenate(pts))
+                             .partition([len(p) for p in pts]))
+        t, H = self._pending_H
+        if t:
+            rec.send_columns("metrics/H_alpha", indexes=[rr.TimeColumn("t", duration=t)],
+                             columns=rr.Scalars.columns(scalars=H))
+        self._pending_t, self._pending_pts, self._pending_H = [], [], ([], [])
 
     def _remember(self, ids: list[int], pts: np.ndarray) -> None:
         """Append each robot's position to its trail (at most ``trail`` kept, the oldest
@@ -418,6 +451,7 @@ class Recording:
         if self._last is not None:  # the trails up to the last sample, not up to 0.5 s before
             self._log_trails(*self._last)
         try:
+            self._send_pending()
             # bounded: after its file writer died (a full disk) rerun's flush can wait forever
             self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         except (RuntimeError, TimeoutError) as exc:  # its file writer died: a full disk
