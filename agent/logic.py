@@ -38,10 +38,12 @@ def _to_stderr(text: str) -> None:
 
 class RobotLogic:
     def __init__(self, cfg: RobotScenario, robot_id: int, now: float, grid: Grid | None = None,
-                 log: Callable[[str], None] = _to_stderr):
+                 log: Callable[[str], None] = _to_stderr, tables: NeighbourTables | None = None):
         """Robot ``robot_id`` of the scenario, created at time ``now``; ``grid`` may be shared
         by robots of one process (it depends on the scenario only); ``log`` takes what the
-        robot has to say (its law's first traceback of each kind of error)."""
+        robot has to say (its law's first traceback of each kind of error); ``tables``: the
+        swarm's, of which this robot's neighbour table is row ``robot_id`` (robots in one
+        process, :func:`take_handed_over`), else it has one of its own."""
         n = cfg.swarm.n_robots
         if not 0 <= robot_id < n:
             raise ValueError(f"robot id {robot_id} outside [0, {n})")
@@ -55,21 +57,21 @@ class RobotLogic:
         self.u = np.zeros(2)
         self.residual = math.nan  # distance to the point the law drives it to, at the last step
         self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
-        # The neighbour table, indexed by robot id: newest seq taken in (-1: none), when, where.
-        # Arrays rather than a dict so that a tick's poses go in, and stale ones out, in a few
-        # numpy operations however large the swarm (the simulator hands a tick over in bulk).
-        self._nb_seq = np.full(n, -1, dtype=np.int64)
-        self._nb_heard = np.full(n, -np.inf)  # -inf: never heard, so always "stale"
-        self._nb_sent = np.zeros(n)  # when the pose taken in was sent: the law sees its age
-        self._nb_pos = np.zeros((n, 2))
-        self._nb_xy = self._nb_pos.view(np.complex128).reshape(n)  # the same memory, one
-        # complex per row: numpy indexes a 1-D array many times faster than rows of a 2-D one
+        # The neighbour table, indexed by robot id (NeighbourTables): newest seq taken in
+        # (-1: none), when, when it was sent (the law sees its age), where. Arrays rather than
+        # a dict so that a tick's poses go in, and stale ones out, in a few numpy operations
+        # however large the swarm.
+        if tables is None:
+            tables, row = NeighbourTables(n, 1), 0
+        elif tables.seq.shape != (n, n):
+            raise ValueError(f"tables of shape {tables.seq.shape} for a swarm of {n} robots")
+        else:
+            row = robot_id
+        self._nb_seq, self._nb_heard, self._nb_sent, self._nb_pos, self._nb_xy = (
+            tables.seq[row], tables.heard[row], tables.sent[row], tables.pos[row], tables.xy[row])
         # No entry in use (seq >= 0) was heard before this (a lower bound, inf: none in use):
         # until staleness_s after it, no entry can be stale and the tick skips that pass.
         self._heard_floor = math.inf
-        # A batch of every other robot in id order (a simulated full network, each tick) goes
-        # in by slices, 4x faster than by index; its senders are recognised by their bytes.
-        self._everyone_else = np.delete(np.arange(n, dtype=np.int64), robot_id).tobytes()
         self.seq = 0
         # refused_<kind>_<reason> counters join these at a kind's first refusal
         self.counts = {"sent": 0, "ticks": 0, "late_ticks": 0, "missed_ticks": 0}
@@ -150,28 +152,16 @@ class RobotLogic:
                 self._nb_pos[d.sender] = d.position
                 self._heard_floor = min(self._heard_floor, now)
         for b in self.receiver.release_bulk(now):
-            # no seq test: a batch holds a sender at most once (the simulator's hand-over, a
-            # relay's message), batches are released in the order they were sent and one
-            # fixed delay keeps a sender's releases in its send order, so each pose in a batch
-            # is its sender's newest yet
+            # no seq test: a batch holds a sender at most once, batches are released in the
+            # order they were sent and one fixed delay keeps a sender's releases in its send
+            # order, so each pose in a batch is its sender's newest yet
             if not len(b.senders):
                 continue
             self._heard_floor = min(self._heard_floor, now)
-            xy = b.positions.view(np.complex128).reshape(-1)
-            if len(b.senders) == self.n - 1 and b.senders.tobytes() == self._everyone_else:
-                i = self.id  # everyone else in id order: the rows before and after this robot's
-                for table, values in ((self._nb_seq, b.seqs), (self._nb_xy, xy)):
-                    table[:i], table[i + 1:] = values[:i], values[i:]
-                if isinstance(b.sent_at, np.ndarray):  # relayed: a time per pose
-                    self._nb_sent[:i], self._nb_sent[i + 1:] = b.sent_at[:i], b.sent_at[i:]
-                else:
-                    self._nb_sent[:i] = self._nb_sent[i + 1:] = b.sent_at
-                self._nb_heard[:i] = self._nb_heard[i + 1:] = now
-                continue
             self._nb_seq[b.senders] = b.seqs
             self._nb_heard[b.senders] = now
             self._nb_sent[b.senders] = b.sent_at
-            self._nb_xy[b.senders] = xy
+            self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
 
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""
@@ -281,3 +271,56 @@ class RobotLogic:
         nearest = np.zeros_like(known)
         nearest[ids[np.lexsort((ids, d))[:self._knn]]] = True
         return nearest
+
+
+class NeighbourTables:
+    """The neighbour tables of ``robots`` robots of a swarm of ``n``: robot i's is row i of each
+    array (``seq``: the newest seq taken in, -1 for none; ``heard``: when, -inf for never;
+    ``sent``: when that pose was sent; ``pos``: where, and ``xy``, the same memory as one
+    complex per entry). Robots in one process (the simulator) share one, so that poses handed
+    to all of them go into every table in one numpy operation per array
+    (:func:`take_handed_over`)."""
+
+    def __init__(self, n: int, robots: int | None = None):
+        rows = n if robots is None else robots
+        self.seq = np.full((rows, n), -1, dtype=np.int64)
+        self.heard = np.full((rows, n), -np.inf)
+        self.sent = np.zeros((rows, n))
+        self.pos = np.zeros((rows, n, 2))
+        self.xy = self.pos.view(np.complex128).reshape(rows, n)
+
+
+def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders: np.ndarray,
+                     seqs: np.ndarray, sent_at: float, xy: np.ndarray, admits: np.ndarray,
+                     now: float) -> None:
+    """What :meth:`RobotLogic.take` at ``now`` does for each of ``robots`` (in id order, their
+    neighbour tables rows of ``tables``) with poses handed to them all at once: ``senders``
+    (in id order) sent at ``sent_at`` with ``seqs``, at ``xy`` (one complex each), robot k
+    taking sender j where ``admits[k, j]``; each robot's receiver counts its own
+    (``Receiver.released_handed``). The simulator's deterministic network, where a tick's
+    poses are released together at their send time plus one fixed delay: each is then its
+    sender's newest yet, so no seq is compared."""
+    rows = np.array([r.id for r in robots], dtype=np.int64)
+    n = tables.seq.shape[1]
+    everyone = len(rows) == len(senders) == n  # the whole swarm, in id order: no gather
+    # ... and each robot takes every other's (a full topology): whole rows, the diagonal (a
+    # robot's own entry, never written) put back, at half the cost of a masked copy
+    full = everyone and np.count_nonzero(admits) == n * (n - 1)
+    where = None if everyone else np.ix_(rows, senders)
+    for table, values in ((tables.seq, seqs), (tables.heard, now), (tables.sent, sent_at),
+                          (tables.xy, xy)):
+        if full:
+            own = table.diagonal().copy()
+            table[...] = values
+            np.fill_diagonal(table, own)
+        elif everyone:
+            np.copyto(table, values, where=admits)
+        else:
+            block = table[where]
+            np.copyto(block, values, where=admits)
+            table[where] = block
+    delay = now - sent_at
+    for robot, k in zip(robots, [n - 1] * n if full else admits.sum(axis=1).tolist()):
+        robot.receiver.released_handed(k, delay)
+        if k:
+            robot._heard_floor = min(robot._heard_floor, now)

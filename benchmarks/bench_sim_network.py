@@ -23,8 +23,8 @@ First, ``--repeats`` runs timed per tick and per sample only (no wrapper per rob
 Then one more run, timed part by part (the wrappers per robot add their own cost), says
 where a tick goes:
 
-* network: ``_deliver`` (the topology for all pairs, counting, batches or per-pose offers) and
-  ``_take_polled`` (releases into the neighbour tables);
+* network: ``_deliver`` (the topology for all pairs, counting, hand-overs or per-pose offers)
+  and ``_take_polled`` or ``_take_handed`` (releases into the neighbour tables);
 * ``RobotLogic.tick``: the neighbour table's staleness pass plus the control step, and of that
   ``control.robot_control``, the geometry of a robot that computes its own cell (a
   range-limited view);
@@ -146,7 +146,8 @@ def breakdown(cfg) -> None:
 
     parts = [(sim._Simulation, "_tick", "tick, all robots"),
              (sim._Simulation, "_deliver", "- network: deliver"),
-             (sim._Simulation, "_take_polled", "- network: take"),
+             (sim._Simulation, "_take_polled", "- network: take, pose by pose"),
+             (sim._Simulation, "_take_handed", "- network: take, handed over"),
              (logic.RobotLogic, "tick", "- RobotLogic.tick"),
              (control, "robot_control", "  - of which robot_control (geometry)"),
              (sim._Simulation, "_sample", "supervisor sample"),

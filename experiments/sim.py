@@ -28,10 +28,11 @@ waits for all of them).
 Delivery is vectorised (``bulk``, the default): the topology is decided for every pair of robots
 at once (``netmodel.topology.admit_matrix``), out-of-range poses are counted without a call per
 message, and on a deterministic link (no loss, one fixed delay, not ``knn``) a tick's admitted
-poses go to each receiver as one batch and into its neighbour table in a few numpy operations.
-Every other pose is offered one by one, as a robot process does. Both paths give the same run
-directory (``tests/test_sim.py`` checks it); ``knn`` ranks per message, so it stays O(n^2)
-calls per tick.
+poses are held here and released to every robot together, into the rows of the swarm's
+neighbour tables (``agent.logic.NeighbourTables``, ``take_handed_over``) in one numpy operation
+per table, each receiver told only how many. Every other pose is offered one by one, as a robot
+process does. Both paths give the same run directory (``tests/test_sim.py`` checks it); ``knn``
+ranks per message, so it stays O(n^2) calls per tick.
 
 What a step costs beyond its geometry: ``benchmarks/bench_sim_network.py`` prints a step's CPU
 time against ``control.all_controls`` + ``control.cost`` for the same positions, in the same
@@ -51,13 +52,15 @@ run directory, byte for byte, except ``recording.rrd`` (rerun draws its chunk id
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from swarm_emulator.agent import control, laws
 from swarm_emulator.agent.density import Grid, density_from_config
-from swarm_emulator.agent.logic import RobotLogic, ViewControl
+from swarm_emulator.agent.logic import NeighbourTables, RobotLogic, ViewControl, take_handed_over
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.netmodel.link import merge_counters
 from swarm_emulator.netmodel.topology import admit_matrix, topology_from_config
@@ -127,8 +130,15 @@ class _Simulation:
         warm_up = max(net.staleness_s, (net.latency_ms + 5 * net.jitter_ms) / 1e3 + 2 * self.dt)
         self.first_tick = -math.ceil(warm_up / self.dt - EPS)
         t_start = self.first_tick * self.dt
-        self.robots = {i: RobotLogic(cfg, i, t_start, grid, log=self._logger(i))
-                       for i in range(cfg.swarm.n_robots)}
+        n = cfg.swarm.n_robots
+        # every robot's neighbour table a row of one swarm's (take_handed_over)
+        self.tables = NeighbourTables(n)
+        self.robots = {i: RobotLogic(cfg, i, t_start, grid, log=self._logger(i), tables=self.tables)
+                       for i in range(n)}
+        # on a deterministic network (no loss, one fixed delay, not knn), delivering in bulk:
+        # each tick's admitted poses, held here until their release (_HandOver)
+        self.handed = deque() if bulk and self.robots and self.robots[0].receiver.deterministic \
+            else None
         self.gone: dict[int, RobotLogic] = {}  # crashed or stopped: their counters still count
         self.commands: dict[int, list[dict]] = {i: [] for i in self.robots}
         self.book = FailureBook(events)
@@ -180,12 +190,16 @@ class _Simulation:
     # ---- the robots -----------------------------------------------------------------------
 
     def _tick(self, t: float, started: bool) -> None:
-        """Every robot takes in, obeys, steps; then every robot publishes."""
+        """Every robot takes in; each obeys and steps; then every robot publishes."""
         if started:
             self.ticks += 1
-        view = self._full_views() if self.batch else None
+        if self.handed is not None:
+            self._take_handed(t)
+        else:
+            for robot in self.robots.values():
+                self._take_polled(robot, t)
+        view = self._full_views() if self.batch else None  # what robots now know
         for i, robot in list(self.robots.items()):
-            self._take_polled(robot, t)
             for cmd in self.commands[i]:
                 action = robot.obey(cmd, t)
                 if action is not None:  # crash or stop: the process is gone
@@ -214,41 +228,28 @@ class _Simulation:
     def _full_views(self) -> ViewControl | None:
         """For a law with a batched path (``control_all``: the Voronoi law's one tessellation of
         the swarm instead of a cell per robot): the controls of every robot that knows every
-        other robot where it is now (as on the full topology with an ideal link). A robot whose
-        view differs in any robot or position, or whose batched control is unusable, computes
-        its own step (None)."""
+        other robot where it is now (as on the full topology with an ideal link), read off the
+        swarm's neighbour tables after this tick's takes. A robot whose view differs in any
+        robot or position, or whose batched control is unusable, computes its own step
+        (None)."""
         if not callable(getattr(self.law, "control_all", None)) or len(self.robots) < 2:
             return None
-        ids = np.fromiter(self.robots, int, len(self.robots))  # in id order
+        ids = np.fromiter(self.robots, np.int64, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
-        Z = P.view(np.complex128).reshape(-1)  # a position per element, compared in one pass
-        index = np.full(self.cfg.swarm.n_robots, -1)
-        index[ids] = np.arange(len(ids))
-        # the same as bytes, to compare a view with the swarm by memcmp: equal bytes are equal
-        # values (positions are never NaN); a view that differs in its bytes is compared by
-        # value as before, so a robot whose position went from 0.0 to -0.0 is still found
-        ids_bytes, P_bytes = ids.tobytes(), P.tobytes()
-        id_size, xy_size = ids.itemsize, P.itemsize * 2
+        m, n = len(ids), self.cfg.swarm.n_robots
+        index = np.full(n, -1)
+        index[ids] = np.arange(m)
         controls: list = []
         usable: set[int] = set()
-
-        def same(k: int, heard: np.ndarray, others: np.ndarray) -> bool:
-            if heard.dtype == ids.dtype and others.dtype == P.dtype:
-                h, o = heard.tobytes(), others.tobytes()
-                a, b = k * id_size, k * xy_size
-                if (h[:a] == ids_bytes[:a] and h[a:] == ids_bytes[a + id_size:]
-                        and o[:b] == P_bytes[:b] and o[b:] == P_bytes[b + xy_size:]):
-                    return True
-            z = np.ascontiguousarray(others).view(np.complex128).reshape(-1)
-            # the swarm but robot i: the slices before and after it (np.delete copied both);
-            # no element differs, counted in C (.all() costs 3x more in Python overhead)
-            differ = np.count_nonzero
-            return not (differ(heard[:k] != ids[:k]) or differ(heard[k:] != ids[k + 1:])
-                        or differ(z[:k] != Z[:k]) or differ(z[k:] != Z[k + 1:]))
+        full: list[np.ndarray] = []  # which robots know the swarm: found at the first ask
 
         def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
             k = int(index[i])
-            if len(heard) != len(ids) - 1 or not same(k, heard, others):
+            if len(heard) != m - 1:
+                return None
+            if not full:
+                full.append(self._knows_the_swarm(ids, P))
+            if not full[0][k]:
                 return None
             if not controls:
                 try:
@@ -266,10 +267,27 @@ class _Simulation:
 
         return lookup
 
+    def _knows_the_swarm(self, ids: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """Whether each alive robot (``ids``, at ``P``) knows the swarm, in a few passes over
+        the neighbour tables: every robot there but itself and no other (its own entry is
+        never written), each where it is now. Its tick's staleness pass may then only forget
+        some, which the length of the view it brings shows."""
+        m, n = len(ids), self.cfg.swarm.n_robots
+        rows = np.arange(m)
+        seq = self.tables.seq if m == n else self.tables.seq[ids]
+        full = (np.count_nonzero(seq < 0, axis=1) == n - m + 1) & (seq[rows, ids] < 0)
+        if m < n:  # and none of those gone is known
+            full &= (seq[:, np.setdiff1d(np.arange(n), ids)] < 0).all(axis=1)
+        where = self.tables.pos[np.ix_(ids, ids)] if m < n else self.tables.pos
+        moved = where != P  # by coordinate, so that -0.0 == 0.0 (twice as fast as complex)
+        moved[rows, rows] = False
+        return full & ~moved.reshape(m, -1).any(axis=1)
+
     def _deliver(self, poses: list, t: float) -> None:
         """Hand a tick's poses to every robot's receiver, the topology decided for all pairs at
-        once: out-of-range poses are only counted, and a deterministic receiver takes the rest
-        as one batch; otherwise each admitted pose is heard on its own, in publishing order."""
+        once: out-of-range poses are only counted; on a deterministic network the rest are
+        held for every robot together (``_take_handed``), otherwise each admitted pose is heard
+        on its own, in publishing order."""
         if not poses:
             return
         robots = list(self.robots.values())
@@ -295,28 +313,34 @@ class _Simulation:
         admits[publishing, own_col[publishing]] = False
         admitted = admits.sum(axis=1)
         refused = (others - admitted).tolist()
-        # every receiver's admitted poses gathered at once, row by row in publishing order (a
-        # boolean mask over the broadcast sender arrays: a tenth of the cost of np.nonzero);
-        # a receiver then gets slices, not three gathers of its own
+        if self.handed is not None:  # released together at t + the fixed delay
+            for robot, k, refused_k in zip(robots, admitted.tolist(), refused):
+                robot.receiver.handed_over(k, refused_k)
+            self.handed.append(_HandOver(t + robots[0].receiver.fixed_delay, receivers, ids, seqs,
+                                         t, xy, admits))
+            return
+        # every receiver's admitted poses, row by row in publishing order (a boolean mask over
+        # the broadcast column numbers: a tenth of the cost of np.nonzero), cut by receiver
         bounds = np.concatenate([[0], np.cumsum(admitted)]).tolist()
-
-        def gather(a: np.ndarray) -> np.ndarray:
-            return np.broadcast_to(a, admits.shape)[admits]
-
-        senders, sender_seqs = gather(ids), gather(seqs)
-        where_sent = gather(xy).view(float).reshape(-1, 2)
-        cols = None
+        cols = np.broadcast_to(np.arange(len(poses)), admits.shape)[admits].tolist()
         for row, robot in enumerate(robots):
-            rx = robot.receiver
-            rx.out_of_range(refused[row])
-            a, b = bounds[row], bounds[row + 1]
-            if rx.deterministic:
-                rx.hand_over(senders[a:b], sender_seqs[a:b], t, where_sent[a:b])
-                continue
-            if cols is None:
-                cols = gather(np.arange(len(poses))).tolist()
-            for j in cols[a:b]:
+            robot.receiver.out_of_range(refused[row])
+            for j in cols[bounds[row]:bounds[row + 1]]:
                 robot.hear(poses[j], t)
+
+    def _take_handed(self, t: float) -> None:
+        """The hand-overs released since the previous tick, each taken in by every robot still
+        there at the poll instant that would have taken it in (as ``_take_polled``)."""
+        previous = t - self.dt
+        while self.handed and self.handed[0].release <= t + EPS:
+            h = self.handed.popleft()
+            polls = max(1, math.ceil((h.release - previous) / self.poll - EPS))
+            now = max(h.release, min(previous + polls * self.poll, t))
+            alive = np.array([r in self.robots for r in h.receivers.tolist()])
+            rows = np.flatnonzero(alive) if not alive.all() else slice(None)
+            robots = [self.robots[r] for r in h.receivers[rows].tolist()]
+            take_handed_over(robots, self.tables, h.senders, h.seqs, h.sent_at, h.xy,
+                             h.admits[rows], now)
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
@@ -372,3 +396,18 @@ class _Simulation:
         for r in failure.robots:
             if self.book.inject(r, failure.mode, t, r in self.robots, self.records.recording):
                 self.commands[r].append({"cmd": failure.mode, "t": t})
+
+
+@dataclass(frozen=True, slots=True)
+class _HandOver:
+    """A tick's poses on a deterministic network, held until ``release`` (their send time
+    ``sent_at`` + the fixed delay): ``admits[k, j]`` says whether receiver ``receivers[k]``
+    takes sender ``senders[j]``'s (seq ``seqs[j]``, at ``xy[j]``, one complex)."""
+
+    release: float
+    receivers: np.ndarray
+    senders: np.ndarray
+    seqs: np.ndarray
+    sent_at: float
+    xy: np.ndarray
+    admits: np.ndarray

@@ -48,10 +48,11 @@ lost message under ``knn`` is counted as lost whatever its rank.
 
 A driver that has every robot's pose at once (the simulator) may skip the per-message calls:
 :meth:`Receiver.out_of_range` counts poses it found out of range with a vectorised test, and on
-a :attr:`Receiver.deterministic` receiver :meth:`Receiver.hand_over` queues a tick's admitted
-poses as one :class:`Batch`, released by :meth:`Receiver.release_bulk`. Counters and release
-times are exactly those of the per-message path (delay sums are kept in integer nanoseconds so
-that a batch adds what its messages would one by one).
+a :attr:`Receiver.deterministic` receiver the driver may hold a tick's admitted poses itself
+and release them at their send time plus the fixed delay, telling the receiver only how many
+(:meth:`Receiver.handed_over`, :meth:`Receiver.released_handed`). Counters and release times
+are exactly those of the per-message path (delay sums are kept in integer nanoseconds so that
+many messages counted at once add what they would one by one).
 
 Out-of-order deliveries (possible with jitter and ``reorder = True``) are delivered anyway and
 counted as ``reordered``: the consumer keeps the newest pose per sender by ``seq``, so an old pose
@@ -93,17 +94,16 @@ class Delivered:
 
 @dataclass(slots=True)  # not frozen: built per receiver per tick, 4x faster; nothing changes one
 class Batch:
-    """Poses taken in bulk, one per sender: handed over by the simulator (:meth:`Receiver.
-    hand_over`, all sent at one ``sent_at`` and released together at ``release_time``) or
-    relayed (:meth:`Receiver.offer_batch`, ``sent_at`` an array and each pose released at its
-    own ``sent_at`` + the fixed delay; ``release_time`` is the earliest of those)."""
+    """Poses taken in bulk, one per sender (:meth:`Receiver.offer_batch` on a deterministic
+    receiver): each released at its own ``sent_at`` + the fixed delay; ``release_time`` is the
+    earliest of those."""
 
     senders: np.ndarray  # int ids
     seqs: np.ndarray
     positions: np.ndarray  # (len(senders), 2)
-    sent_at: float | np.ndarray
+    sent_at: np.ndarray
     release_time: float
-    offered_at: float | np.ndarray = -math.inf  # an array with an array sent_at
+    offered_at: np.ndarray
 
 
 @dataclass(slots=True)
@@ -134,7 +134,8 @@ class Receiver:
         self._delay = delay_from_config(net)
         self.fixed_delay = self._delay.latency if isinstance(self._delay, Constant) else None
         # No loss, one fixed delay and a topology that needs no ranking: every admitted message
-        # is released at sent_at + latency, so poses may be handed over in bulk (hand_over).
+        # is released at sent_at + latency, so poses may be taken in bulk (offer_batch,
+        # handed_over).
         self.deterministic = self._lossless and self.fixed_delay is not None and not self._knn
         # A relay that runs this model for a robot (netmodel.relay) clears this: the robot
         # measures its delays itself, to the availability the relay tells it.
@@ -142,8 +143,8 @@ class Receiver:
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
         self._tiebreak = itertools.count()
-        self._batches: deque[Batch] = deque()  # hand_over's in release order (one fixed delay)
-        self._batched = 0  # messages in _batches
+        self._batches: deque[Batch] = deque()  # offer_batch's, in the order offered
+        self._batched = 0  # messages in _batches, and handed over not released yet
         # Latest released position of each sender, and when; kept only for k-nearest, the one
         # topology that reads it. A robot not heard for staleness_s stops competing for the k
         # slots (a crashed robot must not hold one forever); pruning runs every staleness_s / 8
@@ -261,21 +262,26 @@ class Receiver:
             self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
                            (float(positions[j, 0]), float(positions[j, 1])), own_pos, float(now[j]))
 
-    def hand_over(self, senders: np.ndarray, seqs: np.ndarray, sent_at: float,
-                  positions: np.ndarray) -> None:
-        """Offer, at once, poses all sent at ``sent_at`` by distinct ``senders`` (never this
-        robot) that the topology admits, on a :attr:`deterministic` receiver: the same counts and
-        releases as one :meth:`offer` each, without a heap entry per message."""
+    def handed_over(self, admitted: int, out_of_range: int) -> None:
+        """Count the poses of one tick a driver handed to this :attr:`deterministic` receiver
+        and keeps itself (the simulator's swarm, ``agent.logic.take_handed_over``): ``admitted``
+        by the topology, to be released at their send time + :attr:`fixed_delay`, and
+        ``out_of_range``; the counts as many :meth:`offer` calls would give."""
         if not self.deterministic:
-            raise ValueError("hand_over needs a deterministic receiver (no loss, a fixed delay, "
+            raise ValueError("handed_over needs a deterministic receiver (no loss, a fixed delay, "
                              "no knn)")
-        k = len(senders)
-        if k == 0:
-            return
-        self._received += k
-        release = sent_at + self.fixed_delay
-        self._batches.append(Batch(senders, seqs, positions, sent_at, release))
-        self._batched += k
+        self._received += admitted + out_of_range
+        self._dropped_range += out_of_range
+        self._batched += admitted
+
+    def released_handed(self, count: int, delay: float) -> None:
+        """``count`` poses of :meth:`handed_over` released, each measured ``delay`` seconds
+        after it was sent, as :meth:`release` counts them."""
+        if count:
+            self._batched -= count
+            self._delivered += count
+            if self.measured:
+                self._count_delay(delay, count)
 
     def link_counts(self) -> tuple[int, int, int, int, int, int]:
         """received, dropped_loss, dropped_range, reordered, queued and delivered: what a
@@ -383,26 +389,17 @@ class Receiver:
         return due
 
     def release_bulk(self, now: float) -> list[Batch]:
-        """Pop every batch of :meth:`hand_over` due by ``now``, and of a relayed batch
-        (:meth:`offer_batch`) the poses due by ``now``, counted as :meth:`release` counts its
-        messages (a batch is one link's message per sender, released in send order, so none is
-        reordered)."""
+        """Pop the poses of every :meth:`offer_batch` batch due by ``now``, counted as
+        :meth:`release` counts its messages (a batch is one link's message per sender, released
+        in send order, so none is reordered)."""
         out: list[Batch] = []
-        batches = self._batches
-        if not batches or batches[0].release_time > now and isinstance(batches[0].sent_at, float):
-            return out  # hand_over batches are in release order: nothing is due yet
+        if not self._batches:
+            return out
         later: deque[Batch] = deque()
-        delays: list[np.ndarray] = []  # of relayed poses, counted at once
-        for b in batches:
+        delays: list[np.ndarray] = []
+        for b in self._batches:
             if b.release_time > now:
                 later.append(b)
-                continue
-            if isinstance(b.sent_at, float):  # handed over: released whole
-                k = len(b.senders)
-                self._batched -= k
-                self._delivered += k
-                self._count_delay(now - b.sent_at, k)
-                out.append(b)
                 continue
             release = b.sent_at + self.fixed_delay
             due = release <= now
@@ -412,7 +409,6 @@ class Receiver:
                                    float(release[rest].min()), b.offered_at[rest]))
                 b = Batch(b.senders[due], b.seqs[due], b.positions[due], b.sent_at[due],
                           b.release_time, b.offered_at[due])
-                release = release[due]
             k = len(b.senders)
             self._batched -= k
             self._delivered += k
@@ -427,11 +423,8 @@ class Receiver:
     def next_release(self) -> float | None:
         """Release time of the earliest queued message (for an event-driven clock), or None."""
         batches = self._batches
-        if not self._heap:
-            if len(batches) == 1:  # a tick's hand-over, the common case
-                return batches[0].release_time
-            if not batches:
-                return None
+        if not self._heap and not batches:
+            return None
         times = [b.release_time for b in batches]
         if self._heap:
             times.append(self._heap[0][0])

@@ -8,7 +8,7 @@ import pytest
 
 from swarm_emulator.agent import control
 from swarm_emulator.agent.density import Gaussians, Grid, density_from_config
-from swarm_emulator.agent.logic import RobotLogic
+from swarm_emulator.agent.logic import NeighbourTables, RobotLogic, take_handed_over
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.sim import simulate
 from swarm_emulator.netmodel import wire
@@ -74,43 +74,56 @@ def test_neighbours_come_from_the_network_model_and_go_stale():
     assert robot.used() == []
 
 
-def test_a_batch_of_everyone_else_fills_the_table_as_poses_one_by_one_and_goes_stale_alike():
-    # The simulator hands a full network's poses over as one batch per receiver, which goes
-    # into the table by slices; a deciding relay's message has a send time per pose and is
-    # taken straight in. Either must leave the table and what goes stale when as the same
-    # poses heard one by one (and the hand-over the counters too).
+def test_poses_handed_to_a_swarm_or_relayed_fill_the_tables_as_one_by_one_and_go_stale_alike():
+    # The simulator hands a tick's poses to every robot at once, into the rows of one swarm's
+    # tables (the whole swarm, then with robot 5 silent); a deciding relay's message has a send
+    # time per pose and is taken straight in. Either must leave each table, its counters and
+    # what goes stale when as the same poses heard one by one.
     n, me, staleness = 7, 3, 0.5
     cfg = C.load(None, [f"swarm.n_robots={n}", 'network.topology="full"',
                         f"network.staleness_s={staleness}"])
     rng = np.random.default_rng(5)
-    handed, relayed, each = (RobotLogic(cfg, me, now=0.0) for _ in range(3))
+    tables = NeighbourTables(n)
+    swarm = [RobotLogic(cfg, i, now=0.0, tables=tables) for i in range(n)]
+    each = [RobotLogic(cfg, i, now=0.0) for i in range(n)]
+    relayed = RobotLogic(cfg, me, now=0.0)
     others = np.array([j for j in range(n) if j != me])
     heard_at = {}
     for k, t in enumerate((0.0, 0.1, 0.2)):
-        senders = others if k < 2 else others[others != 5]  # robot 5 falls silent at t = 0.2
+        senders = np.arange(n) if k < 2 else np.array([j for j in range(n) if j != 5])
         xy = rng.uniform(0, 1, (len(senders), 2))
         seqs = np.full(len(senders), k + 1)
-        sent = t - rng.uniform(0, 0.01, len(senders))
-        handed.receiver.hand_over(senders, seqs, t, xy)
-        relayed.take_decided(wire.Deliveries(t + 0.005, wire.PoseBatch(senders, seqs, sent, xy),
-                                             np.full(len(senders), t), (0,) * 6), t, t + 0.005)
-        for j, q, p in zip(senders.tolist(), sent.tolist(), xy.tolist()):
-            each.hear(wire.Pose(j, k + 1, t, tuple(p)), t)
+        admits = senders[None, :] != np.arange(n)[:, None]
+        for robot, row in zip(swarm, admits):
+            robot.receiver.handed_over(int(row.sum()), 0)
+        take_handed_over(swarm, tables, senders, seqs, t, xy.view(complex).reshape(-1), admits,
+                         t + 0.005)
+        mine = senders != me
+        sent = t - rng.uniform(0, 0.01, int(mine.sum()))
+        relayed.take_decided(wire.Deliveries(t + 0.005, wire.PoseBatch(senders[mine], seqs[mine], sent,
+                                                                       xy[mine]),
+                                             np.full(len(sent), t), (0,) * 6), t, t + 0.005)
+        for j, p in zip(senders.tolist(), xy.tolist()):
+            for robot in each:
+                if robot.id != j:
+                    robot.hear(wire.Pose(j, k + 1, t, tuple(p)), t)
             heard_at[j] = t
-        for robot in (handed, relayed, each):
+        for robot in (relayed, *each):
             robot.take(t + 0.005)
-        tables = [(r._nb_seq.copy(), r._nb_heard.copy(), r._nb_pos.copy()) for r in (handed, relayed, each)]
-        for table in tables[:2]:
-            for a, b in zip(table, tables[2]):
-                np.testing.assert_array_equal(a, b)
-        assert handed.counters() == each.counters()
-        np.testing.assert_array_equal(handed._nb_sent, each._nb_sent)
-        np.testing.assert_array_equal(relayed._nb_sent[senders], sent)
+        for a, b in zip(swarm, each):
+            for table in ("_nb_seq", "_nb_heard", "_nb_pos", "_nb_sent"):
+                np.testing.assert_array_equal(getattr(a, table), getattr(b, table))
+            assert a.counters() == b.counters()
+        for table in ("_nb_seq", "_nb_heard", "_nb_pos"):
+            np.testing.assert_array_equal(getattr(relayed, table), getattr(each[me], table))
+        np.testing.assert_array_equal(relayed._nb_sent[senders[mine]], sent)
     for now in (0.6, 0.6055, 0.7, 0.705, 0.7055, 0.8):  # 5 heard at 0.105, the others at 0.205
-        for robot in (handed, relayed, each):
+        for robot in (swarm[me], relayed, each[me]):
             robot.tick(now, 0.1)
             assert robot.used() == [j for j in others.tolist() if now - (heard_at[j] + 0.005) <= staleness]
-    assert handed.used() == []
+    assert swarm[me].used() == []
+    with pytest.raises(ValueError, match="tables of shape"):
+        RobotLogic(cfg, 0, now=0.0, tables=NeighbourTables(n + 1))
 
 
 def test_the_float32_alpha_minus_one_step_is_within_its_stated_bound():

@@ -240,9 +240,11 @@ def test_cli_errors_are_one_line_and_name_the_key(tmp_path):
 def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, network):
     # The simulator's vectorised delivery (range for all pairs at once, batches on a
     # deterministic link) against every pose offered to every receiver one by one, as robot
-    # processes do: the same rows, byte for byte (a crash included, so that robots leave).
+    # processes do: the same rows, byte for byte (a crash included, so that robots leave, and a
+    # robot gone silent, so that the senders are not the receivers).
     cfg = C.load(None, ["swarm.n_robots=6", "run.duration_s=2.5", *network,
-                        'failures=[{at_s = 1.0, robots = [2], mode = "crash"}]'])
+                        'failures=[{at_s = 1.0, robots = [2], mode = "crash"}, '
+                        '{at_s = 1.5, robots = [4], mode = "silent"}]'])
     for name, bulk in (("bulk", True), ("each", False)):
         (tmp_path / name).mkdir()
         simulate(cfg, tmp_path / name, bulk=bulk)
@@ -252,14 +254,20 @@ def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, n
     assert s["delivered"] > 0 and (s["dropped_range"] > 0) == ("full" not in network[0])
 
 
-def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path):
+@pytest.mark.parametrize("network", [
+    [],
+    ["network.latency_ms=150"],  # every view two ticks old: no robot knows the swarm as it is
+], ids=["ideal", "latency"])
+def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path, network):
     # Robots that know the whole swarm where it is take their Voronoi step from one shared
     # tessellation; every robot computing its own cell gives the same run to rounding. A crash
     # is included: for a tick the survivors still know the crashed robots' last poses, and
-    # after staleness_s their views are again the whole (smaller) swarm.
+    # after staleness_s their views are again the whole (smaller) swarm; and a robot that goes
+    # silent, still moving, where the others last heard it.
     cfg = C.load(None, ["swarm.n_robots=12", 'control.law="voronoi"', "control.gain=4",
-                        "run.duration_s=3", "run.tolerance=1e-12",
-                        'failures=[{at_s = 1.0, robots = [2, 7], mode = "crash"}]'])
+                        "run.duration_s=3", "run.tolerance=1e-12", *network,
+                        'failures=[{at_s = 1.0, robots = [2, 7], mode = "crash"}, '
+                        '{at_s = 2.0, robots = [4], mode = "silent"}]'])
     runs = {}
     for name, batch in (("batch", True), ("each", False)):
         (tmp_path / name).mkdir()
