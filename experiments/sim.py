@@ -139,6 +139,9 @@ class _Simulation:
         # each tick's admitted poses, held here until their release (_HandOver)
         self.handed = deque() if bulk and self.robots and self.robots[0].receiver.deterministic \
             else None
+        # the neighbours each robot used at the previous sample, and the tables' mask then
+        self._used_ids = {i: np.zeros(0, np.int64) for i in self.robots}
+        self._known_before = np.zeros((n, n), dtype=bool)
         self.gone: dict[int, RobotLogic] = {}  # crashed or stopped: their counters still count
         self.commands: dict[int, list[dict]] = {i: [] for i in self.robots}
         self.book = FailureBook(events)
@@ -365,9 +368,23 @@ class _Simulation:
             self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
-        self.sampler.sample(t, pos, residuals, {i: self.robots[i].used_ids() for i in pos},
-                            self._sampled_counters())
+        self.sampler.sample(t, pos, residuals, self._used(), self._sampled_counters())
         return self.conv.update(t, residuals)
+
+    def _used(self) -> dict[int, np.ndarray]:
+        """Each alive robot's ``RobotLogic.used_ids()``, read off the swarm's tables at once
+        (a neighbour is used when its entry holds a pose, except under knn, where each robot
+        ranks its own). A robot whose set did not change since the previous sample gets the
+        same read-only array again, which the records then need not compare."""
+        if self.cfg.network.topology == "knn":
+            return {i: r.used_ids() for i, r in self.robots.items()}
+        known = self.tables.seq >= 0
+        changed = (known != self._known_before).any(axis=1)
+        self._known_before = known
+        for i in np.flatnonzero(changed).tolist():
+            used = self._used_ids[i] = known[i].nonzero()[0]
+            used.flags.writeable = False  # so that the records may know it by its identity
+        return {i: self._used_ids[i] for i in self.robots}
 
     def _sampled_counters(self) -> dict:
         """What a sample's metrics row reads of ``merge_counters`` over every robot, alive or

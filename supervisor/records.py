@@ -496,19 +496,27 @@ class RunRecords:
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS)
         self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS)
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
-        self._listings: dict[int, tuple[tuple[int, ...] | bytes, str]] = {}
+        # robot id -> its last neighbours (as given), their key (a tuple, or an array's bytes)
+        # and their listing
+        self._listings: dict[int, tuple[list[int] | np.ndarray, tuple[int, ...] | bytes, str]] = {}
         self._id_texts = np.array([], dtype=object)  # str(j) at j, for listings of id arrays
 
     def _listing(self, i: int, neighbors: list[int] | np.ndarray) -> str:
         """Robot i's neighbours (a list or an array of ids) as the trajectory row writes them;
         a set that did not change since the previous sample (most of them) is not formatted
-        again. An array is compared by its bytes: a tuple of 999 ids costs 100 times more."""
+        again. An array is compared by its bytes (a tuple of 999 ids costs 100 times more),
+        unless it is the very read-only array of the previous sample."""
+        last = self._listings.get(i)
+        if last is not None and last[0] is neighbors and isinstance(neighbors, np.ndarray) \
+                and not neighbors.flags.writeable:
+            return last[2]  # the same read-only array as last time: the same ids
         array = isinstance(neighbors, np.ndarray)
         key = neighbors.tobytes() if array else tuple(neighbors)
-        last = self._listings.get(i)
-        if last is None or last[0] != key:
-            last = self._listings[i] = key, self._ids_text(neighbors) if array else " ".join(map(str, key))
-        return last[1]
+        if last is None or last[1] != key:
+            text = self._ids_text(neighbors) if array else " ".join(map(str, key))
+            last = neighbors, key, text
+        self._listings[i] = neighbors, last[1], last[2]
+        return last[2]
 
     def _ids_text(self, ids: np.ndarray) -> str:
         """An id array's listing from a table of the ids' texts: 6x faster than str() of

@@ -348,3 +348,26 @@ def test_the_largest_residual_leaves_out_robots_that_have_none_whatever_their_or
     records.close()
     worst = read_metrics(tmp_path / "metrics.csv")["max_residual"]
     assert worst[:2].tolist() == [0.2, 0.2] and math.isnan(worst[2])
+
+
+def test_neighbour_listings_follow_the_ids_given_however_they_are_handed_over(tmp_path):
+    # Listings are kept between samples: a list or an array is compared by value, the same
+    # read-only array as last time is taken as unchanged, and an array changed in place is
+    # written as it now is.
+    from swarm_emulator.supervisor.records import RunRecords
+
+    records = RunRecords(tmp_path)
+    fixed = np.array([1, 2])
+    fixed.flags.writeable = False
+    changing = np.array([0, 2])
+    pos = {i: np.array([0.1 * (i + 1), 0.5]) for i in range(3)}
+    written = []
+    for k, ids_2 in enumerate(([0, 1], [0, 1], [1])):
+        if k == 2:
+            changing[1] = 1  # the same array, changed in place
+        records.sample(0.1 * k, pos, 1.0, 0.0, {0: fixed, 1: changing, 2: ids_2})
+        written.append([fixed.tolist(), changing.tolist(), ids_2])
+    records.close()
+    with open(tmp_path / "trajectories.csv") as fh:
+        rows = [line.strip().split(",") for line in fh][1:]
+    assert [[int(j) for j in r[4].split()] for r in rows] == [ids for sample in written for ids in sample]

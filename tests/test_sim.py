@@ -306,3 +306,35 @@ def test_batched_controls_taken_as_they_are_are_those_laws_checked_returns_as_th
     assert usable == {0, 2}
     for k in usable:
         assert laws.checked(controls[k]) is controls[k]
+
+
+@pytest.mark.parametrize("network", [
+    ["network.range=0.3", "network.latency_ms=150"],  # handed over: sets change as robots move
+    ["network.range=0.3", "network.loss=0.2"],  # pose by pose
+])
+def test_the_neighbours_recorded_from_the_swarms_tables_are_each_robots_own(tmp_path, monkeypatch,
+                                                                            network):
+    # The simulator reads every robot's used neighbours off the swarm's tables at each sample,
+    # handing an unchanged set over as the same array: each must be what the robot itself
+    # says it uses, through moves in and out of range, a crash and the staleness that follows
+    from swarm_emulator.experiments import sim as sim_mod
+
+    seen = {"samples": 0, "changed": 0}
+    used = sim_mod._Simulation._used
+
+    def checked(self):
+        out = used(self)
+        assert out.keys() == self.robots.keys()
+        for i, ids in out.items():
+            np.testing.assert_array_equal(ids, self.robots[i].used_ids())
+        seen["samples"] += 1
+        seen["changed"] += sum(1 for i, ids in out.items() if ids is not seen.get(i))
+        seen.update(out)
+        return out
+
+    monkeypatch.setattr(sim_mod._Simulation, "_used", checked)
+    cfg = C.load(None, ["swarm.n_robots=15", "run.duration_s=3", 'control.law="voronoi"',
+                        "control.gain=4", *network,
+                        'failures=[{at_s = 1.0, robots = [3], mode = "crash"}]'])
+    simulate(cfg, tmp_path)
+    assert seen["samples"] == 31 and seen["changed"] > 15  # sets did change after the first
