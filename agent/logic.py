@@ -28,8 +28,9 @@ from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import Receiver
 
 MAX_CLOCK_GAP_S = wire.MAX_CLOCK_GAP_S  # a pose sent further from our clock than this is refused
-# (robot id, neighbour ids, their positions) -> that view's control, if the driver has it
-ViewControl = Callable[[int, np.ndarray, np.ndarray], control.Control | None]
+# (robot id, the neighbours its step would use: a mask by id over its table) -> that view's
+# control, if the driver has it (a driver that shares the robots' tables, NeighbourTables)
+ViewControl = Callable[[int, np.ndarray], control.Control | None]
 
 
 def _to_stderr(text: str) -> None:
@@ -185,8 +186,8 @@ class RobotLogic:
 
         ``view``: a driver that has computed the controls of many robots at once (the
         simulator, from one tessellation) offers them here; it is asked with this robot's id and
-        exact view (neighbour ids and positions, in id order) and answers the control of that
-        view, or None when it has not computed it."""
+        the neighbours of its view (a mask by id over its table, which the driver shares) and
+        answers the control of that view, or None when it has not computed it."""
         self.seq += 1
         self.counts["ticks"] += 1
         staleness = self.cfg.network.staleness_s
@@ -197,10 +198,10 @@ class RobotLogic:
         if self.mode in ("idle", "frozen"):
             return  # not started, or stopped moving (frozen: keeps talking, reports its last u)
         known = self._known()
-        ids = known.nonzero()[0]  # np.flatnonzero's result, without its Python wrapper
-        others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
-        ctl = None if view is None else view(self.id, ids, others)
+        ctl = None if view is None else view(self.id, known)
         if ctl is None:
+            ids = known.nonzero()[0]  # np.flatnonzero's result, without its Python wrapper
+            others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
             ctl = self._law_control(now, dt, ids, others, self._nb_sent[known])
             if ctl is None:  # it stays put, and has no distance to a target to report
                 self.u, self.residual = np.zeros(2), math.nan

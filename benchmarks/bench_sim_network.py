@@ -18,7 +18,12 @@ First, ``--repeats`` runs timed per tick and per sample only (no wrapper per rob
   kept tessellation set aside (so the pair computes one tessellation and one integral pass,
   as the simulator does on the full topology, and the run goes on with its own cache);
 * their ratio, which issue "Honest capacity" item 5 bounds by 2; and, for comparison, the
-  ratio to the two timed each from a cold cache (two tessellations: the looser reading).
+  ratio to the two timed each from a cold cache (two tessellations: the looser reading);
+* the step's own geometry: the CPU time spent inside ``control.robot_control`` (a robot
+  that computes its own cell, as on a range-limited network), ``full_knowledge_controls``
+  (the batched Voronoi steps) and ``control.cost`` during the step, and the step's ratio to
+  it: on the full topology about the reference, at a range the cells of every robot's own
+  view, which the one-tessellation reference leaves out.
 
 Then one more run, timed part by part (the wrappers per robot add their own cost), says
 where a tick goes:
@@ -57,6 +62,8 @@ def _wrap(owner, name: str, before=None, after=None):
     f = getattr(owner, name)
 
     def wrapper(*a, **k):
+        if before is not None:
+            before(*a)
         t0 = time.process_time()
         try:
             return f(*a, **k)
@@ -93,20 +100,37 @@ def reference_cost(P: np.ndarray, law: control.Law, grid) -> tuple[float, float]
         control._last_tessellation, control._last_integrals = kept
 
 
+GEOMETRY = ("robot_control", "full_knowledge_controls", "cost")  # agent.control's
+
+
 def headline(cfg) -> dict:
-    """One run timed per tick and per sample, with the reference at every sample."""
+    """One run timed per tick and per sample, with the reference at every sample, and the
+    time the step spent in its own geometry (``GEOMETRY``)."""
     law = control.law_from_config(cfg.control)
     spent = collections.defaultdict(float)
     n = collections.Counter()
     ref: list[float] = []
     apart: list[float] = []
+    inside: list[str | None] = [None]  # the kind of step under way, if timed
+
+    def tick_starts(sim_, t, started):
+        inside[0] = "tick" if started else None
+
+    def sample_starts(sim_, t, index):
+        inside[0] = "sample"
+
+    def geometry_done(dt, *a):
+        if inside[0] is not None:
+            spent[f"geometry_{inside[0]}"] += dt
 
     def tick_done(dt, sim_, t, started):
+        inside[0] = None
         if started:
             spent["tick"] += dt
             n["tick"] += 1
 
     def sample_done(dt, sim_, t, index):
+        inside[0] = None
         spent["sample"] += dt
         n["sample"] += 1
         P = np.array([r.pos for _, r in sorted(sim_.robots.items())], float).reshape(-1, 2)
@@ -115,8 +139,9 @@ def headline(cfg) -> dict:
             ref.append(shared)
             apart.append(each)
 
-    undo = [_wrap(sim._Simulation, "_tick", after=tick_done),
-            _wrap(sim._Simulation, "_sample", after=sample_done)]
+    undo = [_wrap(sim._Simulation, "_tick", before=tick_starts, after=tick_done),
+            _wrap(sim._Simulation, "_sample", before=sample_starts, after=sample_done),
+            *(_wrap(control, name, after=geometry_done) for name in GEOMETRY)]
     try:
         t0 = time.process_time()
         with tempfile.TemporaryDirectory() as out:
@@ -126,12 +151,13 @@ def headline(cfg) -> dict:
         for u in undo:
             u()
     step = spent["tick"] / max(n["tick"], 1) + spent["sample"] / max(n["sample"], 1)
+    own = spent["geometry_tick"] / max(n["tick"], 1) + spent["geometry_sample"] / max(n["sample"], 1)
     reference = statistics.fmean(ref) if ref else float("nan")
     each = statistics.fmean(apart) if apart else float("nan")
     return {"summary": s, "total": total, "tick": spent["tick"] / max(n["tick"], 1),
             "sample": spent["sample"] / max(n["sample"], 1), "step": step,
             "reference": reference, "ratio": step / reference, "samples": n["sample"],
-            "apart": each, "ratio_apart": step / each}
+            "apart": each, "ratio_apart": step / each, "own": own, "ratio_own": step / own}
 
 
 def breakdown(cfg) -> None:
@@ -193,6 +219,8 @@ def main() -> None:
           f"{1e3 * med('reference'):.2f} ms, ratio step / reference {med('ratio'):.2f}")
     print(f"  (the two each from a cold cache, two tessellations: {1e3 * med('apart'):.2f} ms, "
           f"ratio {med('ratio_apart'):.2f})")
+    print(f"  the step's own geometry ({', '.join(GEOMETRY)} inside it): {1e3 * med('own'):.2f} ms, "
+          f"ratio step / own geometry {med('ratio_own'):.2f}")
     if not args.no_breakdown:
         breakdown(cfg)
 

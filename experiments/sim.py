@@ -246,9 +246,9 @@ class _Simulation:
         usable: set[int] = set()
         full: list[np.ndarray] = []  # which robots know the swarm: found at the first ask
 
-        def lookup(i: int, heard: np.ndarray, others: np.ndarray) -> control.Control | None:
+        def lookup(i: int, known: np.ndarray) -> control.Control | None:
             k = int(index[i])
-            if len(heard) != m - 1:
+            if np.count_nonzero(known) != m - 1:
                 return None
             if not full:
                 full.append(self._knows_the_swarm(ids, P))
@@ -274,7 +274,7 @@ class _Simulation:
         """Whether each alive robot (``ids``, at ``P``) knows the swarm, in a few passes over
         the neighbour tables: every robot there but itself and no other (its own entry is
         never written), each where it is now. Its tick's staleness pass may then only forget
-        some, which the length of the view it brings shows."""
+        some, which the size of the view it brings shows."""
         m, n = len(ids), self.cfg.swarm.n_robots
         rows = np.arange(m)
         seq = self.tables.seq if m == n else self.tables.seq[ids]

@@ -154,3 +154,21 @@ class Ascent(Paper):
     def control(self, view):
         c = super().control(view)
         return -c.u, c.residual
+
+
+class Headcount:
+    """Drives right as fast as allowed (everyone ends pinned at x = 1, still), noting each call
+    (robot id, time, neighbours in view) in ``calls``; ``control_all`` answers the same step
+    for robots that know the whole swarm, as the simulator's batched path asks."""
+
+    calls: list = []
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        Headcount.calls.append((view.id, round(view.t, 6), len(view.neighbour_ids)))
+        return np.array([10.0, 0.0]), math.nan
+
+    def control_all(self, positions, grid):
+        return [(np.array([10.0, 0.0]), math.nan)] * len(positions)

@@ -338,3 +338,23 @@ def test_the_neighbours_recorded_from_the_swarms_tables_are_each_robots_own(tmp_
                         'failures=[{at_s = 1.0, robots = [3], mode = "crash"}]'])
     simulate(cfg, tmp_path)
     assert seen["samples"] == 31 and seen["changed"] > 15  # sets did change after the first
+
+
+def test_a_view_that_forgets_a_robot_at_its_tick_takes_no_batched_control(tmp_path):
+    # Everyone is pinned at x = 1 and still, so every table holds every robot where it is; then
+    # robot 2 goes silent (still where it was) and at staleness_s the others forget it in
+    # their tick's staleness pass, one after the other: each must then take its own step, at
+    # the same tick as when every robot computes its own.
+    import lawbook
+
+    cfg = C.load(None, ["swarm.n_robots=5", 'control.law="lawbook:Headcount"', "control.max_speed=1",
+                        "network.staleness_s=0.55", "run.duration_s=3", 'network.topology="full"',
+                        'failures=[{at_s = 1.5, robots = [2], mode = "silent"}]'])
+    forgot = {}
+    for name, batch in (("batch", True), ("each", False)):
+        lawbook.Headcount.calls.clear()
+        (tmp_path / name).mkdir()
+        simulate(cfg, tmp_path / name, batch=batch)
+        forgot[name] = {i: min(t for j, t, k in lawbook.Headcount.calls if j == i and k == 3)
+                        for i in (0, 1, 3, 4)}
+    assert forgot["batch"] == forgot["each"] and set(forgot["each"].values()) == {2.0}
