@@ -239,19 +239,18 @@ class _Simulation:
             return None
         ids = np.fromiter(self.robots, np.int64, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
-        m, n = len(ids), self.cfg.swarm.n_robots
-        index = np.full(n, -1)
-        index[ids] = np.arange(m)
+        m = len(ids)
+        index = {i: k for k, i in enumerate(self.robots)}  # robot id -> its row here
         controls: list = []
         usable: set[int] = set()
-        full: list[np.ndarray] = []  # which robots know the swarm: found at the first ask
+        full: list[list[bool]] = []  # which robots know the swarm: found at the first ask
 
         def lookup(i: int, known: np.ndarray) -> control.Control | None:
-            k = int(index[i])
             if np.count_nonzero(known) != m - 1:
                 return None
             if not full:
-                full.append(self._knows_the_swarm(ids, P))
+                full.append(self._knows_the_swarm(ids, P).tolist())
+            k = index[i]
             if not full[0][k]:
                 return None
             if not controls:

@@ -361,14 +361,15 @@ class Recording:
         self._pending_since = math.inf  # wall time of the oldest pending sample
 
     def log_state(self, t: float, positions: dict[int, np.ndarray], cells=None, edges=None,
-                  H: float | None = None) -> None:
+                  H: float | None = None, points: np.ndarray | None = None) -> None:
         """The state at ``t``. ``cells``: polygons (each (k, 2), closed here), or one array
         (m, k, 2) of closed strips (:func:`cell_strips`); ``edges``: (a, b) id pairs, a list or
-        an (m, 2) array, drawn where both robots are in ``positions``."""
+        an (m, 2) array, drawn where both robots are in ``positions``; ``points``: the
+        positions as one (n, 2) array in increasing id order, if the caller has it."""
         rr, rec = self._rr, self._rec
         rec.set_time("t", duration=t)
         ids = sorted(positions)
-        pts = np.array([positions[i] for i in ids]).reshape(-1, 2)
+        pts = np.array([positions[i] for i in ids]).reshape(-1, 2) if points is None else points
         if ids != self._labelled:  # labels, class ids and radii hold until the robots change
             self._labelled = ids
             # ids as a numpy array: rerun converts a Python list of them ~100x slower
@@ -529,10 +530,12 @@ class RunRecords:
 
     def sample(self, t: float, positions: dict[int, np.ndarray], H: float, speed: float,
                neighbors: dict[int, list[int] | np.ndarray], residual: float = math.nan,
-               counters: dict | None = None, cells=None, edges=None) -> None:
+               counters: dict | None = None, cells=None, edges=None,
+               points: np.ndarray | None = None) -> None:
         """One row of metrics (message counts and delays from ``counters``, merged over the
         robots), one trajectory row per robot (its neighbours a list or an array of ids), and
-        the same state in the recording."""
+        the same state in the recording. ``points``: the positions as one (n, 2) array, in
+        increasing id order, when ``positions`` is in that order too (else it is built)."""
         counters = counters or {}
         mean, std = delay_mean_std(counters)
         p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
@@ -543,13 +546,14 @@ class RunRecords:
                          **{k: int(counters.get(k, 0)) for k in COUNTERS})
         when = str(_fmt(t))
         # one sample's rows as one text, flushed together; the floats from one tolist()
-        xy = np.array(list(positions.values()), float).reshape(-1, 2).tolist() if positions else []
+        xy = (np.array(list(positions.values()), float).reshape(-1, 2) if points is None
+              else points).tolist()
         listing = self._listing
         self.trajectories.plain_rows("".join([
             f"{when},{i},{repr(x) if math.isfinite(x) else ''},{repr(y) if math.isfinite(y) else ''},"
             f"{listing(i, neighbors[i])}\r\n" for i, (x, y) in zip(positions, xy)]))
         self.trajectories.flush()
-        self.recording.log_state(t, positions, cells=cells, edges=edges, H=H)
+        self.recording.log_state(t, positions, cells=cells, edges=edges, H=H, points=points)
 
     def close(self) -> None:
         try:

@@ -69,7 +69,8 @@ class Sampler:
         self.any_residual = self.any_residual or bool(measured)
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=worst, counters=counters,
-                            cells=cells, edges=self._links(ids, positions, neighbors) if draw else None)
+                            cells=cells, edges=self._links(ids, positions, neighbors) if draw else None,
+                            points=np.asarray(P, float) if list(positions) == ids else None)
 
     def _cost(self, P: np.ndarray) -> float:
         if len(P) == 0:
