@@ -9,7 +9,8 @@ Runs the Voronoi law (``control.law = "voronoi"``, a tolerance no run reaches) f
 number of robots and simulated seconds and prints CPU times (``time.process_time``, so that
 other work on a shared machine inflates them less than wall time).
 
-First, ``--repeats`` runs timed per tick and per sample only (no wrapper per robot):
+After ``--warmup`` untimed runs, ``--repeats`` runs timed per tick and per sample only (no
+wrapper per robot):
 
 * **step**: the CPU time of a simulated step after t = 0, a tick with control steps plus a
   sample (one per tick at the default rates), each averaged over its kind;
@@ -201,10 +202,16 @@ def main() -> None:
     ap.add_argument("duration_s", type=float)
     ap.add_argument("--set", action="append", default=[], help="a scenario override, key=value")
     ap.add_argument("--repeats", type=int, default=3, help="headline runs (default 3)")
+    ap.add_argument("--warmup", type=int, default=1,
+                    help="untimed runs first (default 1): a process's first run also pays "
+                         "one-time costs, such as the imports rerun makes at its first log")
     ap.add_argument("--no-breakdown", action="store_true", help="skip the run timed part by part")
     args = ap.parse_args()
     cfg = C.load(None, [f"swarm.n_robots={args.n_robots}", 'control.law="voronoi"',
                         f"run.duration_s={args.duration_s}", "run.tolerance=1e-12", *args.set])
+    for _ in range(args.warmup):
+        with tempfile.TemporaryDirectory() as out:
+            sim.simulate(cfg, Path(out))
     runs = [headline(cfg) for _ in range(args.repeats)]
     s = runs[0]["summary"]
     print(f"{args.n_robots} robots, {' '.join(args.set)}: {s['steps']} steps, "

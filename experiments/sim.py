@@ -139,6 +139,7 @@ class _Simulation:
         # each tick's admitted poses, held here until their release (_HandOver)
         self.handed = deque() if bulk and self.robots and self.robots[0].receiver.deterministic \
             else None
+        self._written_whole: _HandOver | None = None  # this tick's take, if it wrote every table
         # the neighbours each robot used at the previous sample, and the tables' mask then
         self._used_ids = {i: np.zeros(0, np.int64) for i in self.robots}
         self._known_before = np.zeros((n, n), dtype=bool)
@@ -275,6 +276,11 @@ class _Simulation:
         never written), each where it is now. Its tick's staleness pass may then only forget
         some, which the size of the view it brings shows."""
         m, n = len(ids), self.cfg.swarm.n_robots
+        h = self._written_whole
+        if h is not None and m == n and (h.xy.view(float).reshape(-1, 2) == P).all():
+            # this tick's hand-over wrote every table whole: each holds every other robot
+            # where it is, but for the entries its own staleness pass has forgotten since
+            return np.ones(m, dtype=bool)
         rows = np.arange(m)
         seq = self.tables.seq if m == n else self.tables.seq[ids]
         full = (np.count_nonzero(seq < 0, axis=1) == n - m + 1) & (seq[rows, ids] < 0)
@@ -334,6 +340,8 @@ class _Simulation:
         """The hand-overs released since the previous tick, each taken in by every robot still
         there at the poll instant that would have taken it in (as ``_take_polled``)."""
         previous = t - self.dt
+        n = self.cfg.swarm.n_robots
+        self._written_whole = None
         while self.handed and self.handed[0].release <= t + EPS:
             h = self.handed.popleft()
             polls = max(1, math.ceil((h.release - previous) / self.poll - EPS))
@@ -343,6 +351,8 @@ class _Simulation:
             robots = [self.robots[r] for r in h.receivers[rows].tolist()]
             take_handed_over(robots, self.tables, h.senders, h.seqs, h.sent_at, h.xy,
                              h.admits[rows], now)
+            whole = len(robots) == len(h.senders) == n and np.count_nonzero(h.admits) == n * (n - 1)
+            self._written_whole = h if whole else None
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
         """Deliveries released since the previous tick, each at the poll instant that would
