@@ -80,8 +80,8 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
     ``bulk = False`` offers every pose to every receiver one by one, as robot processes do; the
     default takes the same decisions in bulk (module docstring), with the same run directory.
     ``batch = False`` has every robot compute its own step, as robot processes do; the default
-    gives the Voronoi steps of robots that know the whole swarm from one tessellation
-    (``_full_views``), the same to rounding."""
+    gives the Voronoi steps of robots whose view has their cell of the whole swarm from one
+    tessellation (``_batchable``), the same to rounding."""
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
@@ -202,7 +202,7 @@ class _Simulation:
         else:
             for robot in self.robots.values():
                 self._take_polled(robot, t)
-        view = self._full_views() if self.batch else None  # what robots now know
+        view = self._batched_views() if self.batch else None  # what robots now know
         for i, robot in list(self.robots.items()):
             for cmd in self.commands[i]:
                 action = robot.obey(cmd, t)
@@ -229,30 +229,28 @@ class _Simulation:
                 if r != pose.id:
                     other.hear(pose, t)
 
-    def _full_views(self) -> ViewControl | None:
+    def _batched_views(self) -> ViewControl | None:
         """For a law with a batched path (``control_all``: the Voronoi law's one tessellation of
-        the swarm instead of a cell per robot): the controls of every robot that knows every
-        other robot where it is now (as on the full topology with an ideal link), read off the
-        swarm's neighbour tables after this tick's takes. A robot whose view differs in any
-        robot or position, or whose batched control is unusable, computes its own step
-        (None)."""
+        the swarm instead of a cell per robot): the controls of every robot whose view the
+        batched step is right for (``_batchable``), read off the swarm's neighbour tables after
+        this tick's takes. Any other robot, or one whose batched control is unusable, computes
+        its own step (None)."""
         if not callable(getattr(self.law, "control_all", None)) or len(self.robots) < 2:
             return None
         ids = np.fromiter(self.robots, np.int64, len(self.robots))  # in id order
         P = np.array([r.pos for r in self.robots.values()], float)
-        m = len(ids)
         index = {i: k for k, i in enumerate(self.robots)}  # robot id -> its row here
         controls: list = []
         usable: set[int] = set()
-        full: list[list[bool]] = []  # which robots know the swarm: found at the first ask
+        batchable: list[tuple[list[bool], list[int]]] = []  # found at the first ask
 
         def lookup(i: int, known: np.ndarray) -> control.Control | None:
-            if np.count_nonzero(known) != m - 1:
-                return None
-            if not full:
-                full.append(self._knows_the_swarm(ids, P).tolist())
+            if not batchable:
+                batchable.append(self._batchable(ids, P))
             k = index[i]
-            if not full[0][k]:
+            ok, size = batchable[0]
+            # its tick's staleness pass may since have forgotten some: the view it brings
+            if not ok[k] or np.count_nonzero(known) != size[k]:
                 return None
             if not controls:
                 try:
@@ -270,26 +268,70 @@ class _Simulation:
 
         return lookup
 
-    def _knows_the_swarm(self, ids: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """Whether each alive robot (``ids``, at ``P``) knows the swarm, in a few passes over
-        the neighbour tables: every robot there but itself and no other (its own entry is
-        never written), each where it is now. Its tick's staleness pass may then only forget
-        some, which the size of the view it brings shows."""
+    def _batchable(self, ids: np.ndarray, P: np.ndarray) -> tuple[list[bool], list[int]]:
+        """For each alive robot (``ids``, at ``P``): whether the batched step is its own, and
+        the size of its view then, in a few passes over the neighbour tables. Any law: the
+        robot knows every other robot there, where it is, and no robot that is gone (its own
+        entry is never written), for ``control_all`` is the full-knowledge step. The built-in
+        Voronoi law: its view's cell is its cell of the whole swarm (``_cell_in_view``), the
+        points its view has and the swarm has not (robots gone, or heard where they were) and
+        those the swarm has and its view has not (robots not heard, or since moved)."""
         m, n = len(ids), self.cfg.swarm.n_robots
         h = self._written_whole
         if h is not None and m == n and (h.xy.view(float).reshape(-1, 2) == P).all():
             # this tick's hand-over wrote every table whole: each holds every other robot
-            # where it is, but for the entries its own staleness pass has forgotten since
-            return np.ones(m, dtype=bool)
+            # where it is
+            return [True] * m, [m - 1] * m
         rows = np.arange(m)
         seq = self.tables.seq if m == n else self.tables.seq[ids]
-        full = (np.count_nonzero(seq < 0, axis=1) == n - m + 1) & (seq[rows, ids] < 0)
-        if m < n:  # and none of those gone is known
-            full &= (seq[:, np.setdiff1d(np.arange(n), ids)] < 0).all(axis=1)
+        size = np.count_nonzero(seq >= 0, axis=1)
+        ghost = np.zeros((m, 0), dtype=bool)
+        if m < n:
+            gone = np.setdiff1d(np.arange(n), ids)
+            ghost = seq[:, gone] >= 0  # robots gone it still knows
+            seq = seq[:, ids]
         where = self.tables.pos[np.ix_(ids, ids)] if m < n else self.tables.pos
-        moved = where != P  # by coordinate, so that -0.0 == 0.0 (twice as fast as complex)
-        moved[rows, rows] = False
-        return full & ~moved.reshape(m, -1).any(axis=1)
+        stale = (seq >= 0) & (where != P).any(axis=2)  # by coordinate: -0.0 == 0.0
+        missing = seq < 0  # robots there it has no pose of
+        missing[rows, rows] = False
+        full = ~(missing.any(axis=1) | stale.any(axis=1) | ghost.any(axis=1))
+        if full.all() or type(self.law) is not laws.Voronoi:
+            return full.tolist(), size.tolist()
+        # the points in which its view and the swarm differ, as (robot, point) pairs
+        k_true, j_true = np.nonzero(missing | stale)
+        k_old, j_old = np.nonzero(stale)
+        k_ghost, j_ghost = np.nonzero(ghost)
+        k = np.concatenate([k_true, k_old, k_ghost])
+        points = np.concatenate([P[j_true], where[k_old, j_old],
+                                 self.tables.pos[ids[k_ghost], gone[j_ghost]] if len(k_ghost)
+                                 else np.zeros((0, 2))])
+        return (full | self._cell_in_view(P, k, points)).tolist(), size.tolist()
+
+    @staticmethod
+    def _cell_in_view(P: np.ndarray, k: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Whether each robot's Voronoi cell of the whole swarm at ``P`` (``control.tessellate``)
+        is also its cell among the robots of its view, given as the points in which the two
+        differ: robot ``k[i]``'s view has ``points[i]`` and the swarm has not, or the other way
+        round. It is, if no such point touches the cell: then the points both share already
+        give the cell (one the swarm has cuts it only along an edge, whose two vertices are as
+        near to that point as to the robot), and one the view has cuts nothing off it. A
+        point touches the cell if it is within twice the cell's farthest vertex (the radius of
+        security) and some vertex is no nearer to the robot than to it, with a margin for the
+        vertices' rounding (which can only make it say no more often). A cell of fewer than
+        three vertices (robots at one point) is never taken."""
+        cells = control.tessellate(P)
+        reach2 = cells.reach2(P)
+        d2 = ((points - P[k]) ** 2).sum(axis=1)
+        near = d2 <= 4 * reach2[k] * (1 + 1e-9)
+        k, points = k[near], points[near]
+        x, y = cells.x[k], cells.y[k]
+        nearer = ((x - points[:, :1]) ** 2 + (y - points[:, 1:]) ** 2) \
+            - ((x - P[k, :1]) ** 2 + (y - P[k, 1:]) ** 2)
+        vertex = np.arange(x.shape[1]) < cells.count[k, None]
+        touches = np.where(vertex, nearer, np.inf).min(axis=1, initial=np.inf) <= 1e-9 * reach2[k]
+        ok = cells.count >= 3
+        ok[k[touches]] = False
+        return ok
 
     def _deliver(self, poses: list, t: float) -> None:
         """Hand a tick's poses to every robot's receiver, the topology decided for all pairs at

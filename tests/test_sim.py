@@ -254,24 +254,39 @@ def test_bulk_delivery_gives_the_run_directory_of_one_offer_per_pose(tmp_path, n
     assert s["delivered"] > 0 and (s["dropped_range"] > 0) == ("full" not in network[0])
 
 
-@pytest.mark.parametrize("network", [
-    [],
-    ["network.latency_ms=150"],  # every view two ticks old: no robot knows the swarm as it is
-], ids=["ideal", "latency"])
-def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path, network):
-    # Robots that know the whole swarm where it is take their Voronoi step from one shared
-    # tessellation; every robot computing its own cell gives the same run to rounding. A crash
-    # is included: for a tick the survivors still know the crashed robots' last poses, and
-    # after staleness_s their views are again the whole (smaller) swarm; and a robot that goes
-    # silent, still moving, where the others last heard it.
-    cfg = C.load(None, ["swarm.n_robots=12", 'control.law="voronoi"', "control.gain=4",
+@pytest.mark.parametrize("n, network, batched", [
+    (12, [], "some"),  # all but while robots know the crashed ones, or the silent one
+    (12, ["network.latency_ms=150"], "few"),  # views a tick old: only at t = 0, before any move
+    (30, ["network.range=0.3"], "some"),  # robots that know every robot that could cut their cell
+    (30, ["network.range=0.35", "network.loss=0.05"], "some"),  # ... and what loss left them
+], ids=["ideal", "latency", "range", "lossy-range"])
+def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path, monkeypatch, n, network,
+                                                                 batched):
+    # Robots whose view has their cell of the whole swarm (they know the whole swarm where it
+    # is, or every robot within twice their cell's farthest vertex) take their Voronoi step
+    # from one shared tessellation; every robot computing its own cell gives the same run to
+    # rounding, where a robot given a step it should not have would leave it far behind. A
+    # crash is included: for a tick the survivors still know the crashed robots' last poses,
+    # and after staleness_s their views are again the whole (smaller) swarm; and a robot that
+    # goes silent, still moving, where the others last heard it.
+    calls = {"n": 0}
+    own_step = control.robot_control
+
+    def counted(*a, **k):
+        calls["n"] += 1
+        return own_step(*a, **k)
+
+    monkeypatch.setattr(control, "robot_control", counted)
+    cfg = C.load(None, [f"swarm.n_robots={n}", 'control.law="voronoi"', "control.gain=4",
                         "run.duration_s=3", "run.tolerance=1e-12", *network,
                         'failures=[{at_s = 1.0, robots = [2, 7], mode = "crash"}, '
                         '{at_s = 2.0, robots = [4], mode = "silent"}]'])
-    runs = {}
+    runs, steps = {}, {}
     for name, batch in (("batch", True), ("each", False)):
         (tmp_path / name).mkdir()
+        calls["n"] = 0
         runs[name] = simulate(cfg, tmp_path / name, batch=batch)
+        steps[name] = calls["n"]
     a, b = (read_trajectories(tmp_path / name / "trajectories.csv") for name in ("batch", "each"))
     assert a.keys() == b.keys()
     moved = 0.0
@@ -280,6 +295,8 @@ def test_voronoi_steps_from_one_tessellation_are_each_robots_own(tmp_path, netwo
         moved = max(moved, float(np.abs(a[i][-1, 1:] - a[i][0, 1:]).max()))
     assert moved > 0.01  # they did move
     assert runs["batch"]["H_final"] == pytest.approx(runs["each"]["H_final"], rel=1e-12)
+    share = 1 - steps["batch"] / steps["each"]  # of the steps, those taken from the batch
+    assert {"few": 0 < share < 0.1, "some": 0.1 < share < 0.9}[batched], share
 
 
 def test_batched_controls_taken_as_they_are_are_those_laws_checked_returns_as_they_are():

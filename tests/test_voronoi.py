@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from swarm_emulator.agent import control as C
@@ -134,3 +134,40 @@ def test_robots_a_hair_apart_next_to_a_third_leave_no_sliver_unowned():
     assert sum(C.polygon_moments(c)[0] for c in cells) == pytest.approx(1.0, abs=1e-15)
     # robot 2 keeps what is below its bisector with robot 1, y = 5e-7 - 1e-7 x: area 4.5e-7
     assert C.polygon_moments(cells[2])[0] == pytest.approx(4.5e-7, rel=1e-9)
+
+
+# robots a hair apart (the square of the gap underflows), where some cells are empty
+@example(P=np.array([[0.0, 0.0]] * 18 + [[1.0, 0.0]] + [[5.403023058681398e-161, 8.414709848078966e-161]] * 20),
+         reach=0.0, seed=0, ghosts=[])
+@settings(max_examples=80, deadline=None)
+@given(P=layouts, reach=st.floats(0.0, 1.5), seed=st.integers(0, 2**40),
+       ghosts=st.lists(st.tuples(coordinate, coordinate), max_size=3))
+def test_a_cell_the_simulator_takes_from_the_tessellation_is_the_cell_of_the_robots_view(
+        P, reach, seed, ghosts):
+    # The simulator gives a robot whose view is not the swarm its cell of the whole swarm's
+    # tessellation when it finds that cell to be its view's (sim._Simulation._cell_in_view,
+    # told the points in which the two differ). A view here: the robots within ``reach``, less
+    # a few, some of them where they were a moment ago, and robots gone (``ghosts``).
+    from swarm_emulator.experiments.sim import _Simulation
+
+    n, rng = len(P), np.random.default_rng(seed)
+    d = np.sqrt(((P[:, None] - P[None]) ** 2).sum(axis=2))
+    known = (d <= reach) & (rng.random((n, n)) < 0.8)
+    np.fill_diagonal(known, False)
+    stale = known & (rng.random((n, n)) < 0.2)
+    old = np.clip(P[None] + stale[..., None] * rng.normal(0, 0.05, (n, n, 2)), 0, 1)  # heard at
+    G = np.array(ghosts, float).reshape(-1, 2)
+    missing = ~known
+    np.fill_diagonal(missing, False)
+    k_true, j_true = np.nonzero(missing | stale)
+    k_old, j_old = np.nonzero(stale)
+    k = np.concatenate([k_true, k_old, np.repeat(np.arange(n), len(G))])
+    points = np.concatenate([P[j_true], old[k_old, j_old], np.tile(G, (n, 1))])
+    taken = _Simulation._cell_in_view(P, k, points)
+    cells = C.voronoi_cells(P)
+    for i in np.flatnonzero(taken):
+        view = np.flatnonzero(known[i])  # in id order, the robots gone after
+        own = C.voronoi_cell(P[i], np.vstack([old[i, view], G]), before=int((view < i).sum()))
+        a, b = C.polygon_moments(cells[i]), C.polygon_moments(own)
+        assert a[0] == pytest.approx(b[0], abs=1e-12)
+        assert np.allclose(a[1], b[1], atol=1e-12) and np.allclose(a[2], b[2], atol=1e-12)
