@@ -290,21 +290,26 @@ class _Simulation:
             gone = np.setdiff1d(np.arange(n), ids)
             ghost = seq[:, gone] >= 0  # robots gone it still knows
             seq = seq[:, ids]
-        where = self.tables.pos[np.ix_(ids, ids)] if m < n else self.tables.pos
-        stale = (seq >= 0) & (where != P).any(axis=2)  # by coordinate: -0.0 == 0.0
+        where = self.tables.xy[np.ix_(ids, ids)] if m < n else self.tables.xy
+        # as complex numbers (-0.0 == 0.0 still): 7x faster than pairs of floats and any()
+        stale = (seq >= 0) & (where != P.view(np.complex128).reshape(-1))
         missing = seq < 0  # robots there it has no pose of
         missing[rows, rows] = False
         full = ~(missing.any(axis=1) | stale.any(axis=1) | ghost.any(axis=1))
         if full.all() or type(self.law) is not laws.Voronoi:
             return full.tolist(), size.tolist()
-        # the points in which its view and the swarm differ, as (robot, point) pairs
-        k_true, j_true = np.nonzero(missing | stale)
+        # the points in which its view and the swarm differ, as (robot, point) pairs; of the
+        # robots where they are, only those within the radius of security can matter
+        x, y = P[:, 0], P[:, 1]
+        d2 = (x[None, :] - x[:, None]) ** 2 + (y[None, :] - y[:, None]) ** 2
+        close = d2 <= 4 * control.tessellate(P).reach2(P)[:, None] * (1 + 1e-9)
+        k_true, j_true = np.nonzero((missing | stale) & close)
         k_old, j_old = np.nonzero(stale)
         k_ghost, j_ghost = np.nonzero(ghost)
         k = np.concatenate([k_true, k_old, k_ghost])
-        points = np.concatenate([P[j_true], where[k_old, j_old],
-                                 self.tables.pos[ids[k_ghost], gone[j_ghost]] if len(k_ghost)
-                                 else np.zeros((0, 2))])
+        heard = self.tables.xy[ids[k_ghost], gone[j_ghost]] if len(k_ghost) else np.zeros(0, complex)
+        points = np.concatenate([P[j_true], where[k_old, j_old].view(float).reshape(-1, 2),
+                                 heard.view(float).reshape(-1, 2)])
         return (full | self._cell_in_view(P, k, points)).tolist(), size.tolist()
 
     @staticmethod
