@@ -34,15 +34,22 @@ per table, each receiver told only how many. Every other pose is offered one by 
 process does. Both paths give the same run directory (``tests/test_sim.py`` checks it); ``knn``
 ranks per message, so it stays O(n^2) calls per tick.
 
+Under a law with a batched path (``control_all``, the Voronoi law's one tessellation of the
+swarm) a robot takes its step from that batch when it is its own (``_batchable``): it knows
+every robot where it is (any such law), or, under the built-in Voronoi law, its view's cell is
+its cell of the whole swarm, which the points in which the two differ show (the radius of
+security, then the cell's vertices). Such steps agree with each robot's own to rounding
+(``batch = False``; ``tests/test_sim.py``), so a run directory may differ from one where every
+robot computed its own in the last bits of its floats.
+
 What a step costs beyond its geometry: ``benchmarks/bench_sim_network.py`` prints a step's CPU
 time against ``control.all_controls`` + ``control.cost`` for the same positions, in the same
-run, and where a tick and a sample go. With the Voronoi law on the full topology (one
-tessellation per step, shared by H_V and every robot's control) a step measured about 2.3
-times that reference at 100 robots and 2.5-2.7 times at 1000 (docs/benchmarks.md, 2026-12-16):
-the rest is each robot's own Python (take, tick, publish: ~25 us a robot at 100) and, at 1000,
-its O(n) neighbour table written and read every tick (n^2 entries in all), the trajectory rows
-(4 MB a sample) and the recording. At ``network.range = 0.3`` every robot computes its own
-cell (~80 us each), so a step is 5-6 times the one-tessellation reference.
+run, against the geometry the step itself did, and where a tick and a sample go. With the
+Voronoi law a step measured 1.65 times that reference at 100 robots on the full topology, 1.9
+at 1000, and 2.1 at 100 robots with ``network.range = 0.3`` (docs/benchmarks.md, 2026-12-16,
+night): the rest is each robot's own Python (its tick and pose, ~10 us a robot at 100), the
+swarm's neighbour tables written and read every tick (n^2 entries: ~6 ms at 1000), the
+trajectory rows (4 MB a sample at 1000 on the full topology) and the recording.
 
 On the full topology with an ideal link every robot hears every other's latest pose at each
 tick, so the run is the paper's full-knowledge controller. Same seed and config give the same
