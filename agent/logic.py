@@ -152,17 +152,6 @@ class RobotLogic:
                 self._nb_sent[d.sender] = d.sent_at
                 self._nb_pos[d.sender] = d.position
                 self._heard_floor = min(self._heard_floor, now)
-        for b in self.receiver.release_bulk(now):
-            # no seq test: a batch holds a sender at most once, batches are released in the
-            # order they were sent and one fixed delay keeps a sender's releases in its send
-            # order, so each pose in a batch is its sender's newest yet
-            if not len(b.senders):
-                continue
-            self._heard_floor = min(self._heard_floor, now)
-            self._nb_seq[b.senders] = b.seqs
-            self._nb_heard[b.senders] = now
-            self._nb_sent[b.senders] = b.sent_at
-            self._nb_xy[b.senders] = b.positions.view(np.complex128).reshape(-1)
 
     def watchdog(self, now: float) -> str | None:
         """Why the robot must give up (its supervisor has been silent too long), or None."""

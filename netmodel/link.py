@@ -64,7 +64,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -90,20 +89,6 @@ class Delivered:
     position: tuple[float, float]
     release_time: float
     offered_at: float = -math.inf  # when it reached the receiver (the ``now`` of its offer)
-
-
-@dataclass(slots=True)  # not frozen: built per receiver per tick, 4x faster; nothing changes one
-class Batch:
-    """Poses taken in bulk, one per sender (:meth:`Receiver.offer_batch` on a deterministic
-    receiver): each released at its own ``sent_at`` + the fixed delay; ``release_time`` is the
-    earliest of those."""
-
-    senders: np.ndarray  # int ids
-    seqs: np.ndarray
-    positions: np.ndarray  # (len(senders), 2)
-    sent_at: np.ndarray
-    release_time: float
-    offered_at: np.ndarray
 
 
 @dataclass(slots=True)
@@ -134,8 +119,7 @@ class Receiver:
         self._delay = delay_from_config(net)
         self.fixed_delay = self._delay.latency if isinstance(self._delay, Constant) else None
         # No loss, one fixed delay and a topology that needs no ranking: every admitted message
-        # is released at sent_at + latency, so poses may be taken in bulk (offer_batch,
-        # handed_over).
+        # is released at sent_at + latency, so a driver may hold them itself (handed_over).
         self.deterministic = self._lossless and self.fixed_delay is not None and not self._knn
         # A relay that runs this model for a robot (netmodel.relay) clears this: the robot
         # measures its delays itself, to the availability the relay tells it.
@@ -143,8 +127,7 @@ class Receiver:
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
         self._tiebreak = itertools.count()
-        self._batches: deque[Batch] = deque()  # offer_batch's, in the order offered
-        self._batched = 0  # messages in _batches, and handed over not released yet
+        self._batched = 0  # messages handed over and not released yet (handed_over)
         # Latest released position of each sender, and when; kept only for k-nearest, the one
         # topology that reads it. A robot not heard for staleness_s stops competing for the k
         # slots (a crashed robot must not hold one forever); pruning runs every staleness_s / 8
@@ -227,8 +210,7 @@ class Receiver:
                     admits: np.ndarray | None = None) -> None:
         """:meth:`offer` for many poses at once (a relay's, ``netmodel.relay``), offered at
         ``now`` (one time, or one per pose): this robot's own pose is skipped, the range is
-        decided in one vectorised test, and on a :attr:`deterministic` receiver the admitted
-        poses are queued as one :class:`Batch`; otherwise each goes on through the loss and
+        decided in one vectorised test, and each admitted pose goes on through the loss and
         delay of :meth:`offer`, in order. Senders must be distinct. ``admits``: this receiver's
         row of :func:`~netmodel.topology.admit_matrix` for these senders, when the caller has
         decided the range of many receivers in one matrix (it is the same test)."""
@@ -251,13 +233,6 @@ class Receiver:
                 self._dropped_range += int(len(senders) - admits.sum())
                 senders, seqs, sent_at, positions, now = (senders[admits], seqs[admits], sent_at[admits],
                                                           positions[admits], now[admits])
-        if not len(senders):
-            return
-        if self.deterministic:
-            self._batches.append(Batch(senders, seqs, positions, sent_at,
-                                       float(sent_at.min()) + self.fixed_delay, now))
-            self._batched += len(senders)
-            return
         for j in range(len(senders)):
             self._admitted(int(senders[j]), int(seqs[j]), float(sent_at[j]),
                            (float(positions[j, 0]), float(positions[j, 1])), own_pos, float(now[j]))
@@ -366,11 +341,11 @@ class Receiver:
         (``own_pos``, the receiver's true position, is needed under knn, which ranks then).
 
         The measured delay is ``now - sent_at``: what the control loop actually sees, including
-        the granularity of its polling, not the sampled target. Poses handed over in bulk come
-        out of :meth:`release_bulk` instead.
+        the granularity of its polling, not the sampled target. Poses handed over
+        (:meth:`handed_over`) are released by their driver (:meth:`released_handed`).
         """
         heap = self._heap
-        if not heap or heap[0][0] > now:  # nothing due (a batch-fed receiver's every tick)
+        if not heap or heap[0][0] > now:  # nothing due (a handed-over receiver's every tick)
             return []
         due: list[Delivered] = []
         while heap and heap[0][0] <= now:
@@ -388,47 +363,10 @@ class Receiver:
         self._delivered += len(due)
         return due
 
-    def release_bulk(self, now: float) -> list[Batch]:
-        """Pop the poses of every :meth:`offer_batch` batch due by ``now``, counted as
-        :meth:`release` counts its messages (a batch is one link's message per sender, released
-        in send order, so none is reordered)."""
-        out: list[Batch] = []
-        if not self._batches:
-            return out
-        later: deque[Batch] = deque()
-        delays: list[np.ndarray] = []
-        for b in self._batches:
-            if b.release_time > now:
-                later.append(b)
-                continue
-            release = b.sent_at + self.fixed_delay
-            due = release <= now
-            if not due.all():  # the rest stays queued
-                rest = ~due
-                later.append(Batch(b.senders[rest], b.seqs[rest], b.positions[rest], b.sent_at[rest],
-                                   float(release[rest].min()), b.offered_at[rest]))
-                b = Batch(b.senders[due], b.seqs[due], b.positions[due], b.sent_at[due],
-                          b.release_time, b.offered_at[due])
-            k = len(b.senders)
-            self._batched -= k
-            self._delivered += k
-            if self.measured:
-                delays.append(now - b.sent_at)
-            out.append(b)
-        self._batches = later
-        if delays:
-            self._count_delays(np.concatenate(delays))
-        return out
-
     def next_release(self) -> float | None:
-        """Release time of the earliest queued message (for an event-driven clock), or None."""
-        batches = self._batches
-        if not self._heap and not batches:
-            return None
-        times = [b.release_time for b in batches]
-        if self._heap:
-            times.append(self._heap[0][0])
-        return min(times, default=None)
+        """Release time of the earliest queued message (for an event-driven clock), or None
+        (poses handed over are the driver's to release)."""
+        return self._heap[0][0] if self._heap else None
 
     def sampled(self) -> tuple[int, int, int, int, float, float, dict[str, int]]:
         """What a supervisor's sample reads of :meth:`counters` (delivered, dropped_loss,

@@ -443,11 +443,9 @@ NETS = {"ideal": {}, "range": {"topology": "disk", "range": 0.4}, "latency": {"l
 
 
 def _release_all(rx, t, stamped_deliveries):
-    """Every delivery (sender, seq, position) released by ``t``, per-message and bulk."""
+    """Every delivery (sender, seq, position) released by ``t``."""
     for d in rx.release(t, (0.5, 0.5)):
         stamped_deliveries.append((d.sender, d.seq, d.position))
-    for b in rx.release_bulk(t):
-        stamped_deliveries.extend(zip(b.senders.tolist(), b.seqs.tolist(), map(tuple, b.positions.tolist())))
 
 
 @pytest.mark.parametrize("name", NETS)
@@ -505,3 +503,16 @@ def test_a_batch_skips_the_receivers_own_pose_and_refuses_foreign_ids():
     assert rx.counters()["received"] == 2
     with pytest.raises(ValueError, match="outside"):
         rx.offer_batch(np.array([3]), np.zeros(1, int), np.zeros(1), np.full((1, 2), 0.5), O, 0.0)
+
+
+def test_only_a_deterministic_receiver_takes_poses_handed_over():
+    # a driver may hold poses only where every one is released at its send time + one delay
+    with pytest.raises(ValueError, match="deterministic"):
+        Receiver(0, 3, seed=0, net=net(loss=0.3)).handed_over(1, 0)
+    rx = Receiver(0, 3, seed=0, net=net(latency_ms=20))
+    rx.handed_over(2, 1)
+    assert (rx.counters()["received"], rx.counters()["queued"], rx.counters()["dropped_range"]) == (3, 2, 1)
+    rx.released_handed(2, 0.025)
+    c = rx.counters()
+    assert (c["queued"], c["delivered"], c["delay_n"]) == (0, 2, 2) and balanced(c)
+    assert c["delay_min"] == c["delay_max"] == 0.025
