@@ -24,7 +24,8 @@ process of ``swarm run`` and in ``swarm sim``. Two methods are optional:
 * ``control_all(positions, grid)``: every robot's control at once when each knows every other
   (one ``Control`` or ``(u, residual)`` per row), or None. The simulator uses it for robots
   whose view is the whole swarm (an ideal full network), so it must equal what ``control``
-  gives for such a view; the built-in Voronoi law has it (one tessellation for all cells).
+  gives for such a view; the built-in Voronoi law has it (one tessellation for all cells), and
+  the simulator also uses that one for a robot whose view gives it the same cell.
 
 What a law returns is checked (:func:`checked`); a tick whose law raised or returned something
 unusable leaves the robot where it is, counted by kind (:data:`ERROR_KINDS`).
