@@ -282,14 +282,15 @@ class NeighbourTables:
 
 def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders: np.ndarray,
                      seqs: np.ndarray, sent_at: float, xy: np.ndarray, admits: np.ndarray,
-                     now: float) -> None:
+                     now: float) -> bool:
     """What :meth:`RobotLogic.take` at ``now`` does for each of ``robots`` (in id order, their
     neighbour tables rows of ``tables``) with poses handed to them all at once: ``senders``
     (in id order) sent at ``sent_at`` with ``seqs``, at ``xy`` (one complex each), robot k
     taking sender j where ``admits[k, j]``; each robot's receiver counts its own
     (``Receiver.released_handed``). The simulator's deterministic network, where a tick's
     poses are released together at their send time plus one fixed delay: each is then its
-    sender's newest yet, so no seq is compared."""
+    sender's newest yet, so no seq is compared. Returns whether every table was written whole
+    (every robot took every other robot's pose)."""
     rows = np.array([r.id for r in robots], dtype=np.int64)
     n = tables.seq.shape[1]
     everyone = len(rows) == len(senders) == n  # the whole swarm, in id order: no gather
@@ -314,3 +315,4 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
         robot.receiver.released_handed(k, delay)
         if k:
             robot._heard_floor = min(robot._heard_floor, now)
+    return full

@@ -394,7 +394,6 @@ class _Simulation:
         """The hand-overs released since the previous tick, each taken in by every robot still
         there at the poll instant that would have taken it in (as ``_take_polled``)."""
         previous = t - self.dt
-        n = self.cfg.swarm.n_robots
         self._written_whole = None
         while self.handed and self.handed[0].release <= t + EPS:
             h = self.handed.popleft()
@@ -403,9 +402,8 @@ class _Simulation:
             alive = np.array([r in self.robots for r in h.receivers.tolist()])
             rows = np.flatnonzero(alive) if not alive.all() else slice(None)
             robots = [self.robots[r] for r in h.receivers[rows].tolist()]
-            take_handed_over(robots, self.tables, h.senders, h.seqs, h.sent_at, h.xy,
-                             h.admits[rows], now)
-            whole = len(robots) == len(h.senders) == n and np.count_nonzero(h.admits) == n * (n - 1)
+            whole = take_handed_over(robots, self.tables, h.senders, h.seqs, h.sent_at, h.xy,
+                                     h.admits[rows], now)
             self._written_whole = h if whole else None
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:

@@ -96,8 +96,9 @@ def test_poses_handed_to_a_swarm_or_relayed_fill_the_tables_as_one_by_one_and_go
         admits = senders[None, :] != np.arange(n)[:, None]
         for robot, row in zip(swarm, admits):
             robot.receiver.handed_over(int(row.sum()), 0)
-        take_handed_over(swarm, tables, senders, seqs, t, xy.view(complex).reshape(-1), admits,
-                         t + 0.005)
+        whole = take_handed_over(swarm, tables, senders, seqs, t, xy.view(complex).reshape(-1),
+                                 admits, t + 0.005)
+        assert whole == (k < 2)  # every table written whole, but with robot 5 silent
         mine = senders != me
         sent = t - rng.uniform(0, 0.01, int(mine.sum()))
         relayed.take_decided(wire.Deliveries(t + 0.005, wire.PoseBatch(senders[mine], seqs[mine], sent,
