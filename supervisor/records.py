@@ -316,9 +316,9 @@ FLUSH_TIMEOUT_S = 60.0  # a healthy recording flushes in well under a second
 # that dies loses at most the last FLUSH_S seconds of the recording; close() writes the rest.
 FLUSH_S = 2.0
 FLUSH_BYTES = 16 << 20
-# One rr.log of 100 points costs ~0.6 ms (rerun converts and batches each call); the same
-# points sent as one column of many samples cost ~10 us a sample (benchmarks/bench_sim_network.py
-# shows the recording's share of a simulated step).
+# rerun converts and batches each rr.log call: at 100 robots the recording's share of a
+# simulated sample (the "recording" row of benchmarks/bench_sim_network.py's breakdown) was
+# 0.6-0.7 ms with an rr.log a sample, 0.3 ms with columns.
 PENDING_SAMPLES = 256
 
 
