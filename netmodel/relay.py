@@ -153,30 +153,35 @@ class Decider:
         rows = np.flatnonzero(self._served & (self.ids % self.slots == slot))
         if not self.bulk:
             return [self._released(int(r), by) for r in self.ids[rows]]
-        got: list[list[tuple[_Lot, np.ndarray]]] = [[] for _ in rows]
-        keep = []
+        # the poses of every lot now due, joined once in send order, and which receiver
+        # admits which; each receiver then takes its columns of that
+        parts, admitted, keep = [], [], []
         for lot, left in self.pending[slot]:
             now_due = left & (lot.release <= by)
             if now_due.any():
                 cols = np.flatnonzero(now_due)
-                sub = lot.admits[np.ix_(rows, cols)]
-                for j in np.flatnonzero(sub.any(axis=1)).tolist():
-                    got[j].append((lot, cols[sub[j]]))
+                parts.append([getattr(lot, f)[cols] for f in _Lot.COLUMNS])
+                admitted.append(lot.admits[np.ix_(rows, cols)])
                 left &= ~now_due
             if left.any():
                 keep.append((lot, left))
         self.pending[slot] = keep
+        if parts:
+            ids, seqs, t, p, release, at = (np.concatenate(c) for c in zip(*parts))
+            admits = np.concatenate(admitted, axis=1)
+        else:
+            ids = seqs = np.zeros(0, np.int64)
+            t = release = at = np.zeros(0)
+            p = np.zeros((0, 2))
+            admits = np.zeros((len(rows), 0), dtype=bool)
+        available = np.maximum(release, at)
+        taken = admits.sum(axis=1)
+        self.counts[rows, 4] -= taken
+        self.counts[rows, 5] += taken
         out = []
         for j, row in enumerate(rows.tolist()):
-            parts = got[j]
-            cols = [tuple(getattr(lot, f)[c] for f in _Lot.COLUMNS) for lot, c in parts]
-            joined = [np.concatenate(c) for c in zip(*cols)] if cols else \
-                [np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 2)),
-                 np.zeros(0), np.zeros(0)]
-            ids, seqs, t, p, release, at = joined
-            self.counts[row, 4] -= len(ids)
-            self.counts[row, 5] += len(ids)
-            out.append((int(self.ids[row]), wire.PoseBatch(ids, seqs, t, p), np.maximum(release, at),
+            m = admits[j]
+            out.append((int(self.ids[row]), wire.PoseBatch(ids[m], seqs[m], t[m], p[m]), available[m],
                         tuple(self.counts[row].tolist())))
         return out
 
