@@ -12,8 +12,7 @@ Four message kinds travel over zenoh:
   it) and the columns ``id`` (int32), ``seq`` (int64), ``t``, ``p`` and ``avail`` (float64,
   ``p`` as x, y pairs), each the little-endian bytes of its array, so a robot decodes its
   neighbours in a few numpy calls; and the relay's own ``counters`` (refusals by reason) to
-  the supervisor. ``encode_poses``/``parse_poses`` are the same columns without ``tick``,
-  ``c`` and ``avail``.
+  the supervisor.
 
 Every parser (``parse_pose``, ``parse_truth``, ``parse_command``) returns the message or the
 :class:`Refusal` that says why it was refused, and never raises on any input: a malformed,
@@ -67,7 +66,7 @@ MAX_BYTES = 1024  # a pose is about 40 bytes
 TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
 MAX_BATCH = 4096  # poses in one relayed message
-BATCH_MAX_BYTES = 64 + MAX_BATCH * 36 + 64  # header, 4 + 8 + 8 + 16 bytes an entry, slack
+DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 44 + 64  # header, 4 + 8 + 8 + 16 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
 
@@ -270,7 +269,7 @@ def decode_command(payload: Any) -> dict[str, Any] | None:
     return None if isinstance(m, Refusal) else m
 
 
-# ---- a slot's poses in one message (netmodel.relay) ----------------------------------------
+# ---- a relay's deliveries to one robot (netmodel.relay) ------------------------------------
 
 @dataclass(frozen=True, slots=True)
 class PoseBatch:
@@ -285,20 +284,10 @@ class PoseBatch:
 _COLUMNS = (("id", "<i4", 1), ("seq", "<i8", 1), ("t", "<f8", 1), ("p", "<f8", 2))
 
 
-def encode_poses(poses: Sequence[Pose]) -> bytes:
-    """One message of ``poses`` (at most MAX_BATCH)."""
-    if len(poses) > MAX_BATCH:
-        raise ValueError(f"{len(poses)} poses in one batch, at most {MAX_BATCH}")
-    cols = {"id": np.array([q.id for q in poses], "<i4"), "seq": np.array([q.seq for q in poses], "<i8"),
-            "t": np.array([q.t for q in poses], "<f8"), "p": np.array([q.p for q in poses], "<f8")}
-    return msgpack.packb({"v": SCHEMA, "n": len(poses), **{k: v.tobytes() for k, v in cols.items()}})
-
-
-def _batch_columns(payload: Any, max_bytes: int = BATCH_MAX_BYTES
-                   ) -> tuple[int, tuple[bytes, ...], dict] | Refusal:
-    """The entry count, raw columns and map of a batch of poses, checked for shape only, or
-    why it is refused."""
-    m = _unpack(payload, max_bytes)
+def _batch_columns(payload: Any) -> tuple[int, tuple[bytes, ...], dict] | Refusal:
+    """The entry count, raw pose columns and map of a message of poses, checked for shape
+    only, or why it is refused."""
+    m = _unpack(payload, DELIVERIES_MAX_BYTES)
     if isinstance(m, Refusal):
         return m
     n = m.get("n")
@@ -312,7 +301,7 @@ def _batch_columns(payload: Any, max_bytes: int = BATCH_MAX_BYTES
 
 
 def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
-    """The entries of the joined columns that pass a pose's checks, the mask of those kept
+    """The entries of the pose columns that pass a pose's checks, the mask of those kept
     (None: all), and the count of those refused by reason."""
     ids, seqs, t, p = (np.frombuffer(raw, dtype) for raw, (_, dtype, _) in zip(cols, _COLUMNS))
     p = p.reshape(-1, 2)
@@ -329,16 +318,6 @@ def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndar
     return PoseBatch(ids[keep], seqs[keep], t[keep], p[keep]), keep, refused
 
 
-def parse_poses(payload: Any, n_robots: int) -> tuple[PoseBatch, dict[Refusal, int]] | Refusal:
-    """The entries of a batch that pass a pose's checks and the count of those refused, by
-    reason; or the refusal of the whole message (module docstring)."""
-    got = _batch_columns(payload)
-    if isinstance(got, Refusal):
-        return got
-    batch, _, refused = _check_entries(list(got[1]), n_robots)
-    return batch, refused
-
-
 @dataclass(frozen=True, slots=True)
 class Deliveries:
     """A deciding relay's message to one robot (``netmodel.relay``): the poses its network
@@ -353,8 +332,8 @@ class Deliveries:
 
 def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
                       available: np.ndarray, counts: Sequence[int]) -> bytes:
-    """One :class:`Deliveries` message (at most MAX_BATCH poses), columns as in a batch of
-    poses plus ``available`` (float64)."""
+    """One :class:`Deliveries` message (at most MAX_BATCH poses): the pose columns and
+    ``available`` (float64)."""
     if len(ids) > MAX_BATCH:
         raise ValueError(f"{len(ids)} poses in one message, at most {MAX_BATCH}")
     cols = {"id": np.asarray(ids, "<i4"), "seq": np.asarray(seqs, "<i8"), "t": np.asarray(t, "<f8"),
@@ -367,7 +346,7 @@ def parse_deliveries(payload: Any, n_robots: int) -> tuple[Deliveries, dict[Refu
     """The entries of a :class:`Deliveries` message that pass a pose's checks (and a finite
     ``available``) and the count of those refused, by reason; or the refusal of the whole
     message (its shape, a non-finite ``tick``, counts that are not six non-negative ints)."""
-    got = _batch_columns(payload, BATCH_MAX_BYTES + MAX_BATCH * 8)
+    got = _batch_columns(payload)
     if isinstance(got, Refusal):
         return got
     n, cols, m = got

@@ -360,41 +360,59 @@ def test_command_round_trip_and_validation():
     assert decode_command(encode_pose(1, 1, 1.0, (0.0, 0.0))) is None
 
 
-# ---- a slot's poses in one message (netmodel.relay) ---------------------------------------
+# ---- a relay's deliveries to one robot (netmodel.relay) -----------------------------------
 
-from swarm_emulator.netmodel.wire import encode_poses, parse_poses  # noqa: E402
+from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries  # noqa: E402
+
+COUNTS = (3, 2, 1, 0, 4, 7)
 
 
-def test_a_batch_of_poses_round_trips_and_drops_only_the_bad_entries():
+def deliveries(poses, available=None) -> bytes:
+    """``poses`` as a relay's message, each available at 1.0 unless ``available`` says."""
+    ids, seqs, t = (np.array([getattr(q, f) for q in poses], dtype) for f, dtype in
+                    (("id", np.int64), ("seq", np.int64), ("t", float)))
+    p = np.array([q.p for q in poses], float).reshape(-1, 2)
+    return encode_deliveries(7.5, ids, seqs, t, p, np.ones(len(poses)) if available is None else available,
+                             COUNTS)
+
+
+def parsed(payload):
+    """parse_deliveries as (poses, refused), or the whole message's refusal."""
+    got = parse_deliveries(payload, N)
+    return got if isinstance(got, Refusal) else (got[0].poses, got[1])
+
+
+def test_a_relays_message_round_trips_and_drops_only_the_bad_entries():
     good = [Pose(1, 5, 2.0, (0.25, 0.5)), Pose(4, 6, 2.001, (1.0, 0.0))]
-    batch, refused = parse_poses(encode_poses(good), N)
-    assert refused == {}
-    assert batch.ids.tolist() == [1, 4] and batch.seqs.tolist() == [5, 6]
-    assert batch.t.tolist() == [2.0, 2.001] and batch.p.tolist() == [[0.25, 0.5], [1.0, 0.0]]
+    msg, refused = parse_deliveries(deliveries(good, np.array([2.5, 2.6])), N)
+    assert refused == {} and (msg.tick, msg.counts) == (7.5, COUNTS)
+    assert msg.poses.ids.tolist() == [1, 4] and msg.poses.seqs.tolist() == [5, 6]
+    assert msg.poses.t.tolist() == [2.0, 2.001] and msg.poses.p.tolist() == [[0.25, 0.5], [1.0, 0.0]]
+    assert msg.available.tolist() == [2.5, 2.6]
     bad = [Pose(N, 1, 2.0, (0.5, 0.5)), Pose(2, -1, 2.0, (0.5, 0.5)), Pose(3, 1, math.nan, (0.5, 0.5)),
            Pose(5, 1, 2.0, (0.5, math.inf)), Pose(6, 1, 2.0, (1.0 + 2 * Q_MARGIN, 0.5))]
-    batch, refused = parse_poses(encode_poses(good + bad), N)
+    batch, refused = parsed(deliveries(good + bad))
     assert batch.ids.tolist() == [1, 4]
     assert refused == {Refusal.FOREIGN_ID: 1, Refusal.MALFORMED: 3, Refusal.OUTSIDE_Q: 1}
 
 
-def test_a_batch_of_the_wrong_shape_is_refused_whole():
-    cols = msgpack.unpackb(encode_poses([Pose(1, 5, 2.0, (0.25, 0.5))]))
+def test_a_relays_message_of_the_wrong_shape_is_refused_whole():
+    cols = msgpack.unpackb(deliveries([Pose(1, 5, 2.0, (0.25, 0.5))]))
     for change in ({"n": 2}, {"n": -1}, {"n": True}, {"id": b"\x00"}, {"p": "text"}, {"t": None}):
-        assert parse_poses(msgpack.packb({**cols, **change}), N) == Refusal.MALFORMED, change
-    assert parse_poses(msgpack.packb({**cols, "v": 2}), N) == Refusal.VERSION
-    assert parse_poses(b"x" * 200_000, N) == Refusal.OVERSIZE
+        assert parsed(msgpack.packb({**cols, **change})) == Refusal.MALFORMED, change
+    assert parsed(msgpack.packb({**cols, "v": 2})) == Refusal.VERSION
+    assert parsed(b"x" * 200_000) == Refusal.OVERSIZE
     with pytest.raises(ValueError, match="at most"):
-        encode_poses([Pose(1, 1, 0.0, (0.5, 0.5))] * 5000)
+        deliveries([Pose(1, 1, 0.0, (0.5, 0.5))] * 5000)
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.one_of(st.binary(max_size=600), messages.map(msgpack.packb),
-                 st.dictionaries(st.sampled_from(["v", "n", "id", "seq", "t", "p"]),
+                 st.dictionaries(st.sampled_from(["v", "n", "id", "seq", "t", "p", "tick", "c", "avail"]),
                                  st.one_of(st.integers(-2, 3), st.binary(max_size=40)),
-                                 max_size=6).map(msgpack.packb)))
-def test_parse_poses_never_raises(payload):
-    got = parse_poses(payload, N)
+                                 max_size=9).map(msgpack.packb)))
+def test_parse_deliveries_never_raises(payload):
+    got = parsed(payload)
     if isinstance(got, Refusal):
         return
     batch, refused = got  # what is kept is trustworthy, what is refused is counted by reason
@@ -408,9 +426,9 @@ def test_parse_poses_never_raises(payload):
 @given(st.lists(st.tuples(st.integers(-3, N + 3), st.integers(-2, 2**40),
                           st.floats(allow_nan=True, allow_infinity=True),
                           st.floats(-0.1, 1.1), st.floats(-0.1, 1.1)), max_size=30))
-def test_a_batch_keeps_exactly_the_entries_parse_pose_accepts(entries):
+def test_a_relays_message_keeps_exactly_the_entries_parse_pose_accepts(entries):
     poses = [Pose(i, s, t, (x, y)) for i, s, t, x, y in entries]
-    batch, refused = parse_poses(encode_poses(poses), N)
+    batch, refused = parsed(deliveries(poses))
     one_by_one = [parse_pose(msgpack.packb({"v": SCHEMA, "id": q.id, "seq": q.seq, "t": q.t,
                                             "p": list(q.p)}), N) for q in poses]
     kept = [q for q in one_by_one if not isinstance(q, Refusal)]
@@ -427,26 +445,24 @@ def test_a_batch_keeps_exactly_the_entries_parse_pose_accepts(entries):
 @given(st.lists(st.tuples(st.integers(-1, N), st.integers(-1, 9), st.floats(-1, 1), st.floats(-0.1, 1.1),
                           st.one_of(st.floats(0, 2), st.just(math.inf), st.just(math.nan))), max_size=6))
 def test_a_relays_deliveries_keep_the_entries_a_pose_would_pass_with_a_finite_availability(entries):
-    from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries
-
-    cols = list(zip(*entries)) or [(), (), (), (), ()]
-    ids, seqs, t, x, avail = (np.array(c, dtype) for c, dtype in zip(cols, (int, int, float, float, float)))
-    p = np.stack([x, np.full(len(x), 0.5)], axis=1)
-    msg, refused = parse_deliveries(encode_deliveries(7.5, ids, seqs, t, p, avail, (3, 2, 1, 0, 4, 7)), N)
-    alone = parse_poses(encode_poses([Pose(*e[:3], (e[3], 0.5)) for e in entries]), N)
-    kept = [e for e in entries if not isinstance(parse_pose(encode_pose(e[0], e[1], e[2], (e[3], 0.5)), N), Refusal)
-            and math.isfinite(e[4])]
-    assert (msg.tick, msg.counts) == (7.5, (3, 2, 1, 0, 4, 7))
+    poses = [Pose(*e[:3], (e[3], 0.5)) for e in entries]
+    msg, refused = parse_deliveries(deliveries(poses, np.array([e[4] for e in entries], float)), N)
+    alone = [parse_pose(encode_pose(q.id, q.seq, q.t, q.p), N) for q in poses]
+    kept = [e for e, q in zip(entries, alone) if not isinstance(q, Refusal) and math.isfinite(e[4])]
+    assert (msg.tick, msg.counts) == (7.5, COUNTS)
     assert msg.poses.ids.tolist() == [e[0] for e in kept] and msg.available.tolist() == [e[4] for e in kept]
-    assert sum(refused.values()) == len(entries) - len(kept)
-    assert refused.get(Refusal.MALFORMED, 0) >= alone[1].get(Refusal.MALFORMED, 0)
+    # each refused as a pose would be, and a pose that passes with no finite availability malformed
+    reasons = {}
+    for e, q in zip(entries, alone):
+        reason = q if isinstance(q, Refusal) else None if math.isfinite(e[4]) else Refusal.MALFORMED
+        if reason is not None:
+            reasons[reason] = reasons.get(reason, 0) + 1
+    assert refused == reasons
 
 
 @pytest.mark.parametrize("change", [{"tick": math.nan}, {"tick": "now"}, {"c": [1, 2, 3]}, {"c": [1, 2, 3, 4, -5, 0]},
                                     {"c": [True, 0, 0, 0, 0, 0]}, {"avail": b"\x00" * 3}])
 def test_a_relays_message_with_a_bad_header_is_refused_whole(change):
-    from swarm_emulator.netmodel.wire import encode_deliveries, parse_deliveries
-
     good = msgpack.unpackb(encode_deliveries(1.0, np.array([1]), np.array([2]), np.array([1.0]),
                                              np.array([[0.5, 0.5]]), np.array([1.0]), (1, 0, 0, 0, 0, 1)))
     assert not isinstance(parse_deliveries(msgpack.packb(good), N), Refusal)
