@@ -104,7 +104,7 @@ def relay(n: int, slots: int, endpoint: str, start: float, seconds: float) -> No
 
     threading.Thread(target=window, daemon=True).start()
     with zenoh.open(session.config("client", connect=[endpoint])) as z:
-        Relay(Decider(range(n), n, 0, NetworkConfig(), slots), KEYS, z, 0, PERIOD, slots,
+        Relay(Decider(range(n), n, 0, NetworkConfig(), slots), KEYS, z, 0, PERIOD,
               stop).loop(math.inf, math.inf)
     print(json.dumps({"cpu": (cpu[1] - cpu[0]) / seconds}))
 

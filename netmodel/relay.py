@@ -75,7 +75,7 @@ def main(net: NetworkConfig, n_robots: int, seed: int, rate_hz: float, slots: in
     serves = range(share[0], n_robots, share[1])
     with z:
         return Relay(Decider(serves, n_robots, seed, net, slots), session.Keys(run), z, share[0],
-                     1.0 / rate_hz, slots, stop).loop(watchdog_s, startup_timeout_s)
+                     1.0 / rate_hz, stop).loop(watchdog_s, startup_timeout_s)
 
 
 class Decider:
@@ -220,10 +220,10 @@ class Relay:
     robot per tick, refusals reported, heartbeat watched."""
 
     def __init__(self, decider: Decider, keys: session.Keys, z: zenoh.Session, k: int,
-                 period: float, slots: int, stop: threading.Event):
+                 period: float, stop: threading.Event):
         self.decider, self.keys, self.z, self.k, self.stop = decider, keys, z, k, stop
-        self.period, self.slots = period, slots
-        self.lead = period / slots / 2  # the last message goes this long before its robot's tick
+        self.period, self.slots = period, decider.slots
+        self.lead = period / self.slots / 2  # the last message goes this long before its robot's tick
         self.early = period / 2  # and the first this long (see the module docstring)
         self.inbox: list[tuple[float, bytes, str]] = []
         self.counts: dict[str, int] = {}

@@ -148,7 +148,7 @@ def test_a_relay_puts_each_robot_of_a_slot_its_deliveries_once_a_tick():
 
     keys, put = session.Keys("t"), []
     cfg = C.load(None, ["swarm.n_robots=6"])
-    relay = Relay(Decider([1, 3, 5], 6, 0, cfg.network, slots=2), keys, None, 1, 0.1, 2, threading.Event())
+    relay = Relay(Decider([1, 3, 5], 6, 0, cfg.network, slots=2), keys, None, 1, 0.1, threading.Event())
     for at, pose in ((9.9, wire.Pose(1, 4, 9.9, (0.1, 0.1))), (9.95, wire.Pose(5, 4, 9.95, (0.5, 0.5))),
                      (10.0, wire.Pose(1, 5, 10.0, (0.2, 0.2))), (10.0, wire.Pose(2, 5, 10.0, (0.3, 0.3)))):
         relay.inbox.append((at, wire.encode_pose(pose.id, pose.seq, pose.t, pose.p), keys.pose(pose.id)))
