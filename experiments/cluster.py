@@ -283,8 +283,6 @@ def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: st
             row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=_refs(worker))
         except KeyboardInterrupt:  # stop was set: the task is dropped, its processes ended
             if worker.status.name not in ("running", "paused"):  # the worker is retiring
-                import distributed
-
                 raise distributed.Reschedule() from None  # the cell goes to another worker
             raise CellFailed(f"{cell.name}: cancelled on {socket.gethostname()}") from None
         except CellFailed as exc:

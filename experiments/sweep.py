@@ -242,10 +242,6 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
                                          jobs or default_jobs(backend, largest_swarm(sweep)))
     try:
         for row in finishing:
-            # one row per cell whatever happens: a cluster returns a retried task's row once,
-            # and this holds even if it did not
-            if (row["cell"], row["seed"]) in done:
-                continue
             done[(row["cell"], row["seed"])] = row
             writer.row(**_texts(row))
             if progress:
