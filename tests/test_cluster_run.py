@@ -211,9 +211,10 @@ def test_without_distributed_run_cluster_says_how_to_install_it(monkeypatch, tmp
 
 
 @pytest.mark.parametrize("args, named", [(["--cluster", "8786"], "--cluster '8786'"),
-                                         (["--cluster", "tcp://h:1", "--connect", "tcp/h:7447"], "--connect"),
-                                         (["--cluster", "tcp://h:1", "--routers", "2"], "--routers"),
-                                         (["--cluster", "tcp://h:1", "--secure"], "--secure")])
+                                         (["--cluster", "tcp://h:1", "--connect", "tcp/h:7447"],
+                                          "--cluster with --connect:"),
+                                         (["--cluster", "tcp://h:1", "--routers", "2"], "--cluster with --routers:"),
+                                         (["--cluster", "tcp://h:1", "--secure"], "--cluster with --secure:")])
 def test_run_cluster_refuses_what_it_cannot_do_in_one_line_naming_it(args, named, tmp_path, capsys):
     pytest.importorskip("distributed")
     assert cli.main(["run", *args, "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT
