@@ -1,7 +1,7 @@
 """A simulator sweep on a two-worker Dask LocalCluster against the same sweep with ``--jobs 2``,
 timed in the same session, rounds alternating, for docs/benchmarks.md.
 
-    python benchmarks/bench_cluster_sweep.py --rounds 3     # ~2 min here
+    python benchmarks/bench_cluster_sweep.py --rounds 3     # ~3 min (docs/benchmarks.md, 2026-12-16)
 
 The sweep: figure 5 (10 robots, 40 s simulated), loss {0, 0.3} x range {0.4, 1.0} x 4 seeds,
 16 runs. The cluster (two worker processes of one thread, as ``tests/test_cluster_sweep.py``
@@ -38,7 +38,7 @@ def timed(plan: S.Sweep, out: Path, **kw) -> float:
 def forget_references(dask_worker) -> None:
     """The worker's cache of reference runs, which outlives a sweep: each round computes its
     references afresh, as the local sweep does into its new directory."""
-    shutil.rmtree(Path(dask_worker.local_directory) / "swarm-refs", ignore_errors=True)
+    shutil.rmtree(cluster._refs(dask_worker), ignore_errors=True)
 
 
 def main() -> int:

@@ -54,7 +54,7 @@ def started(client, since: int = 0) -> list[dict]:
 
 def cache(dask_worker) -> Path:
     """A worker's cache of reference runs."""
-    return Path(dask_worker.local_directory) / "swarm-refs"
+    return cluster._refs(dask_worker)
 
 
 def cell_of(event: dict) -> str:
