@@ -9,8 +9,9 @@ per-pose parts are those measured on an idle machine of this project's kind
 
 * direct: 2.4 ms + 20 us per pose received (10 robots, full topology: 2.9 % of a core at 10 Hz;
   50: 3.5 %);
-* relayed: 0.95 ms + 1 us per pose delivered (30 robots: 1.1 %; 100 at range 0.3: 0.9 %; 100
-  on the full topology: 1.0 %);
+* relayed: 0.95 ms + 1 us per pose delivered (measured: 30 robots 1.1 %; 100 at range 0.3
+  1.0 %; 100 on the full topology 1.2 %: ``python benchmarks/bench_scale.py --sizes 10,30,100
+  --ranges full,0.3 --extra 200@0.2 --duration 20``, docs/benchmarks.md, 2026-12-16, late);
 
 scaled by this machine's speed against that one's on a stated reference (one robot's Voronoi
 step, :data:`REFERENCE_STEP_US` there, timed here in ~40 ms; machines of this kind differ 2-3x
@@ -39,8 +40,9 @@ from swarm_emulator.agent.density import Grid, Uniform, density_from_config
 REFERENCE_STEP_US = 60.0
 DIRECT_TICK_S, DIRECT_POSE_S = 2.4e-3, 20e-6
 RELAYED_TICK_S, RELAYED_POSE_S = 0.95e-3, 1.0e-6
-# of the cores: 100 relayed robots at range 0.3 asked ~0.9 and ran ok; 200 at range 0.2 asked
-# ~1.4 (their share of 2 cores with the supervisor's, relay's and router's ~0.45) and were degraded
+# of the cores: 100 relayed robots at range 0.3 were estimated at 1.1 cores and ran ok; 200 at
+# range 0.2 at 2.2 and were degraded (the same bench_scale.py run; the supervisor, relay and
+# router took ~0.45 of a core besides)
 ROBOT_SHARE = 0.6
 
 
