@@ -338,10 +338,9 @@ class Hosts:
     handles on ``children`` and ``robots``, the lists ``runner.watch`` follows), their exits,
     the workers lost."""
 
-    def __init__(self, client, address: str, shares: list[Share], run_dir: Path, queue,
-                 children: list[Child]):
+    def __init__(self, client, address: str, shares: list[Share], run_dir: Path, queue):
         self.client, self.address, self.shares, self.run_dir, self.queue = client, address, shares, run_dir, queue
-        self.children = children  # the local ones and the remote ones reported so far
+        self.children: list[Child] = []  # the local ones and the remote ones reported so far
         self.robots: list[Child] = []
         self.up: dict[int, dict] = {}  # host k -> its "up" report
         self.by_name: dict[str, Child] = {}  # every remote process reported, a lost worker's too
@@ -542,14 +541,12 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
     names = f"swarm-run-{run_id}"
     beat = _Beat(distributed.Variable(f"{names}-word", client=client))
     queue = distributed.Queue(f"{names}-reports", client=client)
-    local: list[Child] = []
-    hosts = Hosts(client, address, shares, run_dir, queue, children=[])
+    hosts = Hosts(client, address, shares, run_dir, queue)
     try:
         # the hub listens where this host reaches the workers from (loopback for a local cluster)
         from distributed.utils import get_ip
 
         hub = runner.start_local_router(run_dir, host=get_ip(host_of(shares[0].worker)))
-        local.append(hub)
         hosts.children.append(hub)
         hosts.record()
         beat.start()
@@ -562,7 +559,6 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
         supervisor = runner._spawn("supervisor", runner._swarm(
             "supervisor", "--run", run_id, "--connect", hub.endpoint, "--config", str(run_dir / "config.toml"),
             "--out", str(run_dir), "--launched-at", repr(launched_at)), run_dir / "logs" / "supervisor.log")
-        local.append(supervisor)
         hosts.children.append(supervisor)
         hosts.record()
 
@@ -590,17 +586,17 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
         runner.watch(cfg, supervisor, hosts.children, hosts.robots, run_dir, started, stop, progress, None,
                      check=hosts.check)
     finally:
-        _teardown(beat, hosts, local, run_dir)
+        _teardown(beat, hosts, run_dir)
 
 
-def _teardown(beat: _Beat, hosts: Hosts, local: list[Child], run_dir: Path) -> None:
+def _teardown(beat: _Beat, hosts: Hosts, run_dir: Path) -> None:
     """Tell the hosts to stop and end the supervisor meanwhile; wait for the hosts (their
     processes can still say goodbye through the hub), then end the hub; the records last."""
     try:
         beat.say(stop=True)
     except Exception:  # noqa: BLE001 - the hosts end by the silence rule instead
         pass
-    runner.stop_all([c for c in local if c.name == "supervisor"])
+    runner.stop_all([c for c in hosts.children if c.name == "supervisor"])
     if hosts.futures:
         hosts.collect(TEARDOWN_S)
     beat.close()
@@ -608,7 +604,7 @@ def _teardown(beat: _Beat, hosts: Hosts, local: list[Child], run_dir: Path) -> N
         hosts.queue.close()
     except Exception:  # noqa: BLE001 - a scheduler gone took it along
         pass
-    runner.stop_run(local, None)
+    runner.stop_run(hosts.children, None)  # the local ones: the hosts end theirs
     hosts.record()
     if (run_dir / "summary.json").exists():
         summary = read_summary(run_dir)
