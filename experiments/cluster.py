@@ -64,7 +64,6 @@ from pathlib import Path
 from swarm_emulator.experiments import config as config_mod
 from swarm_emulator.experiments import sweep as sweep_mod
 from swarm_emulator.experiments.sweep import CellFailed, SweepError
-from swarm_emulator.supervisor.records import write_json
 
 ROBOTS = "robots"  # the worker resource emulated cells take, n_robots + 2 each
 TOPIC = "swarm-sweep"  # the tasks' "started" events, for the progress bar's running count
@@ -247,20 +246,6 @@ def reference_task(cfg: config_mod.Config) -> dict:
     return sweep_mod._reference(cfg, _refs(distributed.get_worker()))
 
 
-def _cache_reference(refs: Path, cfg: config_mod.Config, summary: dict) -> None:
-    """Put a reference computed elsewhere into this worker's cache, where run_config looks."""
-    path = refs / sweep_mod.reference_name(sweep_mod.reference_config(cfg))
-    if (path / "summary.json").exists():
-        return
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.mkdir(parents=True)
-    write_json(tmp / "summary.json", summary)
-    try:
-        os.replace(tmp, path)
-    except OSError:  # another cell of this worker put it there first
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: str,
              keep_remote: str | None, where: str | None, reference: dict | None = None) -> dict:
     """On a worker: run one cell in a scratch directory and return ``{"row", "archive"}``
@@ -271,8 +256,6 @@ def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: st
     key = worker.get_current_task()
     worker.log_event(TOPIC, {"sweep": tag, "key": key, "worker": worker.address})
     base = Path(worker.local_directory)
-    if reference is not None:
-        _cache_reference(_refs(worker), cfg, reference)
     scratch = Path(tempfile.mkdtemp(prefix=f"swarm-{cell.name}-", dir=base))
     stop, finished = threading.Event(), threading.Event()
     if backend == "emulator":
@@ -280,7 +263,8 @@ def run_task(cfg: config_mod.Config, cell: sweep_mod.Cell, backend: str, tag: st
                          name=f"watch {cell.name}").start()
     try:
         try:
-            row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=_refs(worker))
+            row = sweep_mod.run_config(cfg, cell, scratch, backend, stop, refs=_refs(worker),
+                                       H_ref=None if reference is None else reference["H_final"])
         except KeyboardInterrupt:  # stop was set: the task is dropped, its processes ended
             if worker.status.name not in ("running", "paused"):  # the worker is retiring
                 raise distributed.Reschedule() from None  # the cell goes to another worker

@@ -289,10 +289,12 @@ def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
 
 
 def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
-               stop: threading.Event | None = None, refs: Path | None = None) -> dict:
+               stop: threading.Event | None = None, refs: Path | None = None,
+               H_ref: float | None = None) -> dict:
     """:func:`run_cell` given the cell's resolved config (what a cluster's worker receives: it
     may not have the sweep's files), its run in ``out/runs``, its references cached in
-    ``refs`` (default ``out/refs``)."""
+    ``refs`` (default ``out/refs``); ``H_ref``: the cell's, when it was computed elsewhere (a
+    cluster's reference task)."""
     run_dir = out / "runs" / cell.name
     run_dir.mkdir(parents=True)
     if backend == "sim":
@@ -304,7 +306,8 @@ def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
             raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
     refs = out / "refs" if refs is None else refs
     # on an ideal full network a simulated run is its own full-knowledge reference
-    H_ref = _reference(cfg, refs)["H_final"] if needs_reference(cfg, backend) else summary["H_final"]
+    if H_ref is None:
+        H_ref = _reference(cfg, refs)["H_final"] if needs_reference(cfg, backend) else summary["H_final"]
     alive = len(summary["alive"])
     if alive == cfg.swarm.n_robots and not cfg.failures:
         H_opt_n = H_ref
