@@ -140,11 +140,21 @@ def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_proc
     runner, outcome = _in_background(cfg, run_dir, dask_cluster.scheduler_address, stop)
     try:
         wait_for(run_started(run_dir), 60, "the run's first samples")
-        victim = json.loads((run_dir / "pids.json").read_text())["robot 1"]["worker"]
+        listed = json.loads((run_dir / "pids.json").read_text())
+        victim = listed["robot 1"]["worker"]
+        killed = time.time()
         os.kill(worker_pids(dask_cluster.scheduler_address)[victim], signal.SIGKILL)
         # robots 1 and 3 ran there: lost as robots that died unasked; 0 and 2 go on
         wait_for(lambda: {e["robot"] for e in read_events(run_dir / "events.jsonl")
                           if e["event"] == "robot_lost"} == {1, 3}, 20, "robots 1 and 3 lost")
+        # and its processes end (their pipes to the worker close)
+        theirs = [p["pid"] for p in listed.values() if isinstance(p, dict) and p["worker"] == victim]
+        wait_for(lambda: all(ended(p) for p in theirs), 20, "the lost worker's processes to end")
+        gone = time.time() - killed
+        events = read_events(run_dir / "events.jsonl")
+        t0 = next(e["t0_unix"] for e in events if e["event"] == "run_start")
+        print(f"worker killed: robots lost {[round(1e3 * (t0 + e['t'] - killed)) for e in events if e['event'] == 'robot_lost']} "
+              f"ms after the kill; its {len(theirs)} processes gone within {gone:.2f} s")
     finally:
         stop.set()  # as Ctrl-C does, at once: the client may not have seen the worker go yet
         stopping = time.monotonic()
@@ -198,7 +208,10 @@ def test_a_client_killed_leaves_no_process_on_the_workers(dask_cluster, tmp_path
     assert {name for name in pids if name.startswith("robot")} == {"robot 0", "robot 1"}
     # the hosts hear no beat and end theirs within run.watchdog_s; the hub sees its pipe close
     # and the supervisor gives up on it
+    killed = time.time()
     wait_for(lambda: all(ended(p) for p in pids.values()), 30, f"every process of {pids} to end")
+    print(f"client killed: all {len(pids)} recorded processes gone within {time.time() - killed:.2f} s "
+          f"(watchdog 2 s)")
 
 
 def test_without_distributed_run_cluster_says_how_to_install_it(monkeypatch, tmp_path, capsys):
