@@ -460,14 +460,16 @@ class Hosts:
                     except Exception as exc:  # noqa: BLE001 - named, and the others still come back
                         print(f"swarm run: worker {self.shares[k].worker}: its host task failed "
                               f"({type(exc).__name__}: {exc})", file=sys.stderr)
-            try:
-                gone = self._gone()  # lost while the run ended, or just before it noticed
-            except RunError as exc:
-                why = str(exc)
-                break
-            for share in gone:
-                self._lose(share, ending=True)
-                pending.pop(share.index, None)
+            if time.monotonic() - self._asked >= MEMBERS_S:  # the scheduler, as check() asks it
+                self._asked = time.monotonic()
+                try:
+                    gone = self._gone()  # lost while the run ended, or just before it noticed
+                except RunError as exc:
+                    why = str(exc)
+                    break
+                for share in gone:
+                    self._lose(share, ending=True)
+                    pending.pop(share.index, None)
             time.sleep(PUMP_S)
         for k in pending:
             print(f"swarm run: worker {self.shares[k].worker} did not report its processes ended ({why}); "
