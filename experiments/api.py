@@ -127,8 +127,6 @@ def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | N
         raise ValueError(f"backend {backend!r}: expected one of {', '.join(sweep_mod.BACKENDS)}")
     if jobs is not None and jobs < 1:
         raise ValueError(f"jobs = {jobs}: must be >= 1")
-    if client is not None and jobs is not None:
-        raise ValueError("jobs: not with client (the workers' threads and resources decide)")
     if isinstance(spec, dict):
         plan = sweep_mod.from_dict(spec)
     elif isinstance(spec, (str, Path)):

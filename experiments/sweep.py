@@ -217,6 +217,8 @@ def run_sweep(sweep: Sweep, out: Path, backend: str = "sim", jobs: int | None = 
         raise SweepError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
     if keep_remote is not None and client is None:
         raise SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
+    if jobs is not None and client is not None:
+        raise SweepError("--jobs: not with --cluster (the workers' threads and resources decide)")
     out = Path(out)
     results = out / "results.csv"
     if out.exists() and any(out.iterdir()) and not resume:

@@ -274,6 +274,15 @@ def test_bad_cluster_arguments_are_one_line(tmp_path, capsys, argv, message):
     assert not (tmp_path / "o").exists()
 
 
+def test_the_sweep_itself_refuses_jobs_with_a_cluster(tmp_path):
+    # not only the CLI: api.sweep and run_sweep, which would otherwise drop jobs unsaid
+    spec = {"base": "fig5_min_variance", "seeds": [0], "grid": {"network.loss": [0.0]}}
+    with pytest.raises(S.SweepError, match="^--jobs: not with --cluster"):
+        api.sweep(spec, out=tmp_path / "a", jobs=2, client="tcp://127.0.0.1:1")
+    with pytest.raises(S.SweepError, match="^--jobs: not with --cluster"):
+        S.run_sweep(S.from_dict(spec), tmp_path / "b", jobs=2, client="tcp://127.0.0.1:1")
+
+
 def test_a_scheduler_that_does_not_answer_is_one_line(monkeypatch):
     from swarm_emulator.netmodel import session
 
