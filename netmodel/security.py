@@ -294,17 +294,15 @@ def read_tls_files(secret_dir: Path) -> TlsFiles:
     files = TlsFiles(*(secret_dir / name for name in (CA_CERT, ROUTER_CERT, ROUTER_KEY)))
     certs = {}
     for path in (files.ca, files.cert):
+        text = _private_text(path).encode()
         try:
-            certs[path] = x509.load_pem_x509_certificate(_private_text(path).encode())
-        except ValueError as exc:
-            if isinstance(exc, SecurityError):
-                raise
+            certs[path] = x509.load_pem_x509_certificate(text)
+        except ValueError:
             raise SecurityError(f"{path}: not a PEM certificate") from None
+    text = _private_text(files.key).encode()
     try:
-        key = serialization.load_pem_private_key(_private_text(files.key).encode(), password=None)
-    except (ValueError, TypeError) as exc:
-        if isinstance(exc, SecurityError):
-            raise
+        key = serialization.load_pem_private_key(text, password=None)
+    except (ValueError, TypeError):
         raise SecurityError(f"{files.key}: not an unencrypted PEM private key") from None
     try:
         certs[files.cert].verify_directly_issued_by(certs[files.ca])
