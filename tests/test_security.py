@@ -137,6 +137,19 @@ def test_secrets_are_private_and_one_user_per_file(tmp_path):
     os.replace(other / "ca.pem", d / "ca.pem")  # another run's CA beside this run's certificate
     with pytest.raises(security.SecurityError, match=f"{d / 'router.pem'}: not signed by {d / 'ca.pem'}"):
         security.read_tls_files(d)
+    # each file named with what is wrong with it: unreadable by its mode, not PEM, not a key
+    (d / "ca.pem").chmod(0o644)
+    with pytest.raises(security.SecurityError, match=rf"{d / 'ca.pem'}: readable by others \(mode 0644\)"):
+        security.read_tls_files(d)
+    (d / "ca.pem").chmod(0o600)
+    key = (d / "router.key").read_text()
+    (d / "router.key").write_text((d / "router.pem").read_text())
+    with pytest.raises(security.SecurityError, match=f"{d / 'router.key'}: not an unencrypted PEM private key"):
+        security.read_tls_files(d)
+    (d / "router.key").write_text(key)
+    (d / "ca.pem").write_text("not a certificate")
+    with pytest.raises(security.SecurityError, match=f"{d / 'ca.pem'}: not a PEM certificate"):
+        security.read_tls_files(d)
     table = dict(line.split(":", 1) for line in (d / security.PASSWORDS).read_text().splitlines())
     creds = [security.read_credentials(security.cred_path(d, u)) for u in users]
     assert {c.user: c.password for c in creds} == table
