@@ -98,6 +98,9 @@ class Decider:
                  slots: int = 1):
         self.n, self.slots = n_robots, slots
         self.ids = np.array(sorted(serves), dtype=np.int64)
+        # the slots that hold a robot served here (with K relays, about slots / K of them when
+        # K divides it): the only ones to keep lots for and wake up for
+        self.active = sorted(set((self.ids % slots).tolist())) or [0]
         probe = Receiver(0, max(1, n_robots), seed, net)
         self.bulk = probe.deterministic
         self.latency = probe.fixed_delay
@@ -143,8 +146,8 @@ class Decider:
         full = np.zeros((len(self.ids), len(ids)), dtype=bool)
         full[rows] = admits
         lot = _Lot(ids, seqs, t, p, t + self.latency, at, full)
-        for pending in self.pending:
-            pending.append((lot, np.ones(len(ids), dtype=bool)))
+        for s in self.active:
+            self.pending[s].append((lot, np.ones(len(ids), dtype=bool)))
 
     def due(self, slot: int, by: float) -> list[tuple[int, wire.PoseBatch, np.ndarray, tuple]]:
         """For each served receiver of phase slot ``slot``: its id, the poses its model
@@ -250,7 +253,7 @@ class Relay:
 
         try:
             while not self.stop.is_set():
-                s = min(range(self.slots), key=when)
+                s = min(self.decider.active, key=when)
                 left = when(s) - time.time()
                 if left > 0:
                     time.sleep(min(left, WATCH_EVERY_S))
