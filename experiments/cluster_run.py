@@ -58,12 +58,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 import subprocess
 import sys
 import threading
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -218,10 +216,7 @@ def host(job: HostJob) -> dict:
                                            host=host_of(worker.address))
         children.append(router)
         if job.relay:
-            children.append(runner._spawn(
-                f"relay {k}", runner._swarm("relay", "--run", job.run_id, "--connect", router.endpoint,
-                                            "--config", str(conf), "--share", f"{k}/{job.share.of}"),
-                logs / f"relay-{k}.log"))
+            children.append(runner.start_relay(k, job.share.of, job.run_id, router.endpoint, conf, logs))
         if server is not None:
             server.wait_up()
         reports.put("up", router=router.endpoint, logs=str(logs), pids=_pids(children))
@@ -517,11 +512,7 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
     RunError and KeyboardInterrupt as ``runner.run`` does; in every case every process of the
     run, here and on the workers, is ended (or told to end) before it returns or raises."""
     distributed = cluster.require()
-    cfg, relay = runner.transport(cfg, relay)
-    run_dir = Path(run_dir)
-    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    config_mod.save(cfg, run_dir / "config.toml")
-    run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
+    cfg, relay, run_dir, run_id = runner.prepare(cfg, run_dir, run_id, relay)
     started, launched_at = time.monotonic(), time.time()
     client = _connect(distributed, address, cfg.run.connect_timeout_s)
     try:
@@ -558,9 +549,7 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
         hosts.futures = [client.submit(host, dataclasses.replace(job, share=s), key=f"{names}-host-{s.index}",
                                        workers=[s.worker], allow_other_workers=False, pure=False, retries=0)
                          for s in shares]
-        supervisor = runner._spawn("supervisor", runner._swarm(
-            "supervisor", "--run", run_id, "--connect", hub.endpoint, "--config", str(run_dir / "config.toml"),
-            "--out", str(run_dir), "--launched-at", repr(launched_at)), run_dir / "logs" / "supervisor.log")
+        supervisor = runner.start_supervisor(run_dir, run_id, hub.endpoint, launched_at)
         hosts.children.append(supervisor)
         hosts.record()
 

@@ -34,7 +34,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -227,12 +227,7 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     started here are ended before it returns or raises."""
     if secure and connect is not None:
         raise ValueError("a secure run starts its own routers: no connect")
-    cfg, relay = transport(cfg, relay)
-    run_dir = Path(run_dir)
-    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
-    config_mod.save(cfg, run_dir / "config.toml")
-    # the key space refuses '/', '*', '$', '?', '#': keep the directory's name readable but safe
-    run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
+    cfg, relay, run_dir, run_id = prepare(cfg, run_dir, run_id, relay)
     secret_dir = run_dir / "secrets" if secure else None
     if secret_dir is not None:
         security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots, relays=routers)
@@ -260,16 +255,10 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         endpoint = endpoints[0]
         conf = str(run_dir / "config.toml")
         for k, ep in enumerate(endpoints if relay else []):
-            children.append(_spawn(f"relay {k}", _swarm("relay", "--run", run_id, "--connect", ep,
-                                                         "--config", conf, "--share", f"{k}/{len(endpoints)}",
-                                                         *login(security.relay_user(k))),
-                                   run_dir / "logs" / f"relay-{k}.log"))
+            children.append(start_relay(k, len(endpoints), run_id, ep, conf, run_dir / "logs",
+                                        login(security.relay_user(k))))
             _record_pids(run_dir, children)
-        supervisor = _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
-                                                 "--config", conf, "--out", str(run_dir),
-                                                 "--launched-at", repr(launched_at),
-                                                 *login(security.SUPERVISOR)),
-                            run_dir / "logs" / "supervisor.log")
+        supervisor = start_supervisor(run_dir, run_id, endpoint, launched_at, login(security.SUPERVISOR))
         children.append(supervisor)
         _record_pids(run_dir, children)
         if server is not None:
@@ -304,6 +293,37 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
 
 FORK_SERVER = "fork server"
+
+
+def prepare(cfg: config_mod.Config, run_dir: Path, run_id: str | None, relay: bool | None
+            ) -> tuple[config_mod.Config, bool, Path, str]:
+    """What every run does first (here and on a cluster): the transport chosen
+    (:func:`transport`), the run directory with ``logs/`` and the resolved ``config.toml``, and
+    the run id (``run_id`` or one made from the directory's name)."""
+    cfg, relay = transport(cfg, relay)
+    run_dir = Path(run_dir)
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    config_mod.save(cfg, run_dir / "config.toml")
+    # the key space refuses '/', '*', '$', '?', '#': keep the directory's name readable but safe
+    run_id = run_id or re.sub(r"[^A-Za-z0-9_-]", "_", f"{run_dir.name}-{uuid.uuid4().hex[:8]}")
+    return cfg, relay, run_dir, run_id
+
+
+def start_supervisor(run_dir: Path, run_id: str, endpoint: str, launched_at: float,
+                     login: Sequence[str] = ()) -> Child:
+    """The run's supervisor, a client of ``endpoint``, writing into ``run_dir``."""
+    return _spawn("supervisor", _swarm("supervisor", "--run", run_id, "--connect", endpoint,
+                                       "--config", str(run_dir / "config.toml"), "--out", str(run_dir),
+                                       "--launched-at", repr(launched_at), *login),
+                  run_dir / "logs" / "supervisor.log")
+
+
+def start_relay(k: int, relays: int, run_id: str, endpoint: str, conf: str | Path, logs: Path,
+                login: Sequence[str] = ()) -> Child:
+    """Relay ``k`` of ``relays``, a client of ``endpoint`` (the robots ``id % relays == k``)."""
+    return _spawn(f"relay {k}", _swarm("relay", "--run", run_id, "--connect", endpoint, "--config", str(conf),
+                                       "--share", f"{k}/{relays}", *login),
+                  logs / f"relay-{k}.log")
 
 
 def stop_run(children: list[Child], server: forkserver.ForkServer | None) -> None:
