@@ -305,7 +305,9 @@ def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndar
     (None: all), and the count of those refused by reason."""
     ids, seqs, t, p = (np.frombuffer(raw, dtype) for raw, (_, dtype, _) in zip(cols, _COLUMNS))
     p = p.reshape(-1, 2)
-    if not len(ids) or (np.isfinite(t.sum() + p.sum()) and seqs.min() >= 0 and ids.min() >= 0
+    with np.errstate(over="ignore"):  # finite times that overflow their sum: the slow path
+        finite = np.isfinite(t.sum() + p.sum())
+    if not len(ids) or (finite and seqs.min() >= 0 and ids.min() >= 0
                         and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN):
         return PoseBatch(ids, seqs, t, p), None, {}  # the usual case, in a few reductions
     bad = {Refusal.MALFORMED: (seqs < 0) | ~np.isfinite(t) | ~np.isfinite(p).all(axis=1)}
