@@ -9,7 +9,11 @@ resolved config), and at each control tick calls ``law.control(view)`` with a re
 :class:`View` of what it knows. The law returns ``(u, residual)`` or an
 ``agent.control.Control``:
 
-* ``u``: the velocity (2,), integrated by the robot with the speed limit and kept inside Q;
+* ``u``: the velocity (2,), integrated by the robot with the speed limit and kept inside Q
+  (a unicycle follows it through the near-identity map of ``agent.dynamics``); a law that
+  says ``commands = "unicycle"`` in a class attribute returns (v, omega) instead, the speed
+  and turn rate of a unicycle (``swarm.dynamics = "unicycle"`` only; the view's ``heading``
+  and ``neighbour_headings`` say where each faces);
 * ``residual``: the distance to the point the law drives the robot to, which convergence is
   judged on (``run.tolerance``); NaN when the law has no such point (the run is then never
   called converged, and the summary says why). A ``Control`` also carries ``reach``, the
@@ -86,6 +90,10 @@ ERROR_KINDS = ("raised", "shape", "nonfinite", "speed", "message", "report")
 ABSURD_SPEED = 1e9
 
 
+_NO_HEADINGS = np.zeros(0)
+_NO_HEADINGS.flags.writeable = False
+
+
 def error_key(kind: str) -> str:
     """The counter of a robot's ticks whose law failed this way."""
     return f"law_error_{kind}"
@@ -110,6 +118,10 @@ class View:
     # phi at its own position, with the noise of sensing.noise, for a law that senses (NaN
     # for others); for one that does not know phi, its grid a density.Quadrature, all it has
     measurement: float = math.nan
+    # its heading in radians (swarm.dynamics = "unicycle"; NaN for a point), and each
+    # neighbour's, as last heard (aligned with neighbour_ids; NaN for points)
+    heading: float = math.nan
+    neighbour_headings: np.ndarray = dataclasses.field(default_factory=lambda: _NO_HEADINGS)
 
 
 class Law(Protocol):
@@ -241,7 +253,23 @@ def make_law(scenario: Any) -> Any:
             raise ValueError(text[0] if name in REGISTERED else f"{text[0]} ({name})") from None
         raise ValueError(f"control.law: {name}(params, scenario) raised {one_line(exc)}") from None
     report_names(law)  # a malformed ``reports`` is refused here, before anything starts
+    drives = commands(law)  # ... and a ``commands`` the robots cannot obey
+    if drives == "unicycle" and scenario.swarm.dynamics != "unicycle":
+        raise ValueError(f'control.law: {name} commands (v, omega) (commands = "unicycle"), '
+                         f'which needs swarm.dynamics = "unicycle", not {scenario.swarm.dynamics!r}')
     return law
+
+
+COMMANDS = ("velocity", "unicycle")  # what a law's u is (its class attribute ``commands``)
+
+
+def commands(law: Any) -> str:
+    """What a law's ``u`` is: "velocity" (the default) or "unicycle", (v, omega); a
+    ValueError for anything else."""
+    what = getattr(law, "commands", "velocity")
+    if what not in COMMANDS:
+        raise ValueError(f'control.law: commands: expected "velocity" or "unicycle", got {what!r}')
+    return what
 
 
 def report_names(law: Any) -> tuple[str, ...]:

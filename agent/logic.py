@@ -57,7 +57,14 @@ class RobotLogic:
         self._knn = cfg.network.k if cfg.network.topology == "knn" else None  # see _known
         self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
-        self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial, cfg.swarm.radius)[robot_id].copy()
+        room = dynamics.placement_radius(cfg.swarm.radius, cfg.swarm.dynamics, cfg.control.look_ahead)
+        self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial, room)[robot_id].copy()
+        # a unicycle's heading (agent.dynamics), NaN for a point; a law that commands
+        # (v, omega) itself (laws.commands) rather than a velocity
+        self.unicycle = cfg.swarm.dynamics == "unicycle"
+        self.heading = float(dynamics.initial_headings(n, cfg.swarm.seed)[robot_id]) if self.unicycle else math.nan
+        self.drives = laws.commands(self.law) == "unicycle"
+        self.look_ahead, self.max_turn_rate = cfg.control.look_ahead, cfg.control.max_turn_rate
         self.u = np.zeros(2)
         self.residual = math.nan  # distance to the point the law drives it to, at the last step
         self.mode = "idle"  # until the supervisor's start; then run, frozen, silent or stopped
@@ -71,12 +78,12 @@ class RobotLogic:
             raise ValueError(f"tables of shape {tables.seq.shape} for a swarm of {n} robots")
         else:
             row = robot_id
-        self._nb_seq, self._nb_heard, self._nb_sent, self._nb_pos, self._nb_xy, self._nb_msg = (
+        self._nb_seq, self._nb_heard, self._nb_sent, self._nb_pos, self._nb_xy, self._nb_msg, self._nb_heading = (
             tables.seq[row], tables.heard[row], tables.sent[row], tables.pos[row], tables.xy[row],
-            tables.msg[row])
-        # the decoded messages of the poses its network model holds, by (sender, seq), until
-        # released into the table (a robot process's own model only)
-        self._queued_msg: dict[tuple[int, int], Any] = {}
+            tables.msg[row], tables.heading[row])
+        # the decoded message and the heading of the poses its network model holds that had
+        # either, by (sender, seq), until released into the table (a robot's own model only)
+        self._queued: dict[tuple[int, int], tuple[Any, float]] = {}
         self.talks = callable(getattr(self.law, "message", None))
         self.message_bytes = cfg.network.max_message_bytes
         self.outgoing: bytes | None = None  # the message the next pose carries
@@ -148,21 +155,22 @@ class RobotLogic:
             self.refuse("pose", wire.Refusal.MESSAGE)
             return
         decision = self.receiver.offer(pose.id, pose.seq, pose.t, pose.p, self.pos, now)
-        if decision == "queued" and message is not None:
-            self._queued_msg[pose.id, pose.seq] = message
+        if decision == "queued" and (message is not None or pose.heading is not None):
+            self._queued[pose.id, pose.seq] = (message, math.nan if pose.heading is None else pose.heading)
 
     def take_decided(self, msg: wire.Deliveries, arrived: float, now: float) -> None:
         """Take in at ``now`` what a deciding relay (``netmodel.relay``) delivers to this robot
         in one message, which arrived at ``arrived``: its network model ran at the relay, so
         the poses go straight into the neighbour table (a sender's newest only, and only if
         newer than the table's) and the receiver counts them (``Receiver.take_decided``)."""
-        b, available, messages = msg.poses, msg.available, msg.messages
+        b, available, messages, headings = msg.poses, msg.available, msg.messages, msg.headings
         gap = np.abs(now - b.t) > MAX_CLOCK_GAP_S
         if gap.any():
             self.refuse("pose", wire.Refusal.CLOCK_GAP, int(gap.sum()))
             keep = ~gap
             b, available = wire.PoseBatch(b.ids[keep], b.seqs[keep], b.t[keep], b.p[keep]), available[keep]
             messages = None if messages is None else messages[keep]
+            headings = None if headings is None else headings[keep]
         self.receiver.take_decided(b.t, available, arrived, msg.tick, msg.counts)
         if not len(b.ids):
             return
@@ -181,6 +189,7 @@ class RobotLogic:
         elif self.talks:
             self._nb_msg[b.ids[pick]] = None
         ids = b.ids[pick]
+        self._nb_heading[ids] = math.nan if headings is None else headings[pick]
         self._nb_seq[ids] = b.seqs[pick]
         self._nb_heard[ids] = now
         self._nb_sent[ids] = b.t[pick]
@@ -190,15 +199,16 @@ class RobotLogic:
     def take(self, now: float) -> None:
         """Move what the network model releases by ``now`` into the neighbour table (a pose
         older than the one already there is ignored)."""
-        queued = self._queued_msg
+        queued = self._queued
         for d in self.receiver.release(now, self.pos):
-            message = queued.pop((d.sender, d.seq), None) if queued else None
+            message, heading = queued.pop((d.sender, d.seq), _NO_EXTRAS) if queued else _NO_EXTRAS
             if d.seq > self._nb_seq[d.sender]:
                 self._nb_seq[d.sender] = d.seq
                 self._nb_heard[d.sender] = now
                 self._nb_sent[d.sender] = d.sent_at
                 self._nb_pos[d.sender] = d.position
                 self._nb_msg[d.sender] = message
+                self._nb_heading[d.sender] = heading
                 self._heard_floor = min(self._heard_floor, now)
         if len(queued) > self.receiver.held():  # knn dropped some at release: forget theirs
             held = self.receiver.held_keys()
@@ -253,14 +263,32 @@ class RobotLogic:
         if ctl is None:  # it stays put, and has no distance to a target to report
             self.u, self.residual = np.zeros(2), math.nan
             return
-        u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, seen)
-        self.u, self.residual = u, ctl.residual
-        self.pos = dynamics.integrate(self.pos, u, dt, self.max_speed, ctl.reach)
+        if not self.unicycle:
+            u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, seen)
+            self.u, self.residual = u, ctl.residual
+            self.pos = dynamics.integrate(self.pos, u, dt, self.max_speed, ctl.reach)
+            return
+        # a unicycle: its position is its look-ahead point, which the law's velocity moves (or
+        # (v, omega) of a law that drives); filtered, never carried past the law's reach, limited
+        u = dynamics.from_unicycle(*ctl.u.tolist(), self.heading, self.look_ahead) if self.drives else ctl.u
+        if self.keep_clear is not None:
+            u = self._filtered(u, seen)
+        step = math.hypot(*u.tolist()) * dt
+        if step > ctl.reach:
+            u = u * (ctl.reach / step)
+        v, omega = dynamics.limited(*dynamics.to_unicycle(u, self.heading, self.look_ahead),
+                                    self.max_speed, self.max_turn_rate)
+        self.u, self.residual = np.array([v, omega]), ctl.residual
+        self.pos, self.heading = dynamics.unicycle_step(self.pos, self.heading, v, omega, dt, self.look_ahead)
 
     def _filtered(self, u: np.ndarray, view: laws.View) -> np.ndarray:
         """The law's ``u`` through the barrier (agent.safety), its interventions counted."""
-        out = safety.barrier(u, view.position, view.neighbour_positions, view.neighbour_ages,
-                             self.keep_clear, self.barrier_gain, self.age_speed)
+        p, others = view.position, view.neighbour_positions
+        if self.unicycle:  # the bodies are behind the positions
+            p = dynamics.centres(p, self.heading, self.look_ahead)
+            others = dynamics.centres(others, view.neighbour_headings, self.look_ahead)
+        out = safety.barrier(u, p, others, view.neighbour_ages, self.keep_clear, self.barrier_gain,
+                             self.age_speed, self.heading)
         change = safety.changed(u, out)
         if change > 0:
             self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
@@ -273,13 +301,15 @@ class RobotLogic:
         others = self._nb_xy[known].view(float).reshape(-1, 2)  # in id order
         position = self.pos.copy()
         ages = now - self._nb_sent[known]
-        for a in (position, ids, others, ages):
+        headings = self._nb_heading[known]
+        for a in (position, ids, others, ages, headings):
             a.flags.writeable = False
         t = now - (self.started_at if self.t0 is None else self.t0)
         # phi at one point costs ~15 us: only for a law that measures it
         phi = float(self.grid.density(position[None, :])[0]) + self.noise * self._draw if self.senses else math.nan
         told = tuple(self._nb_msg[known]) if self.talks else (None,) * len(ids)
-        return laws.View(self.id, t, dt, position, ids, others, ages, self._law_grid, told, phi)
+        return laws.View(self.id, t, dt, position, ids, others, ages, self._law_grid, told, phi,
+                         self.heading, headings)
 
     def _law_control(self, view: laws.View) -> control.Control | None:
         """The law's control for this tick's view, or None (counted, the first of a kind
@@ -350,7 +380,7 @@ class RobotLogic:
         if self.outgoing is not None:
             self.counts["message_bytes"] += len(self.outgoing)
         return wire.Pose(self.id, self.seq, now, (float(self.pos[0]), float(self.pos[1])),
-                         message=self.outgoing)
+                         message=self.outgoing, heading=self.heading if self.unicycle else None)
 
     def stop(self) -> None:
         """A clean exit: one last report says so."""
@@ -399,11 +429,13 @@ class NeighbourTables:
         self.pos = np.zeros((rows, n, 2))
         self.xy = self.pos.view(np.complex128).reshape(rows, n)
         self.msg = np.full((rows, n), None, dtype=object)  # the message that came with that pose
+        self.heading = np.full((rows, n), np.nan)  # ... and its heading (NaN: none, a point)
 
 
 def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders: np.ndarray,
                      seqs: np.ndarray, sent_at: float, xy: np.ndarray, admits: np.ndarray,
-                     now: float, messages: np.ndarray | None = None) -> bool:
+                     now: float, messages: np.ndarray | None = None,
+                     headings: np.ndarray | None = None) -> bool:
     """What :meth:`RobotLogic.take` at ``now`` does for each of ``robots`` (in id order, their
     neighbour tables rows of ``tables``) with poses handed to them all at once: ``senders``
     (in id order) sent at ``sent_at`` with ``seqs``, at ``xy`` (one complex each), robot k
@@ -411,7 +443,8 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
     (``Receiver.released_handed``). The simulator's deterministic network, where a tick's
     poses are released together at their send time plus one fixed delay: each is then its
     sender's newest yet, so no seq is compared. ``messages``: the senders' decoded messages (an
-    object array, None where one has none), or None when no law sends any. Returns whether
+    object array, None where one has none), or None when no law sends any; ``headings``: the
+    senders' (unicycles), or None (points). Returns whether
     every table was written whole (every robot took every other robot's pose)."""
     rows = np.array([r.id for r in robots], dtype=np.int64)
     n = tables.seq.shape[1]
@@ -423,6 +456,8 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
     columns = [(tables.seq, seqs), (tables.heard, now), (tables.sent, sent_at), (tables.xy, xy)]
     if messages is not None:
         columns.append((tables.msg, messages))
+    if headings is not None:
+        columns.append((tables.heading, headings))
     for table, values in columns:
         if full:
             own = table.diagonal().copy()
@@ -440,6 +475,9 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
         if k:
             robot._heard_floor = min(robot._heard_floor, now)
     return full
+
+
+_NO_EXTRAS = (None, math.nan)  # a queued pose's message and heading when it had neither
 
 
 def _objects(items: list) -> np.ndarray:

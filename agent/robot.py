@@ -301,7 +301,7 @@ class Robot:
             cell = self.cells.cell(pose.p)
             if (pub := self.pose_pubs.get(cell)) is None:
                 pub = self.pose_pubs[cell] = self.z.declare_publisher(self.keys.pose(self.id, cell))
-            pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message))
+            pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading))
         counters = {}
         # a new kind of law error goes out at once: the supervisor records it as an event
         if final or sent_at >= self._counters_due or logic.new_law_errors:
@@ -310,4 +310,4 @@ class Robot:
             counters = logic.counters()
         self.truth_pub.put(wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u,
                                              logic.mode, os.getpid(), logic.used(),
-                                             counters, logic.residual, logic.report))
+                                             counters, logic.residual, logic.report, logic.heading))

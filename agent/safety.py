@@ -16,6 +16,12 @@ pair come no closer (its right-hand side 0): the least change that does not make
 worse. The speed limit is applied after, by the robot's integration, which scales u: that keeps
 every constraint with h >= 0.
 
+A unicycle (``agent.dynamics``) obeys u as the velocity of a point ahead of it, and its centre
+moves at (e . u) e, e its heading. The same pairwise constraint on the centres is then the
+row (a . e) e for each row a: linear in u still, the same quadratic program, u = 0 still
+always meets it, and each robot's half holds whatever its neighbours' dynamics (the Robotarium
+instead keeps the look-ahead points apart, which needs every neighbour's heading).
+
 Beyond the Robotarium, whose simulator knows every robot's exact pose: a pose heard is ``age``
 seconds old (``View.neighbour_ages``), and in that time its robot may have moved up to ``age x
 control.max_speed``. With ``safety.age_aware = true`` each neighbour's D is widened by that
@@ -67,12 +73,12 @@ def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
 
 
 def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray, distance: float,
-            gamma: float, age_speed: float = 0.0) -> np.ndarray:
+            gamma: float, age_speed: float = 0.0, heading: float = math.nan) -> np.ndarray:
     """The filtered velocity of a robot at ``p`` whose law asks ``u0``, with neighbours heard at
     ``others`` (k, 2) ``ages`` seconds ago; ``age_speed``: how fast a neighbour may have moved
-    since (0: as heard, the plain barrier). Constraints that cannot bind are left out: with
-    every pair clear the answer is within |u0| of u0, so a neighbour with 4 |u0| d <= gamma h / 2
-    (d its distance) cannot be touched by it."""
+    since (0: as heard, the plain barrier); ``heading``: a unicycle's (NaN: a point). Constraints
+    that cannot bind are left out: with every pair clear the answer is within |u0| of u0, so a
+    neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be touched by it."""
     if not len(others):
         return u0
     delta = p - others
@@ -85,6 +91,9 @@ def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray,
     if not binding.any():
         return u0
     A, b = -2 * delta[binding], b[binding]
+    if heading == heading:  # a unicycle's centre moves at (e . u) e: each row acts along e
+        e = np.array([math.cos(heading), math.sin(heading)])
+        A = (A @ e)[:, None] * e
     u = nearest(u0, A, b)
     if u is None:  # overlapping pairs ask more than can be met: ask them only not to close in
         u = nearest(u0, A, np.maximum(b, 0.0))

@@ -22,6 +22,7 @@ LawName = Literal["mixing", "voronoi", "potential"]
 StepName = Literal["gradient", "lloyd"]
 DensityName = Literal["uniform", "gaussians", "grid"]
 InitialName = Literal["random", "corner"]
+DynamicsName = Literal["single_integrator", "unicycle"]
 BUILTIN_LAWS = typing.get_args(LawName)  # control.law: one of these, or package.module:Name
 # ... or one of the laws that the paper leaves as remarks, shipped as laws of the protocol
 REMARK_LAWS = ("estimator", "adaptive")
@@ -59,6 +60,9 @@ class SwarmConfig:
     # each robot a disc of this radius, in units of Q (0: points, which never collide); the
     # supervisor counts the collisions from the truth (supervisor.contacts); bodies pass through
     radius: float = 0.0
+    # "single_integrator": a point that moves at the velocity its law asks; "unicycle": a body
+    # with a heading (seeded at the start), driven by a speed and a turn rate (agent.dynamics)
+    dynamics: DynamicsName = "single_integrator"
 
     def validate(self) -> None:
         require(1 <= self.n_robots <= MAX_ROBOTS, "swarm.n_robots",
@@ -90,6 +94,10 @@ class ControlConfig:
     # "lloyd": u = k (C_i - p_i), the gradient divided by the cell mass M_i.
     step: StepName = "gradient"
     max_speed: float = 0.25  # units of Q per second
+    # a unicycle's: its turn-rate limit (rad/s), and the look-ahead distance of the near-identity
+    # map from the law's velocity to (v, omega) (agent.dynamics; units of Q)
+    max_turn_rate: float = 2 * math.pi
+    look_ahead: float = 0.05
     prior_w: float | None = None  # prior w of the mixing function (finite footprints)
     params: Params = field(default_factory=dict)
 
@@ -109,6 +117,10 @@ class ControlConfig:
                 "\"lloyd\" divides by a cell mass, which control.law = \"potential\" does not have")
         require(self.max_speed > 0 and math.isfinite(self.max_speed), "control.max_speed",
                 f"must be > 0, got {self.max_speed}")
+        require(self.max_turn_rate > 0 and math.isfinite(self.max_turn_rate), "control.max_turn_rate",
+                f"must be > 0 (rad/s), got {self.max_turn_rate}")
+        require(0 < self.look_ahead <= 0.25 and math.isfinite(self.look_ahead), "control.look_ahead",
+                f"must be in (0, 0.25], got {self.look_ahead}")
         if self.prior_w is not None:
             require(self.prior_w > 0 and math.isfinite(self.prior_w), "control.prior_w",
                     f"must be > 0, got {self.prior_w}")

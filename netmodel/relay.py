@@ -123,15 +123,18 @@ class Decider:
             self.rx = {int(i): Receiver(int(i), n_robots, seed, net) for i in self.ids}
             for rx in self.rx.values():
                 rx.measured = False  # the robot measures its delays itself
-            # the messages of poses some receiver's queue may still release, by (sender, seq)
-            self.messages: dict[tuple[int, int], bytes] = {}
+            # the message and heading of poses some receiver's queue may still release, by
+            # (sender, seq), of those that had either
+            self.extras: dict[tuple[int, int], tuple[bytes | None, float]] = {}
 
     def hear(self, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
-             at: np.ndarray, messages: np.ndarray | None = None) -> None:
+             at: np.ndarray, messages: np.ndarray | None = None,
+             headings: np.ndarray | None = None) -> None:
         """Offer poses (distinct ``ids``) that reached the relay at ``at`` to every served
         receiver, each receiver at its latest position (its own pose among these included);
         ``messages``: the encoded message each came with (an object array, None where one
-        came with none), or None when none did."""
+        came with none), or None when none did; ``headings``: theirs (NaN where one had none),
+        or None when none had."""
         newer = seqs > self.seq[ids]
         self.seq[ids[newer]], self.pos[ids[newer]] = seqs[newer], p[newer]
         self._served |= self.seq[self.ids] >= 0
@@ -144,9 +147,13 @@ class Decider:
             for row, r in enumerate(receivers.tolist()):
                 self.rx[r].offer_batch(ids, seqs, t, p, self.pos[r], at,
                                        None if admits is None else admits[row])
-            if messages is not None:
-                for k in np.flatnonzero(messages != None).tolist():  # noqa: E711 - elementwise
-                    self.messages[int(ids[k]), int(seqs[k])] = messages[k]
+            if messages is not None or headings is not None:
+                with_message = np.zeros(len(ids), bool) if messages is None else messages != None  # noqa: E711
+                with_heading = np.zeros(len(ids), bool) if headings is None else ~np.isnan(headings)
+                for k in np.flatnonzero(with_message | with_heading).tolist():
+                    self.extras[int(ids[k]), int(seqs[k])] = (
+                        None if messages is None else messages[k],
+                        math.nan if headings is None else float(headings[k]))
             return
         own = receivers[:, None] == ids[None, :]  # a receiver's own pose is not offered to it
         admits &= ~own
@@ -159,21 +166,24 @@ class Decider:
         full[rows] = admits
         if messages is None:
             messages = np.full(len(ids), None, dtype=object)
-        lot = _Lot(ids, seqs, t, p, t + self.latency, at, messages, full)
+        if headings is None:
+            headings = np.full(len(ids), math.nan)
+        lot = _Lot(ids, seqs, t, p, t + self.latency, at, messages, headings, full)
         for s in self.active:
             self.pending[s].append((lot, np.ones(len(ids), dtype=bool)))
 
-    def due(self, slot: int, by: float) -> list[tuple[int, wire.PoseBatch, np.ndarray, tuple, np.ndarray]]:
+    def due(self, slot: int, by: float) -> list[tuple[int, wire.PoseBatch, np.ndarray, tuple, np.ndarray, np.ndarray]]:
         """For each served receiver of phase slot ``slot``: its id, the poses its model
         releases by ``by`` (each sender's in send order), when each became available, its
-        counts (``Receiver.link_counts``) after that release, and the messages the poses came
-        with (an object array, None where one came with none)."""
+        counts (``Receiver.link_counts``) after that release, the messages the poses came
+        with (an object array, None where one came with none) and their headings (NaN where
+        one had none)."""
         rows = np.flatnonzero(self._served & (self.ids % self.slots == slot))
         if not self.bulk:
             out = [self._released(int(r), by) for r in self.ids[rows]]
-            if len(self.messages) > sum(rx.held() for rx in self.rx.values()):
+            if len(self.extras) > sum(rx.held() for rx in self.rx.values()):
                 held = set().union(*(rx.held_keys() for rx in self.rx.values()))
-                self.messages = {k: m for k, m in self.messages.items() if k in held}
+                self.extras = {k: m for k, m in self.extras.items() if k in held}
             return out
         # the poses of every lot now due, joined once in send order, and which receiver
         # admits which; each receiver then takes its columns of that
@@ -189,11 +199,11 @@ class Decider:
                 keep.append((lot, left))
         self.pending[slot] = keep
         if parts:
-            ids, seqs, t, p, release, at, msg = (np.concatenate(c) for c in zip(*parts))
+            ids, seqs, t, p, release, at, msg, head = (np.concatenate(c) for c in zip(*parts))
             admits = np.concatenate(admitted, axis=1)
         else:
             ids = seqs = np.zeros(0, np.int64)
-            t = release = at = np.zeros(0)
+            t = release = at = head = np.zeros(0)
             p = np.zeros((0, 2))
             msg = np.zeros(0, dtype=object)
             admits = np.zeros((len(rows), 0), dtype=bool)
@@ -205,29 +215,30 @@ class Decider:
         for j, row in enumerate(rows.tolist()):
             m = admits[j]
             out.append((int(self.ids[row]), wire.PoseBatch(ids[m], seqs[m], t[m], p[m]), available[m],
-                        tuple(self.counts[row].tolist()), msg[m]))
+                        tuple(self.counts[row].tolist()), msg[m], head[m]))
         return out
 
-    def _released(self, r: int, by: float) -> tuple[int, wire.PoseBatch, np.ndarray, tuple, np.ndarray]:
+    def _released(self, r: int, by: float) -> tuple[int, wire.PoseBatch, np.ndarray, tuple, np.ndarray, np.ndarray]:
         """:meth:`due` for one receiver with a ``Receiver`` of its own."""
         rx, ids, seqs, sent, xy, avail = self.rx[r], [], [], [], [], []
         released = rx.release(by, self.pos[r])
         msg = np.empty(len(released), dtype=object)
+        head = np.full(len(released), math.nan)
         for k, d in enumerate(released):
             ids.append(d.sender), seqs.append(d.seq), sent.append(d.sent_at), xy.append(d.position)
             avail.append(max(d.release_time, d.offered_at))
-            msg[k] = self.messages.get((d.sender, d.seq))
+            msg[k], head[k] = self.extras.get((d.sender, d.seq), (None, math.nan))
         # (such a Receiver is not deterministic: offer_batch queued each pose on its heap)
         return r, wire.PoseBatch(np.array(ids, np.int64), np.array(seqs, np.int64), np.array(sent, float),
                                  np.array(xy, float).reshape(-1, 2)), np.array(avail, float), \
-            rx.link_counts(), msg
+            rx.link_counts(), msg, head
 
 
 @dataclass(frozen=True, slots=True)
 class _Lot:
     """Poses heard together on a deterministic network, and which receiver admits which."""
 
-    COLUMNS: ClassVar[tuple[str, ...]] = ("ids", "seqs", "t", "p", "release", "at", "msg")
+    COLUMNS: ClassVar[tuple[str, ...]] = ("ids", "seqs", "t", "p", "release", "at", "msg", "heading")
     ids: np.ndarray
     seqs: np.ndarray
     t: np.ndarray
@@ -235,6 +246,7 @@ class _Lot:
     release: np.ndarray  # sent_at + the fixed delay
     at: np.ndarray  # arrival at the relay
     msg: np.ndarray  # the encoded message each came with, or None (objects)
+    heading: np.ndarray  # the heading each came with, or NaN
     admits: np.ndarray  # (receivers, poses): the range, rows of receivers not served yet False
 
 
@@ -328,22 +340,24 @@ class Relay:
                 rounds.append([])
             rounds[n].append((at, pose))
         for lot in rounds:
-            messages = None
+            messages = headings = None
             if any(q.message is not None for _, q in lot):
                 messages = np.empty(len(lot), dtype=object)
                 for k, (_, q) in enumerate(lot):
                     messages[k] = q.message
+            if any(q.heading is not None for _, q in lot):
+                headings = np.array([math.nan if q.heading is None else q.heading for _, q in lot])
             self.decider.hear(np.array([q.id for _, q in lot], np.int64),
                               np.array([q.seq for _, q in lot], np.int64),
                               np.array([q.t for _, q in lot]), np.array([q.p for _, q in lot]),
-                              np.array([at for at, _ in lot]), messages)
+                              np.array([at for at, _ in lot]), messages, headings)
 
     def put_due(self, slot: int, tick: float, last: bool = True) -> None:
         """Put to each served robot of phase slot ``slot`` what its model delivers by its tick
         at ``tick`` and has not yet delivered; in the ``last`` message of that tick even when
         that is nothing (its counts are news)."""
         held_over = np.nextafter(tick - self.period, math.inf)  # see the module docstring
-        for r, poses, available, counts, messages in self.decider.due(slot, tick):
+        for r, poses, available, counts, messages, headings in self.decider.due(slot, tick):
             if not (last or len(poses.ids)):
                 continue
             if (pub := self.pubs.get(r)) is None:
@@ -352,4 +366,5 @@ class Relay:
             for a in range(0, max(1, len(poses.ids)), wire.MAX_BATCH):
                 part = slice(a, a + wire.MAX_BATCH)
                 pub.put(wire.encode_deliveries(tick, poses.ids[part], poses.seqs[part], poses.t[part],
-                                               poses.p[part], available[part], counts, messages[part]))
+                                               poses.p[part], available[part], counts, messages[part],
+                                               headings[part]))

@@ -2,8 +2,10 @@
 
 Four message kinds travel over zenoh:
 
-* pose (robot -> robots, through the network model): ``v, id, seq, t, p``, and ``m``, the
-  law's message of that tick when it has one (:func:`encode_message`, below);
+* pose (robot -> robots, through the network model): ``v, id, seq, t, p``; ``h``, the
+  robot's heading in radians, in [-pi, pi], when it has one (``swarm.dynamics =
+  "unicycle"``; absent for a point that moves as a single integrator); and ``m``, the law's
+  message of that tick when it has one (:func:`encode_message`, below);
 * truth (robot -> supervisor, not through it): the pose plus ``u`` (commanded control), ``mode``,
   ``pid``, ``neighbors`` (ids used in this control step), ``residual`` (distance to the point its
   law drives it to; nil before its first step), ``counters`` and ``r``, the law's report (names
@@ -14,8 +16,9 @@ Four message kinds travel over zenoh:
   it) and the columns ``id`` (int32), ``seq`` (int64), ``t``, ``p`` and ``avail`` (float64,
   ``p`` as x, y pairs), each the little-endian bytes of its array, so a robot decodes its
   neighbours in a few numpy calls; and the relay's own ``counters`` (refusals by reason) to
-  the supervisor; with ``m``, the messages that came with those poses (a list aligned with
-  the columns, ``nil`` where a pose carried none).
+  the supervisor; with ``h`` (float64, NaN where a pose had no heading; absent when none had)
+  and ``m``, the messages that came with those poses (a list aligned with the columns,
+  ``nil`` where a pose carried none).
 
 A law's message (``agent.laws``: a law's optional ``message(view)``) is msgpack: numbers,
 strings, bools, bytes, lists, maps with string keys, and numpy arrays of bool, int or float
@@ -39,7 +42,7 @@ any refusal, for callers that do not count. What is checked, in this order, and 
   counters rather than mis-reading fields: ``version``;
 * types are exact: ``bool`` is not an integer (msgpack keeps them apart, Python does not), ints
   are accepted where floats are expected; sequence numbers non-negative, times and coordinates
-  finite: else ``malformed``;
+  finite, a heading in [-pi, pi]: else ``malformed``;
 * ids must lie in ``[0, n_robots)`` (a message from another run or a stale robot):
   ``foreign_id``; and equal the id at the end of the zenoh key it came on, when the caller
   passes that (``key_id``): ``key_mismatch``;
@@ -74,13 +77,13 @@ from typing import Any
 import msgpack
 import numpy as np
 
-SCHEMA = 1
+SCHEMA = 2  # 2: poses carry the heading of a unicycle
 MAX_CLOCK_GAP_S = 60.0  # a pose sent further than this from the receiver's clock is refused
 MAX_BYTES = 1024  # a pose is about 40 bytes
 TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
 MAX_BATCH = 4096  # poses in one relayed message
-DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 44 + 64  # header, 4 + 8 + 8 + 16 + 8 bytes an entry, slack
+DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 52 + 64  # header, 4 + 8 + 8 + 16 + 8 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
 ARRAY_EXT = 1  # the msgpack ext type of a numpy array in a law's message
@@ -121,6 +124,7 @@ class Pose:
     t: float
     p: tuple[float, float]
     message: bytes | None = field(default=None, kw_only=True)  # the law's, encoded
+    heading: float | None = field(default=None, kw_only=True)  # radians; None: a point
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +160,14 @@ def _pair(v: Any) -> tuple[float, float] | None:
     return None if x is None or y is None else (x, y)
 
 
+def _heading(m: dict) -> float | None | Refusal:
+    """The heading of a pose's map (None where it has none), or MALFORMED."""
+    if "h" not in m:
+        return None
+    h = _finite(m["h"])
+    return h if h is not None and -math.pi <= h <= math.pi else Refusal.MALFORMED
+
+
 def _in_q(p: tuple[float, float]) -> bool:
     return all(-Q_MARGIN <= c <= 1.0 + Q_MARGIN for c in p)
 
@@ -180,9 +192,9 @@ def _unpack(payload: Any, limit: int) -> dict | Refusal:
 
 
 def _header(m: dict, n_robots: int, key_id: int | None | bool) -> Pose | Refusal:
-    """The (id, seq, t, p) fields shared by pose and truth, validated, or why not."""
-    rid, seq, t, p = m.get("id"), m.get("seq"), _finite(m.get("t")), _pair(m.get("p"))
-    if not (_is_int(rid) and _is_int(seq) and seq >= 0) or t is None or p is None:
+    """The (id, seq, t, p, heading) fields shared by pose and truth, validated, or why not."""
+    rid, seq, t, p, h = m.get("id"), m.get("seq"), _finite(m.get("t")), _pair(m.get("p")), _heading(m)
+    if not (_is_int(rid) and _is_int(seq) and seq >= 0) or t is None or p is None or h is Refusal.MALFORMED:
         return Refusal.MALFORMED
     if not 0 <= rid < n_robots:
         return Refusal.FOREIGN_ID
@@ -190,19 +202,24 @@ def _header(m: dict, n_robots: int, key_id: int | None | bool) -> Pose | Refusal
         return Refusal.KEY_MISMATCH
     if not _in_q(p):
         return Refusal.OUTSIDE_Q
-    return Pose(rid, seq, t, p)
+    return Pose(rid, seq, t, p, heading=h)
 
 
-def _pose_map(robot_id: int, seq: int, sent_at: float, pos: Sequence[float]) -> dict[str, Any]:
-    return {"v": SCHEMA, "id": int(robot_id), "seq": int(seq), "t": float(sent_at),
-            "p": [float(pos[0]), float(pos[1])]}
+def _pose_map(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
+              heading: float | None = None) -> dict[str, Any]:
+    m = {"v": SCHEMA, "id": int(robot_id), "seq": int(seq), "t": float(sent_at),
+         "p": [float(pos[0]), float(pos[1])]}
+    if heading is not None and heading == heading:  # NaN: a point, as None
+        m["h"] = float(heading)
+    return m
 
 
 def encode_pose(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
-                message: bytes | None = None) -> bytes:
+                message: bytes | None = None, heading: float | None = None) -> bytes:
     """A pose message (``pos`` may be a numpy array; values are converted to Python types),
-    with the law's ``message`` (:func:`encode_message`) if it has one."""
-    m = _pose_map(robot_id, seq, sent_at, pos)
+    with the law's ``message`` (:func:`encode_message`) if it has one and the robot's
+    ``heading`` if it is a unicycle."""
+    m = _pose_map(robot_id, seq, sent_at, pos, heading)
     if message is not None:
         m["m"] = message
     return msgpack.packb(m)
@@ -224,7 +241,7 @@ def parse_pose(payload: Any, n_robots: int, key_id: int | None | bool = False,
         return Refusal.OVERSIZE
     h = _header(m, n_robots, key_id)
     return h if isinstance(h, Refusal) or message is None else \
-        Pose(h.id, h.seq, h.t, h.p, message=message)
+        Pose(h.id, h.seq, h.t, h.p, message=message, heading=h.heading)
 
 
 def decode_pose(payload: Any, n_robots: int) -> Pose | None:
@@ -306,10 +323,10 @@ def _number(v: Any) -> int | float:
 def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
                  u: Sequence[float], mode: str, pid: int, neighbors: Iterable[int],
                  counters: Mapping[str, int | float], residual: float = math.nan,
-                 report: Mapping[str, float] | None = None) -> bytes:
+                 report: Mapping[str, float] | None = None, heading: float | None = None) -> bytes:
     """A robot's telemetry for the supervisor (numpy scalars are converted); ``report``: its
-    law's figures (finite floats by name)."""
-    m = _pose_map(robot_id, seq, sent_at, pos)
+    law's figures (finite floats by name); ``heading``: a unicycle's."""
+    m = _pose_map(robot_id, seq, sent_at, pos, heading)
     m.update(u=[float(u[0]), float(u[1])], mode=str(mode), pid=int(pid),
              neighbors=[int(j) for j in neighbors],
              counters={str(k): _number(v) for k, v in counters.items()},
@@ -343,7 +360,8 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
     if not all(0 <= j < n_robots for j in neighbors):
         return Refusal.FOREIGN_ID
     return Truth(*(getattr(h, f) for f in ("id", "seq", "t", "p")), u, mode, pid,
-                 tuple(neighbors), dict(counters), residual, {k: float(v) for k, v in report.items()})
+                 tuple(neighbors), dict(counters), residual, {k: float(v) for k, v in report.items()},
+                 heading=h.heading)
 
 
 def decode_truth(payload: Any, n_robots: int) -> Truth | None:
@@ -435,21 +453,25 @@ class Deliveries:
     model delivers to that robot for its tick at ``tick`` (wall clock), when each became
     available, the model's counts for that robot (``Receiver.link_counts``), and the laws'
     messages that came with the poses (an object array aligned with them, each encoded
-    message or None; None when no pose carried one)."""
+    message or None; None when no pose carried one) and their headings (float, NaN where a
+    pose had none; None when none had)."""
 
     tick: float
     poses: PoseBatch
     available: np.ndarray
     counts: tuple[int, int, int, int, int, int]
     messages: np.ndarray | None = None
+    headings: np.ndarray | None = None
 
 
 def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray,
                       available: np.ndarray, counts: Sequence[int],
-                      messages: Sequence[bytes | None] | None = None) -> bytes:
+                      messages: Sequence[bytes | None] | None = None,
+                      headings: np.ndarray | None = None) -> bytes:
     """One :class:`Deliveries` message (at most MAX_BATCH poses): the pose columns,
-    ``available`` (float64) and the poses' encoded ``messages`` (None where one has none; the
-    argument None where none has)."""
+    ``available`` (float64), the poses' encoded ``messages`` (None where one has none; the
+    argument None where none has) and ``headings`` (NaN where one has none; None where none
+    has)."""
     if len(ids) > MAX_BATCH:
         raise ValueError(f"{len(ids)} poses in one message, at most {MAX_BATCH}")
     cols = {"id": np.asarray(ids, "<i4"), "seq": np.asarray(seqs, "<i8"), "t": np.asarray(t, "<f8"),
@@ -458,6 +480,8 @@ def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndar
          **{k: v.tobytes() for k, v in cols.items()}}
     if messages is not None and any(x is not None for x in messages):
         m["m"] = list(messages)
+    if headings is not None and len(headings) and not np.isnan(headings).all():
+        m["h"] = np.asarray(headings, "<f8").tobytes()
     return msgpack.packb(m)
 
 
@@ -478,9 +502,11 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
         return got
     n, cols, m = got
     tick, counts, avail, msgs = _finite(m.get("tick")), m.get("c"), m.get("avail"), m.get("m")
+    heads = m.get("h")
     if tick is None or not isinstance(counts, list) or len(counts) != 6 \
             or not all(_is_int(c) and c >= 0 for c in counts) \
             or not isinstance(avail, bytes) or len(avail) != 8 * n \
+            or (heads is not None and not (isinstance(heads, bytes) and len(heads) == 8 * n)) \
             or (msgs is not None and not (isinstance(msgs, list) and len(msgs) == n and all(
                 x is None or isinstance(x, bytes) for x in msgs))):
         return Refusal.MALFORMED
@@ -490,12 +516,18 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
     if msgs is not None:
         messages = np.empty(n, dtype=object)
         messages[:] = msgs
+    headings = None if heads is None else np.frombuffer(heads, "<f8")
     if keep is not None:
         available = available[keep]
         messages = None if messages is None else messages[keep]
+        headings = None if headings is None else headings[keep]
     drop = np.zeros(len(available), dtype=bool)
     if not np.isfinite(available.sum()):  # else all are: the usual case, in one reduction
         drop = ~np.isfinite(available)
+    if headings is not None:  # NaN (none) or in [-pi, pi]
+        with np.errstate(invalid="ignore"):
+            drop |= ~(np.isnan(headings) | (np.abs(headings) <= math.pi))
+    if drop.any():
         refused[Refusal.MALFORMED] = refused.get(Refusal.MALFORMED, 0) + int(drop.sum())
     if messages is not None:
         big = ~drop & np.array([x is not None and len(x) > message_bytes for x in messages], dtype=bool)
@@ -506,7 +538,8 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
         ok = ~drop
         batch, available = PoseBatch(batch.ids[ok], batch.seqs[ok], batch.t[ok], batch.p[ok]), available[ok]
         messages = None if messages is None else messages[ok]
-    return Deliveries(float(tick), batch, available, tuple(counts), messages), refused
+        headings = None if headings is None else headings[ok]
+    return Deliveries(float(tick), batch, available, tuple(counts), messages, headings), refused
 
 
 def encode_relay_report(counters: Mapping[str, int]) -> bytes:

@@ -298,6 +298,10 @@ def read_events(path: Path) -> list[dict]:
     return [json.loads(line) for line in complete.splitlines() if line.strip()]
 
 
+def _heading_text(h: float | None) -> str:
+    return "" if h is None or h != h else repr(float(h))
+
+
 def read_trajectories(path: Path) -> dict[int, np.ndarray]:
     """trajectories.csv as robot id -> (k, 3) array of (t, x, y)."""
     out: dict[int, list] = defaultdict(list)
@@ -520,13 +524,16 @@ def report_columns(reports: tuple[str, ...]) -> tuple[tuple[str, ...], tuple[str
 class RunRecords:
     """metrics.csv, trajectories.csv and recording.rrd of one run, written sample by sample;
     the emulator's supervisor and the reference simulator fill them the same way.
-    ``reports``: the figures the law reports (``agent.laws``), each a column of both files."""
+    ``reports``: the figures the law reports (``agent.laws``), each a column of both files;
+    ``headings``: the robots are unicycles, and trajectories.csv has their ``heading``."""
 
-    def __init__(self, run_dir: Path, reports: tuple[str, ...] = ()):
+    def __init__(self, run_dir: Path, reports: tuple[str, ...] = (), headings: bool = False):
         self.reports = reports
         per_robot, aggregated = report_columns(reports)
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS + aggregated)
-        self.trajectories = CsvLog(run_dir / "trajectories.csv", TRAJECTORY_COLUMNS + per_robot)
+        self.trajectories = CsvLog(run_dir / "trajectories.csv",
+                                   TRAJECTORY_COLUMNS + (("heading",) if headings else ()) + per_robot)
+        self.headings = headings
         self.final: dict[str, float] = {}  # each figure's mean over the robots at the last sample
         self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
         # robot id -> its last neighbours (as given), their key (a tuple, or an array's bytes)
@@ -564,16 +571,20 @@ class RunRecords:
                neighbors: dict[int, list[int] | np.ndarray], residual: float = math.nan,
                counters: dict | None = None, cells=None, edges=None,
                points: np.ndarray | None = None, reports: dict[int, dict[str, float]] | None = None,
-               contacts: dict | None = None) -> None:
+               contacts: dict | None = None, headings: dict[int, float] | None = None) -> None:
         """One row of metrics (message counts and delays from ``counters``, merged over the
         robots), one trajectory row per robot (its neighbours a list or an array of ids), and
         the same state in the recording. ``points``: the positions as one (n, 2) array, in
         increasing id order, when ``positions`` is in that order too (else it is built).
         ``reports``: each robot's latest figures of its law, by name (a robot or a name missing:
         an empty cell); ``contacts``: the least distance between two robots now and the
-        collisions so far (``supervisor.contacts``)."""
+        collisions so far (``supervisor.contacts``); ``headings``: unicycles' (a column of
+        trajectories.csv when the records were made with ``headings``)."""
         counters = counters or {}
         figures, tails = self._figures(positions, reports or {})
+        if self.headings:
+            headings = headings or {}
+            tails = {i: f",{_heading_text(headings.get(i))}{tails.get(i, '')}" for i in positions}
         mean, std = delay_mean_std(counters)
         p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
         self.metrics.row(t=t, H_alpha=H, n_alive=len(positions), max_speed=speed,

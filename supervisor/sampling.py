@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from swarm_emulator.agent import voronoi
+from swarm_emulator.agent import dynamics, voronoi
 from swarm_emulator.agent.density import Grid
 from swarm_emulator.supervisor.contacts import Contacts
 from swarm_emulator.supervisor.records import RunRecords, cell_strips
@@ -31,10 +31,12 @@ class Sampler:
     reported a residual (a law without one never converges)."""
 
     def __init__(self, cost: Callable[[np.ndarray, Grid], float], grid: Grid, records: RunRecords,
-                 radius: float = 0.0, collided: Callable | None = None):
+                 radius: float = 0.0, collided: Callable | None = None, look_ahead: float | None = None):
         """``radius``: the robots' (``swarm.radius``); ``collided(t, i, j, depth, where)``: told
-        each collision as it starts (``supervisor.contacts``)."""
+        each collision as it starts (``supervisor.contacts``); ``look_ahead``: unicycles' (their
+        bodies are that far behind their positions, ``agent.dynamics``), None for points."""
         self.cost, self.grid, self.records = cost, grid, records
+        self.look_ahead = look_ahead
         self.contacts = Contacts(radius, collided or (lambda *_: None))
         self.cost_failed = False
         self.any_residual = False
@@ -45,10 +47,11 @@ class Sampler:
     def sample(self, t: float, positions: dict[int, np.ndarray], residuals: dict[int, float],
                neighbors: dict[int, list[int] | np.ndarray], counters: dict,
                stamps: dict[int, float] | None = None,
-               reports: dict[int, dict[str, float]] | None = None) -> None:
+               reports: dict[int, dict[str, float]] | None = None,
+               headings: dict[int, float] | None = None) -> None:
         """Record the state at ``t``. ``stamps`` are the times at which the positions held (a
         robot's report is a little older than the sample), ``t`` for every robot if None;
-        ``reports``: each robot's latest figures of its law."""
+        ``reports``: each robot's latest figures of its law; ``headings``: unicycles'."""
         ids = sorted(positions)
         P = np.array([positions[i] for i in ids]).reshape(-1, 2)
         draw = len(P) > 0 and t >= self._next_draw
@@ -74,13 +77,16 @@ class Sampler:
         measured = [r for r in residuals.values() if r == r]  # NaN: no residual (yet)
         worst = max(measured, default=math.nan)  # max() over NaN would depend on their order
         self.any_residual = self.any_residual or bool(measured)
-        closest = self.contacts.sample(t, ids, np.asarray(P, float))
+        bodies = np.asarray(P, float)
+        if self.look_ahead is not None and headings is not None:
+            bodies = dynamics.centres(bodies, np.array([headings[i] for i in ids], float), self.look_ahead)
+        closest = self.contacts.sample(t, ids, bodies)
         self.records.sample(t, positions, self.H, speed, neighbors,
                             residual=worst, counters=counters,
                             contacts={"min_distance": closest, "collisions": self.contacts.collisions},
                             cells=cells, edges=self._links(ids, positions, neighbors) if draw else None,
                             points=np.asarray(P, float) if list(positions) == ids else None,
-                            reports=reports)
+                            reports=reports, headings=headings)
 
     def _cost(self, P: np.ndarray) -> float:
         if len(P) == 0:

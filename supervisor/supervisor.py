@@ -147,7 +147,7 @@ class Supervisor:
             # once they are all up: by then a hundred robots tick and it took 3 s of wall time
             # (measured with the fork server: `git show d1aafe5:docs/benchmarks.md`). The runner
             # starts forked robots on the line after it.
-            records = RunRecords(self.run_dir, self.reports)
+            records = RunRecords(self.run_dir, self.reports, self.cfg.swarm.dynamics == "unicycle")
             print(f"{UP_LINE}, waiting for {self.n} robots", file=sys.stderr, flush=True)
             try:
                 self._wait_for_robots()
@@ -189,7 +189,8 @@ class Supervisor:
         failed, with the reason)."""
         self.sampler = Sampler(self.cost, self.grid, records, self.cfg.swarm.radius,
                                lambda t, i, j, depth, at: self.events.write("collision", t, robots=[i, j],
-                                                                            depth=depth, at=at))
+                                                                            depth=depth, at=at),
+                               self.cfg.control.look_ahead if self.cfg.swarm.dynamics == "unicycle" else None)
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n,
                           startup_s=round(self.t0 - self.launched_at, 3))
@@ -360,7 +361,8 @@ class Supervisor:
         totals = merge_counters(self.counters.values())
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
                             totals, stamps={i: self.truth[i].t - self.t0 for i in pos},
-                            reports={i: self.truth[i].report for i in pos} if self.reports else None)
+                            reports={i: self.truth[i].report for i in pos} if self.reports else None,
+                            headings={i: self.truth[i].heading for i in pos})
         change = self.window.update(t, totals, self.cfg.network, self.cfg.control.rate_hz)
         if change is not None:
             kind, why = change

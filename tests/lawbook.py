@@ -301,3 +301,15 @@ class Headcount:
 
     def control_all(self, positions, grid):
         return [(np.array([10.0, 0.0]), math.nan)] * len(positions)
+
+
+class Spin:
+    """Commands a unicycle (v, omega) = (0, 1 rad/s): it turns on the spot for ever."""
+
+    commands = "unicycle"
+
+    def __init__(self, params, scenario):
+        pass
+
+    def control(self, view):
+        return np.array([0.0, 1.0]), math.nan

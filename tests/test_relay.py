@@ -99,7 +99,8 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
     # Robots 0, 2, 3, 5 of 6 are served (robot 4 is silent); each lot of poses reaches the
     # relay together and every robot's own Receiver is offered the same poses one by one, at
     # its latest position. At the ticks of each phase slot, the same poses come out, with the
-    # same availability, the same counts, and each with the message it came with.
+    # same availability, the same counts, and each with the message and heading it came with
+    # (unicycles: a heading a pose, here drawn for some lots and not others).
     from swarm_emulator.netmodel.link import Receiver
     from swarm_emulator.netmodel.relay import Decider
 
@@ -111,6 +112,7 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
     latest: dict[int, np.ndarray] = {}
     seq = dict.fromkeys(range(n), 0)
     told = {}  # (sender, seq) -> the message its pose came with
+    faced = {}  # (sender, seq) -> the heading its pose came with (NaN: none)
     t = 100.0
     for _ in range(data.draw(st.integers(1, 8))):
         t += data.draw(st.floats(0.001, 0.06))
@@ -126,7 +128,12 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
         messages = np.empty(len(ids), dtype=object)
         for k, (i, q, says) in enumerate(zip(ids.tolist(), seqs.tolist(), said)):
             messages[k] = told[i, q] = f"{i}:{q}".encode() if says else None
-        decider.hear(ids, seqs, sent, xy, np.full(len(ids), t), messages)
+        headings = None
+        if data.draw(st.booleans()):
+            headings = np.array(data.draw(st.lists(st.floats(-math.pi, math.pi), min_size=len(ids), max_size=len(ids))))
+        for k, (i, q) in enumerate(zip(ids.tolist(), seqs.tolist())):
+            faced[i, q] = math.nan if headings is None else headings[k]
+        decider.hear(ids, seqs, sent, xy, np.full(len(ids), t), messages, headings)
         latest.update(zip(ids.tolist(), xy))
         for r, rx in own.items():
             if r in latest:  # served from its first pose on
@@ -134,10 +141,11 @@ def test_a_relay_decides_each_robots_links_as_its_own_model_would(name, data):
                     rx.offer(int(ids[j]), int(seqs[j]), float(sent[j]), tuple(xy[j]), tuple(latest[r]), t)
         by = t + data.draw(st.floats(0, 0.05))
         for slot in range(slots):
-            got = {r: (b, avail, counts, msgs) for r, b, avail, counts, msgs in decider.due(slot, by)}
+            got = {r: (b, avail, counts, msgs, heads) for r, b, avail, counts, msgs, heads in decider.due(slot, by)}
             assert sorted(got) == [r for r in serves if r % slots == slot and r in latest]
-            for r, (b, avail, counts, msgs) in got.items():
+            for r, (b, avail, counts, msgs, heads) in got.items():
                 assert list(msgs) == [told[i, q] for i, q in zip(b.ids.tolist(), b.seqs.tolist())]
+                np.testing.assert_array_equal(heads, [faced[i, q] for i, q in zip(b.ids.tolist(), b.seqs.tolist())])
                 want = sorted((d.sender, d.seq, d.sent_at, d.position, max(d.release_time, d.offered_at))
                               for d in own[r].release(by, tuple(latest[r])))
                 assert sorted(zip(b.ids.tolist(), b.seqs.tolist(), b.t.tolist(), map(tuple, b.p.tolist()),

@@ -67,7 +67,11 @@ M, O, V, F = Refusal.MALFORMED, Refusal.OVERSIZE, Refusal.VERSION, Refusal.FOREI
     (pose_map(id=3.0), M),
     (pose_map(seq=-1), M),
     (pose_map(seq=False), M),
-    (pose_map(v=2), V),
+    (pose_map(v=1), V),  # schema 1: poses before headings
+    (pose_map(h=math.nan), M),
+    (pose_map(h=4.0), M),  # beyond pi
+    (pose_map(h=True), M),
+    (pose_map(h="east"), M),
     (pose_map(v=True), V),
     (pose_map(v="1"), V),
     (pose_map(p=[0.5]), M),
@@ -223,9 +227,11 @@ def test_never_raises_on_msgpack_oddities():
 
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, N - 1), st.integers(0, 2**63 - 1), st.floats(-1e12, 1e12),
-       st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)))
-def test_valid_poses_round_trip(rid, seq, t, p):
-    assert parse_pose(encode_pose(rid, seq, t, p), N, key_id=rid) == Pose(rid, seq, t, p)
+       st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)), st.none() | st.floats(-math.pi, math.pi))
+def test_valid_poses_round_trip(rid, seq, t, p, heading):
+    got = parse_pose(encode_pose(rid, seq, t, p, heading=heading), N, key_id=rid)
+    assert got == Pose(rid, seq, t, p, heading=heading)
+    assert parse_truth(encode_truth(rid, seq, t, p, (0, 0), "run", 1, [], {}, heading=heading), N).heading == heading
 
 
 @settings(max_examples=200, deadline=None)
@@ -271,7 +277,7 @@ def mutants(rng: random.Random, count: int):
         elif how == 3 and "p" in base:
             base["p"] = [rng.uniform(-0.5, 1.5), rng.uniform(-0.5, 1.5)]
         elif how == 4:
-            base["v"] = rng.choice([0, 2, SCHEMA + 1, True, "1", None])
+            base["v"] = rng.choice([0, 1, SCHEMA + 1, True, "1", None])
         elif how == 5:
             base["pad"] = "x" * rng.choice([500, 1100, 5000, 70000])
         elif how == 6 and "id" in base:
@@ -368,7 +374,7 @@ def test_command_round_trip_and_validation():
     assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": "explode", "t": 0.0})) is M
     assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": "stop", "t": math.nan})) is M
     assert parse_command(msgpack.packb({"v": SCHEMA, "cmd": ["stop"], "t": 0.0})) is M
-    assert parse_command(msgpack.packb({"v": 2, "cmd": "stop", "t": 0.0})) is V
+    assert parse_command(msgpack.packb({"v": 1, "cmd": "stop", "t": 0.0})) is V
     assert parse_command(encode_command("stop", 0.0, pad="x" * 5000)) is O
     assert decode_command(encode_pose(1, 1, 1.0, (0.0, 0.0))) is None
 
@@ -387,6 +393,20 @@ def deliveries(poses, available=None) -> bytes:
     p = np.array([q.p for q in poses], float).reshape(-1, 2)
     return encode_deliveries(7.5, ids, seqs, t, p, np.ones(len(poses)) if available is None else available,
                              COUNTS)
+
+
+def test_a_relays_message_carries_headings_and_drops_bad_ones():
+    poses = [Pose(1, 5, 2.0, (0.25, 0.5)), Pose(4, 6, 2.0, (0.5, 0.5)), Pose(6, 6, 2.0, (0.5, 0.5))]
+    ids, seqs, t = np.array([1, 4, 6]), np.array([5, 6, 6]), np.full(3, 2.0)
+    p = np.array([q.p for q in poses])
+    raw = encode_deliveries(7.5, ids, seqs, t, p, np.ones(3), COUNTS, headings=np.array([0.5, math.nan, 4.0]))
+    msg, refused = parse_deliveries(raw, N)
+    assert msg.poses.ids.tolist() == [1, 4] and refused == {Refusal.MALFORMED: 1}  # 4 rad: junk
+    assert msg.headings[0] == 0.5 and math.isnan(msg.headings[1])
+    points = encode_deliveries(7.5, ids, seqs, t, p, np.ones(3), COUNTS, headings=np.full(3, math.nan))
+    assert parse_deliveries(points, N)[0].headings is None and len(points) < len(raw)
+    cols = msgpack.unpackb(raw)
+    assert parsed(msgpack.packb({**cols, "h": b"\x00" * 7})) == Refusal.MALFORMED
 
 
 def parsed(payload):
@@ -413,8 +433,8 @@ def test_a_relays_message_of_the_wrong_shape_is_refused_whole():
     cols = msgpack.unpackb(deliveries([Pose(1, 5, 2.0, (0.25, 0.5))]))
     for change in ({"n": 2}, {"n": -1}, {"n": True}, {"id": b"\x00"}, {"p": "text"}, {"t": None}):
         assert parsed(msgpack.packb({**cols, **change})) == Refusal.MALFORMED, change
-    assert parsed(msgpack.packb({**cols, "v": 2})) == Refusal.VERSION
-    assert parsed(b"x" * 200_000) == Refusal.OVERSIZE
+    assert parsed(msgpack.packb({**cols, "v": 1})) == Refusal.VERSION
+    assert parsed(b"x" * 300_000) == Refusal.OVERSIZE
     with pytest.raises(ValueError, match="at most"):
         deliveries([Pose(1, 1, 0.0, (0.5, 0.5))] * 5000)
 

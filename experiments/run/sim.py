@@ -94,7 +94,8 @@ def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch:
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
-    records = RunRecords(run_dir, laws.report_names(laws.law_class(cfg.control.law)))
+    records = RunRecords(run_dir, laws.report_names(laws.law_class(cfg.control.law)),
+                         cfg.swarm.dynamics == "unicycle")
     events = EventLog(run_dir / "events.jsonl")
     try:
         summary = _Simulation(cfg, records, events, bulk, batch, run_dir / "logs").run()
@@ -159,7 +160,8 @@ class _Simulation:
         self.conv = Convergence(cfg.run.tolerance, cfg.run.settle_s)
         self.sampler = Sampler(laws.scenario_cost(self.law, cfg), grid, records, cfg.swarm.radius,
                                lambda t, i, j, depth, at: events.write("collision", t, robots=[i, j],
-                                                                       depth=depth, at=at))
+                                                                       depth=depth, at=at),
+                               cfg.control.look_ahead if cfg.swarm.dynamics == "unicycle" else None)
         self.ticks = 0
 
     def run(self) -> dict:
@@ -368,6 +370,7 @@ class _Simulation:
             messages = np.empty(len(poses), dtype=object)
             for j, p in enumerate(poses):
                 messages[j] = None if p.message is None else wire.decode_message(p.message)
+        headings = np.array([p.heading for p in poses], float) if robots and robots[0].unicycle else None
         ids = np.array([p.id for p in poses])
         seqs = np.array([p.seq for p in poses])
         where = np.array([p.p for p in poses], dtype=float).reshape(-1, 2)
@@ -394,7 +397,7 @@ class _Simulation:
             for robot, k, refused_k in zip(robots, admitted.tolist(), refused):
                 robot.receiver.handed_over(k, refused_k)
             self.handed.append(_HandOver(t + robots[0].receiver.fixed_delay, receivers, ids, seqs,
-                                         t, xy, admits, messages))
+                                         t, xy, admits, messages, headings))
             return
         # every receiver's admitted poses, row by row in publishing order (a boolean mask over
         # the broadcast column numbers: a tenth of the cost of np.nonzero), cut by receiver
@@ -418,7 +421,7 @@ class _Simulation:
             rows = np.flatnonzero(alive) if not alive.all() else slice(None)
             robots = [self.robots[r] for r in h.receivers[rows].tolist()]
             whole = take_handed_over(robots, self.tables, h.senders, h.seqs, h.sent_at, h.xy,
-                                     h.admits[rows], now, h.messages)
+                                     h.admits[rows], now, h.messages, h.headings)
             self._written_whole = h if whole else None
 
     def _take_polled(self, robot: RobotLogic, t: float) -> None:
@@ -445,7 +448,8 @@ class _Simulation:
         pos = {i: r.pos.copy() for i, r in sorted(self.robots.items())}
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
         self.sampler.sample(t, pos, residuals, self._used(), self._sampled_counters(),
-                            reports={i: r.report for i, r in self.robots.items()} if self.records.reports else None)
+                            reports={i: r.report for i, r in self.robots.items()} if self.records.reports else None,
+                            headings={i: r.heading for i, r in self.robots.items()})
         return self.conv.update(t, residuals)
 
     def _used(self) -> dict[int, np.ndarray]:
@@ -497,7 +501,8 @@ class _HandOver:
     """A tick's poses on a deterministic network, held until ``release`` (their send time
     ``sent_at`` + the fixed delay): ``admits[k, j]`` says whether receiver ``receivers[k]``
     takes sender ``senders[j]``'s (seq ``seqs[j]``, at ``xy[j]``, one complex, with the decoded
-    message ``messages[j]``; None: no pose of the tick carried one)."""
+    message ``messages[j]``; None: no pose of the tick carried one; and heading ``headings[j]``,
+    None for points)."""
 
     release: float
     receivers: np.ndarray
@@ -507,3 +512,4 @@ class _HandOver:
     xy: np.ndarray
     admits: np.ndarray
     messages: np.ndarray | None
+    headings: np.ndarray | None
