@@ -71,7 +71,7 @@ def test_bad_sweep_files_say_what_is_wrong_in_one_line(tmp_path, text, message):
 
 
 def test_every_built_in_study_is_a_valid_sweep():
-    assert S.builtin_studies() == ["adaptive", "estimator", "failures", "remark3", "topology"]
+    assert S.builtin_studies() == ["adaptive", "estimator", "failures", "remark3", "safety", "topology"]
     for name in S.builtin_studies():
         sweep = S.load_sweep(S.sweep_path(name))
         assert len(S.expand(sweep)) >= 12
