@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_emulator.agent.density import Grid
+from swarm_emulator.agent.dynamics import initial_headings
 from swarm_emulator.agent.mixing import live_tiles, mixing_cost, mixing_moments, own_moments_minus_one
 from swarm_emulator.agent.potential import potential, potential_cost, potential_velocity
 from swarm_emulator.agent.settings import LawName, StepName
@@ -201,28 +202,35 @@ def gradient(P: np.ndarray, law: Law, grid: Grid) -> np.ndarray:
 PLACEMENT_TRIES = 1000  # draws for one robot's start clear of the others before giving up
 
 
-def initial_positions(n: int, seed: int, initial, radius: float = 0.0) -> np.ndarray:
+def initial_positions(n: int, seed: int, initial, radius: float = 0.0, look_ahead: float = 0.0) -> np.ndarray:
     """Start positions (n, 2), read-only: "random" in Q, "corner" in [0, 0.25]^2 (both seeded)
     or a list. With bodies (``radius`` > 0) a seeded start keeps them apart: a robot whose draw
     overlaps an earlier one's body draws again from the same stream (points: the draws as they
-    come); a ValueError if one finds no room in PLACEMENT_TRIES draws. Made once per process
-    for a scenario: the simulator's n robots each ask for their row."""
-    P = _start(n, seed, initial if isinstance(initial, str) else tuple(map(tuple, initial)), radius)
+    come); a ValueError if one finds no room in PLACEMENT_TRIES draws. ``look_ahead``: the
+    robots are unicycles whose bodies are that far behind their positions, facing their seeded
+    headings (``agent.dynamics``): the bodies are kept apart. Made once per process for a
+    scenario: the simulator's n robots each ask for their row."""
+    P = _start(n, seed, initial if isinstance(initial, str) else tuple(map(tuple, initial)), radius,
+               look_ahead)
     P.flags.writeable = False
     return P
 
 
 @functools.lru_cache(maxsize=8)
-def _start(n: int, seed: int, initial, radius: float) -> np.ndarray:
+def _start(n: int, seed: int, initial, radius: float, look_ahead: float) -> np.ndarray:
     if not isinstance(initial, str):
         return np.array(initial, float).reshape(n, 2)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0,)))
     side = 1.0 if initial == "random" else 0.25
     P = rng.uniform(0.0, side, size=(n, 2))
     if radius > 0:
+        behind = np.zeros((n, 2))  # from each position to its body's centre
+        if look_ahead:
+            h = initial_headings(n, seed)
+            behind = -look_ahead * np.column_stack([np.cos(h), np.sin(h)])
         for i in range(1, n):
             for _ in range(PLACEMENT_TRIES):
-                if (np.hypot(*(P[:i] - P[i]).T) >= 2 * radius).all():
+                if (np.hypot(*(P[:i] + behind[:i] - P[i] - behind[i]).T) >= 2 * radius).all():
                     break
                 P[i] = rng.uniform(0.0, side, size=2)
             else:

@@ -121,10 +121,10 @@ def centres(points: np.ndarray, headings: np.ndarray | float, look_ahead: float)
     return np.where(np.isnan(e), 0.0, e) * -look_ahead + points
 
 
-def placement_radius(radius: float, dynamics_name: str, look_ahead: float) -> float:
-    """The radius the seeded start keeps the positions apart by (``control.initial_positions``):
-    a unicycle's position is l ahead of its body, so bodies clear whatever the headings."""
-    return radius + look_ahead if dynamics_name == "unicycle" and radius > 0 else radius
+def look_ahead(scenario) -> float:
+    """How far ahead of their bodies a scenario's robots' positions are: ``control.look_ahead``
+    for unicycles, 0 for points."""
+    return scenario.control.look_ahead if scenario.swarm.dynamics == "unicycle" else 0.0
 
 
 def wrap(angle: float) -> float:

@@ -57,8 +57,8 @@ class RobotLogic:
         self._knn = cfg.network.k if cfg.network.topology == "knn" else None  # see _known
         self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
-        room = dynamics.placement_radius(cfg.swarm.radius, cfg.swarm.dynamics, cfg.control.look_ahead)
-        self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial, room)[robot_id].copy()
+        self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial, cfg.swarm.radius,
+                                             dynamics.look_ahead(cfg))[robot_id].copy()
         # a unicycle's heading (agent.dynamics), NaN for a point; a law that commands
         # (v, omega) itself (laws.commands) rather than a velocity
         self.unicycle = cfg.swarm.dynamics == "unicycle"

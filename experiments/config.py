@@ -76,8 +76,8 @@ def validate(cfg: Config, check_law: bool = True) -> None:
         cfg.sensing.validate()
         cfg.safety.validate(cfg.swarm.radius)
         if cfg.swarm.radius > 0:  # room for every body at the start
-            control.initial_positions(cfg.swarm.n_robots, cfg.swarm.seed, cfg.swarm.initial, dynamics.placement_radius(
-                cfg.swarm.radius, cfg.swarm.dynamics, cfg.control.look_ahead))
+            control.initial_positions(cfg.swarm.n_robots, cfg.swarm.seed, cfg.swarm.initial, cfg.swarm.radius,
+                                      dynamics.look_ahead(cfg))
         validate_failures(cfg.failures, cfg.run, cfg.swarm.n_robots)
         if check_law:
             laws.make_law(cfg)

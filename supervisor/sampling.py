@@ -31,10 +31,10 @@ class Sampler:
     reported a residual (a law without one never converges)."""
 
     def __init__(self, cost: Callable[[np.ndarray, Grid], float], grid: Grid, records: RunRecords,
-                 radius: float = 0.0, collided: Callable | None = None, look_ahead: float | None = None):
+                 radius: float = 0.0, collided: Callable | None = None, look_ahead: float = 0.0):
         """``radius``: the robots' (``swarm.radius``); ``collided(t, i, j, depth, where)``: told
         each collision as it starts (``supervisor.contacts``); ``look_ahead``: unicycles' (their
-        bodies are that far behind their positions, ``agent.dynamics``), None for points."""
+        bodies are that far behind their positions, ``agent.dynamics``), 0 for points."""
         self.cost, self.grid, self.records = cost, grid, records
         self.look_ahead = look_ahead
         self.contacts = Contacts(radius, collided or (lambda *_: None))
@@ -78,7 +78,7 @@ class Sampler:
         worst = max(measured, default=math.nan)  # max() over NaN would depend on their order
         self.any_residual = self.any_residual or bool(measured)
         bodies = np.asarray(P, float)
-        if self.look_ahead is not None and headings is not None:
+        if self.look_ahead and headings is not None:
             bodies = dynamics.centres(bodies, np.array([headings[i] for i in ids], float), self.look_ahead)
         closest = self.contacts.sample(t, ids, bodies)
         self.records.sample(t, positions, self.H, speed, neighbors,

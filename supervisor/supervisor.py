@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm_emulator.agent import control, laws
+from swarm_emulator.agent import control, dynamics, laws
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
 from swarm_emulator.netmodel.link import merge_counters
@@ -190,7 +190,7 @@ class Supervisor:
         self.sampler = Sampler(self.cost, self.grid, records, self.cfg.swarm.radius,
                                lambda t, i, j, depth, at: self.events.write("collision", t, robots=[i, j],
                                                                             depth=depth, at=at),
-                               self.cfg.control.look_ahead if self.cfg.swarm.dynamics == "unicycle" else None)
+                               dynamics.look_ahead(self.cfg))
         self.t0 = time.time()
         self.events.write("run_start", 0.0, t0_unix=self.t0, robots=self.n,
                           startup_s=round(self.t0 - self.launched_at, 3))

@@ -75,6 +75,16 @@ def test_headings_are_seeded():
     assert (np.abs(a) <= math.pi).all() and np.ptp(a) > 3
 
 
+def test_a_seeded_start_keeps_the_bodies_apart_not_the_positions():
+    from swarm_emulator.agent.control import initial_positions
+
+    P = initial_positions(60, 1, "random", 0.04, L)
+    bodies = dynamics.centres(P, dynamics.initial_headings(60, 1), L)
+    d = np.hypot(*(bodies[:, None] - bodies[None]).transpose(2, 0, 1))
+    assert d[np.triu_indices(60, 1)].min() >= 0.08
+    assert not np.array_equal(P, initial_positions(60, 1, "random", 0.04))  # points: their own draws
+
+
 def test_the_barrier_stops_a_unicycle_driving_at_a_neighbour_and_lets_it_turn():
     # a unicycle facing east at a neighbour 0.11 away, D = 0.1: asked to go north-east, its
     # centre may only come closer as fast as the half-constraint allows; the turn is free

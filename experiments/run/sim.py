@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_emulator.agent import control, laws, voronoi
+from swarm_emulator.agent import control, dynamics, laws, voronoi
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.agent.logic import NeighbourTables, RobotLogic, ViewControl, take_handed_over
 from swarm_emulator.experiments import config as config_mod
@@ -161,7 +161,7 @@ class _Simulation:
         self.sampler = Sampler(laws.scenario_cost(self.law, cfg), grid, records, cfg.swarm.radius,
                                lambda t, i, j, depth, at: events.write("collision", t, robots=[i, j],
                                                                        depth=depth, at=at),
-                               cfg.control.look_ahead if cfg.swarm.dynamics == "unicycle" else None)
+                               dynamics.look_ahead(cfg))
         self.ticks = 0
 
     def run(self) -> dict:
