@@ -116,9 +116,17 @@ def unicycle_step(q: np.ndarray, heading: float, v: float, omega: float, dt: flo
 def centres(points: np.ndarray, headings: np.ndarray | float, look_ahead: float) -> np.ndarray:
     """The body centres of unicycles at ``points`` (the look-ahead points, (2,) or (k, 2))
     facing ``headings``; where a heading is NaN (a point robot) the point itself."""
+    if np.ndim(points) == 1:  # one robot's, in plain floats (a robot's tick)
+        h = float(headings)
+        if h != h:
+            return np.asarray(points, float)
+        return np.array([float(points[0]) - look_ahead * math.cos(h), float(points[1]) - look_ahead * math.sin(h)])
     h = np.asarray(headings, float)
-    e = np.stack([np.cos(h), np.sin(h)], axis=-1)
-    return np.where(np.isnan(e), 0.0, e) * -look_ahead + points
+    out = points - look_ahead * np.column_stack((np.cos(h), np.sin(h)))
+    if math.isnan(h.sum()):  # some are points (a NaN heading): one reduction when none is
+        none = np.isnan(h)
+        out[none] = points[none]
+    return out
 
 
 def look_ahead(scenario) -> float:

@@ -252,7 +252,7 @@ class RobotLogic:
             self._draw = float(self._sensing.standard_normal())
         known = self._known()
         ctl = None if view is None else view(self.id, known)
-        needed = ctl is None or self.talks or self.reports or self.keep_clear is not None
+        needed = ctl is None or self.talks or self.reports
         seen = self._view(now, dt, known) if needed else None
         if ctl is None:
             ctl = self._law_control(seen)
@@ -264,7 +264,7 @@ class RobotLogic:
             self.u, self.residual = np.zeros(2), math.nan
             return
         if not self.unicycle:
-            u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, seen)
+            u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, now, known)
             self.u, self.residual = u, ctl.residual
             self.pos = dynamics.integrate(self.pos, u, dt, self.max_speed, ctl.reach)
             return
@@ -272,7 +272,7 @@ class RobotLogic:
         # (v, omega) of a law that drives); filtered, never carried past the law's reach, limited
         u = dynamics.from_unicycle(*ctl.u.tolist(), self.heading, self.look_ahead) if self.drives else ctl.u
         if self.keep_clear is not None:
-            u = self._filtered(u, seen)
+            u = self._filtered(u, now, known)
         step = math.hypot(*u.tolist()) * dt
         if step > ctl.reach:
             u = u * (ctl.reach / step)
@@ -281,18 +281,38 @@ class RobotLogic:
         self.u, self.residual = np.array([v, omega]), ctl.residual
         self.pos, self.heading = dynamics.unicycle_step(self.pos, self.heading, v, omega, dt, self.look_ahead)
 
-    def _filtered(self, u: np.ndarray, view: laws.View) -> np.ndarray:
-        """The law's ``u`` through the barrier (agent.safety), its interventions counted."""
-        p, others = view.position, view.neighbour_positions
-        if self.unicycle:  # the bodies are behind the positions
-            p = dynamics.centres(p, self.heading, self.look_ahead)
-            others = dynamics.centres(others, view.neighbour_headings, self.look_ahead)
-        out = safety.barrier(u, p, others, view.neighbour_ages, self.keep_clear, self.barrier_gain,
-                             self.age_speed, self.heading)
-        change = safety.changed(u, out)
-        if change > 0:
-            self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
-            self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + change
+    def _filtered(self, u: np.ndarray, now: float, known: np.ndarray) -> np.ndarray:
+        """The law's ``u``, at most ``control.max_speed`` (the filter acts on what the robot
+        would do, as the Robotarium limits before its barrier), through the barrier
+        (agent.safety) against the neighbours of ``known`` (a mask by id), its interventions
+        counted. The neighbours are taken from the table by their distance, in one pass over
+        it (``safety.reach``): first those u could bring too close (usually none: u goes on
+        unchanged), then, if one is, those the filtered velocity could; with a thousand
+        robots most are neither."""
+        speed = math.hypot(*u.tolist())
+        if speed > self.max_speed:
+            u, speed = u * (self.max_speed / speed), self.max_speed
+        z = self._nb_xy - complex(self.pos[0], self.pos[1])
+        d2 = z.real * z.real + z.imag * z.imag
+        widest = self.keep_clear
+        if self.age_speed:  # the oldest pose in view is widened most
+            widest += self.age_speed * float((now - self._nb_sent[known]).max(initial=0.0))
+        slack = 2 * self.look_ahead if self.unicycle else 0.0  # bodies are l behind positions
+        p = dynamics.centres(self.pos, self.heading, self.look_ahead) if self.unicycle else self.pos
+
+        def within(bound: float) -> tuple:
+            near = known & (d2 < (safety.reach(bound, self.barrier_gain, widest) + slack) ** 2)
+            others = self._nb_xy[near].view(float).reshape(-1, 2)
+            if self.unicycle:
+                others = dynamics.centres(others, self._nb_heading[near], self.look_ahead)
+            return (u, p, others, now - self._nb_sent[near], self.keep_clear, self.barrier_gain,
+                    self.age_speed, self.heading)
+
+        if safety.meets(*within(speed)):
+            return u
+        out = safety.barrier(*within(2 * speed))
+        self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
+        self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + safety.changed(u, out)
         return out
 
     def _view(self, now: float, dt: float, known: np.ndarray) -> laws.View:

@@ -81,23 +81,59 @@ def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray,
     neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be touched by it."""
     if not len(others):
         return u0
-    delta = p - others
-    d2 = (delta * delta).sum(axis=1)
-    reach = distance + age_speed * np.asarray(ages, float)
-    h = d2 - reach * reach
-    b = gamma * h / 2
-    speed = float(np.hypot(*u0))
-    binding = 4 * speed * np.sqrt(d2) > b
+    delta, d2, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
+    if _met(u0, delta, b, along, heading):  # the usual tick, in a few passes
+        return u0
+    binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
     if not binding.any():
         return u0
-    A, b = -2 * delta[binding], b[binding]
-    if heading == heading:  # a unicycle's centre moves at (e . u) e: each row acts along e
-        e = np.array([math.cos(heading), math.sin(heading)])
-        A = (A @ e)[:, None] * e
+    b = b[binding]
+    A = -2 * (along[binding, None] * np.array([math.cos(heading), math.sin(heading)])
+              if along is not None else delta[binding])
     u = nearest(u0, A, b)
     if u is None:  # overlapping pairs ask more than can be met: ask them only not to close in
         u = nearest(u0, A, np.maximum(b, 0.0))
     return u0 if u is None else u
+
+
+def meets(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray, distance: float,
+          gamma: float, age_speed: float = 0.0, heading: float = math.nan) -> bool:
+    """Whether ``u0`` meets every constraint of :func:`barrier` (which then returns it)."""
+    if not len(others):
+        return True
+    delta, _, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
+    return _met(u0, delta, b, along, heading)
+
+
+def _constraints(p, others, ages, distance, gamma, age_speed, heading):
+    """Each neighbour's p - p_j, its square, the right-hand side gamma h / 2, and for a
+    unicycle (p - p_j) . e (its row is then -2 (that) e), else None."""
+    delta = p - others
+    dx, dy = delta[:, 0], delta[:, 1]
+    d2 = dx * dx + dy * dy
+    reach_j = distance + age_speed * np.asarray(ages, float) if age_speed else distance
+    b = gamma / 2 * (d2 - reach_j * reach_j)
+    along = dx * math.cos(heading) + dy * math.sin(heading) if heading == heading else None
+    return delta, d2, b, along
+
+
+def _met(u0, delta, b, along, heading) -> bool:
+    ux, uy = u0.tolist()
+    if along is not None:  # a unicycle's centre moves at (e . u) e
+        lhs = -2 * (math.cos(heading) * ux + math.sin(heading) * uy) * along
+    else:
+        lhs = -2 * (delta[:, 0] * ux + delta[:, 1] * uy)
+    return bool((lhs <= b).all())
+
+
+def reach(speed: float, gamma: float, distance: float) -> float:
+    """How near a neighbour kept ``distance`` away must be for a velocity of at most ``speed``
+    to break its constraint: -2 d . u <= 2 speed d stays below gamma (d^2 - distance^2) / 2
+    beyond the root of that quadratic. (Every constraint a robot's filtered velocity can meet
+    binding lies within the reach of twice its law's speed: the answer is within that speed of
+    the law's u, since u = 0 meets every constraint while all are clear.)"""
+    a = 2 * speed / gamma
+    return a + math.sqrt(a * a + distance * distance)
 
 
 def changed(u0: np.ndarray, u: np.ndarray) -> float:

@@ -53,6 +53,14 @@ ROWS = [
      "sim", "row", {"n_robots": 100, "duration_s": 3, "sets": ["network.range=0.3"]}),
     ("sim-1000-full", "Simulator", "The same with 1000 robots, full topology, 50^2 grid, 2 s",
      "sim", "row", {"n_robots": 1000, "duration_s": 2, "sets": FULL + ["environment.resolution=50"]}),
+    ("bodies-100", "Simulator",
+     "A `swarm sim` step as `sim-100-full` of unicycles (`swarm.dynamics = \"unicycle\"`) with "
+     "bodies of radius 0.02 behind the barrier (`safety.filter = \"barrier\"`, collisions counted), "
+     "against points with no filter, in turn in the same process; median of 3 each",
+     "sim", "row_bodies", {"n_robots": 100, "duration_s": 3, "sets": FULL, "radius": 0.02}),
+    ("bodies-1000", "Simulator", "The same with 1000 robots of radius 0.005, as `sim-1000-full`",
+     "sim", "row_bodies", {"n_robots": 1000, "duration_s": 2, "sets": FULL + ["environment.resolution=50"],
+                           "radius": 0.005}),
     ("sim-fig5", "Simulator",
      "`swarm sim` of figure 5 (10 robots, alpha = -1, 40 simulated s, to convergence): CPU time "
      "of a warm run (a process's first also pays its imports: `python benchmarks/sim.py --fig5`)",

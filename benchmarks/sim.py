@@ -237,6 +237,28 @@ def row(n_robots: int, duration_s: float, sets: list[str], repeats: int = 3) -> 
                        "ratio": med("ratio"), "ratio_own": med("ratio_own")}}
 
 
+BODIES = ['swarm.dynamics="unicycle"', 'safety.filter="barrier"']  # and swarm.radius
+
+
+def row_bodies(n_robots: int, duration_s: float, sets: list[str], radius: float, repeats: int = 3) -> dict:
+    """bodies-*: a step of unicycles with bodies of ``radius`` behind the barrier (collisions
+    counted) against a step of points with no filter, the same scenario otherwise, timed in
+    turn in this process (a warm-up of each first); the ratio of the medians."""
+    plain = scenario(n_robots, duration_s, sets)
+    bodies = scenario(n_robots, duration_s, [*sets, *BODIES, f"swarm.radius={radius}"])
+    for cfg in (plain, bodies):
+        with tempfile.TemporaryDirectory() as out:
+            sim.simulate(cfg, Path(out))
+    runs = {"plain": [], "bodies": []}
+    for _ in range(repeats):
+        runs["plain"].append(headline(plain)["step"])
+        runs["bodies"].append(headline(bodies)["step"])
+    a, b = (statistics.median(runs[k]) for k in ("plain", "bodies"))
+    return {"figure": f"step {1e3 * b:.1f} ms, points with no filter {1e3 * a:.1f} ms",
+            "ratio": f"bodies / points {b / a:.2f}",
+            "values": {"bodies_ms": 1e3 * b, "plain_ms": 1e3 * a, "ratio": b / a}}
+
+
 def row_fig5(repeats: int = 3) -> dict:
     ref = timing.reference_us()
     f = fig5(repeats)

@@ -71,13 +71,12 @@ def test_without_a_filter_every_pair_collides(runs):
         assert s["collisions"] == 45 and s["min_distance"] == 0.0 and s["safety"]["interventions"] == 0
 
 
-def test_the_plain_barrier_trusts_poses_a_tick_old_and_grazes_and_the_age_aware_one_does_not(runs):
-    # on an ideal link every pose is still one tick old when used: the plain barrier lets pairs
-    # touch by a hair (1e-3 of their distance) and under latency and loss by more; widened by
+def test_the_plain_barrier_trusts_late_poses_and_collides_and_the_age_aware_one_does_not(runs):
+    # on an ideal link (every pose a tick old) the plain barrier holds the pairs at D; under
+    # latency and loss it steers by poses up to a staleness old and pairs collide; widened by
     # how far each neighbour may have moved, the barrier keeps them all clear
-    assert runs["ideal", "barrier"]["collisions"] > 0 and runs["ideal", "barrier"]["min_distance"] > 0.0399
-    assert runs["late", "barrier"]["collisions"] > runs["ideal", "barrier"]["collisions"]
-    assert runs["late", "barrier"]["min_distance"] < 0.039
+    assert runs["ideal", "barrier"]["collisions"] == 0 and runs["ideal", "barrier"]["min_distance"] >= 0.04 - 1e-12
+    assert runs["late", "barrier"]["collisions"] > 0 and runs["late", "barrier"]["min_distance"] < 0.039
     for net in ("ideal", "late"):
         s = runs[net, "age-aware"]
         assert s["collisions"] == 0 and s["min_distance"] >= 0.04 and s["safety"]["interventions"] > 0
