@@ -73,7 +73,7 @@ class RobotLogic:
         # a dict so that a tick's poses go in, and stale ones out, in a few numpy operations
         # however large the swarm.
         if tables is None:
-            tables, row = NeighbourTables(n, 1), 0
+            tables, row = NeighbourTables(n, 1, self.unicycle), 0
         elif tables.seq.shape != (n, n):
             raise ValueError(f"tables of shape {tables.seq.shape} for a swarm of {n} robots")
         else:
@@ -81,6 +81,9 @@ class RobotLogic:
         self._nb_seq, self._nb_heard, self._nb_sent, self._nb_pos, self._nb_xy, self._nb_msg, self._nb_heading = (
             tables.seq[row], tables.heard[row], tables.sent[row], tables.pos[row], tables.xy[row],
             tables.msg[row], tables.heading[row])
+        if self.unicycle and tables.centre is None:
+            raise ValueError("tables without the bodies' centres for a swarm of unicycles")
+        self._nb_centre = tables.centre[row] if self.unicycle else None
         # the decoded message and the heading of the poses its network model holds that had
         # either, by (sender, seq), until released into the table (a robot's own model only)
         self._queued: dict[tuple[int, int], tuple[Any, float]] = {}
@@ -190,6 +193,9 @@ class RobotLogic:
             self._nb_msg[b.ids[pick]] = None
         ids = b.ids[pick]
         self._nb_heading[ids] = math.nan if headings is None else headings[pick]
+        if self._nb_centre is not None:
+            self._nb_centre[ids] = _centres_xy(b.p[pick].view(np.complex128).reshape(-1), self._nb_heading[ids],
+                                               self.look_ahead)
         self._nb_seq[ids] = b.seqs[pick]
         self._nb_heard[ids] = now
         self._nb_sent[ids] = b.t[pick]
@@ -209,6 +215,10 @@ class RobotLogic:
                 self._nb_pos[d.sender] = d.position
                 self._nb_msg[d.sender] = message
                 self._nb_heading[d.sender] = heading
+                if self._nb_centre is not None:
+                    x, y = d.position
+                    self._nb_centre[d.sender] = complex(x, y) if heading != heading else \
+                        complex(x - self.look_ahead * math.cos(heading), y - self.look_ahead * math.sin(heading))
                 self._heard_floor = min(self._heard_floor, now)
         if len(queued) > self.receiver.held():  # knn dropped some at release: forget theirs
             held = self.receiver.held_keys()
@@ -292,21 +302,22 @@ class RobotLogic:
         speed = math.hypot(*u.tolist())
         if speed > self.max_speed:
             u, speed = u * (self.max_speed / speed), self.max_speed
-        z = self._nb_xy - complex(self.pos[0], self.pos[1])
+        if self.unicycle:  # the bodies, behind the positions
+            x, y = self.pos.tolist()
+            p = np.array([x - self.look_ahead * math.cos(self.heading), y - self.look_ahead * math.sin(self.heading)])
+            table = self._nb_centre
+        else:
+            p, table = self.pos, self._nb_xy
+        z = table - complex(p[0], p[1])
         d2 = z.real * z.real + z.imag * z.imag
         widest = self.keep_clear
         if self.age_speed:  # the oldest pose in view is widened most
             widest += self.age_speed * float((now - self._nb_sent[known]).max(initial=0.0))
-        slack = 2 * self.look_ahead if self.unicycle else 0.0  # bodies are l behind positions
-        p = dynamics.centres(self.pos, self.heading, self.look_ahead) if self.unicycle else self.pos
 
         def within(bound: float) -> tuple:
-            near = known & (d2 < (safety.reach(bound, self.barrier_gain, widest) + slack) ** 2)
-            others = self._nb_xy[near].view(float).reshape(-1, 2)
-            if self.unicycle:
-                others = dynamics.centres(others, self._nb_heading[near], self.look_ahead)
-            return (u, p, others, now - self._nb_sent[near], self.keep_clear, self.barrier_gain,
-                    self.age_speed, self.heading)
+            near = known & (d2 < safety.reach(bound, self.barrier_gain, widest) ** 2)
+            return (u, p, table[near].view(float).reshape(-1, 2), now - self._nb_sent[near], self.keep_clear,
+                    self.barrier_gain, self.age_speed, self.heading)
 
         if safety.meets(*within(speed)):
             return u
@@ -441,7 +452,7 @@ class NeighbourTables:
     to all of them go into every table in one numpy operation per array
     (:func:`take_handed_over`)."""
 
-    def __init__(self, n: int, robots: int | None = None):
+    def __init__(self, n: int, robots: int | None = None, bodies: bool = False):
         rows = n if robots is None else robots
         self.seq = np.full((rows, n), -1, dtype=np.int64)
         self.heard = np.full((rows, n), -np.inf)
@@ -450,6 +461,8 @@ class NeighbourTables:
         self.xy = self.pos.view(np.complex128).reshape(rows, n)
         self.msg = np.full((rows, n), None, dtype=object)  # the message that came with that pose
         self.heading = np.full((rows, n), np.nan)  # ... and its heading (NaN: none, a point)
+        # ... and, for unicycles (``bodies``), where its body's centre is (one complex each)
+        self.centre = np.zeros((rows, n), np.complex128) if bodies else None
 
 
 def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders: np.ndarray,
@@ -478,6 +491,8 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
         columns.append((tables.msg, messages))
     if headings is not None:
         columns.append((tables.heading, headings))
+        if tables.centre is not None:  # each sender's centre, once for all its receivers
+            columns.append((tables.centre, _centres_xy(xy, headings, robots[0].look_ahead)))
     for table, values in columns:
         if full:
             own = table.diagonal().copy()
@@ -495,6 +510,16 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
         if k:
             robot._heard_floor = min(robot._heard_floor, now)
     return full
+
+
+def _centres_xy(xy: np.ndarray, headings: np.ndarray, look_ahead: float) -> np.ndarray:
+    """The body centres of unicycles at ``xy`` (one complex each) facing ``headings`` (where a
+    heading is NaN, the point itself), one complex each."""
+    out = xy - look_ahead * np.exp(1j * headings)
+    none = np.isnan(headings)
+    if none.any():
+        out[none] = xy[none]
+    return out
 
 
 _NO_EXTRAS = (None, math.nan)  # a queued pose's message and heading when it had neither

@@ -12,9 +12,10 @@ import numpy as np
 GRID3 = np.array([(x, y) for x in (1 / 6, 0.5, 5 / 6) for y in (1 / 6, 0.5, 5 / 6)])
 
 # Nine Voronoi robots near GRID3: the emulator's comparison with the simulator, which the runs
-# over two routers, over a cluster and with a user's law repeat (see matches_simulation)
+# over two routers, over a cluster and with a user's law repeat (see matches_simulation). A
+# gain of 40 (k M_i dt = 0.44 on cells of mass 1/9) converges in 4.3 simulated s, 20 in 7.6.
 NEAR_GRID3 = GRID3 + np.random.default_rng(1).uniform(-0.08, 0.08, GRID3.shape)
-NEAR_GRID3_SCENARIO = ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=20",
+NEAR_GRID3_SCENARIO = ["swarm.n_robots=9", 'control.law="voronoi"', "control.gain=40",
                        'environment.density="uniform"', f"swarm.initial={NEAR_GRID3.tolist()}",
                        "run.tolerance=1e-3", "run.duration_s=40"]
 

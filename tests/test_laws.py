@@ -225,7 +225,7 @@ def test_a_user_law_relayed_agrees_with_the_simulator_on_an_ideal_link(tmp_path,
     from helpers import NEAR_GRID3_SCENARIO, matches_simulation
 
     # the emulator's Voronoi comparison, with the user's own law
-    cfg = config.load(None, [*NEAR_GRID3_SCENARIO, 'control.law="lawbook:Centroid"', "control.params.gain=2.0"])
+    cfg = config.load(None, [*NEAR_GRID3_SCENARIO, 'control.law="lawbook:Centroid"', "control.params.gain=4.0"])
     emu = runner.run(cfg, tmp_path / "emu", relay=True)
     matches_simulation(emu, cfg, tmp_path / "sim")
     assert sum(emu["law_errors"].values()) == 0 and emu["law"] == "lawbook:Centroid"

@@ -119,10 +119,11 @@ def test_cost_falls_and_crashed_robots_are_gone(tmp_path):
 
 
 def test_same_seed_same_trace(tmp_path):
-    for name in ("a", "b", "c"):
-        seed = 5 if name == "c" else 4
-        assert swarm("sim", "--set", "run.duration_s=3", "--set", f"swarm.seed={seed}",
-                     "--out", str(tmp_path / name)).returncode == 0
+    # one run by the CLI, two in this process: a trace does not depend on the process either
+    assert swarm("sim", "--set", "run.duration_s=3", "--set", "swarm.seed=4", "--out", str(tmp_path / "a")).returncode == 0
+    for name, seed in (("b", 4), ("c", 5)):
+        (tmp_path / name).mkdir()
+        simulate(C.load(None, ["run.duration_s=3", f"swarm.seed={seed}"]), tmp_path / name)
     read = lambda n, f: (tmp_path / n / f).read_bytes()  # noqa: E731
     assert read("a", "metrics.csv") == read("b", "metrics.csv")
     assert read("a", "trajectories.csv") == read("b", "trajectories.csv")

@@ -85,15 +85,23 @@ SMALL = ('base = "fig5_min_variance"\nseeds = [0, 1]\n[set]\n"run.duration_s" = 
          'failures = [[], [{at_s = 1.0, robots = [2]}]]\n')
 
 
-def test_a_sim_sweep_end_to_end_is_deterministic(tmp_path):
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """The SMALL sweep run once, uninterrupted: the run the tests below compare theirs to."""
+    tmp = tmp_path_factory.mktemp("whole")
+    r = subprocess.run(swarm_cli("sweep", str(write(tmp, SMALL)), "--out", str(tmp / "a"), "--jobs", "2"),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return tmp / "a"
+
+
+def test_a_sim_sweep_end_to_end_is_deterministic(tmp_path, whole):
     path = write(tmp_path, SMALL)
-    for out in ("a", "b"):
-        r = subprocess.run(swarm_cli("sweep", str(path), "--out", str(tmp_path / out), "--jobs", "2"),
-                           capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
-    a, b = (tmp_path / "a" / "results.csv").read_bytes(), (tmp_path / "b" / "results.csv").read_bytes()
-    assert a == b
-    table = rows(tmp_path / "a" / "results.csv")
+    r = subprocess.run(swarm_cli("sweep", str(path), "--out", str(tmp_path / "b"), "--jobs", "2"),
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (whole / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+    table = rows(whole / "results.csv")
     assert len(table) == 16 and [(int(r["cell"]), int(r["seed"])) for r in table] == \
         [(c, s) for c in range(8) for s in (0, 1)]
     assert list(table[0])[:3] == ["network.loss", "network.range", "failures"]
@@ -102,7 +110,7 @@ def test_a_sim_sweep_end_to_end_is_deterministic(tmp_path):
                    "delay_mean_ms", "late_ticks", "detection_latency_mean_s", "recovery_s"):
         assert column in table[0]
     for r in table:
-        assert (tmp_path / "a" / r["run_dir"] / "summary.json").exists()
+        assert (whole / r["run_dir"] / "summary.json").exists()
         crashed = r["failures"] != "none"
         assert int(r["n_alive"]) == (3 if crashed else 4)
         assert (r["detection_latency_mean_s"] == "0.0") == crashed
@@ -111,11 +119,11 @@ def test_a_sim_sweep_end_to_end_is_deterministic(tmp_path):
             assert float(r["H_final"]) == float(r["H_ref"])
         assert (int(r["dropped_loss"]) > 0) == (r["network.loss"] == "0.5")
     assert r["failures"] == "1 crash @1"
-    assert sorted(p.name for p in (tmp_path / "a" / "figures").iterdir()) == [
+    assert sorted(p.name for p in (whole / "figures").iterdir()) == [
         "failures.png", "network.loss.png", "network.range.png"]
 
 
-def test_a_sweep_killed_part_way_resumes_and_loses_nothing(tmp_path):
+def test_a_sweep_killed_part_way_resumes_and_loses_nothing(tmp_path, whole):
     path = write(tmp_path, SMALL)
     out = tmp_path / "killed"
     proc = subprocess.Popen(swarm_cli("sweep", str(path), "--out", str(out), "--jobs", "1"),
@@ -137,9 +145,7 @@ def test_a_sweep_killed_part_way_resumes_and_loses_nothing(tmp_path):
     by_key = {(f["cell"], f["seed"]): f for f in final}
     assert all(by_key[(k["cell"], k["seed"])] == k for k in kept)  # finished rows kept as they were
     # and the resumed sweep measured what an uninterrupted one does (the sim is deterministic)
-    assert subprocess.run(swarm_cli("sweep", str(path), "--out", str(tmp_path / "whole")),
-                          capture_output=True, timeout=300).returncode == 0
-    assert final == rows(tmp_path / "whole" / "results.csv")
+    assert final == rows(whole / "results.csv")
     r = subprocess.run(swarm_cli("sweep", str(path), "--out", str(out)), capture_output=True, text=True)
     assert r.returncode == 2 and "use --resume" in r.stderr
 

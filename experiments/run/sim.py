@@ -142,7 +142,7 @@ class _Simulation:
         t_start = self.first_tick * self.dt
         n = cfg.swarm.n_robots
         # every robot's neighbour table a row of one swarm's (take_handed_over)
-        self.tables = NeighbourTables(n)
+        self.tables = NeighbourTables(n, bodies=cfg.swarm.dynamics == "unicycle")
         self.robots = {i: RobotLogic(cfg, i, t_start, grid, log=self._logger(i), tables=self.tables)
                        for i in range(n)}
         # on a deterministic network (no loss, one fixed delay, not knn), delivering in bulk:
