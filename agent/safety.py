@@ -13,8 +13,14 @@ two variables, solved exactly (:func:`nearest`). While every pair is clear (h >=
 every constraint, so there is always an answer; for a pair that overlaps already the constraint
 asks the robot to move apart, and when those cannot all be met at once each asks only that the
 pair come no closer (its right-hand side 0): the least change that does not make any overlap
-worse. The speed limit is applied after, by the robot's integration, which scales u: that keeps
-every constraint with h >= 0.
+worse. The law's u is limited to ``control.max_speed`` before the filter (the Robotarium limits
+before its certificate too: the filter acts on what the robot would do), and whatever the
+robot's integration scales after (the law's reach, a unicycle's turn rate) keeps every
+constraint with h >= 0.
+
+Only neighbours that can bind are handed to the QP (``agent.logic`` finds them in one pass
+over its table, :func:`reach`): usually none of them is broken by the law's u, which then goes
+on unchanged in a few array passes (:func:`meets`).
 
 A unicycle (``agent.dynamics``) obeys u as the velocity of a point ahead of it, and its centre
 moves at (e . u) e, e its heading. The same pairwise constraint on the centres is then the
