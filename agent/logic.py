@@ -274,7 +274,7 @@ class RobotLogic:
             self.u, self.residual = np.zeros(2), math.nan
             return
         if not self.unicycle:
-            u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, now, known)
+            u = ctl.u if self.keep_clear is None else self._filtered(ctl.u, now, dt, known)
             self.u, self.residual = u, ctl.residual
             self.pos = dynamics.integrate(self.pos, u, dt, self.max_speed, ctl.reach)
             return
@@ -282,7 +282,7 @@ class RobotLogic:
         # (v, omega) of a law that drives); filtered, never carried past the law's reach, limited
         u = dynamics.from_unicycle(*ctl.u.tolist(), self.heading, self.look_ahead) if self.drives else ctl.u
         if self.keep_clear is not None:
-            u = self._filtered(u, now, known)
+            u = self._filtered(u, now, dt, known)
         step = math.hypot(*u.tolist()) * dt
         if step > ctl.reach:
             u = u * (ctl.reach / step)
@@ -291,7 +291,7 @@ class RobotLogic:
         self.u, self.residual = np.array([v, omega]), ctl.residual
         self.pos, self.heading = dynamics.unicycle_step(self.pos, self.heading, v, omega, dt, self.look_ahead)
 
-    def _filtered(self, u: np.ndarray, now: float, known: np.ndarray) -> np.ndarray:
+    def _filtered(self, u: np.ndarray, now: float, dt: float, known: np.ndarray) -> np.ndarray:
         """The law's ``u``, at most ``control.max_speed`` (the filter acts on what the robot
         would do, as the Robotarium limits before its barrier), through the barrier
         (agent.safety) against the neighbours of ``known`` (a mask by id), its interventions
@@ -314,14 +314,19 @@ class RobotLogic:
         if self.age_speed:  # the oldest pose in view is widened most
             widest += self.age_speed * float((now - self._nb_sent[known]).max(initial=0.0))
 
+        walls = safety.box(self.pos, dt)  # its position's step must stay in Q: clipped, it slides
+
         def within(bound: float) -> tuple:
             near = known & (d2 < safety.reach(bound, self.barrier_gain, widest) ** 2)
             return (u, p, table[near].view(float).reshape(-1, 2), now - self._nb_sent[near], self.keep_clear,
-                    self.barrier_gain, self.age_speed, self.heading)
+                    self.barrier_gain, self.age_speed, self.heading, walls)
 
         if safety.meets(*within(speed)):
             return u
-        out = safety.barrier(*within(2 * speed))
+        # the answer is within the law's speed of u while every pair is clear; once one
+        # overlaps (at its widest) it may be anywhere, and every neighbour in view is kept
+        overlap = bool((known & (d2 < widest * widest)).any())
+        out = safety.barrier(*within(math.inf if overlap else 2 * speed))
         self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
         self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + safety.changed(u, out)
         return out

@@ -79,36 +79,65 @@ def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
 
 
 def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray, distance: float,
-            gamma: float, age_speed: float = 0.0, heading: float = math.nan) -> np.ndarray:
+            gamma: float, age_speed: float = 0.0, heading: float = math.nan,
+            box: tuple[float, float, float, float] | None = None) -> np.ndarray:
     """The filtered velocity of a robot at ``p`` whose law asks ``u0``, with neighbours heard at
     ``others`` (k, 2) ``ages`` seconds ago; ``age_speed``: how fast a neighbour may have moved
-    since (0: as heard, the plain barrier); ``heading``: a unicycle's (NaN: a point). Constraints
-    that cannot bind are left out: with every pair clear the answer is within |u0| of u0, so a
-    neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be touched by it."""
+    since (0: as heard, the plain barrier); ``heading``: a unicycle's (NaN: a point); ``box``:
+    (lo_x, hi_x, lo_y, hi_y), the velocities that keep it inside Q over the tick (None: no
+    bound), which join the constraints when a neighbour's bind: the robot's integration clips
+    its step to Q, and a clipped step (pushed against a wall, it slides along it) could break
+    them. Constraints that cannot bind are left out: with every pair clear the answer is
+    within |u0| of u0, so a neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be
+    touched by it; when a pair overlaps (h < 0, a widened distance's included) u = 0 no longer
+    meets every constraint, the answer may be far from u0, and every constraint is kept."""
     if not len(others):
         return u0
     delta, d2, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
-    if _met(u0, delta, b, along, heading):  # the usual tick, in a few passes
+    if _met(u0, delta, b, along, heading) and _inside(u0, box):  # the usual tick, in a few passes
         return u0
-    binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
-    if not binding.any():
-        return u0
+    if (b < 0).any():  # a pair overlaps: u = 0 is no answer, nor is it within |u0| of u0
+        binding = np.ones(len(b), dtype=bool)
+    else:
+        binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
+        if not binding.any():
+            return u0
     b = b[binding]
     A = -2 * (along[binding, None] * np.array([math.cos(heading), math.sin(heading)])
               if along is not None else delta[binding])
+    if box is not None:
+        A, b = np.concatenate([A, WALLS]), np.concatenate([b, np.array(box) * [-1, 1, -1, 1]])
     u = nearest(u0, A, b)
     if u is None:  # overlapping pairs ask more than can be met: ask them only not to close in
         u = nearest(u0, A, np.maximum(b, 0.0))
     return u0 if u is None else u
 
 
+WALLS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # the rows of a box's bounds
+
+
 def meets(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray, distance: float,
-          gamma: float, age_speed: float = 0.0, heading: float = math.nan) -> bool:
-    """Whether ``u0`` meets every constraint of :func:`barrier` (which then returns it)."""
+          gamma: float, age_speed: float = 0.0, heading: float = math.nan,
+          box: tuple[float, float, float, float] | None = None) -> bool:
+    """Whether ``u0`` meets every constraint of :func:`barrier`, its box included (it is then
+    returned as it is)."""
     if not len(others):
         return True
     delta, _, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
-    return _met(u0, delta, b, along, heading)
+    return _met(u0, delta, b, along, heading) and _inside(u0, box)
+
+
+def box(p: np.ndarray, dt: float) -> tuple[float, float, float, float]:
+    """The velocities that keep a robot at ``p`` (its position, in Q) inside Q over ``dt``."""
+    x, y = p.tolist()
+    return -x / dt, (1.0 - x) / dt, -y / dt, (1.0 - y) / dt
+
+
+def _inside(u0: np.ndarray, box: tuple[float, float, float, float] | None) -> bool:
+    if box is None:
+        return True
+    ux, uy = u0.tolist()
+    return box[0] <= ux <= box[1] and box[2] <= uy <= box[3]
 
 
 def _constraints(p, others, ages, distance, gamma, age_speed, heading):

@@ -1,6 +1,7 @@
 """The tables of docs/studies.md, from the built-in studies' results.csv files.
 
-    swarm sweep topology --out sweeps/topology      # and failures, remark3
+    swarm sweep topology --out sweeps/topology      # and failures, remark3, safety
+    swarm sweep safety --backend emulator --out sweeps/safety-emulator
     python benchmarks/study_tables.py sweeps
 
 Each table cell is the mean over seeds (and the spread, max - min, where it says so).
@@ -90,6 +91,37 @@ def main(root: Path) -> None:
         print(table(disk, ["control.alpha"], "network.range", ratio("H_final", "H_ref")))
         print("\n### remark 3: H_final / H_ref against the number of nearest neighbours heard\n")
         print(table(knn, ["control.alpha"], "network.k", ratio("H_final", "H_ref")))
+    for name in ("safety", "safety-emulator"):
+        if (root / name / "results.csv").exists():
+            safety(read(root / name / "results.csv"), "emulator" if name.endswith("emulator") else "sim")
+
+
+def safety_filter(r: dict) -> str:
+    """A safety study row's filter: none, barrier or age-aware."""
+    if r["safety.filter"] == "none":
+        return "none"
+    return "age-aware" if r.get("safety.age_aware") == "True" else "barrier"
+
+
+def safety(rows: list[dict], backend: str) -> None:
+    """Per regime: collisions (mean over seeds), the least distance between centres (the least
+    over seeds) and H_final against the no-filter run of the same network and seed."""
+    for r in rows:
+        r["filter"] = safety_filter(r)
+        r["network"] = f"loss {r['network.loss']}, latency {r['network.latency_ms']} ms" + (
+            f", staleness {r['network.staleness_s']} s" if r.get("network.staleness_s") else "")
+    for regime, n in (("consensus", "20"), ("crowded", "50")):
+        part = [r for r in rows if r["swarm.n_robots"] == n]
+        if not part:
+            continue
+        none = {(r["network"], r["seed"]): num(r["H_final"]) for r in part if r["filter"] == "none"}
+        print(f"\n### safety, {regime} ({backend}): collisions (mean of seeds), min distance / (2 radius) "
+              f"(least of seeds), H_final / H_final with no filter\n")
+        radius = num(part[0]["swarm.radius"])
+        cell = lambda rs: "{:.1f}, {:.2f}, {:.3f}".format(  # noqa: E731
+            mean([num(r["collisions"]) for r in rs]), min(num(r["min_distance"]) for r in rs) / (2 * radius),
+            mean([num(r["H_final"]) / none[r["network"], r["seed"]] for r in rs]))
+        print(table(part, ["network"], "filter", cell, "{}"))
 
 
 if __name__ == "__main__":

@@ -50,6 +50,36 @@ def test_a_robot_heading_into_a_neighbour_is_turned_aside_and_one_clear_of_it_is
     assert barrier(away, p, other, np.zeros(1), 0.04, 5.0) is away
 
 
+def test_a_robot_against_a_wall_is_not_slid_into_its_neighbour():
+    # on the wall y = 0, asked east past a neighbour up and to the east: the constraint alone
+    # turns it down into the wall, which the integration's clip to Q takes away, leaving a step
+    # east that breaks it; with the box of steps that stay in Q the answer keeps both
+    from swarm_emulator.agent.dynamics import integrate
+    from swarm_emulator.agent.safety import box
+
+    p, other, u0, dt = np.array([0.5, 0.0]), np.array([[0.53, 0.03]]), np.array([0.25, 0.0]), 0.1
+    h, b = 0.03 ** 2 * 2 - 0.04 ** 2, 5.0 * (0.03 ** 2 * 2 - 0.04 ** 2) / 2
+    alone = barrier(u0, p, other, np.zeros(1), 0.04, 5.0)
+    slid = (integrate(p, alone, dt, 1.0) - p) / dt
+    assert alone[1] < 0 and -2 * (p - other[0]) @ slid > b  # the clip broke the constraint
+    u = barrier(u0, p, other, np.zeros(1), 0.04, 5.0, box=box(p, dt))
+    step = (integrate(p, u, dt, 1.0) - p) / dt
+    assert np.allclose(step, u) and -2 * (p - other[0]) @ u <= b + 1e-12 and h > 0
+    assert u[0] == pytest.approx(b / 0.06) and u[1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_with_an_overlapping_pair_no_constraint_that_can_bind_is_left_out():
+    # one neighbour overlaps (h < 0): meeting its constraint drives the robot away fast, towards
+    # a second neighbour that the pre-test (4 |u0| d <= gamma h / 2) would leave out, as if the
+    # answer were within |u0| of u0: it is not, and that clear pair's constraint must still hold
+    p, others = np.array([0.0, 0.0]), np.array([[-0.05, 0.0], [0.15, 0.0]])
+    u = barrier(np.array([0.01, 0.0]), p, others, np.zeros(2), 0.1, 5.0)
+    h = ((p - others) ** 2).sum(axis=1) - 0.1 ** 2
+    assert h[0] < 0 < h[1]
+    assert -2 * (p - others[1]) @ u <= 5.0 * h[1] / 2 + 1e-12  # the clear pair's half holds
+    assert -2 * (p - others[0]) @ u <= 1e-12  # the overlapping pair comes no closer
+
+
 def consensus(*overrides):
     """The paper's consensus regime (alpha = 1): without a filter every pair of bodies meets."""
     return config.load(None, ["swarm.n_robots=10", "control.alpha=1.0", "run.duration_s=8",
