@@ -315,18 +315,16 @@ class RobotLogic:
             widest += self.age_speed * float((now - self._nb_sent[known]).max(initial=0.0))
 
         walls = safety.box(self.pos, dt)  # its position's step must stay in Q: clipped, it slides
+        gain = min(self.barrier_gain, 1.0 / dt)  # a late tick's longer step (agent.safety)
 
         def within(bound: float) -> tuple:
-            near = known & (d2 < safety.reach(bound, self.barrier_gain, widest) ** 2)
+            near = known & (d2 < safety.reach(bound, gain, widest) ** 2)
             return (u, p, table[near].view(float).reshape(-1, 2), now - self._nb_sent[near], self.keep_clear,
-                    self.barrier_gain, self.age_speed, self.heading, walls)
+                    gain, self.age_speed, self.heading, walls)
 
         if safety.meets(*within(speed)):
             return u
-        # the answer is within the law's speed of u while every pair is clear; once one
-        # overlaps (at its widest) it may be anywhere, and every neighbour in view is kept
-        overlap = bool((known & (d2 < widest * widest)).any())
-        out = safety.barrier(*within(math.inf if overlap else 2 * speed))
+        out = safety.barrier(*within(2 * speed))
         self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
         self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + safety.changed(u, out)
         return out

@@ -9,11 +9,17 @@ dh/dt = 2 (p_i - p_j) . (u_i - u_j); each robot takes its half of each pair's co
     -2 (p_i - p_j) . u_i <= gamma h_ij / 2,
 
 and takes the u_i nearest its law's u among those that meet every one: a quadratic program in
-two variables, solved exactly (:func:`nearest`). While every pair is clear (h >= 0) u = 0 meets
-every constraint, so there is always an answer; for a pair that overlaps already the constraint
-asks the robot to move apart, and when those cannot all be met at once each asks only that the
-pair come no closer (its right-hand side 0): the least change that does not make any overlap
-worse. The law's u is limited to ``control.max_speed`` before the filter (the Robotarium limits
+two variables, solved exactly (:func:`nearest`). A pair that overlaps already (h < 0, at its
+widened distance too, below) is asked only to come no closer (its right-hand side 0), not to
+part at a speed that grows with the overlap: so u = 0 always meets every constraint, there is
+always an answer and it is within |u| of the law's u (what lets constraints that cannot bind
+be left out), and an age-aware robot whose widened neighbours overlap it is not sent
+retreating, into a wall or another robot, from what is only uncertainty.
+
+In discrete time a robot moves for a tick of dt at the velocity chosen: the pair's h after it
+is at least (1 - gamma dt) h when each robot keeps its half (the square of the step only adds),
+so gamma dt must not pass 1; a late tick (dt up to three periods in robot processes) uses
+min(gamma, 1 / dt). The law's u is limited to ``control.max_speed`` before the filter (the Robotarium limits
 before its certificate too: the filter acts on what the robot would do), and whatever the
 robot's integration scales after (the law's reach, a unicycle's turn rate) keeps every
 constraint with h >= 0.
@@ -89,28 +95,23 @@ def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray,
     its step to Q, and a clipped step (pushed against a wall, it slides along it) could break
     them. Constraints that cannot bind are left out: with every pair clear the answer is
     within |u0| of u0, so a neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be
-    touched by it; when a pair overlaps (h < 0, a widened distance's included) u = 0 no longer
-    meets every constraint, the answer may be far from u0, and every constraint is kept."""
+    touched by it (an overlapping pair's constraint asks only that it come no closer, so u = 0
+    meets them all)."""
     if not len(others):
         return u0
     delta, d2, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
     if _met(u0, delta, b, along, heading) and _inside(u0, box):  # the usual tick, in a few passes
         return u0
-    if (b < 0).any():  # a pair overlaps: u = 0 is no answer, nor is it within |u0| of u0
-        binding = np.ones(len(b), dtype=bool)
-    else:
-        binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
-        if not binding.any():
-            return u0
+    binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
+    if not binding.any():
+        return u0
     b = b[binding]
     A = -2 * (along[binding, None] * np.array([math.cos(heading), math.sin(heading)])
               if along is not None else delta[binding])
     if box is not None:
         A, b = np.concatenate([A, WALLS]), np.concatenate([b, np.array(box) * [-1, 1, -1, 1]])
     u = nearest(u0, A, b)
-    if u is None:  # overlapping pairs ask more than can be met: ask them only not to close in
-        u = nearest(u0, A, np.maximum(b, 0.0))
-    return u0 if u is None else u
+    return np.zeros(2) if u is None else u  # (u = 0 meets every row: None is rounding at worst)
 
 
 WALLS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # the rows of a box's bounds
@@ -147,7 +148,7 @@ def _constraints(p, others, ages, distance, gamma, age_speed, heading):
     dx, dy = delta[:, 0], delta[:, 1]
     d2 = dx * dx + dy * dy
     reach_j = distance + age_speed * np.asarray(ages, float) if age_speed else distance
-    b = gamma / 2 * (d2 - reach_j * reach_j)
+    b = gamma / 2 * np.maximum(d2 - reach_j * reach_j, 0.0)  # an overlapping pair: no closer
     along = dx * math.cos(heading) + dy * math.sin(heading) if heading == heading else None
     return delta, d2, b, along
 

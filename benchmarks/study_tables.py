@@ -2,7 +2,9 @@
 
     swarm sweep topology --out sweeps/topology      # and failures, remark3, safety
     swarm sweep safety --backend emulator --out sweeps/safety-emulator
-    python benchmarks/study_tables.py sweeps
+    python benchmarks/study_tables.py sweeps [--figures DIR]
+
+``--figures DIR``: also the safety study's figure of each backend, DIR/safety-<backend>.png.
 
 Each table cell is the mean over seeds (and the spread, max - min, where it says so).
 """
@@ -61,7 +63,7 @@ def converged(rs: list[dict]) -> str:
     return f"{sum(r['converged'] == 'True' for r in rs)}/{len(rs)}"
 
 
-def main(root: Path) -> None:
+def main(root: Path, figures: Path | None = None) -> None:
     if (root / "topology" / "results.csv").exists():
         rows = read(root / "topology" / "results.csv")
         for latency in dict.fromkeys(r["network.latency_ms"] for r in rows):
@@ -93,7 +95,7 @@ def main(root: Path) -> None:
         print(table(knn, ["control.alpha"], "network.k", ratio("H_final", "H_ref")))
     for name in ("safety", "safety-emulator"):
         if (root / name / "results.csv").exists():
-            safety(read(root / name / "results.csv"), "emulator" if name.endswith("emulator") else "sim")
+            safety(read(root / name / "results.csv"), "emulator" if name.endswith("emulator") else "sim", figures)
 
 
 def safety_filter(r: dict) -> str:
@@ -103,7 +105,42 @@ def safety_filter(r: dict) -> str:
     return "age-aware" if r.get("safety.age_aware") == "True" else "barrier"
 
 
-def safety(rows: list[dict], backend: str) -> None:
+FILTERS = ("none", "barrier", "age-aware")
+
+
+def safety_figure(rows: list[dict], backend: str, path: Path) -> None:
+    """Per regime (a column), collisions and the least distance / 2 radius against the network
+    (one group of bars each), a bar per filter: the mean over seeds, the least for distance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    regimes = [(name, n) for name, n in (("consensus", "20"), ("crowded", "50"))
+               if any(r["swarm.n_robots"] == n for r in rows)]
+    fig, axes = plt.subplots(2, len(regimes), figsize=(6.5 * len(regimes), 6.5), squeeze=False)
+    for col, (name, n) in enumerate(regimes):
+        part = [r for r in rows if r["swarm.n_robots"] == n]
+        nets = list(dict.fromkeys(r["network"] for r in part))
+        radius = num(part[0]["swarm.radius"])
+        for k, f in enumerate(FILTERS):
+            by = [[r for r in part if r["network"] == net and r["filter"] == f] for net in nets]
+            x = [i + (k - 1) * 0.27 for i in range(len(nets))]
+            axes[0, col].bar(x, [mean([num(r["collisions"]) for r in b]) for b in by], 0.27, label=f)
+            axes[1, col].bar(x, [min(num(r["min_distance"]) for r in b) / (2 * radius) for b in by], 0.27, label=f)
+        for row, label in ((0, "collisions (mean of seeds)"), (1, "least distance / 2 radius")):
+            ax = axes[row, col]
+            ax.set_xticks(range(len(nets)), [net.replace(", ", "\n") for net in nets], fontsize=7)
+            ax.set_ylabel(label)
+        axes[1, col].axhline(1.0, color="k", lw=0.8)
+        axes[0, col].set_title(f"{name} ({part[0]['swarm.n_robots']} robots, radius {radius:g}), {backend}")
+        axes[0, col].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def safety(rows: list[dict], backend: str, figures: Path | None = None) -> None:
     """Per regime: collisions (mean over seeds), the least distance between centres (the least
     over seeds) and H_final against the no-filter run of the same network and seed."""
     for r in rows:
@@ -115,14 +152,23 @@ def safety(rows: list[dict], backend: str) -> None:
         if not part:
             continue
         none = {(r["network"], r["seed"]): num(r["H_final"]) for r in part if r["filter"] == "none"}
-        print(f"\n### safety, {regime} ({backend}): collisions (mean of seeds), min distance / (2 radius) "
-              f"(least of seeds), H_final / H_final with no filter\n")
         radius = num(part[0]["swarm.radius"])
-        cell = lambda rs: "{:.1f}, {:.2f}, {:.3f}".format(  # noqa: E731
-            mean([num(r["collisions"]) for r in rs]), min(num(r["min_distance"]) for r in rs) / (2 * radius),
-            mean([num(r["H_final"]) / none[r["network"], r["seed"]] for r in rs]))
-        print(table(part, ["network"], "filter", cell, "{}"))
+        print(f"\n### safety, {regime} ({backend}): collisions; seconds in collision (both the mean of "
+              f"the seeds)\n")
+        print(table(part, ["network"], "filter", lambda rs: "{:.1f}; {:.1f} s".format(
+            mean([num(r["collisions"]) for r in rs]), mean([num(r["time_in_collision_s"]) for r in rs])), "{}"))
+        print(f"\n### safety, {regime} ({backend}): the least distance between centres / 2 radius (the "
+              f"least of the seeds); H_final / H_final without a filter (the mean)\n")
+        print(table(part, ["network"], "filter", lambda rs: "{:.2f}; {:.3f}".format(
+            min(num(r["min_distance"]) for r in rs) / (2 * radius),
+            mean([num(r["H_final"]) / none[r["network"], r["seed"]] for r in rs])), "{}"))
+    if figures is not None:
+        safety_figure(rows, backend, figures / f"safety-{backend}.png")
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else "sweeps"))
+    args = sys.argv[1:]
+    figures = Path(args[args.index("--figures") + 1]) if "--figures" in args else None
+    if figures is not None:
+        del args[args.index("--figures"):args.index("--figures") + 2]
+    main(Path(args[0] if args else "sweeps"), figures)
