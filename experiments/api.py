@@ -173,7 +173,8 @@ class Run:
       :class:`Config` (its config.toml);
     * ``metrics``, ``trajectories``, ``events``: pandas DataFrames of the run's files, loaded
       at first use and kept (see each);
-    * :meth:`plot`: the run's figures; :meth:`close`, :meth:`keep`: a temporary directory's fate.
+    * :meth:`plot`: the run's figures; :meth:`view`: its recording in rerun's viewer;
+      :meth:`close`, :meth:`keep`: a temporary directory's fate.
     """
 
     def __init__(self, run_dir: str | Path):
@@ -272,6 +273,28 @@ class Run:
         self._file("config.toml")
         return figures.run_figures(self.run_dir, self.config)
 
+    def view(self):
+        """Open the run's recording.rrd in rerun: in a notebook, rerun's notebook viewer (with
+        the ``rerun-notebook`` package; returns None), else a viewer started on this machine,
+        its web viewer on 127.0.0.1 where there is no display (``supervisor.view.spawn``;
+        returns that :class:`~swarm_emulator.supervisor.view.Viewer`, its ``web`` address and
+        ``pid``, which outlives this Run)."""
+        from swarm_emulator.supervisor import view  # start-up: only when viewed
+
+        path = self._file("recording.rrd")
+        if _in_notebook():
+            try:
+                import rerun as rr
+                import rerun_notebook  # noqa: F401  (rerun's notebook viewer is a package of its own)
+            except ImportError:
+                pass
+            else:
+                rec = rr.RecordingStream("swarm-emulator", recording_id=self.run_dir.name)
+                rec.notebook_show()
+                rec.log_file_from_path(path)
+                return None
+        return view.spawn((path,))
+
     def __repr__(self) -> str:
 
         s = self.summary
@@ -279,6 +302,14 @@ class Run:
         # an emulated run says how faithfully it ran, as swarm run's last line does
         faithful = f"; {fidelity.describe(s.get('fidelity'))}" if s["kind"] == "emulator" else ""
         return f"Run({s['kind']}, {where}: {outcome(s)}; {len(s['alive'])}/{s['n_robots']} alive{faithful})"
+
+
+def _in_notebook() -> bool:
+    """Whether this runs in a Jupyter kernel (IPython's kernel app is configured)."""
+    import sys
+
+    shell = getattr(sys.modules.get("IPython"), "get_ipython", lambda: None)()
+    return shell is not None and "IPKernelApp" in shell.config
 
 
 class _new_run_dir:

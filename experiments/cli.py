@@ -61,15 +61,56 @@ def _add_config_args(p: argparse.ArgumentParser, out: bool = True,
     p.add_argument("--overwrite", action="store_true", help="replace --out if it holds a run")
 
 
+def _view(args, who: str) -> str | None:
+    """``--view``'s gRPC URL, before the run starts: a URL the viewer at which answers, a
+    viewer started here (``--view`` alone), or None. A URL that does not parse is a
+    ConfigError naming --view; a viewer that does not answer, a warning line."""
+    if args.view is None:
+        return None
+    from swarm_emulator.supervisor import view  # start-up: only for --view
+
+    try:
+        return view.resolve(args.view, who)
+    except view.ViewError as exc:
+        raise config_mod.ConfigError(str(exc)) from None
+
+
+def _check_view_url(url: str) -> None:
+    from swarm_emulator.supervisor import view  # start-up: only for --view
+
+    try:
+        view.check_url(url)
+    except view.ViewError as exc:
+        raise config_mod.ConfigError(str(exc)) from None
+
+
+def _view_lost(summary: dict, who: str) -> None:
+    """The warning line of a viewer that did not get the whole stream."""
+    if summary.get("view_lost"):
+        print(f"{who}: --view {summary['view']}: {summary['view_lost']}; the run went on, and "
+              "recording.rrd has all of it", file=sys.stderr)
+
+
+def _add_view_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--view", nargs="?", const="", metavar="URL",
+                   help="watch the run live in rerun: alone, open rerun's viewer here (its web "
+                        "viewer on 127.0.0.1 where there is no display); with URL, stream to the "
+                        "viewer already running there, rerun+http://HOST:PORT/proxy. "
+                        "recording.rrd is written as ever; a viewer gone or silent costs the run "
+                        "a warning line")
+
+
 def _sim(args) -> int:
     from swarm_emulator.experiments.run import sim  # start-up: as each command's imports
     from swarm_emulator.experiments.studies import figures  # start-up: loads matplotlib
 
     cfg = config_mod.load(_scenario(args.config), args.overrides)
+    view = _view(args, "swarm sim")
     run_dir = new_run_dir(args.out, "sim", args.overwrite)
     start = time.perf_counter()
-    summary = sim.simulate(cfg, run_dir)
+    summary = sim.simulate(cfg, run_dir, view=view)
     wall = time.perf_counter() - start
+    _view_lost(summary, "swarm sim")
     _draw(figures, run_dir)
     print(f"{run_dir}: {outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; {summary['steps']} steps in {wall:.2f} s")
@@ -120,6 +161,7 @@ def _run(args) -> int:
                 raise config_mod.ConfigError(f"--cluster with {flag}: a run on a cluster starts a router "
                                              "per worker and one here (not yet with --secure: the workers would need the "
                                              "run's certificates)")
+    view = _view(args, "swarm run")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
     cfg, relay = runner.transport(cfg, True if args.relay else None)
     # the estimate is of this machine's cores: on a cluster the robots run elsewhere
@@ -136,16 +178,18 @@ def _run(args) -> int:
         if args.cluster is not None:
             from swarm_emulator.experiments.cluster import swarm  # start-up: only for --cluster
 
-            summary = swarm.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay)
+            summary = swarm.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay,
+                                view=view)
         else:
             summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
-                                 routers=args.routers, secure=args.secure, relay=relay)
+                                 routers=args.routers, secure=args.secure, relay=relay, view=view)
     except runner.RunError as exc:
         print(f"swarm run: {exc}", file=sys.stderr)
         return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("swarm run: interrupted; all processes of the run were stopped", file=sys.stderr)
         return EXIT_INTERRUPTED
+    _view_lost(summary, "swarm run")
     _draw(figures, run_dir)
     print(f"{run_dir}: {outcome(summary)}; {len(summary['alive'])}/{summary['n_robots']} alive; "
           f"{_messages(summary)}; start-up {summary['startup_s']:.1f} s; "
@@ -176,6 +220,12 @@ def _sweep(args) -> int:
     if args.keep_remote is not None and not args.cluster:
         raise config_mod.ConfigError("--keep-remote: only with --cluster (a local sweep's run "
                                      "directories are in --out already)")
+    if args.view is not None and (args.cluster or len(sweep.expand(spec)) != 1):
+        raise config_mod.ConfigError(f"--view: watches a sweep of one run (one cell, one seed) on "
+                                     f"this host; this one has {len(sweep.expand(spec))}"
+                                     f"{' and --cluster' if args.cluster else ''}")
+    if args.view:  # its syntax now, before a cluster is asked; the viewer once --out is settled
+        _check_view_url(args.view)
     client = None
     if args.cluster:  # before --overwrite deletes anything: the scheduler must answer first
         from swarm_emulator.experiments.cluster import connection  # start-up: only for --cluster
@@ -213,6 +263,7 @@ def _sweep_on(args, spec, client) -> int:
     else:
         jobs = args.jobs or sweep.default_jobs(args.backend, sweep.largest_swarm(spec))
         where = f"{jobs} at once"
+    view = _view(args, "swarm sweep")
     print(f"swarm sweep: {len(cells)} runs ({len(cells) // len(spec.seeds)} cells x "
           f"{len(spec.seeds)} seeds) on the {args.backend} backend, {where}; {out}",
           file=sys.stderr)
@@ -222,7 +273,7 @@ def _sweep_on(args, spec, client) -> int:
         def status(running: int, failed: int) -> None:
             bar.set_postfix_str(f"running {running}, failed {failed}")
 
-        executor = sweep.Local(jobs) if client is None else \
+        executor = sweep.Local(jobs, view) if client is None else \
             on_cluster.Cluster(client, args.keep_remote, status)
         try:
             rows = sweep.run_sweep(spec, out, args.backend, executor, args.resume,
@@ -272,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="the fast backend: every robot's logic and network model in one "
                                    "process, on a simulated clock")
     _add_config_args(p)
+    _add_view_arg(p)
     p.set_defaults(func=_sim)
 
     p = sub.add_parser("run", help="the emulator: a router, a supervisor and one process per robot")
@@ -294,6 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "ADDRESS (e.g. tcp://10.0.0.5:8786): robot i on worker i %% W (sorted by "
                         "address), a router (and relay) per worker, the supervisor and run directory "
                         "here; needs pip install \"swarm-emulator[cluster]\"")
+    _add_view_arg(p)
     p.set_defaults(func=_run)
 
     p = sub.add_parser(
@@ -345,6 +398,7 @@ examples:
     p.add_argument("--keep-remote", nargs="?", const="~/swarm-sweeps", metavar="DIR",
                    help="with --cluster: leave each run directory on its worker under DIR "
                         "(default: %(const)s on the worker), results.csv naming host and path")
+    _add_view_arg(p)
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("reproduce", help="the paper's figures 5-7 in its layout")

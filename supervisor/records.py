@@ -345,6 +345,30 @@ FLUSH_BYTES = 16 << 20
 # simulated sample (the "recording" row of benchmarks/sim.py's breakdown) was
 # 0.6-0.7 ms with an rr.log a sample, 0.3 ms with columns.
 PENDING_SAMPLES = 256
+# A live view (--view) gets the pending samples this often (FLUSH_S is long to watch), and its
+# viewer may take this long to take the end of the stream before the run gives up on it (the
+# supervisor's robots wait for their stop meanwhile: well within run.watchdog_s).
+VIEW_FLUSH_S = 0.5
+VIEW_CLOSE_S = 1.0
+
+
+class _Both:
+    """The file's stream and the live view's as one: each call is made on both."""
+
+    def __init__(self, *streams):
+        self._streams = streams
+
+    def set_time(self, *args, **kw) -> None:
+        for s in self._streams:
+            s.set_time(*args, **kw)
+
+    def log(self, *args, **kw) -> None:
+        for s in self._streams:
+            s.log(*args, **kw)
+
+    def send_columns(self, *args, **kw) -> None:
+        for s in self._streams:
+            s.send_columns(*args, **kw)
 
 
 class Recording:
@@ -356,14 +380,31 @@ class Recording:
     again), cells and links as one array each."""
 
     def __init__(self, path: Path, recording_id: str, trail: int = 600, trail_every_s: float = 1.0,
-                 flush_s: float = FLUSH_S):
+                 flush_s: float = FLUSH_S, view: str | None = None):
         import rerun as rr  # imported here: a process that records nothing need not load it
 
         self._rr, self._path = rr, path
+        if view is not None:  # the viewer gets the positions this often, not every FLUSH_S
+            flush_s = min(flush_s, VIEW_FLUSH_S)
         batcher = rr.ChunkBatcherConfig(flush_tick=flush_s, flush_num_bytes=FLUSH_BYTES)
-        self._rec = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
-                                       batcher_config=batcher)
-        self._rec.save(str(path))
+        self._file = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
+                                        batcher_config=batcher)
+        self._file.save(str(path))
+        self._rec = self._file
+        # The live view (supervisor.view): a stream of its own, with every call the file's
+        # gets, so a viewer that fails (gone, or silent) never holds up the file's writing,
+        # flushing or closing. Asked first: a stream to a port nobody listens on blocks 5 s.
+        self.view, self.view_lost = view, None
+        self._view = None
+        if view is not None:
+            from swarm_emulator.supervisor import view as view_mod
+
+            self.view_lost = view_mod.unanswered(view)
+            if self.view_lost is None:
+                self._view = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
+                                                batcher_config=batcher)
+                self._view.connect_grpc(view)
+                self._rec = _Both(self._file, self._view)
         # Every robot's last ``trail`` positions, by id: a ring of float32 points per robot
         # (what the viewer gets), its next slot and how many it holds. A sample writes one
         # point per robot in a few numpy operations, and a trail is gathered, not rebuilt
@@ -479,12 +520,28 @@ class Recording:
         try:
             self._send_pending()
             # bounded: after its file writer died (a full disk) rerun's flush can wait forever
-            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            self._file.flush(timeout_sec=FLUSH_TIMEOUT_S)
         except (RuntimeError, TimeoutError) as exc:  # its file writer died: a full disk
             raise WriteError(f"{self._path}: cannot write ({exc}); what was written before "
                              "is kept") from None
         finally:
-            self._rec.disconnect()
+            self._file.disconnect()
+            if self._view is not None:
+                self._close_view()
+
+    def _close_view(self) -> None:
+        """Hand the viewer the rest of the stream, for at most VIEW_CLOSE_S; a viewer that is
+        gone or does not take it is told in ``view_lost`` (the file has it all). A viewer that
+        accepts and never answers would hold rerun's disconnect, and the process's exit,
+        forever: its connection is shut down first."""
+        from swarm_emulator.supervisor import view as view_mod
+
+        try:
+            self._view.flush(timeout_sec=VIEW_CLOSE_S)
+        except (RuntimeError, TimeoutError) as exc:
+            self.view_lost = f"the viewer did not take the end of the stream ({exc})"
+            view_mod.sever(self.view)
+        self._view.disconnect()
 
 
 def cell_strips(cells) -> np.ndarray:
@@ -525,9 +582,11 @@ class RunRecords:
     """metrics.csv, trajectories.csv and recording.rrd of one run, written sample by sample;
     the emulator's supervisor and the reference simulator fill them the same way.
     ``reports``: the figures the law reports (``agent.laws``), each a column of both files;
-    ``headings``: the robots are unicycles, and trajectories.csv has their ``heading``."""
+    ``headings``: the robots are unicycles, and trajectories.csv has their ``heading``;
+    ``view``: a live viewer's gRPC URL (``supervisor.view``), streamed what recording.rrd gets."""
 
-    def __init__(self, run_dir: Path, reports: tuple[str, ...] = (), headings: bool = False):
+    def __init__(self, run_dir: Path, reports: tuple[str, ...] = (), headings: bool = False,
+                 view: str | None = None):
         self.reports = reports
         per_robot, aggregated = report_columns(reports)
         self.metrics = CsvLog(run_dir / "metrics.csv", METRICS_COLUMNS + aggregated)
@@ -535,7 +594,7 @@ class RunRecords:
                                    TRAJECTORY_COLUMNS + (("heading",) if headings else ()) + per_robot)
         self.headings = headings
         self.final: dict[str, float] = {}  # each figure's mean over the robots at the last sample
-        self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name)
+        self.recording = Recording(run_dir / "recording.rrd", recording_id=run_dir.name, view=view)
         # robot id -> its last neighbours (as given), their key (a tuple, or an array's bytes)
         # and their listing
         self._listings: dict[int, tuple[list[int] | np.ndarray, tuple[int, ...] | bytes, str]] = {}
@@ -619,6 +678,12 @@ class RunRecords:
             mine = reports.get(i, {})
             tails[i] = "".join("," + (repr(mine[n]) if n in mine else "") for n in self.reports)
         return row, tails
+
+    def view_summary(self) -> dict:
+        """summary.json's ``view`` (the live viewer's URL) and ``view_lost`` (why it did not
+        get the whole stream, or None), once closed; nothing without a view."""
+        rec = self.recording
+        return {} if rec.view is None else {"view": rec.view, "view_lost": rec.view_lost}
 
     def close(self) -> None:
         try:

@@ -77,11 +77,12 @@ class Outage:
 
 
 def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
-         launched_at: float | None = None, auth=None, law=None) -> int:
+         launched_at: float | None = None, auth=None, law=None, view: str | None = None) -> int:
     """Supervise run ``run``; ``launched_at`` (Unix time) is when the whole run was launched,
     for the start-up time in the summary (default: when this process started); ``auth``: its
     credentials for a secured router (``netmodel.security``); ``law``: the scenario's law,
-    built by the caller (None: built here), whose cost is logged."""
+    built by the caller (None: built here), whose cost is logged; ``view``: a live viewer's
+    gRPC URL (``supervisor.view``), streamed the recording as it is made."""
     launched_at = time.time() if launched_at is None else launched_at
     stopping = session.stop_on_signals()
     run_dir = Path(run_dir)
@@ -93,7 +94,7 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
     try:
         with z:
             return Supervisor(cfg, run, z, run_dir, stopping, launched_at, ", ".join(connect),
-                              law).run()
+                              law, view).run()
     except RunFailed as exc:
         print(f"supervisor: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -102,8 +103,9 @@ def main(cfg: SupervisedScenario, run: str, connect: list[str], run_dir: Path,
 class Supervisor:
     def __init__(self, cfg: SupervisedScenario, run: str, z: zenoh.Session, run_dir: Path,
                  stopping: threading.Event, launched_at: float, router: str = "its router",
-                 law=None):
+                 law=None, view: str | None = None):
         self.cfg, self.z, self.run_dir, self.stopping = cfg, z, run_dir, stopping
+        self.view = view
         self.launched_at, self.router = launched_at, router
         self.n = cfg.swarm.n_robots
         self.keys = session.Keys(run)
@@ -147,7 +149,8 @@ class Supervisor:
             # once they are all up: by then a hundred robots tick and it took 3 s of wall time
             # (measured with the fork server: `git show d1aafe5:docs/benchmarks.md`). The runner
             # starts forked robots on the line after it.
-            records = RunRecords(self.run_dir, self.reports, self.cfg.swarm.dynamics == "unicycle")
+            records = RunRecords(self.run_dir, self.reports, self.cfg.swarm.dynamics == "unicycle",
+                                 view=self.view)
             print(f"{UP_LINE}, waiting for {self.n} robots", file=sys.stderr, flush=True)
             try:
                 self._wait_for_robots()
@@ -231,7 +234,7 @@ class Supervisor:
             if beat.ident is not None:
                 beat.join()
             records.close()
-        self._write_summary(converged, failed)
+        self._write_summary(converged, failed, records.view_summary())
         if failed:
             raise RunFailed(failed)
         return 0
@@ -378,7 +381,7 @@ class Supervisor:
             raise RunFailed(f"lost all robots, {len(self.lost)} of them without an injected failure")
         return t >= self.cfg.run.duration_s or (settled and not up) or self.stopping.is_set()
 
-    def _write_summary(self, converged: bool, failed: str | None) -> None:
+    def _write_summary(self, converged: bool, failed: str | None, view: dict) -> None:
         t_end = time.time() - self.t0
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
@@ -399,7 +402,8 @@ class Supervisor:
             failed=failed,
             convergence_note=self.sampler.convergence_note(converged),
             fidelity=self._fidelity(totals, t_end, converged or failed is not None),
-            startup_s=self.t0 - self.launched_at)
+            startup_s=self.t0 - self.launched_at,
+            **view)
         write_json(self.run_dir / "summary.json", summary)
 
     def _fidelity(self, totals: dict, t_end: float, ended_early: bool) -> dict:

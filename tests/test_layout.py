@@ -202,7 +202,7 @@ def test_the_api_s_public_names_are_pinned():
     assert api.__all__ == ["Config", "ConfigError", "Run", "emulate", "load_scenario", "simulate", "sweep"]
     assert all(hasattr(api, n) for n in api.__all__)
     assert _public(api.Run) == {"temporary", "close", "keep", "config", "metrics", "trajectories",
-                                "events", "plot"}
+                                "events", "plot", "view"}
 
 
 def test_the_plugin_s_fixtures_and_handle_are_pinned():

@@ -415,11 +415,13 @@ class Hosts:
 
 
 def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Progress | None = None,
-        run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None) -> dict:
+        run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None,
+        view: str | None = None) -> dict:
     """Run the scenario over the workers of the Dask cluster at ``address`` (see the module
     docstring); returns summary.json's content, with its ``cluster`` section. Raises
     RunError and KeyboardInterrupt as ``runner.run`` does; in every case every process of the
-    run, here and on the workers, is ended (or told to end) before it returns or raises."""
+    run, here and on the workers, is ended (or told to end) before it returns or raises.
+    ``view``: a live viewer's gRPC URL, streamed by the supervisor (which runs here)."""
     distributed = require()
     cfg, relay, run_dir, run_id = runner.prepare(cfg, run_dir, run_id, relay)
     started, launched_at = time.monotonic(), time.time()
@@ -432,14 +434,15 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
             # our routers' endpoints and free ports are IPv4's (netmodel.session.free_port)
             raise RunError(f"workers {', '.join(ipv6)}: IPv6 addresses are not supported yet")
         _run(distributed, client, address, shares, cfg, run_dir, run_id, relay, started, launched_at,
-             progress, stop)
+             progress, stop, view)
         return read_summary(run_dir)
     finally:
         client.close()
 
 
 def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod.Config, run_dir: Path,
-         run_id: str, relay: bool, started: float, launched_at: float, progress, stop) -> None:
+         run_id: str, relay: bool, started: float, launched_at: float, progress, stop,
+         view: str | None = None) -> None:
     names = f"swarm-run-{run_id}"
     beat = Beat(distributed.Variable(f"{names}-word", client=client), go=False)
     queue = distributed.Queue(f"{names}-reports", client=client)
@@ -456,7 +459,7 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
         hosts.futures = [client.submit(host, dataclasses.replace(job, share=s), key=f"{names}-host-{s.index}",
                                        workers=[s.worker], allow_other_workers=False, pure=False, retries=0)
                          for s in shares]
-        supervisor = runner.start_supervisor(run_dir, run_id, hub.endpoint, launched_at)
+        supervisor = runner.start_supervisor(run_dir, run_id, hub.endpoint, launched_at, view=view)
         hosts.children.append(supervisor)
         hosts.record()
 

@@ -154,8 +154,18 @@ def _supervisor(args) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (run_dir / "config.toml").exists():
         config_mod.save(cfg, run_dir / "config.toml")
+    view = None if args.view is None else _view_url(args.view)
     return supervisor.main(cfg, run_id(args.run), [endpoint(e) for e in args.connect], run_dir,
-                           args.launched_at, auth=auth, law=law)
+                           args.launched_at, auth=auth, law=law, view=view)
+
+
+def _view_url(text: str) -> str:
+    from swarm_emulator.supervisor import view  # start-up: only for --view
+
+    try:
+        return view.check_url(text)
+    except view.ViewError as exc:
+        raise config_mod.ConfigError(str(exc)) from None
 
 
 def _add_router(sub) -> None:
@@ -216,6 +226,9 @@ def _add_supervisor(sub) -> None:
     p.add_argument("--launched-at", type=float, metavar="UNIX_TIME",
                    help="when the run was launched, for the summary's startup_s "
                         "(default: when this process started; the runner passes its own)")
+    p.add_argument("--view", metavar="URL",
+                   help="also stream the recording to the rerun viewer at URL, "
+                        "rerun+http://HOST:PORT/proxy (a viewer gone or silent: the run goes on)")
     p.set_defaults(func=_supervisor)
 
 

@@ -126,7 +126,8 @@ class Progress:
 def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         progress: Progress | None = None, run_id: str | None = None,
         stop: threading.Event | None = None, routers: int = 1, secure: bool = False,
-        relay: bool | None = None, injected: Mapping[int, str] | None = None) -> dict:
+        relay: bool | None = None, injected: Mapping[int, str] | None = None,
+        view: str | None = None) -> dict:
     """Run the scenario with one process per robot; returns summary.json's content.
 
     Without ``connect`` it starts its own routers: ``routers`` of them, each meshed with the
@@ -147,6 +148,9 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     pytest plugin's ``inject`` does); a robot that crashed on such a command is not a failure
     of the run. Read at every check, so the caller adds to it during the run, before it sends
     the command.
+
+    ``view``: a live viewer's gRPC URL, which the supervisor streams the recording to
+    (``supervisor.view``; checked and asked by the caller).
 
     Raises :class:`RunError` when a part of the run fails, and KeyboardInterrupt on Ctrl-C or
     when ``stop`` is set (how a run in another thread is ended); in every case all processes
@@ -184,7 +188,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
             children.append(start_relay(k, len(endpoints), run_id, ep, conf, run_dir / "logs",
                                         login(security.relay_user(k))))
             record_pids(run_dir, children)
-        supervisor = start_supervisor(run_dir, run_id, endpoint, launched_at, login(security.SUPERVISOR))
+        supervisor = start_supervisor(run_dir, run_id, endpoint, launched_at, login(security.SUPERVISOR),
+                                      view)
         children.append(supervisor)
         record_pids(run_dir, children)
         if server is not None:
@@ -236,11 +241,13 @@ def prepare(cfg: config_mod.Config, run_dir: Path, run_id: str | None, relay: bo
 
 
 def start_supervisor(run_dir: Path, run_id: str, endpoint: str, launched_at: float,
-                     login: Sequence[str] = ()) -> Child:
-    """The run's supervisor, a client of ``endpoint``, writing into ``run_dir``."""
+                     login: Sequence[str] = (), view: str | None = None) -> Child:
+    """The run's supervisor, a client of ``endpoint``, writing into ``run_dir`` (and streaming
+    to the viewer at ``view``)."""
     return spawn("supervisor", swarm_argv("supervisor", "--run", run_id, "--connect", endpoint,
                                        "--config", str(run_dir / "config.toml"), "--out", str(run_dir),
-                                       "--launched-at", repr(launched_at), *login),
+                                       "--launched-at", repr(launched_at), *login,
+                                       *(["--view", view] if view else [])),
                   run_dir / "logs" / "supervisor.log")
 
 

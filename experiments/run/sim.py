@@ -83,25 +83,28 @@ from swarm_emulator.supervisor.settings import REPORTED_FAILURES
 EPS = 1e-9  # simulated times are sums of periods: compare them with this slack
 
 
-def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch: bool = True) -> dict:
+def simulate(cfg: config_mod.Config, run_dir: Path, *, bulk: bool = True, batch: bool = True,
+             view: str | None = None) -> dict:
     """Run the scenario to convergence or ``run.duration_s``; returns the summary it wrote.
 
     ``bulk = False`` offers every pose to every receiver one by one, as robot processes do; the
     default takes the same decisions in bulk (module docstring), with the same run directory.
     ``batch = False`` has every robot compute its own step, as robot processes do; the default
     gives the Voronoi steps of robots whose view has their cell of the whole swarm from one
-    tessellation (``_batchable``), the same to rounding."""
+    tessellation (``_batchable``), the same to rounding. ``view``: a live viewer's gRPC URL
+    (``supervisor.view``), streamed the recording as it is made."""
     run_dir = Path(run_dir)
     control.tune_allocator()
     config_mod.save(cfg, run_dir / "config.toml")
     records = RunRecords(run_dir, laws.report_names(laws.law_class(cfg.control.law)),
-                         cfg.swarm.dynamics == "unicycle")
+                         cfg.swarm.dynamics == "unicycle", view=view)
     events = EventLog(run_dir / "events.jsonl")
     try:
         summary = _Simulation(cfg, records, events, bulk, batch, run_dir / "logs").run()
     finally:
         records.close()
         events.close()
+    summary.update(records.view_summary())
     write_json(run_dir / "summary.json", summary)
     return summary
 

@@ -235,20 +235,22 @@ class Local:
 
     columns: tuple[str, ...] = ()
 
-    def __init__(self, jobs: int | None = None):
+    def __init__(self, jobs: int | None = None, view: str | None = None):
         if jobs is not None and jobs < 1:
             raise SweepError(f"--jobs {jobs}: must be >= 1")
         self.jobs = jobs
+        self.view = view  # a live viewer's gRPC URL, for a sweep of one run (swarm sweep --view)
 
     def rows(self, sweep: Sweep, todo: list[Cell], out: Path, backend: str) -> Iterator[dict]:
         jobs = self.jobs or default_jobs(backend, largest_swarm(sweep))
         if backend == "sim":
             with multiprocessing.get_context("spawn").Pool(jobs, initializer=_ignore_sigint) as pool:
-                yield from pool.imap_unordered(_run_cell_args, [(sweep, c, out, backend) for c in todo])
+                yield from pool.imap_unordered(_run_cell_args, [(sweep, c, out, backend, None, self.view)
+                                                                for c in todo])
             return
         stop = threading.Event()
         with cf.ThreadPoolExecutor(jobs) as pool:
-            futures = [pool.submit(run_cell, sweep, c, out, backend, stop) for c in todo]
+            futures = [pool.submit(run_cell, sweep, c, out, backend, stop, self.view) for c in todo]
             try:
                 for future in cf.as_completed(futures):
                     yield future.result()
@@ -304,14 +306,15 @@ def _run_cell_args(args: tuple) -> dict:
 
 
 def run_cell(sweep: Sweep, cell: Cell, out: Path, backend: str,
-             stop: threading.Event | None = None) -> dict:
-    """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run)."""
-    return run_config(scenario(sweep, cell), cell, out, backend, stop)
+             stop: threading.Event | None = None, view: str | None = None) -> dict:
+    """One (cell, seed): its run, its references, its row (``stop`` ends an emulated run;
+    ``view``: a live viewer's gRPC URL, streamed the run's recording)."""
+    return run_config(scenario(sweep, cell), cell, out, backend, stop, view=view)
 
 
 def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
                stop: threading.Event | None = None, refs: Path | None = None,
-               H_ref: float | None = None) -> dict:
+               H_ref: float | None = None, view: str | None = None) -> dict:
     """:func:`run_cell` given the cell's resolved config (what a cluster's worker receives: it
     may not have the sweep's files), its run in ``out/runs``, its references cached in
     ``refs`` (default ``out/refs``); ``H_ref``: the cell's, when it was computed elsewhere (a
@@ -319,10 +322,11 @@ def run_config(cfg: config_mod.Config, cell: Cell, out: Path, backend: str,
     run_dir = out / "runs" / cell.name
     run_dir.mkdir(parents=True)
     if backend == "sim":
-        summary = sim.simulate(cfg, run_dir)
+        summary = sim.simulate(cfg, run_dir, view=view)
     else:
         try:
-            summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop)
+            summary = runner.run(cfg, run_dir, run_id=f"sweep-{os.getpid()}-{cell.name}", stop=stop,
+                                 view=view)
         except runner.RunError as exc:
             raise CellFailed(f"{cell.name} ({_describe(cell)}): {exc}") from None
     refs = out / "refs" if refs is None else refs
