@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import functools
 import shutil
+import sys
 import tempfile
 import weakref
 from pathlib import Path
@@ -284,8 +285,8 @@ class Run:
         path = self._file("recording.rrd")
         if _in_notebook():
             try:
-                import rerun as rr
-                import rerun_notebook  # noqa: F401  (rerun's notebook viewer is a package of its own)
+                import rerun as rr  # start-up: see the module docstring
+                import rerun_notebook  # noqa: F401  (rerun's notebook viewer: a package of its own)
             except ImportError:
                 pass
             else:
@@ -306,8 +307,6 @@ class Run:
 
 def _in_notebook() -> bool:
     """Whether this runs in a Jupyter kernel (IPython's kernel app is configured)."""
-    import sys
-
     shell = getattr(sys.modules.get("IPython"), "get_ipython", lambda: None)()
     return shell is not None and "IPKernelApp" in shell.config
 

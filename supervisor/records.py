@@ -31,6 +31,7 @@ import numpy as np
 from swarm_emulator.agent.laws import ERROR_KINDS, error_key
 from swarm_emulator.netmodel import wire
 from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile
+from swarm_emulator.supervisor import view as view_mod
 
 METRICS_COLUMNS = (
     "t", "H_alpha", "n_alive", "max_speed", "max_residual",
@@ -397,8 +398,6 @@ class Recording:
         self.view, self.view_lost = view, None
         self._view = None
         if view is not None:
-            from swarm_emulator.supervisor import view as view_mod
-
             self.view_lost = view_mod.unanswered(view)
             if self.view_lost is None:
                 self._view = rr.RecordingStream("swarm-emulator", recording_id=recording_id,
@@ -534,8 +533,6 @@ class Recording:
         gone or does not take it is told in ``view_lost`` (the file has it all). A viewer that
         accepts and never answers would hold rerun's disconnect, and the process's exit,
         forever: its connection is shut down first."""
-        from swarm_emulator.supervisor import view as view_mod
-
         try:
             self._view.flush(timeout_sec=VIEW_CLOSE_S)
         except (RuntimeError, TimeoutError) as exc:

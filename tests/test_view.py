@@ -86,6 +86,20 @@ def test_swarm_sim_streams_its_recording_to_a_running_viewer(viewer, tmp_path, c
     _received_whole(save, tmp_path / "sim")
 
 
+def test_swarm_sweep_of_one_run_streams_it_and_of_more_refuses_view(viewer, tmp_path, capsys):
+    url, save = viewer
+    one = tmp_path / "one.toml"
+    one.write_text('base = "fig5_voronoi"\nseeds = [0]\n[set]\n"swarm.n_robots" = 3\n"run.duration_s" = 2\n')
+    assert cli.main(["sweep", str(one), "--out", str(tmp_path / "sweep"), "--view", url]) == 0
+    assert "--view" not in capsys.readouterr().err
+    _received_whole(save, tmp_path / "sweep" / "runs" / "cell-0000-seed-0")
+    two = tmp_path / "two.toml"
+    two.write_text('base = "fig5_voronoi"\nseeds = [0, 1]\n')
+    assert cli.main(["sweep", str(two), "--out", str(tmp_path / "two"), "--view", url]) == 2
+    assert capsys.readouterr().err.strip() == ("swarm sweep: --view: watches a sweep of one run (one cell, "
+                                               "one seed) on this host; this one has 2")
+
+
 @pytest.mark.integration
 def test_swarm_run_streams_its_recording_to_a_running_viewer(viewer, tmp_path):
     url, save = viewer
