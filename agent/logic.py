@@ -324,7 +324,10 @@ class RobotLogic:
 
         if safety.meets(*within(speed)):
             return u
-        out = safety.barrier(*within(2 * speed))
+        # the answer is within the law's speed of u while every pair is clear; once one
+        # overlaps (at its widest) it may be anywhere, and every neighbour in view is kept
+        overlap = bool((known & (d2 < widest * widest)).any())
+        out = safety.barrier(*within(math.inf if overlap else 2 * speed))
         self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
         self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + safety.changed(u, out)
         return out

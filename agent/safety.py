@@ -9,12 +9,12 @@ dh/dt = 2 (p_i - p_j) . (u_i - u_j); each robot takes its half of each pair's co
     -2 (p_i - p_j) . u_i <= gamma h_ij / 2,
 
 and takes the u_i nearest its law's u among those that meet every one: a quadratic program in
-two variables, solved exactly (:func:`nearest`). A pair that overlaps already (h < 0, at its
-widened distance too, below) is asked only to come no closer (its right-hand side 0), not to
-part at a speed that grows with the overlap: so u = 0 always meets every constraint, there is
-always an answer and it is within |u| of the law's u (what lets constraints that cannot bind
-be left out), and an age-aware robot whose widened neighbours overlap it is not sent
-retreating, into a wall or another robot, from what is only uncertainty.
+two variables, solved exactly (:func:`nearest`). While every pair is clear (h >= 0) u = 0 meets
+every constraint, so there is always an answer, within |u| of the law's u (what lets the
+constraints that cannot bind be left out); a pair that overlaps already (at its widened
+distance too, below) is asked to part, at a rate that grows with the overlap, every constraint
+is then kept, and when they cannot all be met at once each overlapping pair asks only that it
+come no closer (its right-hand side 0): the least change that makes no overlap worse.
 
 In discrete time a robot moves for a tick of dt at the velocity chosen: the pair's h after it
 is at least (1 - gamma dt) h when each robot keeps its half (the square of the step only adds),
@@ -52,8 +52,11 @@ TOL = 1e-12  # a constraint met to this (in units of the velocity's scale) is me
 def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """The u nearest ``u0`` (2,) with ``A u <= b`` (A (m, 2), b (m,)), or None if there is none.
 
-    Exact, by active sets: the answer is u0 itself, or its projection on one constraint's line,
-    or the meeting point of two lines; the nearest of those that meet every constraint."""
+    Exact, by active sets: the answer is u0 itself, or its projection on the line of one
+    constraint it breaks (a constraint it meets would have a negative multiplier), or the
+    meeting point of two lines; the nearest of those that meet every constraint. A projection
+    that meets them all is the answer (it satisfies the optimality conditions of this convex
+    program, whose answer is unique), so the m^2 meeting points are made only when none does."""
     u0 = np.asarray(u0, float)
     if not len(b):
         return u0
@@ -68,7 +71,12 @@ def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     useful = norm2 > 0
     A, b, norm2 = A[useful], b[useful], norm2[useful]
     over = A @ u0 - b
-    candidates = [u0 - (over / norm2)[:, None] * A]  # onto each line
+    broken = over > 0
+    U = u0 - (over[broken] / norm2[broken])[:, None] * A[broken]  # onto each line it breaks
+    U = U[ok(U)]
+    if len(U):
+        return U[np.argmin(((U - u0) ** 2).sum(axis=1))]
+    candidates = []
     i, j = np.triu_indices(len(b), 1)
     det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
     crossing = np.abs(det) > 1e-15
@@ -77,6 +85,8 @@ def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         x = (b[i] * A[j, 1] - b[j] * A[i, 1]) / det
         y = (A[i, 0] * b[j] - A[j, 0] * b[i]) / det
         candidates.append(np.column_stack([x, y]))
+    if not candidates:
+        return None
     U = np.concatenate(candidates)
     U = U[ok(U)]
     if not len(U):
@@ -95,23 +105,28 @@ def barrier(u0: np.ndarray, p: np.ndarray, others: np.ndarray, ages: np.ndarray,
     its step to Q, and a clipped step (pushed against a wall, it slides along it) could break
     them. Constraints that cannot bind are left out: with every pair clear the answer is
     within |u0| of u0, so a neighbour with 4 |u0| d <= gamma h / 2 (d its distance) cannot be
-    touched by it (an overlapping pair's constraint asks only that it come no closer, so u = 0
-    meets them all)."""
+    touched by it; when a pair overlaps (h < 0, a widened distance's included) u = 0 no longer
+    meets every constraint, the answer may be far from u0, and every constraint is kept."""
     if not len(others):
         return u0
     delta, d2, b, along = _constraints(p, others, ages, distance, gamma, age_speed, heading)
     if _met(u0, delta, b, along, heading) and _inside(u0, box):  # the usual tick, in a few passes
         return u0
-    binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
-    if not binding.any():
-        return u0
+    if (b < 0).any():  # a pair overlaps: u = 0 is no answer, nor is it within |u0| of u0
+        binding = np.ones(len(b), dtype=bool)
+    else:
+        binding = 4 * math.hypot(*u0.tolist()) * np.sqrt(d2) > b
+        if not binding.any():
+            return u0
     b = b[binding]
     A = -2 * (along[binding, None] * np.array([math.cos(heading), math.sin(heading)])
               if along is not None else delta[binding])
     if box is not None:
         A, b = np.concatenate([A, WALLS]), np.concatenate([b, np.array(box) * [-1, 1, -1, 1]])
     u = nearest(u0, A, b)
-    return np.zeros(2) if u is None else u  # (u = 0 meets every row: None is rounding at worst)
+    if u is None:  # overlapping pairs ask more than can be met: ask them only not to close in
+        u = nearest(u0, A, np.maximum(b, 0.0))
+    return np.zeros(2) if u is None else u  # (u = 0 meets every row then: rounding at worst)
 
 
 WALLS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # the rows of a box's bounds
@@ -148,7 +163,7 @@ def _constraints(p, others, ages, distance, gamma, age_speed, heading):
     dx, dy = delta[:, 0], delta[:, 1]
     d2 = dx * dx + dy * dy
     reach_j = distance + age_speed * np.asarray(ages, float) if age_speed else distance
-    b = gamma / 2 * np.maximum(d2 - reach_j * reach_j, 0.0)  # an overlapping pair: no closer
+    b = gamma / 2 * (d2 - reach_j * reach_j)
     along = dx * math.cos(heading) + dy * math.sin(heading) if heading == heading else None
     return delta, d2, b, along
 

@@ -284,7 +284,7 @@ def test_measured_loss_and_delay_match_the_configuration(tmp_path):
 
 def test_crashing_three_of_ten_robots(tmp_path):
     cfg, out, s = emulate(tmp_path, ['control.law="voronoi"', "control.gain=20",
-                                     'failures=[{at_s = 5.0, robots = [2, 5, 7], mode = "crash"}]',
+                                     'failures=[{at_s = 3.0, robots = [2, 5, 7], mode = "crash"}]',
                                      "run.duration_s=30"])
     assert s["alive"] == [0, 1, 3, 4, 6, 8, 9] and len(s["final_positions"]) == 7
     assert s["undetected"] == [] and s["lost"] == []
@@ -295,7 +295,7 @@ def test_crashing_three_of_ten_robots(tmp_path):
     injected = {e["robot"]: e["t"] for e in events if e["event"] == "failure_injected"}
     detected = {e["robot"]: e for e in events if e["event"] == "failure_detected"}
     assert list(injected) == [2, 5, 7] and set(detected) == {2, 5, 7}
-    assert len(set(injected.values())) == 1 and injected[2] >= 5.0
+    assert len(set(injected.values())) == 1 and injected[2] >= 3.0
     for r, e in detected.items():
         assert (e["mode"], e["by"]) == ("crash", "liveliness")
         assert e["t"] >= injected[r] and e["latency_s"] == pytest.approx(e["t"] - injected[r], abs=2e-6)

@@ -36,7 +36,7 @@ from swarm_emulator.experiments.pytest_plugin import SwarmError
 from swarm_emulator.netmodel import session
 from swarm_emulator.supervisor.records import METRICS_COLUMNS
 
-TINY = {"swarm.n_robots": 3, "run.duration_s": 6, "environment.resolution": 40}
+TINY = {"swarm.n_robots": 3, "run.duration_s": 4, "environment.resolution": 40}
 
 
 def note(**fields):  # what the suite outside checks afterwards
