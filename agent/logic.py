@@ -283,13 +283,9 @@ class RobotLogic:
         u = dynamics.from_unicycle(*ctl.u.tolist(), self.heading, self.look_ahead) if self.drives else ctl.u
         if self.keep_clear is not None:
             u = self._filtered(u, now, dt, known)
-        step = math.hypot(*u.tolist()) * dt
-        if step > ctl.reach:
-            u = u * (ctl.reach / step)
-        v, omega = dynamics.limited(*dynamics.to_unicycle(u, self.heading, self.look_ahead),
-                                    self.max_speed, self.max_turn_rate)
+        self.pos, self.heading, v, omega = dynamics.drive(self.pos, self.heading, u, dt, self.look_ahead,
+                                                         self.max_speed, self.max_turn_rate, ctl.reach)
         self.u, self.residual = np.array([v, omega]), ctl.residual
-        self.pos, self.heading = dynamics.unicycle_step(self.pos, self.heading, v, omega, dt, self.look_ahead)
 
     def _filtered(self, u: np.ndarray, now: float, dt: float, known: np.ndarray) -> np.ndarray:
         """The law's ``u``, at most ``control.max_speed`` (the filter acts on what the robot
@@ -302,32 +298,34 @@ class RobotLogic:
         speed = math.hypot(*u.tolist())
         if speed > self.max_speed:
             u, speed = u * (self.max_speed / speed), self.max_speed
+        x, y = self.pos.tolist()
         if self.unicycle:  # the bodies, behind the positions
-            x, y = self.pos.tolist()
-            p = np.array([x - self.look_ahead * math.cos(self.heading), y - self.look_ahead * math.sin(self.heading)])
+            cx, cy = x - self.look_ahead * math.cos(self.heading), y - self.look_ahead * math.sin(self.heading)
             table = self._nb_centre
         else:
-            p, table = self.pos, self._nb_xy
-        z = table - complex(p[0], p[1])
+            cx, cy, table = x, y, self._nb_xy
+        z = table - complex(cx, cy)
         d2 = z.real * z.real + z.imag * z.imag
         widest = self.keep_clear
         if self.age_speed:  # the oldest pose in view is widened most
             widest += self.age_speed * float((now - self._nb_sent[known]).max(initial=0.0))
-
-        walls = safety.box(self.pos, dt)  # its position's step must stay in Q: clipped, it slides
         gain = min(self.barrier_gain, 1.0 / dt)  # a late tick's longer step (agent.safety)
+        near = known & (d2 < safety.reach(speed, gain, widest) ** 2)
+        if not near.any():  # no neighbour u could bring too close: the usual tick
+            return u
+        p = np.array([cx, cy])
+        walls = safety.box(self.pos, dt)  # its position's step must stay in Q: clipped, it slides
 
-        def within(bound: float) -> tuple:
-            near = known & (d2 < safety.reach(bound, gain, widest) ** 2)
+        def within(near: np.ndarray) -> tuple:
             return (u, p, table[near].view(float).reshape(-1, 2), now - self._nb_sent[near], self.keep_clear,
                     gain, self.age_speed, self.heading, walls)
 
-        if safety.meets(*within(speed)):
+        if safety.meets(*within(near)):
             return u
         # the answer is within the law's speed of u while every pair is clear; once one
         # overlaps (at its widest) it may be anywhere, and every neighbour in view is kept
         overlap = bool((known & (d2 < widest * widest)).any())
-        out = safety.barrier(*within(math.inf if overlap else 2 * speed))
+        out = safety.barrier(*within(known if overlap else known & (d2 < safety.reach(2 * speed, gain, widest) ** 2)))
         self.counts["safety_interventions"] = self.counts.get("safety_interventions", 0) + 1
         self.counts["safety_change"] = self.counts.get("safety_change", 0.0) + safety.changed(u, out)
         return out

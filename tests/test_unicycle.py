@@ -52,6 +52,20 @@ def test_the_look_ahead_point_moves_at_u(ux, uy, heading):
     np.testing.assert_allclose((after - q) / dt, u, atol=1e-5)
 
 
+@settings(max_examples=200, deadline=None)
+@given(speeds, speeds, angles, st.floats(0.0, 0.05), st.floats(0.01, 0.3))
+def test_a_ticks_drive_is_its_parts(ux, uy, heading, reach, dt):
+    # dynamics.drive, a robot's tick, equals the map, the limits and the exact step in turn
+    u, q = np.array([ux, uy]), np.array([0.4, 0.6])
+    step = math.hypot(ux, uy) * dt
+    short = u * (reach / step) if step > reach else u
+    v, omega = dynamics.limited(*dynamics.to_unicycle(short, heading, L), 0.25, 2.0)
+    want, h = dynamics.unicycle_step(q, heading, v, omega, dt, L)
+    got = dynamics.drive(q, heading, u, dt, L, 0.25, 2.0, reach)
+    np.testing.assert_allclose(got[0], want, atol=1e-12)
+    assert (got[1], got[2], got[3]) == pytest.approx((h, v, omega), abs=1e-12)
+
+
 @given(st.floats(-5, 5), st.floats(-50, 50))
 def test_the_limits_scale_speed_and_turn_rate_together(v, omega):
     lv, lw = dynamics.limited(v, omega, 0.25, 2.0)
