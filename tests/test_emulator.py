@@ -357,18 +357,18 @@ def test_malformed_messages_are_counted_and_dropped(swarm):
         wait_listening(z, keys, 4)
         good = wire.encode_pose(1, 10**6, time.time(), (0.5, 0.5))
         bad_poses = [b"", b"\xff\x00garbage", msgpack.packb([1, 2, 3]),
-                     msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
-                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [math.nan, 0.5]}),
-                     msgpack.packb({"v": 1, "id": True, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
+                     msgpack.packb({"v": wire.SCHEMA + 1, "id": 1, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
+                     msgpack.packb({"v": wire.SCHEMA, "id": 1, "seq": 1, "t": time.time(), "p": [math.nan, 0.5]}),
+                     msgpack.packb({"v": wire.SCHEMA, "id": True, "seq": 1, "t": time.time(), "p": [0.5, 0.5]}),
                      b"x" * 20000,  # more than a pose and the largest message a law may send
-                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
+                     msgpack.packb({"v": wire.SCHEMA, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
         for payload in bad_poses:
             z.put(keys.pose(1), payload)
         z.put(keys.pose(3), good)  # a valid pose on another robot's key: foreign
         z.put(keys.pose(99), wire.encode_pose(99, 1, time.time(), (0.5, 0.5)))
-        bad_cmds = [b"\x00", msgpack.packb({"v": 2, "cmd": "crash", "t": time.time()}),
-                    msgpack.packb({"v": 1, "cmd": "explode", "t": time.time()}),
-                    msgpack.packb({"v": 1, "cmd": "crash", "t": math.nan})]
+        bad_cmds = [b"\x00", msgpack.packb({"v": wire.SCHEMA + 1, "cmd": "crash", "t": time.time()}),
+                    msgpack.packb({"v": wire.SCHEMA, "cmd": "explode", "t": time.time()}),
+                    msgpack.packb({"v": wire.SCHEMA, "cmd": "crash", "t": math.nan})]
         for payload in bad_cmds:
             z.put(keys.cmd_all, payload)
         z.put(keys.truth(0), b"\x93nonsense")
@@ -537,11 +537,10 @@ def test_the_default_swarm_run(tmp_path):
     assert 0 < s["startup_s"] < 60 and f"start-up {s['startup_s']:.1f} s" in r.stdout
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
     assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
-    # The README's claim: the emulated swarm converges like the reference simulator.
-    r = subprocess.run(swarm_cli("sim", "--out", str(tmp_path / "sim")), capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    ref = read_summary(tmp_path / "sim")
+    # The README's claim: the emulated swarm converges like the reference simulator (the CLI's
+    # swarm sim is test_sim's; here in this process)
+    (tmp_path / "sim").mkdir()
+    ref = simulate(C.load(), tmp_path / "sim")
     assert s["H_initial"] == ref["H_initial"]  # one seed, one start, one cost function
     # Both stop once every robot is slower than run.tolerance, on slightly different paths (the
     # emulated robots act on poses a few ms old, at wall-clock ticks): measured 3.5e-5 relative

@@ -57,9 +57,9 @@ def test_bad_poses_are_refused_once_by_the_relay_and_a_bad_batch_by_every_robot(
                  or len(up) == 6, 60, "4 robots, the relay and the supervisor alive")
         live.undeclare()
         reports = z.declare_subscriber(keys.relay_report(0), zenoh.handlers.RingChannel(8))
-        bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": 2, "id": 1, "seq": 1, "t": time.time(),
+        bad_poses = [b"\xff\x00garbage", msgpack.packb({"v": wire.SCHEMA + 1, "id": 1, "seq": 1, "t": time.time(),
                                                         "p": [0.5, 0.5]}),
-                     msgpack.packb({"v": 1, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
+                     msgpack.packb({"v": wire.SCHEMA, "id": 1, "seq": 1, "t": time.time(), "p": [1.5, 0.5]})]
         for payload in bad_poses:
             z.put(keys.pose(1), payload)
         z.put(keys.pose(3), wire.encode_pose(1, 1, time.time(), (0.5, 0.5)))  # on another's key

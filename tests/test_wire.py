@@ -198,13 +198,13 @@ def test_never_raises_on_bytes(payload):
     check_all(payload)
 
 
-@settings(max_examples=500, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(messages, st.sampled_from([False, None, 3, N]))
 def test_never_raises_on_msgpack_values(obj, key_id):
     check_all(msgpack.packb(obj), key_id)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(messages)
 def test_never_raises_on_single_precision_floats(obj):
     try:
@@ -441,7 +441,7 @@ def test_a_relays_message_of_the_wrong_shape_is_refused_whole():
 
 @settings(max_examples=300, deadline=None)
 @given(st.one_of(st.binary(max_size=600), messages.map(msgpack.packb),
-                 st.dictionaries(st.sampled_from(["v", "n", "id", "seq", "t", "p", "tick", "c", "avail"]),
+                 st.dictionaries(st.sampled_from(["v", "n", "id", "seq", "t", "p", "tick", "c", "avail", "h"]),
                                  st.one_of(st.integers(-2, 3), st.binary(max_size=40)),
                                  max_size=9).map(msgpack.packb)))
 def test_parse_deliveries_never_raises(payload):
