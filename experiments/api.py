@@ -87,10 +87,12 @@ def simulate(scenario: str | Path | dict[str, Any] | Config | None = None,
 def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
             overrides: dict[str, Any] | None = None, out: str | Path | None = None, *,
             routers: int = 1, relay: bool | None = None, secure: bool = False,
-            connect: str | None = None) -> Run:
+            connect: str | None = None, cluster: str | None = None) -> Run:
     """Run the scenario with one OS process per robot (``swarm run``, without its progress
-    line); returns the finished Run. ``routers``, ``secure``, ``connect``: as the options of
-    ``swarm run``; ``relay``: True or False, or None for what ``network.transport`` says. A
+    line); returns the finished Run. ``routers``, ``secure``, ``connect``, ``cluster``: as the
+    options of ``swarm run`` (``cluster``: the Dask scheduler's address, ``"tcp://host:8786"``;
+    the robots run on its workers, the supervisor and the run directory here; needs the
+    ``cluster`` extra); ``relay``: True or False, or None for what ``network.transport`` says. A
     part of the run that fails raises ``run.children.RunError`` (one line naming the process);
     Ctrl-C ends every process of the run and raises KeyboardInterrupt."""
     from swarm_emulator.experiments.run import runner  # start-up: loads zenoh
@@ -100,8 +102,16 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
         raise ValueError(f"routers = {routers}: must be >= 1, and 1 with connect")
     if secure and connect is not None:
         raise ValueError("secure: the run starts its own routers with fresh secrets, so no connect")
+    if cluster is not None and (connect is not None or routers != 1 or secure):
+        raise ValueError("cluster: a run on a cluster starts a router per worker and one here, so no "
+                         "connect or routers (and not yet secure)")
     with _new_run_dir(out) as run_dir:
-        runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
+        if cluster is not None:
+            from swarm_emulator.experiments.cluster import swarm  # start-up: imports Dask when used
+
+            swarm.run(cfg, run_dir, cluster, relay=relay)
+        else:
+            runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
         return Run._made(run_dir, temporary=out is None)
 
 

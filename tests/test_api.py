@@ -158,6 +158,15 @@ def test_a_bad_override_is_a_one_line_config_error_naming_the_key(tmp_path, temp
         api.load_scenario("fig5_voronoi", ["network.loss=0.3"])
 
 
+def test_an_emulation_refuses_options_that_do_not_go_together_before_anything_starts(temp_dirs):
+    for kw, message in (({"routers": 0}, "^routers = 0"), ({"secure": True, "connect": "tcp/127.0.0.1:1"}, "^secure:"),
+                        ({"cluster": "tcp://127.0.0.1:1", "connect": "tcp/127.0.0.1:1"}, "^cluster:"),
+                        ({"cluster": "tcp://127.0.0.1:1", "secure": True}, "^cluster:")):
+        with pytest.raises(ValueError, match=message):
+            api.emulate("fig5_min_variance", **kw)
+    assert list(temp_dirs.iterdir()) == []  # and no run directory was made
+
+
 def test_importing_the_api_starts_and_loads_nothing_heavy():
     code = ("import sys, threading; import swarm_emulator.experiments.api as api; "
             "print(sorted(m for m in ('zenoh', 'pandas', 'rerun', 'matplotlib') if m in sys.modules), "

@@ -13,7 +13,7 @@ import time
 import psutil
 import pytest
 
-from swarm_emulator.experiments import cli
+from swarm_emulator.experiments import api, cli
 from swarm_emulator.experiments.cluster import swarm as cluster
 from swarm_emulator.experiments.cluster.connection import host_of
 from swarm_emulator.experiments import config as C
@@ -59,7 +59,8 @@ def two_workers(dask_cluster, tmp_path_factory):
     out = tmp_path_factory.mktemp("cluster-run")
     cfg = C.load(None, NEAR_GRID3_SCENARIO)
     workers = worker_pids(dask_cluster.scheduler_address)
-    emu = cluster.run(cfg, out / "emu", dask_cluster.scheduler_address, relay=True)
+    # through the API, as a user's script would start it (api.emulate(..., cluster=ADDRESS))
+    emu = api.emulate(cfg, out=out / "emu", cluster=dask_cluster.scheduler_address, relay=True).summary
     return out / "emu", emu, cfg, workers
 
 
