@@ -186,6 +186,9 @@ def test_relayed_over_a_lossy_network_junk_and_oversized_messages_change_nothing
     keys = session.Keys(run.run_id)
     with zenoh.open(session.config("client", connect=[run.endpoint])) as z:
         wait_listening(z, keys, 5)
+        # the relay offers a pose only to robots it has heard (it decides each one's range at
+        # its latest pose): once the supervisor samples, every robot has published
+        run.wait_samples(1, timeout=60)
         now = time.time()
         junk = [b"\xc1", msgpack.packb(msgpack.ExtType(9, b"x")), msgpack.packb({1: 2}),
                 msgpack.packb(msgpack.ExtType(wire.ARRAY_EXT, msgpack.packb(["<f8", [9], b""])))]
