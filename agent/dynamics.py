@@ -117,21 +117,13 @@ def drive(q: np.ndarray, heading: float, u: np.ndarray, dt: float, look_ahead: f
           max_turn_rate: float, reach: float = math.inf) -> tuple[np.ndarray, float, float, float]:
     """A robot's tick as a unicycle whose look-ahead point ``q`` is asked to move at ``u``:
     never further than ``reach``, through :func:`to_unicycle` and :func:`limited`, then
-    :func:`unicycle_step`; returns the position, heading, v and omega. The same arithmetic in
-    plain floats, with each sine and cosine taken once (a robot's tick calls it)."""
-    ux, uy = u.tolist()
-    step = math.hypot(ux, uy) * dt
+    :func:`unicycle_step`; returns the position, heading, v and omega."""
+    step = math.hypot(*u.tolist()) * dt
     if step > reach:
-        ux, uy = ux * (reach / step), uy * (reach / step)
-    c, s = math.cos(heading), math.sin(heading)
-    v, omega = limited(c * ux + s * uy, (c * uy - s * ux) / look_ahead, max_speed, max_turn_rate)
-    half = omega * dt / 2
-    chord = v * dt * (math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6)
-    after = heading + 2 * half
-    ca, sa = math.cos(after), math.sin(after)
-    x = float(q[0]) - look_ahead * c + chord * math.cos(heading + half) + look_ahead * ca
-    y = float(q[1]) - look_ahead * s + chord * math.sin(heading + half) + look_ahead * sa
-    return np.array([_clip01(x), _clip01(y)]), wrap(after), v, omega
+        u = u * (reach / step)
+    v, omega = limited(*to_unicycle(u, heading, look_ahead), max_speed, max_turn_rate)
+    q, heading = unicycle_step(q, heading, v, omega, dt, look_ahead)
+    return q, heading, v, omega
 
 
 def centres(points: np.ndarray, headings: np.ndarray | float, look_ahead: float) -> np.ndarray:

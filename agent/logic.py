@@ -517,13 +517,8 @@ def take_handed_over(robots: list[RobotLogic], tables: NeighbourTables, senders:
 
 
 def _centres_xy(xy: np.ndarray, headings: np.ndarray, look_ahead: float) -> np.ndarray:
-    """The body centres of unicycles at ``xy`` (one complex each) facing ``headings`` (where a
-    heading is NaN, the point itself), one complex each."""
-    out = xy - look_ahead * np.exp(1j * headings)
-    none = np.isnan(headings)
-    if none.any():
-        out[none] = xy[none]
-    return out
+    """``dynamics.centres`` of points given as one complex each, as one complex each."""
+    return dynamics.centres(xy.view(float).reshape(-1, 2), headings, look_ahead).view(np.complex128).reshape(-1)
 
 
 _NO_EXTRAS = (None, math.nan)  # a queued pose's message and heading when it had neither

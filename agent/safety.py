@@ -76,18 +76,12 @@ def nearest(u0: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     U = U[ok(U)]
     if len(U):
         return U[np.argmin(((U - u0) ** 2).sum(axis=1))]
-    candidates = []
     i, j = np.triu_indices(len(b), 1)
     det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
     crossing = np.abs(det) > 1e-15
     i, j, det = i[crossing], j[crossing], det[crossing]
-    if len(i):  # where two lines meet (Cramer's rule)
-        x = (b[i] * A[j, 1] - b[j] * A[i, 1]) / det
-        y = (A[i, 0] * b[j] - A[j, 0] * b[i]) / det
-        candidates.append(np.column_stack([x, y]))
-    if not candidates:
-        return None
-    U = np.concatenate(candidates)
+    # where two lines meet (Cramer's rule)
+    U = np.column_stack([(b[i] * A[j, 1] - b[j] * A[i, 1]) / det, (A[i, 0] * b[j] - A[j, 0] * b[i]) / det])
     U = U[ok(U)]
     if not len(U):
         return None
