@@ -365,7 +365,7 @@ class Supervisor:
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
                             totals, stamps={i: self.truth[i].t - self.t0 for i in pos},
                             reports={i: self.truth[i].report for i in pos} if self.reports else None,
-                            headings={i: self.truth[i].heading for i in pos})
+                            headings={i: self.truth[i].heading for i in pos} if self.sampler.look_ahead else None)
         change = self.window.update(t, totals, self.cfg.network, self.cfg.control.rate_hz)
         if change is not None:
             kind, why = change

@@ -452,7 +452,7 @@ class _Simulation:
         residuals = {i: r.residual for i, r in self.robots.items() if r.mode != "frozen"}
         self.sampler.sample(t, pos, residuals, self._used(), self._sampled_counters(),
                             reports={i: r.report for i, r in self.robots.items()} if self.records.reports else None,
-                            headings={i: r.heading for i, r in self.robots.items()})
+                            headings={i: r.heading for i, r in self.robots.items()} if self.sampler.look_ahead else None)
         return self.conv.update(t, residuals)
 
     def _used(self) -> dict[int, np.ndarray]:
