@@ -527,29 +527,29 @@ def test_stopping_the_runner_stops_the_whole_run(tmp_path, sig):
 
 
 def test_the_default_swarm_run(tmp_path):
-    # its wall time is measured by benchmarks/emulator.py, not asserted here
-    r = subprocess.run(swarm_cli("run", "--out", str(tmp_path / "run")), capture_output=True,
-                       text=True, timeout=180)
+    # The README's main command, cut to its first 10 s: the full 40-s convergence next to
+    # swarm sim's is benchmarks/emulator.py's "ideal" row (docs/benchmarks.md), as is its wall time
+    short = ["--set", "run.duration_s=10"]
+    r = subprocess.run(swarm_cli("run", *short, "--out", str(tmp_path / "run")), capture_output=True,
+                       text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     s = read_summary(tmp_path / "run")
-    assert s["converged"] and len(s["alive"]) == 10 and s["H_final"] < s["H_initial"]
+    assert len(s["alive"]) == 10 and s["H_final"] < s["H_initial"] and "fidelity: ok" in r.stdout
     # from the runner's launch to t0 (router, 11 processes, every token), within run.startup_timeout_s
     assert 0 < s["startup_s"] < 60 and f"start-up {s['startup_s']:.1f} s" in r.stdout
     assert (tmp_path / "run" / "trajectories.png").exists() and (tmp_path / "run" / "cost.png").exists()
     assert_start_and_end_only(read_events(tmp_path / "run" / "events.jsonl"), s)
-    # The README's claim: the emulated swarm converges like the reference simulator (the CLI's
-    # swarm sim is test_sim's; here in this process)
+    # The README's claim: the emulated swarm moves like the reference simulator (the CLI's swarm
+    # sim is test_sim's; here in this process)
     (tmp_path / "sim").mkdir()
-    ref = simulate(C.load(), tmp_path / "sim")
+    ref = simulate(C.load(None, ["run.duration_s=10"]), tmp_path / "sim")
     assert s["H_initial"] == ref["H_initial"]  # one seed, one start, one cost function
-    # Both stop once every robot is slower than run.tolerance, on slightly different paths (the
-    # emulated robots act on poses a few ms old, at wall-clock ticks): measured 3.5e-5 relative
-    # in H_final and 3.3e-3 in position. Near the optimum H is flat (second order in the
-    # distance), so 1e-3 relative is 30 times that margin for where each stops, yet below the
-    # 1.5e-3 by which the last 10 s of either run still lower H.
-    assert s["H_final"] == pytest.approx(ref["H_final"], rel=1e-3)
-    # each robot ends where its reference twin does: 0.02 is 6 times the measured distance and
-    # a fifteenth of the spacing of ten robots on Q (~0.3), so no two robots may swap places
+    # Mid-descent, the emulated robots trail their twins by their first ticks' phase (measured
+    # 1.0e-3 relative in H at 10 s, where H falls 0.5 % a second) and act on poses a few ms old:
+    # 5e-3 is a second's descent
+    assert s["H_final"] == pytest.approx(ref["H_final"], rel=5e-3)
+    # measured 0.008: 0.02 is a fifteenth of the spacing of ten robots on Q (~0.3), so no two
+    # robots may swap places
     a = np.array([s["final_positions"][str(i)] for i in range(10)])
     b = np.array([ref["final_positions"][str(i)] for i in range(10)])
     assert np.linalg.norm(a - b, axis=1).max() < 0.02
