@@ -46,8 +46,8 @@ def test_robots_keep_their_distance_and_cover_the_hot_spots():
 
 
 def test_the_emulated_swarm_agrees_with_the_simulator_on_an_ideal_link():
-    # twice the scenario's gain: converged in 6.8 simulated s rather than 13.1
-    ideal = {**SMALL, "run.duration_s": 30, "run.tolerance": 1e-3, "control.params.gain": 4.0}
+    # four times the scenario's gain: converged in 3.9 simulated s rather than 13.1
+    ideal = {**SMALL, "run.duration_s": 30, "run.tolerance": 1e-3, "control.params.gain": 8.0}
     with api.simulate(SCENARIO, ideal) as sim, api.emulate(SCENARIO, ideal) as emu:
         assert sim.summary["converged"] and emu.summary["converged"]
         a = np.array(list(sim.summary["final_positions"].values()))
@@ -56,7 +56,7 @@ def test_the_emulated_swarm_agrees_with_the_simulator_on_an_ideal_link():
 
 
 def test_a_crash_under_loss_leaves_the_others_spread_out(swarm):
-    run = swarm(SCENARIO, {**SMALL, "run.duration_s": 6, "network.loss": 0.3})
+    run = swarm(SCENARIO, {**SMALL, "run.duration_s": 4, "network.loss": 0.3})
     run.wait_started(timeout=60)
     run.inject(2, "crash")
     assert run.wait_lost(2, timeout=20)["by"] == "liveliness"
@@ -83,7 +83,7 @@ def test_our_own_client_on_the_runs_router_hears_its_poses(zenoh_router, swarm):
 
 
 def test_a_sweep_over_loss_on_both_backends():
-    spec = {"base": str(SCENARIO), "seeds": [0], "set": {**SMALL, "run.duration_s": 3},
+    spec = {"base": str(SCENARIO), "seeds": [0], "set": {**SMALL, "run.duration_s": 2},
             "grid": {"network.loss": [0.0, 0.5]}}
     sim = api.sweep(spec)
     emu = api.sweep(spec, backend="emulator", jobs=2)
