@@ -30,7 +30,7 @@ removed too: give ``out`` to keep a failed run's logs.
 
 Importing this module starts nothing and loads neither zenoh, rerun, pandas nor matplotlib:
 pandas is imported when a table is first built, matplotlib in :meth:`Run.plot`, zenoh by
-:func:`emulate` and :func:`sweep`, Dask only by a :func:`sweep` given a ``client`` (each
+:func:`emulate` and :func:`sweep`, Dask only by a call given a ``cluster`` or ``client`` (each
 import sits in the function that needs it, for that start-up).
 """
 
@@ -105,19 +105,25 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
     if cluster is not None and (connect is not None or routers != 1 or secure):
         raise ValueError("cluster: a run on a cluster starts a router per worker and one here, so no "
                          "connect or routers (and not yet secure)")
-    with _new_run_dir(out) as run_dir:
-        if cluster is not None:
-            from swarm_emulator.experiments.cluster import swarm  # start-up: imports Dask when used
-
-            swarm.run(cfg, run_dir, cluster, relay=relay)
-        else:
+    if cluster is None:
+        with _new_run_dir(out) as run_dir:
             runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
-        return Run._made(run_dir, temporary=out is None)
+            return Run._made(run_dir, temporary=out is None)
+    from swarm_emulator.experiments.cluster import connection, swarm  # start-up: imports Dask when used
+
+    # before the run directory is made: a bad address, no extra or no answer is one line
+    client = connection.connect(cluster, cfg.run.connect_timeout_s, what="cluster")
+    try:
+        with _new_run_dir(out) as run_dir:
+            swarm.run(cfg, run_dir, client, relay=relay)
+            return Run._made(run_dir, temporary=out is None)
+    finally:
+        client.close()
 
 
 def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | None = None,
           out: str | Path | None = None, resume: bool = False, client=None,
-          keep_remote: str | Path | None = None) -> pandas.DataFrame:
+          keep_remote: str | Path | None = None, cluster: str | None = None) -> pandas.DataFrame:
     """Run a sweep (``swarm sweep``, without its figures) and return its results.csv as a
     DataFrame, one row per (cell, seed): numbers as numbers, true/false as bool, empty cells
     NaN. ``spec``: a sweep file, a built-in study's name, or a dict of a sweep file's keys
@@ -129,47 +135,56 @@ def sweep(spec: str | Path | dict[str, Any], backend: str = "sim", jobs: int | N
     runs in a temporary directory removed before this returns, so the table is all that is
     kept and ``run_dir`` is None. An emulated run that fails raises ``studies.sweep.CellFailed``.
 
-    ``client``: a ``distributed.Client`` (or a scheduler address, ``"tcp://host:8786"``): each
-    (cell, seed) is then a task on that Dask cluster, ``jobs`` does not apply, and the run
-    directories come back into ``out`` (experiments/cluster/sweep.py; needs the ``cluster`` extra).
-    ``keep_remote``: with ``client``, each run directory stays on its worker under this
-    directory instead, the table's ``host`` and ``path`` say where, and ``run_dir`` is None."""
+    ``cluster``: the address of a Dask scheduler (``"tcp://host:8786"``, as ``swarm sweep
+    --cluster``): each (cell, seed) is then a task on that cluster, ``jobs`` does not apply, and
+    the run directories come back into ``out`` (experiments/cluster/sweep.py; needs the
+    ``cluster`` extra). It is connected to before anything is made, so a bad address, a missing
+    extra or a scheduler that does not answer is one line. ``client``: instead of ``cluster``, a
+    ``distributed.Client`` of yours (one of a ``SLURMCluster``, or with a ``Security`` of its
+    own), left open. ``keep_remote``: on a cluster, each run directory stays on its worker under
+    this directory instead, the table's ``host`` and ``path`` say where, and ``run_dir`` is None."""
     from swarm_emulator.experiments.studies import sweep as sweep_mod  # start-up: loads zenoh
 
     if backend not in sweep_mod.BACKENDS:
         raise ValueError(f"backend {backend!r}: expected one of {', '.join(sweep_mod.BACKENDS)}")
     if jobs is not None and jobs < 1:
         raise ValueError(f"jobs = {jobs}: must be >= 1")
-    if jobs is not None and client is not None:
+    if client is not None and cluster is not None:
+        raise ValueError("cluster and client: give one (cluster: a scheduler's address; client: a distributed.Client)")
+    on_cluster = client is not None or cluster is not None
+    if jobs is not None and on_cluster:
         raise sweep_mod.SweepError("--jobs: not with --cluster (the workers' threads and resources decide)")
-    if keep_remote is not None and client is None:
+    if keep_remote is not None and not on_cluster:
         raise sweep_mod.SweepError("--keep-remote: only with --cluster (a local run directory is already here)")
-    if client is None:
-        executor = sweep_mod.Local(jobs)
-    else:
-        from swarm_emulator.experiments.cluster.sweep import Cluster  # start-up: imports Dask when used
-
-        executor = Cluster(client, None if keep_remote is None else str(keep_remote))
     if isinstance(spec, dict):
         plan = sweep_mod.from_dict(spec)
     elif isinstance(spec, (str, Path)):
         plan = sweep_mod.load_sweep(sweep_mod.sweep_path(str(spec)))
     else:
         raise TypeError(f"spec: expected a sweep file, a built-in study or a dict, got {type(spec).__name__}")
-    if out is None:
-        if resume:
-            raise ValueError("resume continues the sweep in out: give out")
-        where = Path(tempfile.mkdtemp(prefix="swarm-sweep-"))
+    if resume and out is None:
+        raise ValueError("resume continues the sweep in out: give out")
+    if out is not None and not resume:
+        _refuse_used(Path(out))
+    if cluster is not None:
+        from swarm_emulator.experiments.cluster import connection  # start-up: imports Dask when used
+
+        client = connection.connect(cluster, what="cluster")
+    if on_cluster:
+        from swarm_emulator.experiments.cluster.sweep import Cluster  # start-up: imports Dask when used
+
+        executor = Cluster(client, None if keep_remote is None else str(keep_remote))
     else:
-        where = Path(out)
-        if not resume:
-            _refuse_used(where)
+        executor = sweep_mod.Local(jobs)
+    where = Path(tempfile.mkdtemp(prefix="swarm-sweep-")) if out is None else Path(out)
     try:
         sweep_mod.run_sweep(plan, where, backend, executor, resume)
         table = _read_csv(where / "results.csv")
     finally:
         if out is None:
             shutil.rmtree(where, ignore_errors=True)
+        if cluster is not None:  # ours; a client given is the caller's
+            client.close()
     local = out is not None and keep_remote is None
     table["run_dir"] = [str((where / d).resolve()) for d in table["run_dir"]] if local else None
     return table

@@ -128,12 +128,13 @@ def test_a_worker_killed_mid_cell_loses_no_row_and_doubles_none(tmp_path, two_wo
 
 def test_resume_on_the_cluster_runs_only_the_missing_cells(tmp_path, two_workers):
     out = tmp_path / "s"
-    whole = api.sweep(SPEC, out=out, client=two_workers)
+    whole = api.sweep(SPEC, out=out, client=two_workers)  # a client of the user's, left open
     text = (out / "results.csv").read_text()
     lines = text.splitlines(keepends=True)
     (out / "results.csv").write_text("".join(lines[:4]))  # the header and three rows kept
     since = len(started(two_workers))
-    resumed = api.sweep(SPEC, out=out, client=two_workers, resume=True)
+    # and by the scheduler's address, as swarm sweep --cluster takes it
+    resumed = api.sweep(SPEC, out=out, cluster=two_workers.scheduler.address, resume=True)
     assert (out / "results.csv").read_text() == text and resumed.equals(whole)
     redone = {cell_of(e) for e in started(two_workers, since)}
     assert redone == {c.name for c in S.expand(S.from_dict(SPEC))[3:]}
@@ -282,9 +283,15 @@ def test_the_api_refuses_jobs_with_a_cluster_and_keep_remote_without(tmp_path):
     spec = {"base": "fig5_min_variance", "seeds": [0], "grid": {"network.loss": [0.0]}}
     with pytest.raises(S.SweepError, match="^--jobs: not with --cluster"):
         api.sweep(spec, out=tmp_path / "a", jobs=2, client="tcp://127.0.0.1:1")
+    with pytest.raises(S.SweepError, match="^--jobs: not with --cluster"):
+        api.sweep(spec, out=tmp_path / "a", jobs=2, cluster="tcp://127.0.0.1:1")
     with pytest.raises(S.SweepError, match="^--keep-remote: only with --cluster"):
         api.sweep(spec, out=tmp_path / "b", keep_remote=tmp_path / "k")
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(ValueError, match="^cluster and client: give one"):
+        api.sweep(spec, out=tmp_path / "c", cluster="tcp://127.0.0.1:1", client="tcp://127.0.0.1:1")
+    with pytest.raises(ClusterError, match="^cluster 'nowhere': expected a scheduler address such as tcp://"):
+        api.sweep(spec, out=tmp_path / "d", cluster="nowhere")
+    assert not [p for p in tmp_path.iterdir()]
 
 
 def test_a_scheduler_that_does_not_answer_is_one_line():

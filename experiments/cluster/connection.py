@@ -38,33 +38,38 @@ def worker_robots(cores: int | None = None) -> int:
     return PROCESSES_PER_CORE * max(1, cores or os.cpu_count() or 1)
 
 
-def require():
+# Each function's errors name the option the address came from (``what``): ``--cluster`` on
+# the command line, ``cluster`` in the API, ``--swarm-cluster`` or ``SWARM_CLUSTER`` in pytest.
+
+
+def require(what: str = "--cluster"):
     """Dask's ``distributed``, or a one-line error saying how to install it."""
     try:
         import distributed  # optional dependency: the cluster extra
     except ImportError:
-        raise ClusterError("--cluster needs Dask's distributed, which is not installed: "
+        raise ClusterError(f"{what} needs Dask's distributed, which is not installed: "
                            'pip install "swarm-emulator[cluster]"') from None
     return distributed
 
 
-def check_address(address: str) -> str:
+def check_address(address: str, what: str = "--cluster") -> str:
     """A scheduler address as Dask takes it (``tcp://10.0.0.5:8786``), or a one-line error."""
-    m = ADDRESS.fullmatch(address)
+    m = ADDRESS.fullmatch(address) if isinstance(address, str) else None
     if m is None or not 0 < int(m.group(2)) < 65536:
-        raise ClusterError(f"--cluster {address!r}: expected a scheduler address such as tcp://10.0.0.5:8786")
+        raise ClusterError(f"{what} {address!r}: expected a scheduler address such as tcp://10.0.0.5:8786")
     return address
 
 
-def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
+def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S, what: str = "--cluster"):
     """A client of the scheduler at ``address`` (``tcp://host:port``); a bad address, a missing
-    extra or a scheduler that does not answer within ``timeout_s`` is one line."""
-    check_address(address)
-    distributed = require()
+    extra or a scheduler that does not answer within ``timeout_s`` is one line. A ``tls://``
+    address is reached with the TLS settings of Dask's configuration (``distributed.comm.tls``)."""
+    check_address(address, what)
+    distributed = require(what)
     try:
         return distributed.Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError):
-        raise ClusterError(f"--cluster {address}: no Dask scheduler answered within "
+        raise ClusterError(f"{what} {address}: no Dask scheduler answered within "
                            f"{timeout_s:g} s") from None
 
 

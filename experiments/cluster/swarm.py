@@ -414,18 +414,21 @@ class Hosts:
         }
 
 
-def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Progress | None = None,
+def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progress | None = None,
         run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None,
         view: str | None = None) -> dict:
-    """Run the scenario over the workers of the Dask cluster at ``address`` (see the module
-    docstring); returns summary.json's content, with its ``cluster`` section. Raises
-    RunError and KeyboardInterrupt as ``runner.run`` does; in every case every process of the
-    run, here and on the workers, is ended (or told to end) before it returns or raises.
-    ``view``: a live viewer's gRPC URL, streamed by the supervisor (which runs here)."""
+    """Run the scenario over the workers of a Dask cluster (see the module docstring): ``cluster``
+    is the scheduler's address, connected to here and closed after, or a ``distributed.Client``,
+    left open. Returns summary.json's content, with its ``cluster`` section. Raises RunError and
+    KeyboardInterrupt as ``runner.run`` does; in every case every process of the run, here and
+    on the workers, is ended (or told to end) before it returns or raises. ``view``: a live
+    viewer's gRPC URL, streamed by the supervisor (which runs here)."""
     distributed = require()
     cfg, relay, run_dir, run_id = runner.prepare(cfg, run_dir, run_id, relay)
     started, launched_at = time.monotonic(), time.time()
-    client = connect(address, cfg.run.connect_timeout_s)
+    own = isinstance(cluster, str)
+    client = connect(cluster, cfg.run.connect_timeout_s) if own else cluster
+    address = client.scheduler.address
     try:
         shares = assign(all_workers(client), cfg.swarm.n_robots)
         if not shares:
@@ -437,7 +440,8 @@ def run(cfg: config_mod.Config, run_dir: Path, address: str, progress: runner.Pr
              progress, stop, view)
         return read_summary(run_dir)
     finally:
-        client.close()
+        if own:
+            client.close()
 
 
 def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod.Config, run_dir: Path,
