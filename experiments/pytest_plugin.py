@@ -7,8 +7,8 @@ no:swarm_emulator`` turns them off).
     ``"tcp/127.0.0.1:PORT"``. Stopped after the test.
 
 ``swarm``
-    A factory: ``swarm(scenario, overrides=None, *, relay=None, connect=None)`` starts an
-    emulated run (``swarm run``: the supervisor and one OS process per robot) in the
+    A factory: ``swarm(scenario, overrides=None, *, relay=None, connect=None, cluster=None)``
+    starts an emulated run (``swarm run``: the supervisor and one OS process per robot) in the
     background, on a router of its own (``connect``: an existing router's endpoint instead,
     ``zenoh_router`` say), in a run directory under ``tmp_path``, and returns a
     :class:`SwarmRun` handle at once. ``scenario`` and ``overrides`` are those of
@@ -16,13 +16,23 @@ no:swarm_emulator`` turns them off).
     values; ``relay``: True or False, or None for what ``network.transport`` says. Every
     handle is stopped at the end of the test.
 
+    ``cluster``: a Dask scheduler's address (``"tcp://10.0.0.5:8786"``): the robots then run on
+    its workers, a router per worker, and the supervisor, its router and the run directory
+    here, as ``swarm run --cluster`` (needs the ``cluster`` extra). A whole suite is pointed at a
+    cluster without editing its tests by ``pytest --swarm-cluster ADDRESS`` (or ``addopts`` in
+    its ini file) or the environment variable ``SWARM_CLUSTER``; the option wins over the
+    variable, an empty one means this host, and a run given ``cluster=`` or ``connect=`` goes
+    where it says. The suite's cluster is connected to once before any test runs: a bad
+    address, a missing extra or a scheduler that does not answer ends the session in one line.
+
 ``no_process_left_behind``
     Fails the test (an error at its teardown) if a process it started outlives it, and kills
     such processes. ``zenoh_router`` and ``swarm`` use it; a test that starts processes its own
     way can ask for it too.
 
-A :class:`SwarmRun` has ``run_dir``, ``endpoint`` (its router's), ``run_id`` (its key space
-on that router) and ``config`` (the resolved scenario), and:
+A :class:`SwarmRun` has ``run_dir``, ``endpoint`` (its router's; on a cluster the router here,
+None until it listens), ``run_id`` (its key space on that router), ``config`` (the resolved
+scenario) and ``cluster`` (the scheduler's address, or None), and:
 
 * ``events()``: the events written so far (events.jsonl), each a dict;
 * ``wait_started(timeout)``: the supervisor has started the robots (its ``run_start`` event);
@@ -44,7 +54,8 @@ on that router) and ``config`` (the resolved scenario), and:
   a thread of it) and is left out. For faults the supervisor has no command for, a signal
   (``os.kill(run.pids()["robot 1"], signal.SIGSTOP)``); a robot killed so, not by
   ``inject(robot, "crash")``, fails the run as it would fail ``swarm run``, and ``result()``
-  raises naming it;
+  raises naming it. On a cluster a process on a worker is ``{"host", "worker", "pid"}``, its
+  pid one of that host (``os.kill`` reaches it only where the workers run on this machine);
 * ``inject(robot, mode)``: tell a robot to ``crash``, ``stop``, ``freeze``, ``silent`` or
   ``resume``, with the very command the supervisor sends for a configured failure, once the
   robot listens for it. The supervisor does not know it was asked: a crash or stop shows as
@@ -98,6 +109,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import threading
 import time
 import uuid
@@ -125,17 +137,29 @@ class SwarmRun:
     """An emulated run going on in the background (see the module docstring)."""
 
     def __init__(self, cfg: api.Config, run_dir: Path, *, relay: bool | None = None,
-                 connect: str | None = None):
+                 connect: str | None = None, cluster: str | None = None):
         from swarm_emulator.experiments.run import runner  # loaded when used (module docstring)
         from swarm_emulator.netmodel import session  # loaded when used (module docstring)
 
-        self.config, self.run_dir = cfg, Path(run_dir)
+        if cluster is not None and connect is not None:
+            raise ValueError("connect and cluster: a run on a cluster starts its own routers, one here "
+                             "and one per worker; give one of them")
+        self.config, self.run_dir, self.cluster = cfg, Path(run_dir), cluster
         self.run_dir.mkdir(parents=True)
+        self._client = None
+        if cluster is not None:  # before anything starts: a bad address or no answer is one line
+            from swarm_emulator.experiments.cluster import connection  # loaded when used (module docstring)
+
+            self._client = connection.connect(cluster, cfg.run.connect_timeout_s, what="cluster")
         self.run_id = f"pytest-{uuid.uuid4().hex[:10]}"
         self._keys = session.Keys(self.run_id)
-        self._router = None if connect is not None else runner.start_local_router(self.run_dir)
+        # a run of its own on this host gets a router of its own; a cluster's run starts its hub
+        self._router = None if connect is not None or cluster is not None else \
+            runner.start_local_router(self.run_dir)
         self._router_pid = None if self._router is None else self._router.proc.pid
-        self.endpoint = session.check_endpoint(connect) if connect is not None else self._router.endpoint
+        # on a cluster: the hub's, once it listens
+        self.endpoint = session.check_endpoint(connect) if connect is not None else \
+            None if self._router is None else self._router.endpoint
         self._stop = threading.Event()
         self._injected: dict[int, str] = {}
         self._error: str | None = None
@@ -148,24 +172,36 @@ class SwarmRun:
             self._thread.start()
         except BaseException:
             self._stop_router()
+            if self._client is not None:
+                self._client.close()
             raise
 
     def _go(self, relay: bool | None) -> None:
         from swarm_emulator.experiments.run import runner  # loaded when used (module docstring)
 
         try:
-            runner.run(self.config, self.run_dir, connect=self.endpoint, run_id=self.run_id,
-                       stop=self._stop, relay=relay, injected=self._injected)
+            if self._client is None:
+                runner.run(self.config, self.run_dir, connect=self.endpoint, run_id=self.run_id,
+                           stop=self._stop, relay=relay, injected=self._injected)
+            else:
+                from swarm_emulator.experiments.cluster import swarm  # loaded when used (module docstring)
+
+                swarm.run(self.config, self.run_dir, self._client, run_id=self.run_id, stop=self._stop,
+                          relay=relay, injected=self._injected, hub=lambda endpoint: setattr(self, "endpoint", endpoint))
         except KeyboardInterrupt:  # stop(): every process of the run was ended
             pass
         except runner.RunError as exc:
             self._error = str(exc)
         except BaseException as exc:  # noqa: BLE001 - reported by the waits and result()
             self._error = f"{type(exc).__name__}: {exc}"
+        finally:
+            if self._client is not None:
+                self._client.close()
 
     def __repr__(self) -> str:
         state = "running" if self._thread.is_alive() else "failed" if self._error else "ended"
-        return f"SwarmRun({self.run_id}, {self.config.swarm.n_robots} robots, {state}, {self.run_dir})"
+        where = f" on {self.cluster}" if self.cluster else ""
+        return f"SwarmRun({self.run_id}, {self.config.swarm.n_robots} robots{where}, {state}, {self.run_dir})"
 
     # ---- waiting -------------------------------------------------------------------------
 
@@ -249,10 +285,11 @@ class SwarmRun:
 
     # ---- its processes -------------------------------------------------------------------
 
-    def pids(self) -> dict[str, int]:
+    def pids(self) -> dict[str, int | dict]:
         """The pids of the run's processes started so far, by name: the handle's router
         (``"router"``, unless ``connect``) and those of pids.json but ``"runner"``, which is
-        this process."""
+        this process. On a cluster a process on a worker is ``{"host", "worker", "pid"}``, as
+        pids.json has it: its pid is one of that host."""
         try:
             recorded = json.loads((self.run_dir / "pids.json").read_text())  # written atomically
         except FileNotFoundError:
@@ -275,6 +312,7 @@ class SwarmRun:
             raise ValueError(f"robot {robot!r}: expected an id in 0..{self.config.swarm.n_robots - 1}")
         if not self._thread.is_alive():
             raise SwarmError(f"inject({robot}, {mode!r}): the run is over ({self._why_over()})")
+        self._wait("the run's router to listen", lambda: self.endpoint, timeout)  # a cluster's hub
         with self._lock:
             if self._zenoh is None:
                 self._zenoh = zenoh.open(session.config(
@@ -341,6 +379,35 @@ def _metrics_rows(path: Path) -> list[dict[str, float]]:
     return [{k: float(v) if v else math.nan for k, v in row.items()} for row in csv.DictReader(lines)]
 
 
+# ---- where the swarm fixture's runs go -------------------------------------------------
+
+CLUSTER_OPTION, CLUSTER_ENV = "--swarm-cluster", "SWARM_CLUSTER"
+_suite_cluster = pytest.StashKey[Any]()
+
+
+def pytest_addoption(parser) -> None:
+    parser.getgroup("swarm-emulator").addoption(
+        CLUSTER_OPTION, metavar="ADDRESS", default=None,
+        help="start the runs of the swarm fixture on the Dask cluster whose scheduler is at ADDRESS "
+             f"(e.g. tcp://10.0.0.5:8786; default: ${CLUSTER_ENV}, else on this host; an empty "
+             "ADDRESS: on this host); a run given cluster= or connect= goes where it says")
+
+
+def pytest_configure(config) -> None:
+    """The suite's cluster, checked once before any test runs: an address that does not parse,
+    a missing extra or a scheduler that does not answer stops the session in one line."""
+    option = config.getoption("swarm_cluster")
+    address, what = (option, CLUSTER_OPTION) if option is not None else (os.environ.get(CLUSTER_ENV), CLUSTER_ENV)
+    config.stash[_suite_cluster] = address or None
+    if address:
+        from swarm_emulator.experiments.cluster import connection  # loaded when asked for (module docstring)
+
+        try:
+            connection.connect(address, what=what).close()
+        except connection.ClusterError as exc:
+            raise pytest.UsageError(str(exc)) from None
+
+
 # ---- fixtures ---------------------------------------------------------------------------
 
 
@@ -379,17 +446,21 @@ def zenoh_router(tmp_path, no_process_left_behind):
 
 
 @pytest.fixture
-def swarm(tmp_path, no_process_left_behind):
-    """``swarm(scenario, overrides=None, *, relay=None, connect=None) -> SwarmRun``: an emulated
-    run in the background; every one is stopped at the end of the test."""
+def swarm(request, tmp_path, no_process_left_behind):
+    """``swarm(scenario, overrides=None, *, relay=None, connect=None, cluster=None) -> SwarmRun``:
+    an emulated run in the background; every one is stopped at the end of the test."""
     handles: list[SwarmRun] = []
+    suite = request.config.stash.get(_suite_cluster, None)
 
     def start(scenario=None, overrides: dict | None = None, *, relay: bool | None = None,
-              connect: str | None = None) -> SwarmRun:
+              connect: str | None = None, cluster: str | None = None) -> SwarmRun:
         from swarm_emulator.experiments import api  # loaded when used (module docstring)
 
         cfg = api.load_scenario(scenario, overrides)
-        handle = SwarmRun(cfg, tmp_path / f"swarm-{len(handles)}", relay=relay, connect=connect)
+        if cluster is None and connect is None:
+            cluster = suite
+        handle = SwarmRun(cfg, tmp_path / f"swarm-{len(handles)}", relay=relay, connect=connect,
+                          cluster=cluster)
         handles.append(handle)
         return handle
 

@@ -20,7 +20,7 @@ from swarm_emulator.experiments import config as C
 from swarm_emulator.supervisor.records import read_events, read_summary
 from helpers import NEAR_GRID3_SCENARIO, NEVER_CONVERGES, matches_simulation, run_started, swarm_cli, wait_for
 
-
+pytest_plugins = ["pytester"]
 
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
@@ -165,21 +165,84 @@ def test_a_worker_killed_mid_run_loses_its_robots_and_ctrl_c_then_leaves_no_proc
     wait_for(lambda: all(ended(p) for p in pids.values()), 20, f"every process of {pids} to end")
 
 
+# A user's suite written for one host, pointed at the cluster by SWARM_CLUSTER alone (the
+# plugin's swarm fixture): a robot crashed through the handle is lost, not a failure; one
+# killed unasked fails the run naming it and its worker.
+USERS_SUITE = """
+import json
+import os
+import signal
+
+import pytest
+
+from swarm_emulator.experiments.cluster.connection import ClusterError
+from swarm_emulator.experiments.pytest_plugin import SwarmError
+
+TINY = {"swarm.n_robots": 2, "environment.resolution": 40, "run.tolerance": 1e-12, "run.duration_s": 60}
+
+
+def test_a_robot_crashed_is_lost_and_one_killed_unasked_fails_the_run(swarm):
+    run = swarm("fig5_min_variance", TINY)
+    assert run.cluster == os.environ["SWARM_CLUSTER"] and "on tcp://" in repr(run)
+    assert run.wait_started(timeout=60)["robots"] == 2
+    run.inject(0, "crash")  # through the router here, to a robot on a worker
+    assert run.wait_lost(0, timeout=20)["by"] == "liveliness"
+    pids = run.pids()
+    robot = pids["robot 1"]
+    assert isinstance(pids["supervisor"], int) and robot["host"] == "127.0.0.1"
+    assert pids["robot 0"]["worker"] != robot["worker"]
+    os.kill(robot["pid"], signal.SIGKILL)  # a local pid: the cluster's workers run on this machine
+    with pytest.raises(SwarmError, match=rf"^the run failed: robot 1 on worker {robot['worker']} "
+                                         rf"\\(pid {robot['pid']}\\) exited unexpectedly with status -9"):
+        run.result(timeout=90)
+    with open("run_dir", "w") as fh:
+        fh.write(str(run.run_dir))
+
+
+def test_a_run_goes_where_its_own_arguments_say(swarm):
+    with pytest.raises(ClusterError, match="^cluster 'nowhere': expected a scheduler address"):
+        swarm("fig5_min_variance", TINY, cluster="nowhere")
+    with pytest.raises(ValueError, match="^connect and cluster: "):
+        swarm("fig5_min_variance", TINY, connect="tcp/127.0.0.1:1", cluster=os.environ["SWARM_CLUSTER"])
+"""
+
+
 @pytest.mark.integration
-def test_a_robot_that_dies_unasked_on_a_worker_fails_the_run_naming_it_and_its_worker(dask_cluster, tmp_path):
-    cfg = C.load(None, ["swarm.n_robots=2", "environment.resolution=40", NEVER_CONVERGES, "run.duration_s=60"])
-    run_dir = tmp_path / "emu"
-    runner, outcome = _in_background(cfg, run_dir, dask_cluster.scheduler_address)
-    try:
-        wait_for(run_started(run_dir), 60, "the run's first samples")
-        robot = json.loads((run_dir / "pids.json").read_text())["robot 1"]
-        os.kill(robot["pid"], signal.SIGKILL)  # a local pid: the cluster's workers run on this machine
-    finally:
-        runner.join(timeout=90)
-    assert str(outcome.get("error")).startswith(
-        f"robot 1 on worker {robot['worker']} (pid {robot['pid']}) exited unexpectedly with status -9")
-    pids = recorded_pids(run_dir)
-    wait_for(lambda: all(ended(p) for p in pids.values()), 20, f"every process of {pids} to end")
+def test_a_users_suite_runs_its_swarm_fixtures_on_the_cluster_that_swarm_cluster_names(
+        dask_cluster, pytester, monkeypatch):
+    import distributed
+
+    with distributed.Client(dask_cluster.scheduler_address, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=60)  # one killed by a test before is back
+    pytester.makepyfile(test_user=USERS_SUITE)
+    monkeypatch.setenv("SWARM_CLUSTER", dask_cluster.scheduler_address)
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)  # and no process left behind: the fixture checks it
+    pids = recorded_pids(pytester.path / (pytester.path / "run_dir").read_text())
+    assert {"robot 0", "robot 1", "router", "supervisor"} <= set(pids)
+    assert all(ended(p) for p in pids.values())
+
+
+@pytest.mark.parametrize("argv, env, line", [
+    # the option wins: the variable's address, which nothing answers, is never asked
+    (["--swarm-cluster", "nowhere"], "tcp://127.0.0.1:1",
+     "ERROR: --swarm-cluster 'nowhere': expected a scheduler address such as tcp://10.0.0.5:8786"),
+    ([], "nowhere", "ERROR: SWARM_CLUSTER 'nowhere': expected a scheduler address such as tcp://10.0.0.5:8786"),
+    (["--swarm-cluster", ""], "nowhere", None),  # empty: this host, whatever the variable says
+    (["--swarm-cluster", "tcp://127.0.0.1:1"], "", "ERROR: --swarm-cluster needs Dask's distributed, which is "
+                                                    'not installed: pip install "swarm-emulator[cluster]"'),
+], ids=["option-wins", "variable", "empty-option", "no-extra"])
+def test_a_suites_cluster_that_cannot_be_used_ends_the_session_in_one_line(pytester, monkeypatch, argv, env, line):
+    pytester.makepyfile(test_nothing="def test_nothing():\n    pass\n")
+    monkeypatch.setenv("SWARM_CLUSTER", env)
+    if "needs Dask" in (line or ""):
+        monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now fails
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider", *argv)
+    if line is None:
+        result.assert_outcomes(passed=1)
+    else:
+        assert result.ret == pytest.ExitCode.USAGE_ERROR
+        assert [x for x in result.stderr.lines if x.strip()] == [line]
 
 
 @pytest.mark.integration

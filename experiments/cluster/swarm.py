@@ -62,6 +62,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -416,13 +417,16 @@ class Hosts:
 
 def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progress | None = None,
         run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None,
-        view: str | None = None) -> dict:
+        view: str | None = None, injected: Mapping[int, str] | None = None,
+        hub: Callable[[str], None] | None = None) -> dict:
     """Run the scenario over the workers of a Dask cluster (see the module docstring): ``cluster``
     is the scheduler's address, connected to here and closed after, or a ``distributed.Client``,
     left open. Returns summary.json's content, with its ``cluster`` section. Raises RunError and
     KeyboardInterrupt as ``runner.run`` does; in every case every process of the run, here and
     on the workers, is ended (or told to end) before it returns or raises. ``view``: a live
-    viewer's gRPC URL, streamed by the supervisor (which runs here)."""
+    viewer's gRPC URL, streamed by the supervisor (which runs here); ``injected``: as
+    ``runner.run``'s; ``hub``: called with the endpoint of the router here once it listens (the
+    pytest plugin's handle puts its commands there)."""
     distributed = require()
     cfg, relay, run_dir, run_id = runner.prepare(cfg, run_dir, run_id, relay)
     started, launched_at = time.monotonic(), time.time()
@@ -437,7 +441,7 @@ def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progres
             # our routers' endpoints and free ports are IPv4's (netmodel.session.free_port)
             raise RunError(f"workers {', '.join(ipv6)}: IPv6 addresses are not supported yet")
         _run(distributed, client, address, shares, cfg, run_dir, run_id, relay, started, launched_at,
-             progress, stop, view)
+             progress, stop, view, injected, hub)
         return read_summary(run_dir)
     finally:
         if own:
@@ -446,7 +450,7 @@ def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progres
 
 def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod.Config, run_dir: Path,
          run_id: str, relay: bool, started: float, launched_at: float, progress, stop,
-         view: str | None = None) -> None:
+         view: str | None, injected: Mapping[int, str] | None, on_hub: Callable[[str], None] | None) -> None:
     names = f"swarm-run-{run_id}"
     beat = Beat(distributed.Variable(f"{names}-word", client=client), go=False)
     queue = distributed.Queue(f"{names}-reports", client=client)
@@ -456,6 +460,8 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
         hub = runner.start_local_router(run_dir, host=distributed.utils.get_ip(host_of(shares[0].worker)))
         hosts.children.append(hub)
         hosts.record()
+        if on_hub is not None:
+            on_hub(hub.endpoint)
         beat.start()
         job = HostJob(shares[0], run_id, (run_dir / "config.toml").read_text(), hub.endpoint, relay,
                       cfg.run.robot_start, cfg.run.start_window, f"{names}-word", f"{names}-reports",
@@ -471,7 +477,7 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
             if stop is not None and stop.is_set():
                 raise KeyboardInterrupt
             hosts.check()
-            check_children(hosts.children, run_dir)
+            check_children(hosts.children, run_dir, injected)
             if supervisor.proc.poll() is not None:
                 raise RunError(f"supervisor exited with status {supervisor.proc.returncode} before the "
                                f"robots started: {why(supervisor.log)}")
@@ -488,7 +494,7 @@ def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod
                                f"run.startup_timeout_s = {cfg.run.startup_timeout_s:g} s (busy with other tasks?)")
             time.sleep(PUMP_S / 2)
         beat.say(go=True)
-        runner.watch(cfg, supervisor, hosts.children, hosts.robots, run_dir, started, stop, progress, None,
+        runner.watch(cfg, supervisor, hosts.children, hosts.robots, run_dir, started, stop, progress, injected,
                      check=hosts.check)
     finally:
         _teardown(beat, hosts, run_dir)
