@@ -139,9 +139,6 @@ def _check_law(args) -> int:
 
 
 def _run(args) -> int:
-    from swarm_emulator.experiments.run import capacity, runner  # start-up: as each command's imports
-    from swarm_emulator.experiments.studies import figures  # start-up: loads matplotlib
-
     cfg = config_mod.load(_scenario(args.config), args.overrides)
     if args.connect:
         endpoint(args.connect)
@@ -150,17 +147,32 @@ def _run(args) -> int:
                                          "--connect, start that router with --secure-dir instead")
     if args.routers < 1 or (args.connect and args.routers != 1):
         raise config_mod.ConfigError(f"--routers {args.routers}: must be >= 1, and 1 with --connect")
+    client = None
     if args.cluster is not None:
         from swarm_emulator.experiments.cluster import connection  # start-up: only for --cluster
 
         connection.check_address(args.cluster)
-        connection.require()  # before the run directory is made: a missing extra is one line
         for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers"),
                             (args.secure, "--secure")):
             if given:
                 raise config_mod.ConfigError(f"--cluster with {flag}: a run on a cluster starts a router "
                                              "per worker and one here (not yet with --secure: the workers would need the "
                                              "run's certificates)")
+        # before a viewer or the run directory is made: no extra, no answer or a TLS
+        # certificate refused is one line
+        client = connection.connect(args.cluster, cfg.run.connect_timeout_s)
+    try:
+        return _run_on(args, cfg, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_on(args, cfg: config_mod.Config, client) -> int:
+    """``swarm run`` once its options are checked and its cluster, if any, connected."""
+    from swarm_emulator.experiments.run import capacity, runner  # start-up: as each command's imports
+    from swarm_emulator.experiments.studies import figures  # start-up: loads matplotlib
+
     view = _view(args, "swarm run")
     run_dir = new_run_dir(args.out, "run", args.overwrite)
     cfg, relay = runner.transport(cfg, True if args.relay else None)
@@ -178,7 +190,7 @@ def _run(args) -> int:
         if args.cluster is not None:
             from swarm_emulator.experiments.cluster import swarm  # start-up: only for --cluster
 
-            summary = swarm.run(cfg, run_dir, args.cluster, progress=runner.Progress(), relay=relay,
+            summary = swarm.run(cfg, run_dir, client, progress=runner.Progress(), relay=relay,
                                 view=view)
         else:
             summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),

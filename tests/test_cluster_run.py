@@ -289,6 +289,24 @@ def test_run_cluster_refuses_what_it_cannot_do_in_one_line_naming_it(args, named
     assert err.count("\n") == 1 and named in err
 
 
+def test_a_scheduler_that_does_not_answer_is_one_line_before_the_run_directory_is_made(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from swarm_emulator.netmodel import session
+
+    address = f"tcp://127.0.0.1:{session.free_port()}"  # nothing listens there
+    argv = ["run", "--cluster", address, "--set", "run.connect_timeout_s=1", "--out", str(tmp_path / "r")]
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err == f"swarm run: --cluster {address}: no Dask scheduler answered within 1 s\n"
+    assert not (tmp_path / "r").exists()
+    # a tls:// one without a client certificate in Dask's configuration: Dask itself would raise
+    # a TypeError from deep within, and its half-made client hang 30 s at exit
+    assert cli.main(["run", "--cluster", "tls://127.0.0.1:1", "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err == ("swarm run: --cluster tls://127.0.0.1:1: a tls:// scheduler needs a client "
+                                       "certificate in Dask's configuration (distributed.comm.tls.ca-file, "
+                                       "client.cert and client.key)\n")
+    assert not (tmp_path / "r").exists()
+
+
 def test_robot_i_goes_to_worker_i_mod_w_of_the_workers_sorted_by_address_and_spare_workers_get_none():
     shares = cluster.assign(["tcp://10.0.0.9:1", "tcp://10.0.0.1:1", "tcp://10.0.0.5:1"], 7)
     assert [(s.worker, s.index, s.of, s.robots) for s in shares] == [
