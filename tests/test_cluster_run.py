@@ -22,11 +22,14 @@ from helpers import NEAR_GRID3_SCENARIO, NEVER_CONVERGES, matches_simulation, ru
 
 pytest_plugins = ["pytester"]
 
+
 @pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     distributed = pytest.importorskip("distributed")  # a guard: CI installs the [cluster] extra
+    # dashboard_address=None would still start the scheduler's HTTP server, on 8787 first,
+    # which may be another's on a shared machine: a free loopback port instead
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, scheduler_port=0,
-                                  dashboard_address=None, host="127.0.0.1",
+                                  dashboard_address="127.0.0.1:0", host="127.0.0.1",
                                   local_directory=str(tmp_path_factory.mktemp("dask"))) as local:
         yield local
 
