@@ -102,9 +102,9 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
         raise ValueError(f"routers = {routers}: must be >= 1, and 1 with connect")
     if secure and connect is not None:
         raise ValueError("secure: the run starts its own routers with fresh secrets, so no connect")
-    if cluster is not None and (connect is not None or routers != 1 or secure):
+    if cluster is not None and (connect is not None or routers != 1):
         raise ValueError("cluster: a run on a cluster starts a router per worker and one here, so no "
-                         "connect or routers (and not yet secure)")
+                         "connect or routers")
     if cluster is None:
         with _new_run_dir(out) as run_dir:
             runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
@@ -115,7 +115,7 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
     client = connection.connect(cluster, cfg.run.connect_timeout_s, what="cluster")
     try:
         with _new_run_dir(out) as run_dir:
-            swarm.run(cfg, run_dir, client, relay=relay)
+            swarm.run(cfg, run_dir, client, relay=relay, secure=secure)
             return Run._made(run_dir, temporary=out is None)
     finally:
         client.close()

@@ -152,12 +152,10 @@ def _run(args) -> int:
         from swarm_emulator.experiments.cluster import connection  # start-up: only for --cluster
 
         connection.check_address(args.cluster)
-        for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers"),
-                            (args.secure, "--secure")):
+        for given, flag in ((args.connect, "--connect"), (args.routers != 1, "--routers")):
             if given:
                 raise config_mod.ConfigError(f"--cluster with {flag}: a run on a cluster starts a router "
-                                             "per worker and one here (not yet with --secure: the workers would need the "
-                                             "run's certificates)")
+                                             "per worker and one here")
         # before a viewer or the run directory is made: no extra, no answer or a TLS
         # certificate refused is one line
         client = connection.connect(args.cluster, cfg.run.connect_timeout_s)
@@ -191,7 +189,7 @@ def _run_on(args, cfg: config_mod.Config, client) -> int:
             from swarm_emulator.experiments.cluster import swarm  # start-up: only for --cluster
 
             summary = swarm.run(cfg, run_dir, client, progress=runner.Progress(), relay=relay,
-                                view=view)
+                                view=view, secure=args.secure)
         else:
             summary = runner.run(cfg, run_dir, connect=args.connect, progress=runner.Progress(),
                                  routers=args.routers, secure=args.secure, relay=relay, view=view)
@@ -348,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--secure", action="store_true",
                    help="start the routers with fresh per-run credentials, an ACL and certificates "
                         "(in RUN_DIR/secrets, mode 0600): only this run's processes may speak, "
-                        "and routers mesh over mutual TLS")
+                        "and routers mesh over mutual TLS (with --cluster each worker is sent "
+                        "only its own processes' part, over Dask's connection)")
     p.add_argument("--relay", action="store_true",
                    help="a relay per router runs its robots' network models and puts each robot "
                         "only its neighbours (network.transport = \"relay\"; the default "

@@ -32,8 +32,10 @@ A run's secret directory holds ``passwords`` (the router's ``user:password`` lin
 ``user:password`` line, ``router.cred`` for a router that dials another) and ``ca.pem``,
 ``router.pem`` and ``router.key``, all mode 0600 in a 0700 directory: hand each robot,
 relay or supervisor host only its own ``.cred`` file, and each router host ``passwords``,
-``acl.json``, ``router.cred``, ``ca.pem``, ``router.pem`` and ``router.key``.
-docs/middleware.md says how the zenoh behaviour this relies on was measured.
+``acl.json``, ``router.cred``, ``ca.pem``, ``router.pem`` and ``router.key`` (a router that only
+dials others needs only its own clients' lines of ``passwords``: :func:`host_secrets`, what
+``swarm run --cluster --secure`` sends each worker). docs/middleware.md says how the zenoh
+behaviour this relies on was measured.
 """
 
 from __future__ import annotations
@@ -234,11 +236,7 @@ def write_run_secrets(secret_dir: Path, run: str, n_robots: int, relays: int = 1
     """Write fresh random credentials, the ACL and the routers' certificates
     (:func:`write_router_certificates`, naming ``tls_hosts`` too) for a run into the new or
     empty directory ``secret_dir`` (mode 0700, files 0600); returns the users."""
-    secret_dir = Path(secret_dir)
-    if secret_dir.exists() and any(secret_dir.iterdir()):
-        raise SecurityError(f"{secret_dir}: exists and is not empty; not overwriting secrets")
-    secret_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
-    os.chmod(secret_dir, 0o700)
+    secret_dir = _new_secret_dir(secret_dir)
     users = [robot_user(i) for i in range(n_robots)] + [SUPERVISOR] + [relay_user(k) for k in range(relays)] \
         + [ROUTER]
     creds = {u: Credentials(u, secrets.token_urlsafe(24)) for u in users}  # no ':' in urlsafe
@@ -248,6 +246,38 @@ def write_run_secrets(secret_dir: Path, run: str, n_robots: int, relays: int = 1
         _write_secret(cred_path(secret_dir, c.user), f"{c.user}:{c.password}\n")
     write_router_certificates(secret_dir, tls_hosts)
     return users
+
+
+def _new_secret_dir(secret_dir: Path) -> Path:
+    """``secret_dir`` made (mode 0700) if new, refused if it holds anything."""
+    secret_dir = Path(secret_dir)
+    if secret_dir.exists() and any(secret_dir.iterdir()):
+        raise SecurityError(f"{secret_dir}: exists and is not empty; not overwriting secrets")
+    secret_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(secret_dir, 0o700)
+    return secret_dir
+
+
+def host_secrets(secret_dir: Path, users: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """What a host whose router joins the run's mesh needs to carry the processes of ``users``
+    (its robots and relay), by file name: the router's files, its ``passwords`` holding only
+    ``users``' lines (nobody else logs in to that router: it dials the others), and the
+    ``.cred`` file of each of ``users``; not the supervisor's password, nor another host's
+    robots'. :func:`write_secrets` writes them there."""
+    secret_dir = Path(secret_dir)
+    lines = _private_text(secret_dir / PASSWORDS).splitlines(keepends=True)
+    files = {PASSWORDS: "".join(x for x in lines if x.partition(":")[0] in users)}
+    for name in (ACL, CA_CERT, ROUTER_CERT, ROUTER_KEY, *(cred_path(secret_dir, u).name for u in (ROUTER, *users))):
+        files[name] = _private_text(secret_dir / name)
+    return files
+
+
+def write_secrets(secret_dir: Path, files: dict[str, str]) -> None:
+    """Write ``files`` (:func:`host_secrets`) into the new or empty ``secret_dir`` (mode 0700,
+    files 0600)."""
+    secret_dir = _new_secret_dir(secret_dir)
+    for name, data in files.items():
+        _write_secret(secret_dir / Path(name).name, data)
 
 
 def _private_text(path: Path) -> str:

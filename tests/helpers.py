@@ -148,3 +148,32 @@ def csvrows(path):
 def refused_by_reason(summary: dict) -> dict[str, dict[str, int]]:
     """summary.json's ``refused``, the reasons that counted something only."""
     return {kind: {r: n for r, n in counts.items() if n} for kind, counts in summary["refused"].items()}
+
+
+def login(endpoint, secret_dir, user):
+    """A zenoh client of ``endpoint`` logged in as ``user`` with its .cred file of ``secret_dir``."""
+    import zenoh  # the helpers of unit tests need none
+
+    from swarm_emulator.netmodel import security, session
+
+    cred = security.read_credentials(security.cred_path(secret_dir, user))
+    return zenoh.open(session.config("client", connect=[endpoint], connect_timeout_s=10, auth=cred))
+
+
+def drain(sub) -> list[tuple[str, bytes]]:
+    """What subscriber ``sub`` (a FIFO channel) holds now: (key, payload) pairs."""
+    return [(str(s.key_expr), s.payload.to_bytes()) for s in iter(sub.try_recv, None)]
+
+
+def until(sub, want, put, timeout=20.0):
+    """Call ``put`` until a sample with payload ``want`` arrives on ``sub`` (a new client
+    learns of the router's subscribers shortly after it opens); returns what arrived."""
+    got, deadline = [], time.monotonic() + timeout
+    while not any(payload == want for _, payload in got):
+        assert time.monotonic() < deadline, f"timed out waiting for {want!r}; got {got}"
+        put()
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end and not any(p == want for _, p in got):
+            got += drain(sub)
+            time.sleep(0.005)
+    return got

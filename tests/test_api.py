@@ -161,7 +161,7 @@ def test_a_bad_override_is_a_one_line_config_error_naming_the_key(tmp_path, temp
 def test_an_emulation_refuses_options_that_do_not_go_together_before_anything_starts(temp_dirs):
     for kw, message in (({"routers": 0}, "^routers = 0"), ({"secure": True, "connect": "tcp/127.0.0.1:1"}, "^secure:"),
                         ({"cluster": "tcp://127.0.0.1:1", "connect": "tcp/127.0.0.1:1"}, "^cluster:"),
-                        ({"cluster": "tcp://127.0.0.1:1", "secure": True}, "^cluster:"),
+                        ({"cluster": "tcp://127.0.0.1:1", "routers": 2}, "^cluster:"),
                         ({"cluster": "nowhere"}, "^cluster 'nowhere': expected a scheduler address such as tcp://")):
         with pytest.raises(ValueError, match=message):
             api.emulate("fig5_min_variance", **kw)

@@ -5,10 +5,12 @@ robots as its own processes), the supervisor and the run directory here."""
 import json
 import os
 import signal
+import stat
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -17,8 +19,10 @@ from swarm_emulator.experiments import api, cli
 from swarm_emulator.experiments.cluster import swarm as cluster
 from swarm_emulator.experiments.cluster.connection import host_of
 from swarm_emulator.experiments import config as C
+from swarm_emulator.netmodel import security, session, wire
 from swarm_emulator.supervisor.records import read_events, read_summary
-from helpers import NEAR_GRID3_SCENARIO, NEVER_CONVERGES, matches_simulation, run_started, swarm_cli, wait_for
+from helpers import (NEAR_GRID3_SCENARIO, NEVER_CONVERGES, drain, login, matches_simulation, run_started, swarm_cli,
+                     until, wait_for)
 
 pytest_plugins = ["pytester"]
 
@@ -109,6 +113,139 @@ def test_the_run_leaves_no_process_on_either_worker(two_workers):
     assert not left, f"still running: {left}"
     for address, pid in workers.items():  # and nothing else of theirs: the workers had no children
         assert not psutil.Process(pid).children(recursive=True), address
+
+
+# ---- secured: swarm run --cluster --secure, and impostors on a worker --------------------
+
+SECURE_SETTLE_S = 4  # the run stays converged this long before it ends: the impostors' window (~1.3 s of it)
+
+
+def _worker_homes(address: str, run_name: str) -> dict[int, Path]:
+    """Each worker's directory of the run whose run directory is named ``run_name``, by the
+    worker's place in address order (robot i runs on worker i % 2)."""
+    import distributed
+
+    with distributed.Client(address, set_as_default=False) as client:
+        local = client.run(lambda dask_worker: dask_worker.local_directory)
+    return {k: next(Path(local[w]).glob(f"swarm-run-{run_name}-*")) for k, w in enumerate(sorted(local))}
+
+
+def _client_endpoint(router_log: Path) -> str:
+    """A router's tcp/ endpoint, the first of its "listening on" line."""
+    return router_log.read_text().split("listening on ")[1].split()[0].rstrip(",")
+
+
+@pytest.fixture(scope="module")
+def secured(dask_cluster, tmp_path_factory):
+    """``swarm run --cluster --secure --relay`` of the mesh test's scenario over the two workers,
+    and what impostors achieved while it ran: a client without credentials at worker 0's
+    router, and a thief there holding robot 0's credentials, taken from that worker's copy of
+    the secrets, putting commands and robot 1's pose and delivery; heard by a listener with
+    robot 1's credentials on worker 1's router, where the real robot 1 listens."""
+    import zenoh
+
+    out = tmp_path_factory.mktemp("secured") / "secure-run"
+    scenario = [*NEAR_GRID3_SCENARIO, f"run.settle_s={SECURE_SETTLE_S}"]
+    log = out.parent / "swarm-run.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen(swarm_cli("run", "--cluster", dask_cluster.scheduler_address, "--secure", "--relay",
+                                          "--out", str(out), *[a for kv in scenario for a in ("--set", kv)]),
+                                stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    seen = {}
+    try:
+        wait_for(lambda: proc.poll() is not None or run_started(out)(), 90, "the secured run's first samples")
+        assert proc.poll() is None, log.read_text()
+        homes = _worker_homes(dask_cluster.scheduler_address, out.name)
+        seen["secrets"] = {k: {p.name: (stat.S_IMODE(p.stat().st_mode), p.read_text())
+                               for p in (home / "secrets").iterdir()} for k, home in homes.items()}
+        seen["secret_dirs"] = {stat.S_IMODE((home / "secrets").stat().st_mode) for home in homes.values()}
+        run_id = homes[0].name.removeprefix("swarm-run-")
+        keys = session.Keys(run_id)
+        thieves, victims = (_client_endpoint(homes[k] / "logs" / f"router-w{k}.log") for k in (0, 1))
+        try:
+            zenoh.open(session.config("client", connect=[thieves], connect_timeout_s=1)).close()
+            seen["no_login"] = "admitted"
+        except zenoh.ZError:
+            seen["no_login"] = "refused"
+        # robot 0's own pose family by the ACL (pose/**/0), on a key no robot or relay takes
+        # (they subscribe to pose/*/*): the thief's allowed put, which disturbs no one
+        own = f"swarm/{run_id}/pose/impostor/flush/0"
+        stop = wire.encode_command("stop", time.time())
+        seen["forged"] = {b"forged pose", b"forged delivery", stop}
+        fifo = lambda: zenoh.handlers.FifoChannel(1 << 14)  # noqa: E731
+        with login(victims, homes[1] / "secrets", "robot-1") as victim, \
+                login(thieves, homes[0] / "secrets", "robot-0") as thief:
+            subs = {"poses": victim.declare_subscriber(security.subtree(keys.pose_all), fifo()),
+                    "cmd": victim.declare_subscriber(keys.cmd(1), fifo()),
+                    "cmd_all": victim.declare_subscriber(keys.cmd_all, fifo()),
+                    "relayed": victim.declare_subscriber(keys.relayed(1), fifo())}
+            heard = until(subs["poses"], b"ready", lambda: thief.put(own, b"ready"))  # the thief reaches the victim
+            beats = []  # and the supervisor's heartbeat (twice a second) reaches the victim too
+            wait_for(lambda: beats.extend(drain(subs["cmd_all"])) or beats, 10, "a heartbeat at worker 1's router")
+            thief.put(keys.pose(1), b"forged pose")
+            thief.put(keys.relayed(1), b"forged delivery")
+            thief.put(keys.cmd(1), stop)
+            thief.put(keys.cmd_all, stop)
+            # one ordered stream from thief to victim: what got through is ahead of this
+            heard += until(subs["poses"], b"flush", lambda: thief.put(own, b"flush"))
+            seen["heard"] = {name: drain(sub) for name, sub in subs.items()}
+            seen["heard"]["poses"] += heard
+            seen["heard"]["cmd_all"] += beats
+            for sub in subs.values():
+                sub.undeclare()
+        seen["live"] = proc.poll() is None
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # as Ctrl-C: it ends the run's processes everywhere
+            proc.wait(timeout=90)
+    seen["rc"], seen["log"] = proc.returncode, log.read_text()
+    seen["left"] = [str(home) for home in homes.values() if (home / "secrets").exists()]
+    return out, scenario, seen
+
+
+@pytest.mark.integration
+def test_a_secured_run_across_two_workers_converges_as_the_simulation(secured, tmp_path):
+    out, scenario, seen = secured
+    assert seen["rc"] == 0 and "converged at" in seen["log"], seen["log"]
+    emu = read_summary(out)
+    matches_simulation(emu, C.load(None, scenario), tmp_path / "sim")
+    # no forged pose or delivery reached a robot or a relay, which would have refused it
+    assert emu["malformed"] == 0 and emu["lost"] == [] and emu["delivered"] > 0
+    # the hub admits the run's users only and takes the workers' routers on tls/, mutual TLS
+    hub = (out / "logs" / "router.log").read_text()
+    tls = hub.split(" and ")[1].split()[0]
+    assert tls.startswith("tls/127.0.0.1:") and f"users and ACL of {out / 'secrets'}" in hub
+    for k in (0, 1):
+        worker = (out / "logs" / f"router-w{k}.log").read_text()
+        assert f"meshed with {tls}" in worker and "its certificates on tls/" in worker
+
+
+@pytest.mark.integration
+def test_each_worker_gets_only_its_own_processes_secrets_and_drops_them_at_the_end(secured):
+    out, _, seen = secured
+    for k, files in seen["secrets"].items():
+        users = [f"robot-{i}" for i in range(k, 9, 2)] + [f"relay-{k}"]
+        assert set(files) == {"passwords", "acl.json", "ca.pem", "router.pem", "router.key", "router.cred",
+                              *(f"{u}.cred" for u in users)}
+        # its router knows its own clients' passwords only: not the supervisor's, nor the other worker's robots'
+        assert [line.split(":")[0] for line in files["passwords"][1].splitlines()] == users
+        assert {mode for mode, _ in files.values()} == {0o600}
+    assert seen["secret_dirs"] == {0o700} and seen["left"] == []
+    assert (out / "secrets" / "supervisor.cred").is_file()  # the run's full set stays here
+
+
+@pytest.mark.integration
+def test_impostors_on_a_worker_cannot_log_in_command_or_forge_poses_and_deliveries(secured):
+    _, _, seen = secured
+    heard = seen["heard"]
+    assert seen["no_login"] == "refused"
+    assert not {payload for pairs in heard.values() for _, payload in pairs} & seen["forged"]
+    # while the listener heard the run itself across the mesh: every robot's poses, the
+    # supervisor's commands, relay 1's deliveries; all of it while the run went on
+    assert {session.key_id(key) for key, payload in heard["poses"] if payload not in (b"ready", b"flush")} == set(range(9))
+    assert heard["cmd_all"] and all(wire.decode_command(payload) for _, payload in heard["cmd_all"])
+    assert heard["relayed"] and seen["live"]
 
 
 def _in_background(cfg, run_dir, address, stop=None):
@@ -283,8 +420,7 @@ def test_without_distributed_run_cluster_says_how_to_install_it(monkeypatch, tmp
 @pytest.mark.parametrize("args, named", [(["--cluster", "8786"], "--cluster '8786'"),
                                          (["--cluster", "tcp://h:1", "--connect", "tcp/h:7447"],
                                           "--cluster with --connect:"),
-                                         (["--cluster", "tcp://h:1", "--routers", "2"], "--cluster with --routers:"),
-                                         (["--cluster", "tcp://h:1", "--secure"], "--cluster with --secure:")])
+                                         (["--cluster", "tcp://h:1", "--routers", "2"], "--cluster with --routers:")])
 def test_run_cluster_refuses_what_it_cannot_do_in_one_line_naming_it(args, named, tmp_path, capsys):
     pytest.importorskip("distributed")
     assert cli.main(["run", *args, "--out", str(tmp_path / "r")]) == cli.EXIT_BAD_INPUT

@@ -21,7 +21,7 @@ from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.run import children, runner
 from swarm_emulator.netmodel import security, session
 from swarm_emulator.supervisor.records import read_events, read_summary
-from helpers import run_across_two_routers, swarm_cli
+from helpers import drain, login, run_across_two_routers, swarm_cli, until
 
 RUN = "sec"
 pytestmark = pytest.mark.usefixtures("no_process_left_behind")
@@ -246,29 +246,6 @@ def test_clients_without_or_with_wrong_credentials_are_refused(tmp_path, secured
         assert "\n" not in line and line.startswith(start), (args, err)
 
 
-def _login(endpoint, d, user):
-    cred = security.read_credentials(security.cred_path(d, user))
-    return zenoh.open(session.config("client", connect=[endpoint], connect_timeout_s=10, auth=cred))
-
-
-def _drain(sub) -> list[tuple[str, bytes]]:
-    return [(str(s.key_expr), s.payload.to_bytes()) for s in iter(sub.try_recv, None)]
-
-
-def _until(sub, want, put, timeout=20.0):
-    """Call ``put`` until a sample with payload ``want`` arrives on ``sub`` (a new client
-    learns of the router's subscribers shortly after it opens); returns what arrived."""
-    got, deadline = [], time.monotonic() + timeout
-    while not any(payload == want for _, payload in got):
-        assert time.monotonic() < deadline, f"timed out waiting for {want!r}; got {got}"
-        put()
-        end = time.monotonic() + 0.2
-        while time.monotonic() < end and not any(p == want for _, p in got):
-            got += _drain(sub)
-            time.sleep(0.005)
-    return got
-
-
 def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
     """Forged messages sent before an allowed one from the same session would have arrived
     before it (one router, one ordered stream each way): the allowed one is the flush."""
@@ -276,18 +253,18 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
     keys = session.Keys(RUN)
     assert security.own(keys.pose_all, 0).endswith("/pose/**/0")
     fifo = lambda: zenoh.handlers.FifoChannel(256)
-    with _login(endpoint, d, "robot-1") as victim, _login(endpoint, d, "supervisor") as sup, \
-            _login(endpoint, d, "robot-0") as robot:
+    with login(endpoint, d, "robot-1") as victim, login(endpoint, d, "supervisor") as sup, \
+            login(endpoint, d, "robot-0") as robot:
         poses = victim.declare_subscriber(keys.pose_all, fifo())
         cmds = [victim.declare_subscriber(k, fifo()) for k in (keys.cmd(1), keys.cmd_all)]
         truth = sup.declare_subscriber(keys.truth_all, fifo())
         alive = sup.liveliness().declare_subscriber(keys.robot_alive_all, fifo(), history=True)
         nosy = victim.declare_subscriber(keys.truth_all, fifo())  # a robot may not read truth
         # the robot's own pose and truth do arrive
-        seen = _until(poses, b"own", lambda: robot.put(keys.pose(0), b"own"))
-        seen_truth = _until(truth, b"own", lambda: robot.put(keys.truth(0), b"own"))
+        seen = until(poses, b"own", lambda: robot.put(keys.pose(0), b"own"))
+        seen_truth = until(truth, b"own", lambda: robot.put(keys.truth(0), b"own"))
         # the supervisor's commands do arrive
-        seen_cmd = _until(cmds[1], b"start", lambda: sup.put(keys.cmd_all, b"start"))
+        seen_cmd = until(cmds[1], b"start", lambda: sup.put(keys.cmd_all, b"start"))
 
         for key in (keys.pose(1), keys.pose(2), keys.cmd_all, keys.cmd(1), keys.truth(1)):
             robot.put(key, b"forged")
@@ -296,8 +273,8 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
         own_token = robot.liveliness().declare_token(keys.robot_alive(0))
         robot.put(keys.truth(0), b"flush")
         robot.put(keys.pose(0), b"flush")
-        seen += _until(poses, b"flush", lambda: None)
-        seen_truth += _until(truth, b"flush", lambda: None)
+        seen += until(poses, b"flush", lambda: None)
+        seen_truth += until(truth, b"flush", lambda: None)
         live = []
         deadline = time.monotonic() + 20
         while keys.robot_alive(0) not in live:  # tokens are ordered among themselves too
@@ -306,9 +283,9 @@ def test_a_robot_cannot_forge_commands_poses_truth_or_liveliness(secured):
             time.sleep(0.005)
         # the pose flush reached the victim after the forged commands would have (same
         # sender, same stream to the victim), so whatever of them got through is queued now
-        seen_cmd += _drain(cmds[1])
-        heard_own_cmd = _drain(cmds[0])
-        nosy_heard = _drain(nosy)
+        seen_cmd += drain(cmds[1])
+        heard_own_cmd = drain(cmds[0])
+        nosy_heard = drain(nosy)
         for entity in (*forged_tokens, own_token, poses, *cmds, truth, alive, nosy):
             entity.undeclare()
     assert {k for k, _ in seen} == {keys.pose(0)} and b"forged" not in {p for _, p in seen}
@@ -367,21 +344,21 @@ def test_a_router_with_another_runs_certificate_cannot_join_the_mesh(tmp_path):
     routers = [first, children.Child("intruder", intruder, log)]
     keys = session.Keys(RUN)
     try:
-        with _login(intruder_ep, stolen, "robot-2") as outsider:  # while its router lives
+        with login(intruder_ep, stolen, "robot-2") as outsider:  # while its router lives
             routers.append(runner.start_local_router(tmp_path, mesh=(first.mesh_endpoint,), secure_dir=d,
                                                      name="router 1"))
-            with _login(first.endpoint, d, "robot-0") as listener, \
-                    _login(routers[2].endpoint, d, "robot-1") as member:
+            with login(first.endpoint, d, "robot-0") as listener, \
+                    login(routers[2].endpoint, d, "robot-1") as member:
                 poses = listener.declare_subscriber(keys.pose_all, zenoh.handlers.FifoChannel(1024))
-                seen = _until(poses, b"member", lambda: (member.put(keys.pose(1), b"member"),
+                seen = until(poses, b"member", lambda: (member.put(keys.pose(1), b"member"),
                                                          outsider.put(keys.pose(2), b"outsider")))
                 deadline = time.monotonic() + 60
                 while intruder.poll() is None:
                     assert time.monotonic() < deadline, "the intruding router never gave up"
                     outsider.put(keys.pose(2), b"outsider")
                     time.sleep(0.02)
-                    seen += _drain(poses)
-                seen += _drain(poses)
+                    seen += drain(poses)
+                seen += drain(poses)
                 poses.undeclare()
     finally:
         children.stop_all(routers)

@@ -44,6 +44,19 @@ A worker lost mid-run
     names the worker, when it was noticed and its robots. A worker lost before the robots were
     started fails the run in one line naming it. Its task is cancelled, so it never runs again.
 
+Secured (``--secure``)
+    The client writes the run's secrets into ``RUN_DIR/secrets`` as ``swarm run --secure`` does
+    (a relay user per worker; the routers' certificate names the address the workers reach this
+    host at), its hub admits only the run's users and listens on a ``tls/`` endpoint, and each
+    worker's router dials that over mutual TLS, logging in as ``router``. Each host task gets,
+    inside the task, so over Dask's own connection, only what its processes need
+    (``security.host_secrets``): its router's files, their password file holding only its own
+    robots' and relay's lines, and those processes' ``.cred`` files; never the supervisor's
+    password nor another worker's robots'. It writes them into ``swarm-run-<run id>/secrets``
+    (mode 0700, files 0600) and removes them once its processes have ended (a worker killed
+    outright leaves them there). How private Dask's connection is is Dask's to say:
+    docs/guide/07-security.md.
+
 Logs
     Each host keeps its processes' logs in ``<worker's local directory>/swarm-run-<run id>/logs``
     and returns them (the last ``LOG_TAIL_BYTES`` of each) at the end, into the run directory's
@@ -58,12 +71,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from swarm_emulator.experiments import config as config_mod
@@ -72,6 +86,7 @@ from swarm_emulator.experiments.cluster.connection import (POLL_S, Beat, Over, W
 from swarm_emulator.experiments.run import forkserver, runner
 from swarm_emulator.experiments.run.children import (FORK_SERVER, Child, RunError, check_children, id_list,
                                                      stop_all, stop_run, wait_for_line, why)
+from swarm_emulator.netmodel import security
 from swarm_emulator.supervisor.records import read_events, read_summary, write_json
 from swarm_emulator.supervisor.supervisor import UP_LINE
 
@@ -105,7 +120,7 @@ class HostJob:
     share: Share
     run_id: str
     config_toml: str  # the run's resolved config.toml
-    hub: str  # the client's router, which the host's router meshes with
+    hub: str  # the client's router, which the host's router meshes with (its tls/ endpoint if secured)
     relay: bool
     robot_start: str
     start_window: int
@@ -113,6 +128,9 @@ class HostJob:
     reports: str  # the Dask Queue the host reports on
     silence_s: float  # the client silent this long: the host ends its processes
     startup_timeout_s: float  # how long the host waits for "go"
+    # secured: this host's files of the run's secrets (security.host_secrets); never in a repr,
+    # which Dask logs with a failed task's arguments
+    secrets: dict[str, str] | None = field(default=None, repr=False)
 
 
 # ---- the worker's side ---------------------------------------------------------------------
@@ -158,16 +176,20 @@ def host(job: HostJob) -> dict:
     reports = _Reports(distributed.Queue(job.reports), k)
     children: list[Child] = []
     server: forkserver.ForkServer | None = None
+    secret_dir = None if job.secrets is None else home / "secrets"
     try:
         word.first()
+        if secret_dir is not None:
+            security.write_secrets(secret_dir, job.secrets)
         if job.robot_start == "fork":  # its imports overlap the router's start
             server = forkserver.ForkServer(logs / f"fork-server-w{k}.log")
             children.append(Child(f"{FORK_SERVER} w{k}", server.proc, server.log))
         router = runner.start_local_router(home, mesh=(job.hub,), name=f"router w{k}",
-                                           host=host_of(worker.address))
+                                           host=host_of(worker.address), secure_dir=secret_dir)
         children.append(router)
         if job.relay:
-            children.append(runner.start_relay(k, job.share.of, job.run_id, router.endpoint, conf, logs))
+            children.append(runner.start_relay(k, job.share.of, job.run_id, router.endpoint, conf, logs,
+                                               runner.login(secret_dir, security.relay_user(k))))
         if server is not None:
             server.wait_up()
         reports.put("up", router=router.endpoint, logs=str(logs), pids=_pids(children))
@@ -187,7 +209,8 @@ def host(job: HostJob) -> dict:
 
         def agent(i: int) -> tuple[list[str], Path]:
             return (["agent", "--id", str(i), "--run", job.run_id, "--connect", router.endpoint,
-                     "--config", str(conf), *(["--relay"] if job.relay else [])], logs / f"robot-{i}.log")
+                     "--config", str(conf), *runner.login(secret_dir, security.robot_user(i)),
+                     *(["--relay"] if job.relay else [])], logs / f"robot-{i}.log")
 
         def started(new: list[Child]) -> None:
             children.extend(new)
@@ -199,11 +222,13 @@ def host(job: HostJob) -> dict:
             time.sleep(POLL_S)
     except Over:
         pass
-    except (RunError, forkserver.ForkServerError, OSError) as exc:
+    except (RunError, forkserver.ForkServerError, security.SecurityError, OSError) as exc:
         reports.put("failed", why=str(exc))
     finally:
         stop_run(children, server)
         reports.exits(children)
+        if secret_dir is not None:  # the logs stay (a lost worker's are read there); the secrets go
+            shutil.rmtree(secret_dir, ignore_errors=True)
     return {"logs": str(logs), "tails": _tails(logs)}
 
 
@@ -418,7 +443,7 @@ class Hosts:
 def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progress | None = None,
         run_id: str | None = None, stop: threading.Event | None = None, relay: bool | None = None,
         view: str | None = None, injected: Mapping[int, str] | None = None,
-        hub: Callable[[str], None] | None = None) -> dict:
+        hub: Callable[[str], None] | None = None, secure: bool = False) -> dict:
     """Run the scenario over the workers of a Dask cluster (see the module docstring): ``cluster``
     is the scheduler's address, connected to here and closed after, or a ``distributed.Client``,
     left open. Returns summary.json's content, with its ``cluster`` section. Raises RunError and
@@ -426,7 +451,8 @@ def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progres
     on the workers, is ended (or told to end) before it returns or raises. ``view``: a live
     viewer's gRPC URL, streamed by the supervisor (which runs here); ``injected``: as
     ``runner.run``'s; ``hub``: called with the endpoint of the router here once it listens (the
-    pytest plugin's handle puts its commands there)."""
+    pytest plugin's handle puts its commands there); ``secure``: as ``runner.run``'s, each
+    worker sent only its own part of the secrets (the module docstring)."""
     distributed = require()
     cfg, relay, run_dir, run_id = runner.prepare(cfg, run_dir, run_id, relay)
     started, launched_at = time.monotonic(), time.time()
@@ -441,7 +467,7 @@ def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progres
             # our routers' endpoints and free ports are IPv4's (netmodel.session.free_port)
             raise RunError(f"workers {', '.join(ipv6)}: IPv6 addresses are not supported yet")
         _run(distributed, client, address, shares, cfg, run_dir, run_id, relay, started, launched_at,
-             progress, stop, view, injected, hub)
+             progress, stop, view, injected, hub, secure)
         return read_summary(run_dir)
     finally:
         if own:
@@ -450,26 +476,38 @@ def run(cfg: config_mod.Config, run_dir: Path, cluster, progress: runner.Progres
 
 def _run(distributed, client, address: str, shares: list[Share], cfg: config_mod.Config, run_dir: Path,
          run_id: str, relay: bool, started: float, launched_at: float, progress, stop,
-         view: str | None, injected: Mapping[int, str] | None, on_hub: Callable[[str], None] | None) -> None:
+         view: str | None, injected: Mapping[int, str] | None, on_hub: Callable[[str], None] | None,
+         secure: bool) -> None:
     names = f"swarm-run-{run_id}"
     beat = Beat(distributed.Variable(f"{names}-word", client=client), go=False)
     queue = distributed.Queue(f"{names}-reports", client=client)
     hosts = Hosts(client, address, shares, run_dir, queue)
     try:
         # the hub listens where this host reaches the workers from (loopback for a local cluster)
-        hub = runner.start_local_router(run_dir, host=distributed.utils.get_ip(host_of(shares[0].worker)))
+        here = distributed.utils.get_ip(host_of(shares[0].worker))
+        secret_dir = run_dir / "secrets" if secure else None
+        if secret_dir is not None:  # a relay per worker; the workers' routers dial the hub by its address
+            security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots, relays=len(shares), tls_hosts=[here])
+        hub = runner.start_local_router(run_dir, host=here, secure_dir=secret_dir, mesh_listen=secure)
         hosts.children.append(hub)
         hosts.record()
         if on_hub is not None:
             on_hub(hub.endpoint)
         beat.start()
-        job = HostJob(shares[0], run_id, (run_dir / "config.toml").read_text(), hub.endpoint, relay,
-                      cfg.run.robot_start, cfg.run.start_window, f"{names}-word", f"{names}-reports",
+        job = HostJob(shares[0], run_id, (run_dir / "config.toml").read_text(), hub.mesh_endpoint or hub.endpoint,
+                      relay, cfg.run.robot_start, cfg.run.start_window, f"{names}-word", f"{names}-reports",
                       cfg.run.watchdog_s, cfg.run.startup_timeout_s)
-        hosts.futures = [client.submit(host, dataclasses.replace(job, share=s), key=f"{names}-host-{s.index}",
-                                       workers=[s.worker], allow_other_workers=False, pure=False, retries=0)
+
+        def job_of(s: Share) -> HostJob:
+            users = [security.robot_user(i) for i in s.robots] + ([security.relay_user(s.index)] if relay else [])
+            return dataclasses.replace(job, share=s, secrets=None if secret_dir is None else
+                                       security.host_secrets(secret_dir, users))
+
+        hosts.futures = [client.submit(host, job_of(s), key=f"{names}-host-{s.index}", workers=[s.worker],
+                                       allow_other_workers=False, pure=False, retries=0)
                          for s in shares]
-        supervisor = runner.start_supervisor(run_dir, run_id, hub.endpoint, launched_at, view=view)
+        supervisor = runner.start_supervisor(run_dir, run_id, hub.endpoint, launched_at,
+                                             runner.login(secret_dir, security.SUPERVISOR), view=view)
         hosts.children.append(supervisor)
         hosts.record()
 

@@ -161,10 +161,6 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
     secret_dir = run_dir / "secrets" if secure else None
     if secret_dir is not None:
         security.write_run_secrets(secret_dir, run_id, cfg.swarm.n_robots, relays=routers)
-
-    def login(user: str) -> list[str]:
-        return [] if secret_dir is None else ["--credentials", str(security.cred_path(secret_dir, user))]
-
     children: list[Child] = []
     started, launched_at = time.monotonic(), time.time()
     server: forkserver.ForkServer | None = None
@@ -186,10 +182,10 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         conf = str(run_dir / "config.toml")
         for k, ep in enumerate(endpoints if relay else []):
             children.append(start_relay(k, len(endpoints), run_id, ep, conf, run_dir / "logs",
-                                        login(security.relay_user(k))))
+                                        login(secret_dir, security.relay_user(k))))
             record_pids(run_dir, children)
-        supervisor = start_supervisor(run_dir, run_id, endpoint, launched_at, login(security.SUPERVISOR),
-                                      view)
+        supervisor = start_supervisor(run_dir, run_id, endpoint, launched_at,
+                                      login(secret_dir, security.SUPERVISOR), view)
         children.append(supervisor)
         record_pids(run_dir, children)
         if server is not None:
@@ -211,7 +207,8 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
 
         def agent(i: int) -> tuple[list[str], Path]:
             return (["agent", "--id", str(i), "--run", run_id, "--connect", endpoints[i % len(endpoints)],
-                     "--config", conf, *login(security.robot_user(i)), *(["--relay"] if relay else [])],
+                     "--config", conf, *login(secret_dir, security.robot_user(i)),
+                     *(["--relay"] if relay else [])],
                     run_dir / "logs" / f"robot-{i}.log")
 
         def started_some(new: list[Child]) -> None:  # each one joins ``children`` as soon as it exists
@@ -224,6 +221,11 @@ def run(cfg: config_mod.Config, run_dir: Path, connect: str | None = None,
         return read_summary(run_dir)
     finally:
         stop_run(children, server)
+
+
+def login(secret_dir: Path | None, user: str) -> list[str]:
+    """The arguments a process of a secured run logs in with (none when ``secret_dir`` is None)."""
+    return [] if secret_dir is None else ["--credentials", str(security.cred_path(secret_dir, user))]
 
 
 def prepare(cfg: config_mod.Config, run_dir: Path, run_id: str | None, relay: bool | None
