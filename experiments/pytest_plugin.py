@@ -187,7 +187,7 @@ class SwarmRun:
                 from swarm_emulator.experiments.cluster import swarm  # loaded when used (module docstring)
 
                 swarm.run(self.config, self.run_dir, self._client, run_id=self.run_id, stop=self._stop,
-                          relay=relay, injected=self._injected, hub=lambda endpoint: setattr(self, "endpoint", endpoint))
+                          relay=relay, injected=self._injected, hub=self._hub_listens)
         except KeyboardInterrupt:  # stop(): every process of the run was ended
             pass
         except runner.RunError as exc:
@@ -197,6 +197,9 @@ class SwarmRun:
         finally:
             if self._client is not None:
                 self._client.close()
+
+    def _hub_listens(self, endpoint: str) -> None:
+        self.endpoint = endpoint  # what inject() puts its commands on
 
     def __repr__(self) -> str:
         state = "running" if self._thread.is_alive() else "failed" if self._error else "ended"
@@ -382,7 +385,7 @@ def _metrics_rows(path: Path) -> list[dict[str, float]]:
 # ---- where the swarm fixture's runs go -------------------------------------------------
 
 CLUSTER_OPTION, CLUSTER_ENV = "--swarm-cluster", "SWARM_CLUSTER"
-_suite_cluster = pytest.StashKey[Any]()
+_suite_cluster = pytest.StashKey[str | None]()
 
 
 def pytest_addoption(parser) -> None:

@@ -278,7 +278,7 @@ def test_bad_cluster_arguments_are_one_line(tmp_path, capsys, argv, message):
     assert not (tmp_path / "o").exists()
 
 
-def test_the_api_refuses_jobs_with_a_cluster_and_keep_remote_without(tmp_path):
+def test_the_api_refuses_what_does_not_go_with_a_cluster_in_one_line_before_anything_is_made(tmp_path):
     # not only the CLI: api.sweep would otherwise drop them unsaid
     spec = {"base": "fig5_min_variance", "seeds": [0], "grid": {"network.loss": [0.0]}}
     with pytest.raises(S.SweepError, match="^--jobs: not with --cluster"):

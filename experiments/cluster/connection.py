@@ -66,15 +66,16 @@ def connect(address: str, timeout_s: float = CONNECT_TIMEOUT_S, what: str = "--c
     address is reached with the TLS settings of Dask's configuration (``distributed.comm.tls``)."""
     check_address(address, what)
     distributed = require(what)
-    if address.startswith("tls://") and distributed.Security().get_connection_args("client")["ssl_context"] is None:
+    tls = address.startswith("tls://")
+    if tls and distributed.Security().get_connection_args("client")["ssl_context"] is None:
         # Dask raises a TypeError deep in its connect, and its half-made client hangs 30 s at exit
         raise ClusterError(f"{what} {address}: a tls:// scheduler needs a client certificate in Dask's "
                            "configuration (distributed.comm.tls.ca-file, client.cert and client.key)")
     try:
         return distributed.Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError):
-        raise ClusterError(f"{what} {address}: no Dask scheduler answered within {timeout_s:g} s"
-                           f"{' (or it refused our TLS certificate)' if address.startswith('tls://') else ''}") from None
+        refused = " (or it refused our TLS certificate)" if tls else ""
+        raise ClusterError(f"{what} {address}: no Dask scheduler answered within {timeout_s:g} s{refused}") from None
 
 
 def host_of(address: str) -> str:
