@@ -49,6 +49,9 @@ def config(mode: str, listen: list[str] | tuple[str, ...] = (), connect: list[st
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    # With scouting off there is nothing to wait for; zenoh's default delay of 500 ms made every
+    # router's open take half a second, on every run's critical path (docs/middleware.md)
+    conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
