@@ -167,8 +167,8 @@ class RobotLogic:
         the poses go straight into the neighbour table (a sender's newest only, and only if
         newer than the table's) and the receiver counts them (``Receiver.take_decided``)."""
         b, available, messages, headings = msg.poses, msg.available, msg.messages, msg.headings
-        gap = np.abs(now - b.t) > MAX_CLOCK_GAP_S
-        if gap.any():
+        if any(abs(now - t) > MAX_CLOCK_GAP_S for t in b.t.tolist()):  # scalars: a few poses
+            gap = np.abs(now - b.t) > MAX_CLOCK_GAP_S
             self.refuse("pose", wire.Refusal.CLOCK_GAP, int(gap.sum()))
             keep = ~gap
             b, available = wire.PoseBatch(b.ids[keep], b.seqs[keep], b.t[keep], b.p[keep]), available[keep]
@@ -177,10 +177,12 @@ class RobotLogic:
         self.receiver.take_decided(b.t, available, arrived, msg.tick, msg.counts)
         if not len(b.ids):
             return
-        order = np.lexsort((b.seqs, b.ids))  # by sender, then seq: a sender's newest last
-        ids = b.ids[order]
-        last = np.append(ids[1:] != ids[:-1], True)
-        pick = order[last]
+        if len(set(b.ids.tolist())) == len(b.ids):  # the usual case: each sender once
+            pick = np.arange(len(b.ids))
+        else:
+            order = np.lexsort((b.seqs, b.ids))  # by sender, then seq: a sender's newest last
+            ids = b.ids[order]
+            pick = order[np.append(ids[1:] != ids[:-1], True)]
         pick = pick[b.seqs[pick] > self._nb_seq[b.ids[pick]]]
         if messages is not None and self.talks:  # each taken pose's message, decoded; junk refused
             decoded = [None if m is None else wire.decode_message(m) for m in messages[pick]]

@@ -71,6 +71,7 @@ from typing import Literal
 import numpy as np
 
 from swarm_emulator.netmodel.settings import NetworkConfig
+from swarm_emulator.netmodel.wire import FEW, finite
 from swarm_emulator.netmodel.delay import Constant, delay_from_config
 from swarm_emulator.netmodel.loss import LossModel, loss_from_config
 from swarm_emulator.netmodel.topology import (KNearest, Point, admit_matrix, admits_all, distance,
@@ -302,6 +303,18 @@ class Receiver:
     def _count_delays(self, d: np.ndarray) -> None:
         """Record the measured delays ``d`` (seconds), as many :meth:`_count_delay` calls would."""
         if not len(d):
+            return
+        if len(d) <= FEW and finite(d):  # a relayed robot's message: in scalars (wire.FEW)
+            hist, xs = self._hist, d.tolist()
+            for x in xs:
+                ns = round(x * 1e9)
+                self._delay_sum_ns += ns
+                self._delay_sumsq_ns += ns * ns
+                key = f"{HIST_PREFIX}{delay_bin(x)}"
+                hist[key] = hist.get(key, 0) + 1
+            self._delay_n += len(xs)
+            self._delay_min = min(self._delay_min, *xs)
+            self._delay_max = max(self._delay_max, *xs)
             return
         ns = np.round(d * 1e9).astype(np.int64)
         self._delay_n += len(ns)

@@ -83,6 +83,9 @@ MAX_BYTES = 1024  # a pose is about 40 bytes
 TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
 MAX_BATCH = 4096  # poses in one relayed message
+# Up to this many entries, Python scalars beat numpy's calls: a relayed robot's message holds its
+# few neighbours' poses, and parsing and counting five took ~235 us in numpy, ~60 us so (timeit)
+FEW = 16
 DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 52 + 64  # header, 4 + 8 + 8 + 16 + 8 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
@@ -317,6 +320,8 @@ def decode_message(raw: bytes) -> Any:
 
 
 def _number(v: Any) -> int | float:
+    if type(v) is int or type(v) is float:  # the usual counter: spared numbers' ABC checks (~1 us)
+        return v
     return int(v) if isinstance(v, numbers.Integral) else float(v)
 
 
@@ -427,16 +432,36 @@ def _batch_columns(payload: Any, limit: int) -> tuple[int, tuple[bytes, ...], di
     return n, cols, m
 
 
+def finite(a: np.ndarray) -> bool:
+    """Whether every value of ``a`` is finite (the usual case: one reduction, or for a few
+    values Python scalars)."""
+    if len(a) <= FEW:
+        return all(map(math.isfinite, a.tolist()))
+    with np.errstate(over="ignore"):  # finite values that overflow their sum: found by the caller
+        return bool(np.isfinite(a.sum()))
+
+
+def _all_pass(ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray, n_robots: int) -> bool:
+    """Whether every entry passes a pose's checks: the usual case, decided in a few reductions,
+    or for a robot's few neighbours in Python scalars (numpy's per-call cost dominates there)."""
+    if not len(ids):
+        return True
+    if len(ids) <= FEW:
+        xy = p.ravel().tolist()
+        return (all(map(math.isfinite, t.tolist())) and all(map(math.isfinite, xy))
+                and min(seqs.tolist()) >= 0 and min(i := ids.tolist()) >= 0 and max(i) < n_robots
+                and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN)
+    return bool(finite(t) and finite(p.ravel()) and seqs.min() >= 0 and ids.min() >= 0
+                and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN)
+
+
 def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
     """The entries of the pose columns that pass a pose's checks, the mask of those kept
     (None: all), and the count of those refused by reason."""
     ids, seqs, t, p = (np.frombuffer(raw, dtype) for raw, (_, dtype, _) in zip(cols, _COLUMNS))
     p = p.reshape(-1, 2)
-    with np.errstate(over="ignore"):  # finite times that overflow their sum: the slow path
-        finite = np.isfinite(t.sum() + p.sum())
-    if not len(ids) or (finite and seqs.min() >= 0 and ids.min() >= 0
-                        and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN):
-        return PoseBatch(ids, seqs, t, p), None, {}  # the usual case, in a few reductions
+    if _all_pass(ids, seqs, t, p, n_robots):
+        return PoseBatch(ids, seqs, t, p), None, {}
     bad = {Refusal.MALFORMED: (seqs < 0) | ~np.isfinite(t) | ~np.isfinite(p).all(axis=1)}
     bad[Refusal.FOREIGN_ID] = ~bad[Refusal.MALFORMED] & ((ids < 0) | (ids >= n_robots))
     seen = bad[Refusal.MALFORMED] | bad[Refusal.FOREIGN_ID]
@@ -522,7 +547,7 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
         messages = None if messages is None else messages[keep]
         headings = None if headings is None else headings[keep]
     drop = np.zeros(len(available), dtype=bool)
-    if not np.isfinite(available.sum()):  # else all are: the usual case, in one reduction
+    if not finite(available):
         drop = ~np.isfinite(available)
     if headings is not None:  # NaN (none) or in [-pi, pi]
         with np.errstate(invalid="ignore"):

@@ -516,3 +516,15 @@ def test_only_a_deterministic_receiver_takes_poses_handed_over():
     c = rx.counters()
     assert (c["queued"], c["delivered"], c["delay_n"]) == (0, 2, 2) and balanced(c)
     assert c["delay_min"] == c["delay_max"] == 0.025
+
+
+@settings(max_examples=100, deadline=None)
+@given(delays=st.lists(st.one_of(st.floats(-0.01, 0.2), st.floats(0.0, 70.0)), max_size=40))
+def test_a_batch_of_delays_is_counted_as_each_delay_alone(delays):
+    # a relayed robot's few delays are counted in Python scalars, a large batch in numpy
+    # (wire.FEW): both as one _count_delay call per delay
+    batch, alone = Receiver(0, 3, 0, NetworkConfig()), Receiver(0, 3, 0, NetworkConfig())
+    batch._count_delays(np.array(delays, dtype=float))
+    for d in delays:
+        alone._count_delay(d)
+    assert batch.counters() == alone.counters()
