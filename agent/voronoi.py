@@ -286,6 +286,8 @@ def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """Area, first moment (int q dq) and (int x^2, int y^2) of a polygon, in closed form."""
     if len(poly) < 3:
         return 0.0, np.zeros(2), np.zeros(2)
+    if len(poly) < 8:  # a cell's handful of vertices: in floats, as numpy sums fewer than 8
+        return _small_moments(poly.tolist())
     x, y = poly[:, 0], poly[:, 1]
     x1, y1 = np.roll(x, -1), np.roll(y, -1)
     cross = x * y1 - x1 * y
@@ -294,6 +296,21 @@ def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     second = np.array([((x * x + x * x1 + x1 * x1) * cross).sum(),
                        ((y * y + y * y1 + y1 * y1) * cross).sum()]) / 12
     return float(area), first, second
+
+
+def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`polygon_moments` of fewer than 8 vertices in plain floats: numpy adds fewer than 8
+    numbers one after another from 0, so these are its results to the bit (tested), in a tenth of
+    the time (a robot's Voronoi step, ~45 us of ~160 us, was numpy's per-call cost)."""
+    a = fx = fy = sx = sy = 0.0
+    for (x, y), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
+        c = x * y1 - x1 * y
+        a += c
+        fx += (x + x1) * c
+        fy += (y + y1) * c
+        sx += (x * x + x * x1 + x1 * x1) * c
+        sy += (y * y + y * y1 + y1 * y1) * c
+    return a / 2, np.array([fx, fy]) / 6, np.array([sx, sy]) / 12
 
 
 def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density, cost: bool = True

@@ -264,3 +264,18 @@ def test_coincident_robots_split_their_cell_by_id_the_same_in_both_functions(gau
         assert np.allclose(u, reference[i].u, atol=1e-12)
     # the two outer twins are driven apart, not kept together
     assert reference[0].u[1] < 0 < reference[3].u[1]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(3, 9), st.integers(0, 2**32 - 1), st.sampled_from([1e-3, 1.0, 1e3]))
+def test_a_cells_moments_in_floats_are_numpys_to_the_bit(n, seed, scale):
+    # fewer than 8 vertices are summed in plain floats (_small_moments), as numpy does
+    poly = np.random.default_rng(seed).random((n, 2)) * scale
+    x, y = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    area, first, second = V.polygon_moments(poly)
+    assert area == float(cross.sum() / 2)
+    assert first.tolist() == (np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / 6).tolist()
+    assert second.tolist() == (np.array([((x * x + x * x1 + x1 * x1) * cross).sum(),
+                                         ((y * y + y * y1 + y1 * y1) * cross).sum()]) / 12).tolist()
