@@ -439,6 +439,52 @@ def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int 
     return out
 
 
+class Merged:
+    """:func:`merge_counters` of the latest counters of each of many parts (a run's robots),
+    kept as parts are replaced: the integer counters by difference, the others (a few floats)
+    and min/max merged afresh in the parts' order, so :meth:`totals` equals
+    ``merge_counters(parts.values())`` to the bit (tested). A supervisor that merged a hundred
+    robots' counters (each with its delay histogram's bins) at every sample spent 15 % of its
+    time there (py-spy, 100 robots); this costs the counters that changed."""
+
+    def __init__(self):
+        self.parts: dict[object, Mapping[str, int | float]] = {}
+        self._ints: dict[str, int] = {}  # sums of the integer values
+        self._holders: dict[str, int] = {}  # how many parts hold each key
+        self._floaty: set[str] = set()  # keys some part gave a non-integer: summed afresh
+
+    def __setitem__(self, part: object, counters: Mapping[str, int | float]) -> None:
+        old = self.parts.get(part, {})
+        ints, holders = self._ints, self._holders
+        for k, v in old.items():
+            holders[k] -= 1
+            if type(v) is int:
+                ints[k] -= v
+        for k, v in counters.items():
+            holders[k] = holders.get(k, 0) + 1
+            if type(v) is int:
+                ints[k] = ints.get(k, 0) + v
+            elif k not in ("delay_min", "delay_max"):
+                self._floaty.add(k)
+        self.parts[part] = counters  # a part replaced keeps its place: the floats' order
+
+    def totals(self) -> dict[str, int | float]:
+        out: dict[str, int | float] = {k: v for k, v in self._ints.items()
+                                       if self._holders[k] and k not in self._floaty
+                                       and k not in ("delay_min", "delay_max")}
+        for k in self._floaty:
+            if self._holders.get(k):
+                total = 0
+                for c in self.parts.values():
+                    if k in c:
+                        total = total + c[k]
+                out[k] = total
+        busy = [c for c in self.parts.values() if c.get("delay_n", 0) > 0]
+        out["delay_min"] = min((c["delay_min"] for c in busy), default=0.0)
+        out["delay_max"] = max((c["delay_max"] for c in busy), default=0.0)
+        return out
+
+
 # A delay (seconds) -> its nanoseconds and histogram key: every receiver of a simulated swarm
 # measures the same few delays tick after tick (NaN is never found, so never kept twice).
 _DELAY_KEYS: dict[float, tuple[int | float, str]] = {}
@@ -488,17 +534,26 @@ def _bin_middle(k: int) -> float:
 def delay_percentile(c: Mapping[str, int | float], q: float) -> float:
     """The ``q``-quantile (0 < q <= 1) of the measured delays in counters ``c`` (merged or not),
     to within half a bin; NaN when there are none."""
+    return delay_percentiles(c, (q,))[0]
+
+
+def delay_percentiles(c: Mapping[str, int | float], qs: Iterable[float]) -> list[float]:
+    """:func:`delay_percentile` of each of ``qs``, from one pass over the histogram's bins."""
     bins = sorted((int(k[len(HIST_PREFIX):]), v) for k, v in c.items()
                   if k.startswith(HIST_PREFIX) and k[len(HIST_PREFIX):].isdigit())
     total = sum(v for _, v in bins)
     if total == 0:
-        return math.nan
-    seen = 0
-    for k, v in bins:
-        seen += v
-        if seen >= q * total:
-            return _bin_middle(k)
-    return _bin_middle(bins[-1][0])
+        return [math.nan for _ in qs]
+    out = []
+    for q in qs:
+        seen, found = 0, bins[-1][0]
+        for k, v in bins:
+            seen += v
+            if seen >= q * total:
+                found = k
+                break
+        out.append(_bin_middle(found))
+    return out
 
 
 def delay_mean_std(c: Mapping[str, int | float]) -> tuple[float, float]:

@@ -30,7 +30,7 @@ import numpy as np
 
 from swarm_emulator.agent.laws import ERROR_KINDS, error_key
 from swarm_emulator.netmodel import wire
-from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile
+from swarm_emulator.netmodel.link import delay_mean_std, delay_percentile, delay_percentiles
 from swarm_emulator.supervisor import view as view_mod
 
 METRICS_COLUMNS = (
@@ -642,7 +642,7 @@ class RunRecords:
             headings = headings or {}
             tails = {i: f",{_heading_text(headings.get(i))}{tails.get(i, '')}" for i in positions}
         mean, std = delay_mean_std(counters)
-        p50, p99 = (1e3 * delay_percentile(counters, q) for q in (0.5, 0.99))
+        p50, p99 = (1e3 * d for d in delay_percentiles(counters, (0.5, 0.99)))
         self.metrics.row(t=t, H_alpha=H, n_alive=len(positions), max_speed=speed,
                          max_residual=residual,
                          delay_mean_ms=1e3 * mean, delay_std_ms=1e3 * std,

@@ -42,7 +42,7 @@ import zenoh
 from swarm_emulator.agent import control, dynamics, laws
 from swarm_emulator.agent.density import Grid, density_from_config
 from swarm_emulator.netmodel import session, wire
-from swarm_emulator.netmodel.link import merge_counters
+from swarm_emulator.netmodel.link import Merged, merge_counters
 from swarm_emulator.supervisor import fidelity
 from swarm_emulator.supervisor.convergence import Convergence
 from swarm_emulator.supervisor.records import (EventLog, FailureBook, Recording, RunRecords,
@@ -115,7 +115,7 @@ class Supervisor:
         self.grid = Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.alive: set[int] = set()
         self.truth: dict[int, wire.Truth] = {}
-        self.counters: dict[int, dict] = {}  # last counters of every robot, dead ones included
+        self.counters = Merged()  # last counters of every robot, dead ones included
         self.lost: set[int] = set()  # robots that went (token or telemetry) without an injected failure
         self.down: dict[int, float] = {}  # lost and not back yet -> when it went (Unix time)
         self.rejoined: list[int] = []
@@ -361,7 +361,7 @@ class Supervisor:
         (a frozen robot cannot move: it is left out)."""
         pos = {i: np.array(self.truth[i].p) for i in sorted(self._up()) if i in self.truth}
         residuals = {i: self.truth[i].residual for i in pos if self.truth[i].mode != "frozen"}
-        totals = merge_counters(self.counters.values())
+        totals = self.counters.totals()
         self.sampler.sample(t, pos, residuals, {i: list(self.truth[i].neighbors) for i in pos},
                             totals, stamps={i: self.truth[i].t - self.t0 for i in pos},
                             reports={i: self.truth[i].report for i in pos} if self.reports else None,
@@ -386,7 +386,7 @@ class Supervisor:
         self.events.write("run_end", t_end, converged=converged,
                           interrupted=self.stopping.is_set(), failed=failed)
         # the relays' refusals (netmodel.relay) are poses no robot saw: count them too
-        totals = merge_counters([*self.counters.values(), self.refused_truth, *self.relays.values()])
+        totals = merge_counters([*self.counters.parts.values(), self.refused_truth, *self.relays.values()])
         summary = run_summary(
             "emulator", self.cfg, self.sampler.H_initial, self.sampler.H,
             self.conv.t_converged if converged else None, t_end,

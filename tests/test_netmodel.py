@@ -528,3 +528,23 @@ def test_a_batch_of_delays_is_counted_as_each_delay_alone(delays):
     for d in delays:
         alone._count_delay(d)
     assert batch.counters() == alone.counters()
+
+
+counter_values = st.one_of(st.integers(0, 10**12), st.floats(0, 1e6))
+# a receiver's counters: its delays' count, sums and extremes together, and any others
+robot_counters = st.builds(
+    lambda n, lo, hi, rest: {"delay_n": n, "delay_min": lo, "delay_max": hi, **rest},
+    st.integers(0, 9), st.floats(0, 1), st.floats(0, 1),
+    st.dictionaries(st.sampled_from(["sent", "delay_sum", "dh3", "dh70", "undelivered"]), counter_values))
+
+
+@settings(max_examples=200, deadline=None)
+@given(updates=st.lists(st.tuples(st.integers(0, 5), st.one_of(robot_counters, st.dictionaries(
+    st.sampled_from(["refused_pose_malformed", "sent"]), counter_values))), max_size=30))
+def test_counters_kept_merged_are_merge_counters_of_the_latest_to_the_bit(updates):
+    from swarm_emulator.netmodel.link import Merged
+
+    merged, latest = Merged(), {}
+    for part, counters in updates:
+        merged[part] = latest[part] = counters
+        assert merged.totals() == merge_counters(latest.values())
