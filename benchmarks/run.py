@@ -88,6 +88,10 @@ ROWS = [
      "scale", "row", {"n": 100, "rng": 0.3, "base": 10}),
     ("scale-200", "Scale", "200 robots (relayed) at range 0.2, 20 s: more than two cores",
      "scale", "row", {"n": 200, "rng": 0.2}),
+    ("per-host", "Scale",
+     "Robot processes on one 2-core host, 10, 100 and 200 robots at range 0.2 with no flag, 20 s "
+     "each, beside 100 bare zenoh clients that wake once a tick (one message in, one out) in the same run",
+     "scale", "row_per_host", {}),
     ("scale-direct", "Scale",
      "Every pose its own zenoh message (`network.transport = \"direct\"`), full topology, 10, 30 and 50 "
      "robots, 20 s each, with their floors",

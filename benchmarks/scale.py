@@ -41,7 +41,9 @@ over a bare client's.
 Everything a cell wrote is kept under ``--out`` (default: a temporary directory).
 
 Rows of docs/benchmarks.md: ``scale-10``, ``scale-30``, ``scale-100``, ``scale-100-range``,
-``scale-200``, ``scale-direct`` and ``direct-vs-relay`` (``benchmarks/run.py``).
+``scale-200``, ``scale-direct``, ``direct-vs-relay`` and ``per-host`` (``benchmarks/run.py``;
+``per-host`` sets robot processes at 10, 100 and 200 beside bare clients that wake once a tick,
+:func:`tick_peer`).
 """
 
 from __future__ import annotations
@@ -208,6 +210,53 @@ def floor_peer(i: int, endpoint: str, start: float, duration: float) -> None:
     print(json.dumps({"delays": delays, "cpu": cpu}))
 
 
+def tick_peer(i: int, endpoint: str, start: float, duration: float, n: int) -> None:
+    """One bare client as a relayed robot's floor: it wakes once a tick (10 Hz, on the clock's
+    grid), takes what came (the one message its neighbour i + 1 put), puts one pose-sized
+    payload and sleeps; prints its CPU (every thread) over the window."""
+    import zenoh
+    z = zenoh.open(session.config("client", connect=[endpoint]))
+    sub = z.declare_subscriber(f"tick/{(i + 1) % n}", zenoh.handlers.RingChannel(16))
+    pub = z.declare_publisher(f"tick/{i}")
+    payload = msgpack.packb({"v": 2, "id": i, "seq": 0, "t": time.time(), "p": [0.5, 0.5]})
+    got, cpu0 = 0, None
+    deadline = time.monotonic() + (0.1 - time.time() % 0.1)
+    while time.time() < start + duration:
+        time.sleep(max(0.0, deadline - time.monotonic()))
+        deadline += 0.1
+        if cpu0 is None and time.time() >= start:
+            cpu0, got = time.process_time(), 0
+        while sub.try_recv() is not None:
+            got += 1
+        pub.put(payload)
+    cpu = (time.process_time() - (cpu0 or 0.0)) / duration
+    sub.undeclare()
+    pub.undeclare()
+    z.close()
+    print(json.dumps({"cpu": cpu, "received": got}))
+
+
+def tick_floor_cell(out: Path, n: int, duration: float) -> dict:
+    """``n`` :func:`tick_peer` clients through one router: their mean CPU and messages taken."""
+    from swarm_emulator.experiments.run import children, runner
+    d = out / f"tick-floor-{n}"
+    d.mkdir(parents=True, exist_ok=True)
+    router = runner.start_local_router(d)
+    peers = []
+    start = time.time() + 5.0 + 0.05 * n  # every client up and subscribed before it counts
+    try:
+        for i in range(n):
+            peers.append(subprocess.Popen(
+                [sys.executable, __file__, "--tick-peer", str(i), router.endpoint, repr(start), str(duration), str(n)],
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True))
+        results = [json.loads(p.communicate(timeout=duration + 120)[0] or b"{}") for p in peers]
+    finally:
+        children.stop_all([children.Child(f"tick floor {i}", p, d / "floor.log") for i, p in enumerate(peers)])
+        children.stop_all([router])
+    return {"n": n, "cpu": statistics.fmean(r.get("cpu", math.nan) for r in results),
+            "received": sum(r.get("received", 0) for r in results) / (n * 10 * duration)}
+
+
 def floor_cell(out: Path, n: int, duration: float) -> dict:
     from swarm_emulator.experiments.run import children, runner
     d = out / f"floor-{n}"
@@ -338,6 +387,35 @@ def row(n: int, rng: float | None = None, base: int | None = None, duration: flo
             | {"estimate_cores": est}}
 
 
+def row_per_host(sizes=(10, 100, 200), rng: float = 0.2, bare: int = 100, duration: float = 20.0,
+                 out: Path | None = None) -> dict:
+    """per-host: robot processes on this host at ``rng`` with no flag (relayed from 30), by size,
+    beside ``bare`` :func:`tick_peer` clients (a robot's floor: one message in, one out, one
+    wake-up a tick) in the same run: per-robot CPU, each run's intrinsic delay against the
+    smallest run's, and each fidelity verdict."""
+    out = out or Path(tempfile.mkdtemp(prefix="bench-scale-"))
+    floor = tick_floor_cell(out, bare, 8.0)
+    cells = [(n, rng, "auto") for n in sizes]
+    rows, _ = measure(out, cells, cells, duration, 8.0, floor=False)
+    base = rows[0]
+    figure = "; ".join(
+        f"{r['n']}: robot {_f(100 * r['robot_cpu'], '.2f')} % (relay {_f(100 * r['relay_cpu'], '.0f')} %, "
+        f"supervisor {_f(100 * r['supervisor_cpu'], '.0f')} %, router {_f(100 * r['router_cpu'], '.0f')} %), "
+        f"intrinsic delay {_f(r['intrinsic_mean_ms'], '.1f')} ms, {r['fidelity']}"
+        + ("" if r["completed"] else f" (did not complete: {r['failed']})") for r in rows)
+    figure += f"; {bare} bare clients {_f(100 * floor['cpu'], '.2f')} % each"
+    ratio = "; ".join(
+        [f"robot / bare client CPU: " + ", ".join(f"{r['n']}: {_f(_div(r['robot_cpu'], floor['cpu']), '.2f')}"
+                                                  for r in rows)]
+        + [f"intrinsic delay / the {base['n']}-robot run's: " + ", ".join(
+            f"{r['n']}: {_f(_div(r['intrinsic_mean_ms'], base['intrinsic_mean_ms']), '.1f')}x" for r in rows[1:])])
+    values = {"bare_cpu": floor["cpu"]}
+    for r in rows:
+        values |= {f"robot_cpu_{r['n']}": r["robot_cpu"], f"intrinsic_mean_ms_{r['n']}": r["intrinsic_mean_ms"]}
+    return {"figure": figure, "ratio": ratio,
+            "values": {k: v for k, v in values.items() if isinstance(v, (int, float))}}
+
+
 def row_direct(sizes=(10, 30, 50), duration: float = 20.0, out: Path | None = None) -> dict:
     """scale-direct: every pose its own message, full topology, by size."""
     out = out or Path(tempfile.mkdtemp(prefix="bench-scale-"))
@@ -380,10 +458,15 @@ def main() -> None:
     parser.add_argument("--no-floor", action="store_true", help="skip the raw zenoh floor")
     parser.add_argument("--out", type=Path, help="keep everything here (default: a temp dir)")
     parser.add_argument("--floor-peer", nargs=4, help=argparse.SUPPRESS)
+    parser.add_argument("--tick-peer", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.floor_peer:
         i, endpoint, start, duration = args.floor_peer
         floor_peer(int(i), endpoint, float(start), float(duration))
+        return
+    if args.tick_peer:
+        i, endpoint, start, duration, n = args.tick_peer
+        tick_peer(int(i), endpoint, float(start), float(duration), int(n))
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="bench-scale-"))
     transports = args.transports.split(",")

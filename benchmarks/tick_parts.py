@@ -1,0 +1,124 @@
+"""The parts of a relayed robot's tick, each timed alone in this process, hot and cold.
+
+    python benchmarks/tick_parts.py [--neighbours 10] [--calls 300]
+
+A robot of a 100-robot swarm (Voronoi, uniform density, range 0.2, relayed) is built as its
+process builds it (``agent.logic.RobotLogic``), started, and given ``--neighbours`` neighbours.
+Then, as CPU time of this thread (``time.thread_time``):
+
+* receive: parse one of the relay's messages of that many poses (``wire.parse_deliveries``) and
+  take it in (``RobotLogic.take_decided``), as ``Robot._receive_relayed`` does twice a tick;
+* law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals);
+* encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
+* put: a zenoh put of a pose-sized payload through a router of this process's, in a burst (one
+  after another) and alone (2 ms apart, as a robot's are).
+
+Hot is the median of a call right after the same call; cold is a call right after reading 32 MB,
+as a robot's first call after its sleep finds its caches emptied by a hundred other processes.
+The machine's speed varies 2-3x between sessions: compare rows through the stated reference
+printed above them (``timing.reference_us``).
+
+Figures of docs/benchmarks.md's note under the Scale table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import timing
+
+SETS = ['control.law="voronoi"', 'environment.density="uniform"', "network.range=0.2",
+        "swarm.n_robots=100", 'network.transport="relay"']
+
+
+def timed(f, calls: int, evict: np.ndarray | None = None) -> float:
+    """Median CPU seconds of ``f()``: right after a first call (hot), or after reading ``evict``."""
+    out = []
+    for _ in range(calls):
+        if evict is None:
+            f()
+        else:
+            evict.sum()
+        t = time.thread_time()
+        f()
+        out.append(time.thread_time() - t)
+    return statistics.median(out)
+
+
+def robot(k: int):
+    """A started robot 1 of the swarm with ``k`` neighbours near it, and one relay message of them."""
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.experiments import config as C
+    from swarm_emulator.netmodel import wire
+
+    now = time.time()
+    logic = RobotLogic(C.load(None, SETS), 1, now)
+    logic.obey({"cmd": "start", "t": now}, now)
+    logic.pos = np.array([0.5, 0.5])
+    rng = np.random.default_rng(0)
+    payload = wire.encode_deliveries(now, np.arange(2, 2 + k), np.arange(k) + 20, np.full(k, now - 0.01),
+                                     0.5 + (rng.random((k, 2)) - 0.5) * 0.3, np.full(k, now), (1, 2, 3, 4, 5, 6))
+    logic.take_decided(wire.parse_deliveries(payload, 100)[0], now, now)
+    return logic, payload, now
+
+
+def puts(calls: int) -> tuple[float, float]:
+    """Median CPU of a put in a burst and alone (2 ms apart), through a router of this process's."""
+    import zenoh
+
+    from swarm_emulator.netmodel import session
+
+    ep = f"tcp/127.0.0.1:{session.free_port()}"
+    with zenoh.open(session.config("router", listen=[ep])), \
+            zenoh.open(session.config("client", connect=[ep])) as a, \
+            zenoh.open(session.config("client", connect=[ep])) as b:
+        sub = b.declare_subscriber("bench/**", zenoh.handlers.RingChannel(64))
+        pub = a.declare_publisher("bench/1")
+        payload = bytes(60)
+        burst = timed(lambda: pub.put(payload), calls)
+        alone = []
+        for _ in range(calls):
+            time.sleep(0.002)
+            t = time.thread_time()
+            pub.put(payload)
+            alone.append(time.thread_time() - t)
+        pub.undeclare()
+        sub.undeclare()
+    return burst, statistics.median(alone)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--neighbours", type=int, default=10, help="poses in the relay's message")
+    parser.add_argument("--calls", type=int, default=300, help="timed calls of each part")
+    args = parser.parse_args()
+    from swarm_emulator.netmodel import wire
+
+    logic, payload, now = robot(args.neighbours)
+
+    def receive():
+        msg, _ = wire.parse_deliveries(payload, 100)
+        logic._nb_seq[:] = -1  # so that its poses are news again
+        logic.take_decided(msg, now, now)
+
+    def encode():
+        pose = logic.pose(now)
+        wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading)
+        wire.encode_truth(1, 5, now, logic.pos, logic.u, logic.mode, 123, logic.used(), {}, logic.residual,
+                          logic.report, logic.heading)
+
+    evict = np.ones(4_000_000)  # 32 MB
+    with timing.report(reference=True):
+        print(f"| part | hot (us) | cold (us) |\n|---|---|---|")
+        for name, f in (("receive", receive), ("law", lambda: logic.tick(now, 0.1)), ("encode", encode)):
+            print(f"| {name} | {1e6 * timed(f, args.calls):.0f} | {1e6 * timed(f, args.calls, evict):.0f} |")
+        burst, alone = puts(args.calls)
+        print(f"| put, in a burst / alone | {1e6 * burst:.1f} | {1e6 * alone:.1f} (alone) |")
+
+
+if __name__ == "__main__":
+    main()
