@@ -8,9 +8,16 @@ def scenario(*overrides):
     return config.load(None, ['control.law="voronoi"', 'environment.density="uniform"', *overrides])
 
 
-def test_the_default_swarm_fits_and_a_large_one_does_not():
+def test_this_machines_speed_is_measured():
+    assert capacity.estimate(scenario(), relay=False).speed > 0
+
+
+def test_the_default_swarm_fits_and_a_large_one_does_not(monkeypatch):
+    # on the reference machine: this one's speed, measured in 40 ms, swings with its load (the
+    # other tests' processes), and 5x slower the default swarm did not fit
+    monkeypatch.setattr(capacity, "reference_step_us", lambda budget_s=0.04: capacity.REFERENCE_STEP_US)
     small = capacity.estimate(scenario(), relay=False)
-    assert small.fits and 0 < small.cores_needed and small.speed > 0
+    assert small.fits and 0 < small.cores_needed and small.speed == 1.0
     # 200 relayed robots on the full topology take in 199 poses a tick each: several cores on
     # any machine of this kind
     large = capacity.estimate(scenario("swarm.n_robots=200"), relay=True)
