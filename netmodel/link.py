@@ -444,8 +444,8 @@ class Merged:
     kept as parts are replaced: the integer counters by difference, the others (a few floats)
     and min/max merged afresh in the parts' order, so :meth:`totals` equals
     ``merge_counters(parts.values())`` to the bit (tested). A supervisor that merged a hundred
-    robots' counters (each with its delay histogram's bins) at every sample spent 15 % of its
-    time there (py-spy, 100 robots); this costs the counters that changed."""
+    robots' counters (each with its delay histogram's bins) at every sample was there in 15 % of
+    py-spy's samples of it (100 robots); this costs the counters that changed."""
 
     def __init__(self):
         self.parts: dict[object, Mapping[str, int | float]] = {}
