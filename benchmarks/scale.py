@@ -236,10 +236,11 @@ def tick_peer(i: int, endpoint: str, start: float, duration: float, n: int) -> N
     print(json.dumps({"cpu": cpu, "received": got}))
 
 
-def tick_floor_cell(out: Path, n: int, duration: float) -> dict:
-    """``n`` :func:`tick_peer` clients through one router: their mean CPU and messages taken."""
+def peers_through_a_router(out: Path, name: str, n: int, duration: float, flag: str, *extra: str) -> list[dict]:
+    """Run ``n`` bare client processes (``scale.py FLAG i ENDPOINT START DURATION *extra``)
+    through one router of their own; each one's printed JSON."""
     from swarm_emulator.experiments.run import children, runner
-    d = out / f"tick-floor-{n}"
+    d = out / name
     d.mkdir(parents=True, exist_ok=True)
     router = runner.start_local_router(d)
     peers = []
@@ -247,32 +248,23 @@ def tick_floor_cell(out: Path, n: int, duration: float) -> dict:
     try:
         for i in range(n):
             peers.append(subprocess.Popen(
-                [sys.executable, __file__, "--tick-peer", str(i), router.endpoint, repr(start), str(duration), str(n)],
+                [sys.executable, __file__, flag, str(i), router.endpoint, repr(start), str(duration), *extra],
                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True))
-        results = [json.loads(p.communicate(timeout=duration + 120)[0] or b"{}") for p in peers]
+        return [json.loads(p.communicate(timeout=duration + 120)[0] or b"{}") for p in peers]
     finally:
-        children.stop_all([children.Child(f"tick floor {i}", p, d / "floor.log") for i, p in enumerate(peers)])
+        children.stop_all([children.Child(f"{name} {i}", p, d / "peers.log") for i, p in enumerate(peers)])
         children.stop_all([router])
+
+
+def tick_floor_cell(out: Path, n: int, duration: float) -> dict:
+    """``n`` :func:`tick_peer` clients through one router: their mean CPU and messages taken."""
+    results = peers_through_a_router(out, f"tick-floor-{n}", n, duration, "--tick-peer", str(n))
     return {"n": n, "cpu": statistics.fmean(r.get("cpu", math.nan) for r in results),
             "received": sum(r.get("received", 0) for r in results) / (n * 10 * duration)}
 
 
 def floor_cell(out: Path, n: int, duration: float) -> dict:
-    from swarm_emulator.experiments.run import children, runner
-    d = out / f"floor-{n}"
-    d.mkdir(parents=True, exist_ok=True)
-    router = runner.start_local_router(d)
-    peers = []
-    start = time.time() + 5.0 + 0.05 * n  # every client up and subscribed before it counts
-    try:
-        for i in range(n):
-            peers.append(subprocess.Popen(
-                [sys.executable, __file__, "--floor-peer", str(i), router.endpoint, repr(start), str(duration)],
-                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True))
-        results = [json.loads(p.communicate(timeout=duration + 120)[0] or b"{}") for p in peers]
-    finally:
-        children.stop_all([children.Child(f"floor {i}", p, d / "floor.log") for i, p in enumerate(peers)])
-        children.stop_all([router])
+    results = peers_through_a_router(out, f"floor-{n}", n, duration, "--floor-peer")
     delays = sorted(x for r in results for x in r.get("delays", []))
     expected = n * (n - 1) * 10 * duration
     return {"n": n, "received": len(delays) / expected if expected else math.nan,
