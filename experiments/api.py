@@ -73,26 +73,45 @@ def load_scenario(scenario: str | Path | dict[str, Any] | Config | None = None,
 
 
 def simulate(scenario: str | Path | dict[str, Any] | Config | None = None,
-             overrides: dict[str, Any] | None = None, out: str | Path | None = None) -> Run:
+             overrides: dict[str, Any] | None = None, out: str | Path | None = None, *,
+             view: str | None = None) -> Run:
     """Run the scenario on the simulated clock (``swarm sim``); returns the finished Run.
-    ``out``: the run directory to create (None: a temporary one, see the module docstring)."""
+    ``out``: the run directory to create (None: a temporary one, see the module docstring);
+    ``view``: watch it live in rerun, as ``swarm sim --view``: a viewer's gRPC URL
+    (``"rerun+http://HOST:PORT/proxy"``), ``""`` for a viewer started here, or None. A URL that
+    does not parse is a ValueError naming ``view``; a viewer that does not answer costs a warning
+    line, and the run goes on (recording.rrd is written either way)."""
     from swarm_emulator.experiments.run import sim  # start-up: see the module docstring
 
     cfg = load_scenario(scenario, overrides)
+    url = _view(view, "api.simulate")
     with _new_run_dir(out) as run_dir:
-        sim.simulate(cfg, run_dir)
+        sim.simulate(cfg, run_dir, view=url)
         return Run._made(run_dir, temporary=out is None)
+
+
+def _view(view: str | None, who: str) -> str | None:
+    """``view=`` of :func:`simulate` and :func:`emulate` resolved before the run starts, as the
+    command line's ``--view`` is."""
+    if view is None:
+        return None
+    from swarm_emulator.supervisor import view as view_mod  # start-up: only when viewed
+
+    try:
+        return view_mod.resolve(view, who)
+    except view_mod.ViewError as exc:
+        raise ValueError(str(exc).removeprefix("--")) from None  # "view 'URL': ..."
 
 
 def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
             overrides: dict[str, Any] | None = None, out: str | Path | None = None, *,
             routers: int = 1, relay: bool | None = None, secure: bool = False,
-            connect: str | None = None, cluster: str | None = None) -> Run:
+            connect: str | None = None, cluster: str | None = None, view: str | None = None) -> Run:
     """Run the scenario with one OS process per robot (``swarm run``, without its progress
-    line); returns the finished Run. ``routers``, ``secure``, ``connect``, ``cluster``: as the
-    options of ``swarm run`` (``cluster``: the Dask scheduler's address, ``"tcp://host:8786"``;
+    line); returns the finished Run. ``routers``, ``secure``, ``connect``, ``cluster``, ``view``:
+    as the options of ``swarm run`` (``cluster``: the Dask scheduler's address, ``"tcp://host:8786"``;
     the robots run on its workers, the supervisor and the run directory here; needs the
-    ``cluster`` extra); ``relay``: True or False, or None for what ``network.transport`` says. A
+    ``cluster`` extra; ``view``: as :func:`simulate`'s); ``relay``: True or False, or None for what ``network.transport`` says. A
     part of the run that fails raises ``run.children.RunError`` (one line naming the process);
     Ctrl-C ends every process of the run and raises KeyboardInterrupt."""
     from swarm_emulator.experiments.run import runner  # start-up: loads zenoh
@@ -106,16 +125,18 @@ def emulate(scenario: str | Path | dict[str, Any] | Config | None = None,
         raise ValueError("cluster: a run on a cluster starts a router per worker and one here, so no "
                          "connect or routers")
     if cluster is None:
+        url = _view(view, "api.emulate")
         with _new_run_dir(out) as run_dir:
-            runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay)
+            runner.run(cfg, run_dir, connect=connect, routers=routers, secure=secure, relay=relay, view=url)
             return Run._made(run_dir, temporary=out is None)
     from swarm_emulator.experiments.cluster import connection, swarm  # start-up: imports Dask when used
 
     # before the run directory is made: a bad address, no extra or no answer is one line
     client = connection.connect(cluster, cfg.run.connect_timeout_s, what="cluster")
     try:
+        url = _view(view, "api.emulate")
         with _new_run_dir(out) as run_dir:
-            swarm.run(cfg, run_dir, client, relay=relay, secure=secure)
+            swarm.run(cfg, run_dir, client, relay=relay, secure=secure, view=url)
             return Run._made(run_dir, temporary=out is None)
     finally:
         client.close()

@@ -100,6 +100,19 @@ def test_swarm_sweep_of_one_run_streams_it_and_of_more_refuses_view(viewer, tmp_
                                                "one seed) on this host; this one has 2")
 
 
+def test_api_simulate_streams_to_a_viewer_and_refuses_a_url_that_does_not_parse(viewer, tmp_path):
+    from swarm_emulator.experiments import api
+
+    url, save = viewer  # the viewer's file holds every test's recording, by its run directory's name
+    with api.simulate("fig5_voronoi", {"swarm.n_robots": 3, "run.duration_s": 2}, tmp_path / "api-sim",
+                      view=url) as run:
+        _received_whole(save, run.run_dir)
+    for call in (api.simulate, api.emulate):
+        with pytest.raises(ValueError, match=r"^view 'http://127.0.0.1:9876/proxy': expected rerun's gRPC URL"):
+            call(None, None, tmp_path / call.__name__, view="http://127.0.0.1:9876/proxy")
+        assert not (tmp_path / call.__name__).exists()
+
+
 @pytest.mark.integration
 def test_swarm_run_streams_its_recording_to_a_running_viewer(viewer, tmp_path):
     url, save = viewer
