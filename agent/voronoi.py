@@ -300,8 +300,9 @@ def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
 
 def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarray]:
     """:func:`polygon_moments` of fewer than 8 vertices in plain floats: numpy adds fewer than 8
-    numbers one after another from 0, so these are its results to the bit (tested), in a tenth of
-    the time (a robot's Voronoi step, ~45 us of ~160 us, was numpy's per-call cost)."""
+    numbers one after another from 0, so these are its results to the bit (tested), without
+    numpy's per-call cost, which was much of a robot's Voronoi tick ("law" of
+    benchmarks/tick_parts.py: docs/benchmarks.md)."""
     a = fx = fy = sx = sy = 0.0
     for (x, y), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
         c = x * y1 - x1 * y

@@ -63,7 +63,7 @@ from pathlib import Path
 import msgpack
 
 import timing
-from swarm_emulator.netmodel import session
+from swarm_emulator.netmodel import session, wire
 
 SCENARIO = ['control.law="voronoi"', "control.gain=4.0", 'environment.density="uniform"',
             "run.tolerance=1e-12", "run.startup_timeout_s=60"]
@@ -200,7 +200,7 @@ def floor_peer(i: int, endpoint: str, start: float, duration: float) -> None:
     while time.time() < start + duration:
         if cpu0 is None and time.time() >= start:
             cpu0 = time.process_time()
-        pub.put(msgpack.packb({"v": 1, "id": i, "seq": 0, "t": time.time(), "p": [0.5, 0.5]}))
+        pub.put(wire.encode_pose(i, 0, time.time(), (0.5, 0.5)))
         deadline += 0.1
         time.sleep(max(0.0, deadline - time.monotonic()))
     cpu = (time.process_time() - (cpu0 or 0.0)) / duration
@@ -218,7 +218,7 @@ def tick_peer(i: int, endpoint: str, start: float, duration: float, n: int) -> N
     z = zenoh.open(session.config("client", connect=[endpoint]))
     sub = z.declare_subscriber(f"tick/{(i + 1) % n}", zenoh.handlers.RingChannel(16))
     pub = z.declare_publisher(f"tick/{i}")
-    payload = msgpack.packb({"v": 2, "id": i, "seq": 0, "t": time.time(), "p": [0.5, 0.5]})
+    payload = wire.encode_pose(i, 0, time.time(), (0.5, 0.5))
     got, cpu0 = 0, None
     deadline = time.monotonic() + (0.1 - time.time() % 0.1)
     while time.time() < start + duration:

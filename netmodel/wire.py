@@ -84,7 +84,8 @@ TRUTH_MAX_BYTES = 64 * 1024  # neighbour lists and counters grow with the swarm
 COMMAND_MAX_BYTES = 4096
 MAX_BATCH = 4096  # poses in one relayed message
 # Up to this many entries, Python scalars beat numpy's calls: a relayed robot's message holds its
-# few neighbours' poses, and parsing and counting five took ~235 us in numpy, ~60 us so (timeit)
+# few neighbours' poses, and parsing and taking ten took half as long so (benchmarks/tick_parts.py,
+# "receive", at this change and before it: docs/benchmarks.md)
 FEW = 16
 DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 52 + 64  # header, 4 + 8 + 8 + 16 + 8 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
@@ -446,13 +447,14 @@ def _all_pass(ids: np.ndarray, seqs: np.ndarray, t: np.ndarray, p: np.ndarray, n
     or for a robot's few neighbours in Python scalars (numpy's per-call cost dominates there)."""
     if not len(ids):
         return True
+    if not (finite(t) and finite(p.ravel())):
+        return False
     if len(ids) <= FEW:
-        xy = p.ravel().tolist()
-        return (all(map(math.isfinite, t.tolist())) and all(map(math.isfinite, xy))
-                and min(seqs.tolist()) >= 0 and min(i := ids.tolist()) >= 0 and max(i) < n_robots
+        xy, i = p.ravel().tolist(), ids.tolist()
+        return (min(seqs.tolist()) >= 0 and min(i) >= 0 and max(i) < n_robots
                 and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN)
-    return bool(finite(t) and finite(p.ravel()) and seqs.min() >= 0 and ids.min() >= 0
-                and ids.max() < n_robots and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN)
+    return bool(seqs.min() >= 0 and ids.min() >= 0 and ids.max() < n_robots
+                and p.min() >= -Q_MARGIN and p.max() <= 1.0 + Q_MARGIN)
 
 
 def _check_entries(cols: list[bytes], n_robots: int) -> tuple[PoseBatch, np.ndarray | None, dict[Refusal, int]]:
