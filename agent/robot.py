@@ -9,10 +9,11 @@ At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
      polled every ``network.poll_ms`` between ticks (no Python in zenoh's threads); with a
      range-limited topology it subscribes only to the cells of Q that can hold a neighbour
      (``netmodel.spatial``), so zenoh carries O(n k) poses rather than O(n^2);
-   * ``--relay``: its relay (``netmodel.relay``) runs its network model and puts it, twice
-     a tick, the poses that model delivers, stamped on arrival and queued by a trivial callback
-     in zenoh's thread, with the commands; the loop sleeps from tick to tick, and only a
-     crash command acts at once (the callback kills the process);
+   * ``--relay``: its relay (``netmodel.relay``) runs its network model and puts it, once a
+     tick, the poses that model delivers, stamped on arrival and queued by a trivial callback
+     in zenoh's thread, with the commands; the loop sleeps from tick to tick (waiting at its
+     deadline, up to ``DELIVERY_WAIT_SLOTS``, for the tick's message if it has not come), and
+     only a crash command acts at once (the callback kills the process);
 2. direct: offers every pose to the network model, which drops it (range, loss) or holds it
    until its delivery time, and takes what is due; relayed: takes what the relay delivered.
    Neighbours not heard from for ``network.staleness_s`` are forgotten, which is how
@@ -53,6 +54,10 @@ from swarm_emulator.netmodel import session, spatial, wire
 
 EXIT_WATCHDOG = session.EXIT_WATCHDOG
 PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadline)
+# A relayed robot whose tick's message (netmodel.relay) has not come by its deadline waits for
+# it this many slots at most: on a loaded machine the message comes a few ms late, and taking it
+# then costs its poses those ms, while ticking without it would cost them a period
+DELIVERY_WAIT_SLOTS = 0.5
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # Robots are the load of a run; the router, the relays and the supervisor carry it. When the
 # robots ask more than the machine has, a robot lowers its own priority by this much so that
@@ -137,7 +142,8 @@ class Robot:
         # With a relay, zenoh's thread only stamps and queues what arrives (a message and a few
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
         # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
-        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 32 periods' messages
+        self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 64 periods' messages
+        self.delivered = threading.Event()  # set when a message comes (see _await_delivery)
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
         self._awake = time.monotonic()  # when the loop last woke (for _stalled)
@@ -145,6 +151,15 @@ class Robot:
 
     def _stamped(self, sample: zenoh.Sample) -> None:
         self.batches.append((time.time(), sample.payload.to_bytes()))
+        self.delivered.set()
+
+    def _await_delivery(self, wait: float) -> None:
+        """At a relayed robot's deadline: if nothing came since the last tick (which took every
+        message in), wait up to ``wait`` seconds for its tick's message."""
+        if not self.batches:
+            self.delivered.clear()
+            if not self.batches:  # not appended between the test and the clear
+                self.delivered.wait(wait)
 
     def _ordered(self, sample: zenoh.Sample) -> None:
         msg = wire.parse_command(sample.payload.to_bytes())  # pure: safe in zenoh's thread
@@ -156,6 +171,7 @@ class Robot:
         keys, z, logic = self.keys, self.z, self.logic
         period = 1.0 / logic.cfg.control.rate_hz
         poll = logic.cfg.network.poll_ms / 1e3
+        wait = DELIVERY_WAIT_SLOTS * period / PHASE_SLOTS
         if self.relay:
             self.relayed = z.declare_subscriber(
                 keys.relayed(self.id), zenoh.handlers.Callback(self._stamped, indirect=False))
@@ -186,6 +202,8 @@ class Robot:
                     now = time.time()
                     self._commands(now)
                     self._receive(now)
+                if self.relay and not self.stop.is_set():
+                    self._await_delivery(wait)
                 now = time.time()
                 if not self._stalled():  # else the heartbeats queued meanwhile must not count
                     self._commands(now)
@@ -275,9 +293,9 @@ class Robot:
         self.logic.take(now)
 
     def _receive_relayed(self, now: float) -> None:
-        """Take in the relay's messages that arrived since the last tick (two a tick), in the
-        order they came; one put for a later tick (the next tick's first message, which a tick
-        run late finds waiting) waits for it, as its poses may not be due yet."""
+        """Take in the relay's messages that arrived since the last tick (one a tick), in the
+        order they came; one put for a later tick (which a tick run late finds waiting) waits
+        for it, as its poses may not be due yet."""
         ahead = 0.5 / (self.logic.cfg.control.rate_hz * PHASE_SLOTS)  # clocks a few ms apart
         while self.batches:
             arrived, payload = self.batches.popleft()

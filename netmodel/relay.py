@@ -7,25 +7,24 @@ those poses was more than half of a robot's tick, and the robots together asked 
 than the machine has (docs/benchmarks.md, rows ``scale-direct`` and ``scale-100``). The relay is
 where every pose passes anyway, so it runs the network model of each robot it serves
 (:class:`Decider`: one ``netmodel.link.Receiver`` per robot, the very class and streams a robot
-uses by itself, the range of all of them decided in one matrix) and puts to each robot, in two
-messages a tick of that robot (``wire.encode_deliveries``), only the poses its model delivers by
+uses by itself, the range of all of them decided in one matrix) and puts to each robot, in one
+message a tick of that robot (``wire.encode_deliveries``), only the poses its model delivers by
 then. A robot then decodes its k neighbours once a period instead of the swarm four times.
 
 When. Robots tick on the wall clock's grid in ``slots`` phase slots (``agent.robot``), so the
 relay knows each robot's next tick T. What the robot does with a pose happens at its ticks
 only, so a pose that arrives before T serves it as well as one that arrived earlier: each
 pose's delay counts from its availability (the later of its arrival at the relay and its model
-release), which the message carries. The relay takes in what arrived and puts a robot what its
-model releases by T (a pose due between the message and the tick included: it would have been
-in the robot's own queue at T) twice a tick: half a period before T, and half a slot before T
-(``lead``), when the slot before has ticked and published. Both are timed to reach the robot
-before T; what misses that is measured as such. A message that reaches the robot after T
-counts each pose to its arrival (``Receiver.take_decided``); with only the late message per
-tick, the poses sent just after the robot's previous tick, available long before, were the ones
-that message made a period older on a loaded machine, and the early message carries them. A
-pose that reached the relay after the last message for T but was available before T is used a
-tick later than a robot of its own would have used it, so its availability counts as just
-after T.
+release), which the message carries. Half a slot before T (``lead``), when the slot before has
+ticked and published, the relay takes in what arrived and puts each robot of T's slot one
+message: what its model releases by T (a pose due between the message and the tick included:
+it would have been in the robot's own queue at T). The robot waits at T for that message (at
+most ``agent.robot.DELIVERY_WAIT_SLOTS`` of a slot), so on a loaded machine a message that
+comes late costs its poses the time until it came (``Receiver.take_decided`` counts each to its
+arrival), not a period. One message a tick rather than a robot polling: each wake-up of a
+process costs tens of microseconds of CPU on this kind of machine (docs/middleware.md). A pose
+that reached the relay after the message for T but was available before T is used a tick later
+than a robot of its own would have used it, so its availability counts as just after T.
 
 Whose positions. A receiver's range is decided at its latest pose, which is where the robot
 is between ticks: as a robot's own model decides. A receiver is served from its first pose on
@@ -256,15 +255,14 @@ def next_tick(now: float, period: float, phase: float) -> float:
 
 
 class Relay:
-    """The zenoh driver of a :class:`Decider`: poses in by a callback, two messages per served
+    """The zenoh driver of a :class:`Decider`: poses in by a callback, one message per served
     robot per tick, refusals reported, heartbeat watched."""
 
     def __init__(self, decider: Decider, keys: session.Keys, z: zenoh.Session, k: int,
                  period: float, stop: threading.Event):
         self.decider, self.keys, self.z, self.k, self.stop = decider, keys, z, k, stop
         self.period, self.slots = period, decider.slots
-        self.lead = period / self.slots / 2  # the last message goes this long before its robot's tick
-        self.early = period / 2  # and the first this long (see the module docstring)
+        self.lead = period / self.slots / 2  # a tick's message goes this long before the tick
         self.inbox: list[tuple[float, bytes, str]] = []
         self.counts: dict[str, int] = {}
         self.pubs: dict[int, zenoh.Publisher] = {}
@@ -283,25 +281,16 @@ class Relay:
         report_due = started + REPORT_EVERY_S
         phase = self.period / self.slots
         ticks = [next_tick(time.time(), self.period, s * phase) for s in range(self.slots)]
-        first = [True] * self.slots  # the first of a tick's two messages is still to go
-
-        def when(s: int) -> float:
-            return ticks[s] - (self.early if first[s] else self.lead)
-
         try:
             while not self.stop.is_set():
-                s = min(self.decider.active, key=when)
-                left = when(s) - time.time()
+                s = min(self.decider.active, key=ticks.__getitem__)
+                left = ticks[s] - self.lead - time.time()
                 if left > 0:
                     time.sleep(min(left, WATCH_EVERY_S))
                 else:
                     self.take_in()
-                    self.put_due(s, ticks[s], last=not first[s])
-                    if first[s]:
-                        first[s] = False
-                    else:
-                        ticks[s] = next_tick(max(ticks[s], time.time() - self.lead), self.period, s * phase)
-                        first[s] = True
+                    self.put_due(s, ticks[s])
+                    ticks[s] = next_tick(max(ticks[s], time.time() - self.lead), self.period, s * phase)
                 now = time.monotonic()
                 while beats.try_recv() is not None:
                     heard = now
@@ -352,14 +341,12 @@ class Relay:
                               np.array([q.t for _, q in lot]), np.array([q.p for _, q in lot]),
                               np.array([at for at, _ in lot]), messages, headings)
 
-    def put_due(self, slot: int, tick: float, last: bool = True) -> None:
+    def put_due(self, slot: int, tick: float) -> None:
         """Put to each served robot of phase slot ``slot`` what its model delivers by its tick
-        at ``tick`` and has not yet delivered; in the ``last`` message of that tick even when
-        that is nothing (its counts are news)."""
+        at ``tick`` and has not yet delivered, even when that is nothing (its counts are news,
+        and the robot waits for it)."""
         held_over = np.nextafter(tick - self.period, math.inf)  # see the module docstring
         for r, poses, available, counts, messages, headings in self.decider.due(slot, tick):
-            if not (last or len(poses.ids)):
-                continue
             if (pub := self.pubs.get(r)) is None:
                 pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r), **session.DELIVERY_QOS)
             available = np.maximum(available, held_over)

@@ -209,3 +209,27 @@ def test_a_robot_whose_tick_runs_late_leaves_the_next_ticks_message_for_that_tic
     assert logic.used() == [1] and len(robot.batches) == 1
     robot._receive(10.1)
     assert logic.used() == [1, 2] and not robot.batches
+
+
+def test_a_relayed_robot_waits_at_its_deadline_for_its_tick_s_message_and_no_longer():
+    # nothing came since its last tick: it waits for the message, and ticks as soon as it is in;
+    # one that is already in, or none within the wait, costs no more waiting
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.agent.robot import Robot
+
+    class Sample:
+        payload = zenoh.ZBytes(wire.encode_deliveries(10.0, [1], [1], [9.99], [[0.5, 0.5]], [9.99],
+                                                      (1, 0, 0, 0, 0, 1)))
+
+    robot = Robot(RobotLogic(C.load(None, ["swarm.n_robots=3"]), 0, 0.0), session.Keys("t"), None,
+                  threading.Event(), relay=True)
+    started = time.monotonic()
+    robot._await_delivery(0.05)
+    assert time.monotonic() - started >= 0.05 and not robot.batches
+    threading.Timer(0.02, robot._stamped, [Sample()]).start()
+    started = time.monotonic()
+    robot._await_delivery(30.0)
+    assert time.monotonic() - started < 30.0 and len(robot.batches) == 1
+    started = time.monotonic()
+    robot._await_delivery(30.0)  # it is in: no wait at all
+    assert time.monotonic() - started < 1.0
