@@ -93,13 +93,17 @@ def tune_allocator() -> None:
 
 
 def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
-    centroid = first / mass if mass > 0 else p.copy()
+    # in plain floats with numpy's arithmetic (a robot's every tick), the residual as
+    # np.linalg.norm takes it: the square root of the dot product
+    (px, py), (fx, fy) = p.tolist(), first.tolist()
+    cx, cy = (fx / mass, fy / mass) if mass > 0 else (px, py)
     if law.step == "lloyd":
-        u = law.gain * (centroid - p)
+        u = np.array([law.gain * (cx - px), law.gain * (cy - py)])
     else:
-        u = law.gain * (first - mass * p)
-    residual = float(np.linalg.norm(centroid - p))
-    return Control(u, float(mass), centroid, residual, REACH["coverage"] * residual)
+        u = np.array([law.gain * (fx - mass * px), law.gain * (fy - mass * py)])
+    d = np.array([cx - px, cy - py])
+    residual = math.sqrt(d.dot(d))
+    return Control(u, float(mass), np.array([cx, cy]), residual, REACH["coverage"] * residual)
 
 
 def _finish_all(law: Law, P: np.ndarray, mass: np.ndarray, first: np.ndarray) -> list[Control]:

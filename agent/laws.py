@@ -62,6 +62,7 @@ unusable leaves the robot where it is, counted by kind (:data:`ERROR_KINDS`).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from collections.abc import Callable
@@ -198,11 +199,13 @@ class Paper:
 
     def control(self, view: View) -> control.Control:
         ids, others = view.neighbour_ids, view.neighbour_positions
-        if len(ids) > 1 and not (ids[1:] > ids[:-1]).all():  # a caller listed them out of order
+        listed = ids.tolist()  # (a few: in Python, spared numpy's per-call cost)
+        if any(a >= b for a, b in zip(listed, listed[1:])):  # a caller listed them out of order
             order = np.argsort(ids, kind="stable")
             ids, others = ids[order], others[order]
+            listed = ids.tolist()
         # how many have lower ids: a robot standing on another splits their cell by id
-        before = int(np.searchsorted(ids, view.id))
+        before = bisect.bisect_left(listed, view.id)
         return control.robot_control(view.position, others, self.law, view.grid, before)
 
     def cost(self, positions: np.ndarray, grid: Grid) -> float:

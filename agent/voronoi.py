@@ -47,18 +47,15 @@ def clip_halfplane(poly: list[tuple[float, float]], ax: float, ay: float, b: flo
     edge). Plain floats: a cell has a handful of vertices, where numpy's per-call cost would
     be most of the work."""
     s = [ax * x + ay * y - b for x, y in poly]
-    if all(v <= 0 for v in s):
+    if max(s) <= 0:  # (finite coordinates: no NaN to compare)
         return poly
     out = []
-    n = len(poly)
-    for k in range(n):
-        sp, sq = s[k], s[(k + 1) % n]
+    for q, q1, sp, sq in zip(poly, poly[1:] + poly[:1], s, s[1:] + s[:1]):
         if sp <= 0:
-            out.append(poly[k])
+            out.append(q)
         if (sp <= 0) != (sq <= 0):
-            (x0, y0), (x1, y1) = poly[k], poly[(k + 1) % n]
             f = sp / (sp - sq)
-            out.append((x0 + f * (x1 - x0), y0 + f * (y1 - y0)))
+            out.append((q[0] + f * (q1[0] - q[0]), q[1] + f * (q1[1] - q[1])))
     return out
 
 
@@ -74,20 +71,18 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
     robot at the same position (within COINCIDENT) needs to know, to split the cell they share
     (see the rule above: with ``before`` = 0, ``p`` takes the part below the line)."""
     px, py = float(p[0]), float(p[1])
-    others = np.asarray(others, float).reshape(-1, 2)
-    a = others - (px, py)
-    d2 = (a * a).sum(axis=1)
+    # in plain floats, as numpy computes them: x - px, then ax * ax + ay * ay
+    near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in
+                  enumerate((x - px, y - py) for x, y in np.asarray(others, float).reshape(-1, 2).tolist()))
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
-    for j in np.argsort(d2, kind="stable").tolist():
-        dj = d2.item(j)  # item(): the same float as float(d2[j]), without a numpy scalar
+    for dj, j, ax, ay in near:  # nearest first; ties by index, as a stable argsort
         if dj < COINCIDENT:  # a twin: the half-plane y >= py if it has the lower id, else y <= py
             clipped = clip_halfplane(poly, 0.0, -1.0, -py) if j < before else \
                 clip_halfplane(poly, 0.0, 1.0, py)
         elif dj > 4.0 * reach2:
             break
         else:
-            ax, ay = a.item(j, 0), a.item(j, 1)
             clipped = clip_halfplane(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
         if clipped is not poly:
             poly = clipped
@@ -311,7 +306,7 @@ def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarr
         fy += (y + y1) * c
         sx += (x * x + x * x1 + x1 * x1) * c
         sy += (y * y + y * y1 + y1 * y1) * c
-    return a / 2, np.array([fx, fy]) / 6, np.array([sx, sy]) / 12
+    return a / 2, np.array([fx / 6, fy / 6]), np.array([sx / 12, sy / 12])
 
 
 def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density, cost: bool = True
