@@ -178,31 +178,44 @@ class RobotLogic:
         if not len(b.ids):
             return
         if len(set(b.ids.tolist())) == len(b.ids):  # the usual case: each sender once
-            pick = np.arange(len(b.ids))
+            newer = b.seqs > self._nb_seq[b.ids]
+            if newer.all():  # and every pose news: taken as they are, without fancy indexing
+                self._take_poses(b.ids, b.seqs, b.t, b.p, messages, headings, now)
+                return
+            pick = np.flatnonzero(newer)
         else:
             order = np.lexsort((b.seqs, b.ids))  # by sender, then seq: a sender's newest last
             ids = b.ids[order]
             pick = order[np.append(ids[1:] != ids[:-1], True)]
-        pick = pick[b.seqs[pick] > self._nb_seq[b.ids[pick]]]
+            pick = pick[b.seqs[pick] > self._nb_seq[b.ids[pick]]]
+        self._take_poses(b.ids[pick], b.seqs[pick], b.t[pick], b.p[pick],
+                         None if messages is None else messages[pick],
+                         None if headings is None else headings[pick], now)
+
+    def _take_poses(self, ids: np.ndarray, seqs: np.ndarray, sent: np.ndarray, xy: np.ndarray,
+                    messages: np.ndarray | None, headings: np.ndarray | None, now: float) -> None:
+        """Put poses, at most one per sender and each newer than the table's, into the table."""
         if messages is not None and self.talks:  # each taken pose's message, decoded; junk refused
-            decoded = [None if m is None else wire.decode_message(m) for m in messages[pick]]
+            decoded = [None if m is None else wire.decode_message(m) for m in messages]
             ok = np.array([m is not wire.Refusal.MESSAGE for m in decoded], dtype=bool)
             if not ok.all():
                 self.refuse("pose", wire.Refusal.MESSAGE, int((~ok).sum()))
-                pick, decoded = pick[ok], [m for m, good in zip(decoded, ok) if good]
-            self._nb_msg[b.ids[pick]] = _objects(decoded)
+                ids, seqs, sent, xy = ids[ok], seqs[ok], sent[ok], xy[ok]
+                headings = None if headings is None else headings[ok]
+                decoded = [m for m, good in zip(decoded, ok) if good]
+            self._nb_msg[ids] = _objects(decoded)
         elif self.talks:
-            self._nb_msg[b.ids[pick]] = None
-        ids = b.ids[pick]
-        self._nb_heading[ids] = math.nan if headings is None else headings[pick]
+            self._nb_msg[ids] = None
+        self._nb_heading[ids] = math.nan if headings is None else headings
         if self._nb_centre is not None:
-            self._nb_centre[ids] = _centres_xy(b.p[pick].view(np.complex128).reshape(-1), self._nb_heading[ids],
-                                               self.look_ahead)
-        self._nb_seq[ids] = b.seqs[pick]
+            self._nb_centre[ids] = _centres_xy(np.ascontiguousarray(xy).view(np.complex128).reshape(-1),
+                                               self._nb_heading[ids], self.look_ahead)
+        self._nb_seq[ids] = seqs
         self._nb_heard[ids] = now
-        self._nb_sent[ids] = b.t[pick]
-        self._nb_pos[ids] = b.p[pick]
-        self._heard_floor = min(self._heard_floor, now)
+        self._nb_sent[ids] = sent
+        self._nb_pos[ids] = xy
+        if len(ids):
+            self._heard_floor = min(self._heard_floor, now)
 
     def take(self, now: float) -> None:
         """Move what the network model releases by ``now`` into the neighbour table (a pose

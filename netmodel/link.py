@@ -305,13 +305,15 @@ class Receiver:
         if not len(d):
             return
         if len(d) <= FEW and finite(d):  # a relayed robot's message: in scalars (wire.FEW)
-            hist, xs = self._hist, d.tolist()
+            hist, xs, total, squares = self._hist, d.tolist(), self._delay_sum_ns, self._delay_sumsq_ns
             for x in xs:
                 ns = round(x * 1e9)
-                self._delay_sum_ns += ns
-                self._delay_sumsq_ns += ns * ns
-                key = f"{HIST_PREFIX}{delay_bin(x)}"
+                total += ns
+                squares += ns * ns
+                ms = x * 1e3  # delay_bin's first range, inline: the usual delay
+                key = _FINE_KEYS[int(ms // _FINE_MS)] if 0.0 <= ms < _FINE_END_MS else f"{HIST_PREFIX}{delay_bin(x)}"
                 hist[key] = hist.get(key, 0) + 1
+            self._delay_sum_ns, self._delay_sumsq_ns = total, squares
             self._delay_n += len(xs)
             self._delay_min = min(self._delay_min, *xs)
             self._delay_max = max(self._delay_max, *xs)
@@ -494,6 +496,10 @@ _DELAY_KEYS: dict[float, tuple[int | float, str]] = {}
 # below 1 s, 10 ms bins up to 60 s (a pose further from the receiver's clock is refused).
 HIST_PREFIX = "dh"
 _EDGES_MS = ((0.0, 0.1, 1000), (100.0, 1.0, 900), (1000.0, 10.0, 5900))  # start, width, bins
+
+
+_FINE_MS, _FINE_END_MS = _EDGES_MS[0][1], _EDGES_MS[0][0] + _EDGES_MS[0][1] * _EDGES_MS[0][2]
+_FINE_KEYS = [f"{HIST_PREFIX}{b}" for b in range(_EDGES_MS[0][2])]  # the first range's counters
 
 
 def delay_bin(seconds: float) -> int:

@@ -414,7 +414,7 @@ class PoseBatch:
     p: np.ndarray
 
 
-_COLUMNS = (("id", "<i4", 1), ("seq", "<i8", 1), ("t", "<f8", 1), ("p", "<f8", 2))
+_COLUMNS = (("id", "<i4", 4), ("seq", "<i8", 8), ("t", "<f8", 8), ("p", "<f8", 16))  # bytes an entry
 
 
 def _batch_columns(payload: Any, limit: int) -> tuple[int, tuple[bytes, ...], dict] | Refusal:
@@ -426,17 +426,17 @@ def _batch_columns(payload: Any, limit: int) -> tuple[int, tuple[bytes, ...], di
     n = m.get("n")
     if not (_is_int(n) and 0 <= n <= MAX_BATCH):
         return Refusal.MALFORMED
-    cols = tuple(m.get(key) for key, _, _ in _COLUMNS)
-    for raw, (_, dtype, width) in zip(cols, _COLUMNS):
-        if not isinstance(raw, bytes) or len(raw) != n * width * np.dtype(dtype).itemsize:
+    cols = tuple([m.get(key) for key, _, _ in _COLUMNS])
+    for raw, (_, _, size) in zip(cols, _COLUMNS):
+        if not isinstance(raw, bytes) or len(raw) != n * size:
             return Refusal.MALFORMED
     return n, cols, m
 
 
 def finite(a: np.ndarray) -> bool:
     """Whether every value of ``a`` is finite (the usual case: one reduction, or for a few
-    values Python scalars)."""
-    if len(a) <= FEW:
+    values Python scalars: the positions of FEW poses too, as np.errstate alone costs more)."""
+    if len(a) <= 2 * FEW:
         return all(map(math.isfinite, a.tolist()))
     with np.errstate(over="ignore"):  # finite values that overflow their sum: found by the caller
         return bool(np.isfinite(a.sum()))
