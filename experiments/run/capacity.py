@@ -38,8 +38,11 @@ from swarm_emulator.agent.density import Grid, Uniform, density_from_config
 # relayed robots cost 2.3 % and 1.1 % of a core (docs/benchmarks.md, rows scale-10 and scale-30),
 # times 0.57: a cell's moments in plain floats (voronoi._small_moments) made the step itself that
 # much faster on one machine (the median of 60 alternations in one process with the numpy
-# moments of `git show 1a778ab:agent/voronoi.py`), and `speed` is the machine's, not the code's
-REFERENCE_STEP_US = 60.0 * 0.57
+# moments of `git show 1a778ab:agent/voronoi.py`), and `speed` is the machine's, not the code's;
+# times 0.68 again: the cell's neighbours sorted and its step finished in plain floats (the
+# median of 60 such alternations with robot_control of `git show 2496b5f:agent/control.py`
+# and its voronoi.py)
+REFERENCE_STEP_US = 60.0 * 0.57 * 0.68
 DIRECT_TICK_S, DIRECT_POSE_S = 2.4e-3, 20e-6
 RELAYED_TICK_S, RELAYED_POSE_S = 0.95e-3, 1.0e-6
 # of the cores: 100 relayed robots at range 0.3 were estimated at 1.1 cores and ran ok; 200 at
