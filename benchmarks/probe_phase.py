@@ -16,7 +16,7 @@ the wall clock's grid, and takes in and decodes every client's poses as a robot 
   sleeps until its next put;
 * ``relay``: as ``direct``, but from the run's relay (``netmodel.relay.Relay`` in a process of
   its own, as ``swarm run --relay`` starts it, on an ideal full network), which puts each
-  client its deliveries twice a tick, decoded with ``wire.parse_deliveries``; delays measured
+  client its deliveries once a tick, decoded with ``wire.parse_deliveries``; delays measured
   as a relayed robot measures them (``Receiver.take_decided``).
 
 Per mode and slot count it prints the mean CPU of a client (all its threads), the relay's, and
@@ -148,7 +148,7 @@ def main() -> None:
                         help="how clients take poses in, comma-separated: poll (a ring channel "
                              "every 5 ms), thread (a callback in a thread of zenoh-python's), "
                              "direct (a callback in zenoh's own thread), relay (direct, from a "
-                             "relay that puts each client its deliveries twice a tick)")
+                             "relay that puts each client its deliveries once a tick)")
     parser.add_argument("--wakeups", action="store_true",
                         help="only print the CPU a timed wake-up costs a thread, and exit")
     parser.add_argument("--relay", nargs=5, help=argparse.SUPPRESS)

@@ -22,8 +22,9 @@ prints, from the messages themselves (``wire.Deliveries``):
 
 This listener is one more zenoh client on the machine, so the run it watches is a little
 busier than it would be alone. The figures behind the relay's transmit queue (docs/middleware.md)
-and its two messages a tick ("Why two messages a tick rather than one" in ``git show
-4e5ca9f:docs/benchmarks.md``) were taken this way.
+were taken this way, and those for which it once put two messages a tick ("Why two messages a
+tick rather than one" in ``git show 4e5ca9f:docs/benchmarks.md``; a robot now waits at its tick
+for the one message, ``agent.robot.DELIVERY_WAIT_SLOTS``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ process builds it (``agent.logic.RobotLogic``), started, and given ``--neighbour
 Then, as CPU time of this thread (``time.thread_time``):
 
 * receive: parse one of the relay's messages of that many poses (``wire.parse_deliveries``) and
-  take it in (``RobotLogic.take_decided``), as ``Robot._receive_relayed`` does twice a tick;
+  take it in (``RobotLogic.take_decided``), as ``Robot._receive_relayed`` does once a tick;
 * law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals);
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
 * put: a zenoh put of a pose-sized payload through a router of this process's, in a burst (one

@@ -3,7 +3,7 @@
 A robot process costs, per control tick, a fixed part (its loop, its own pose and telemetry,
 waking up: more for a direct robot, which polls every ``network.poll_ms``), a part per pose it
 takes in (a direct robot receives each pose as a message; a relayed one gets only the poses
-its relay's model delivers to it, in two messages a tick) and its law's step. The fixed and
+its relay's model delivers to it, in one message a tick) and its law's step. The fixed and
 per-pose parts are those measured on an idle machine of this project's kind (docs/benchmarks.md,
 "Scale", its Intel Xeon rows; ``python benchmarks/run.py ROW`` measures a row again):
 
