@@ -543,10 +543,31 @@ def delay_percentile(c: Mapping[str, int | float], q: float) -> float:
     return delay_percentiles(c, (q,))[0]
 
 
+# a counter's name -> its histogram bin, -1 for any other counter (names are few: the bins and
+# the counters of netmodel and agent; a supervisor reads them all at every sample)
+_BIN_OF_NAME: dict[str, int] = {}
+
+
+def _bin_of(name: str) -> int:
+    tail = name[len(HIST_PREFIX):]
+    if len(_BIN_OF_NAME) >= 16384:
+        _BIN_OF_NAME.clear()
+    # isascii: "dh²" is digits to isdigit() and not to int(), and a robot's counters are its own
+    b = _BIN_OF_NAME[name] = int(tail) if name.startswith(HIST_PREFIX) and tail.isascii() and tail.isdigit() else -1
+    return b
+
+
 def delay_percentiles(c: Mapping[str, int | float], qs: Iterable[float]) -> list[float]:
     """:func:`delay_percentile` of each of ``qs``, from one pass over the histogram's bins."""
-    bins = sorted((int(k[len(HIST_PREFIX):]), v) for k, v in c.items()
-                  if k.startswith(HIST_PREFIX) and k[len(HIST_PREFIX):].isdigit())
+    known = _BIN_OF_NAME
+    bins = []
+    for k, v in c.items():
+        b = known.get(k)
+        if b is None:
+            b = _bin_of(k)
+        if b >= 0:
+            bins.append((b, v))
+    bins.sort()
     total = sum(v for _, v in bins)
     if total == 0:
         return [math.nan for _ in qs]

@@ -118,7 +118,7 @@ def check_endpoint(endpoint: str) -> str:
     proto, sep, rest = endpoint.partition("/")
     host, colon, port = rest.rpartition(":")
     if not sep or proto not in ("tcp", "udp", "quic", "tls", "ws") or not colon or not host \
-            or not port.isdigit() or not 0 < int(port) < 65536:
+            or not (port.isascii() and port.isdigit()) or not 0 < int(port) < 65536:
         raise ValueError(f"endpoint {endpoint!r}: expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447")
     return endpoint
 
@@ -171,7 +171,8 @@ class Keys:
 def key_id(key: str) -> int | None:
     """The robot id at the end of a key (``.../pose/3`` -> 3), None if it is not one."""
     tail = str(key).rpartition("/")[2]
-    return int(tail) if tail.isdigit() and len(tail) < 7 else None
+    # isascii: "²" is a digit to isdigit() and not to int()
+    return int(tail) if tail.isascii() and tail.isdigit() and len(tail) < 7 else None
 
 
 def open_client(connect: list[str], timeout_s: float, who: str, auth=None,

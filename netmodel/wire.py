@@ -357,7 +357,7 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
             isinstance(k, str) and REPORT_NAME.fullmatch(k) and _finite(v) is not None for k, v in report.items())
         or u is None or not isinstance(mode, str) or mode not in MODES
         or not (_is_int(pid) and pid >= 0)
-        or not isinstance(neighbors, list) or not all(_is_int(j) for j in neighbors)
+        or not isinstance(neighbors, list) or not all(type(j) is int for j in neighbors)
         or not isinstance(counters, dict) or not all(
             isinstance(k, str) and (_is_int(v) or _finite(v) is not None) for k, v in counters.items()))
     h = _header(m, n_robots, key_id)

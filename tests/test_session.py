@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from swarm_emulator.netmodel import session
 
 PROBE = """
@@ -29,3 +31,14 @@ def test_zenoh_runs_in_one_worker_thread_unless_the_user_says_otherwise():
     theirs, default_threads = probe("()")  # zenoh's own defaults
     assert ours == session.RUNTIME and theirs == "()"
     assert threads < default_threads  # the tasks really share one thread
+
+
+def test_digits_that_int_cannot_read_are_not_ids_or_ports():
+    # "²" and "³" are digits to str.isdigit() and not to int(): a key, an endpoint or a robot's
+    # counter that ends in them is not an id, a port or a histogram bin, and nothing raises
+    from swarm_emulator.netmodel.link import delay_percentiles
+
+    assert session.key_id("swarm/r/truth/²") is None and session.key_id("swarm/r/truth/12") == 12
+    with pytest.raises(ValueError, match="PROTO/HOST:PORT"):
+        session.check_endpoint("tcp/127.0.0.1:7²")
+    assert delay_percentiles({"dh²": 5, "dh³³": 1, "dh3": 1}, (0.5,)) == delay_percentiles({"dh3": 1}, (0.5,))
