@@ -358,8 +358,8 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
         or u is None or not isinstance(mode, str) or mode not in MODES
         or not (_is_int(pid) and pid >= 0)
         or not isinstance(neighbors, list) or not all(type(j) is int for j in neighbors)
-        or not isinstance(counters, dict) or not all(
-            isinstance(k, str) and (_is_int(v) or _finite(v) is not None) for k, v in counters.items()))
+        or not isinstance(counters, dict) or not all(type(k) is str for k in counters) or not all(
+            type(v) is int or (type(v) is float and math.isfinite(v)) for v in counters.values()))
     h = _header(m, n_robots, key_id)
     if malformed or isinstance(h, Refusal):  # a wrong type outranks what the fields say
         return Refusal.MALFORMED if malformed else h
