@@ -279,3 +279,56 @@ def test_a_cells_moments_in_floats_are_numpys_to_the_bit(n, seed, scale):
     assert first.tolist() == (np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / 6).tolist()
     assert second.tolist() == (np.array([((x * x + x * x1 + x1 * x1) * cross).sum(),
                                          ((y * y + y * y1 + y1 * y1) * cross).sum()]) / 12).tolist()
+
+
+def _clip_by_index(poly, ax, ay, b):
+    """clip_halfplane as it was written, vertex by index (the reference of its loop)."""
+    s = [ax * x + ay * y - b for x, y in poly]
+    if all(v <= 0 for v in s):
+        return poly
+    out, n = [], len(poly)
+    for k in range(n):
+        sp, sq = s[k], s[(k + 1) % n]
+        if sp <= 0:
+            out.append(poly[k])
+        if (sp <= 0) != (sq <= 0):
+            (x0, y0), (x1, y1) = poly[k], poly[(k + 1) % n]
+            f = sp / (sp - sq)
+            out.append((x0 + f * (x1 - x0), y0 + f * (y1 - y0)))
+    return out
+
+
+def _cell_by_numpy(p, others, before):
+    """voronoi_cell as it was written in numpy: distances by array arithmetic, nearest first by
+    a stable argsort, clipped vertex by index (the reference its plain floats must give, to
+    the bit)."""
+    px, py = float(p[0]), float(p[1])
+    a = others - (px, py)
+    d2 = (a * a).sum(axis=1)
+    poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+    reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
+    for j in np.argsort(d2, kind="stable").tolist():
+        dj = float(d2[j])
+        if dj < V.COINCIDENT:
+            clipped = _clip_by_index(poly, 0.0, -1.0, -py) if j < before else _clip_by_index(poly, 0.0, 1.0, py)
+        elif dj > 4.0 * reach2:
+            break
+        else:
+            ax, ay = float(a[j, 0]), float(a[j, 1])
+            clipped = _clip_by_index(poly, ax, ay, ax * px + ay * py + 0.5 * dj)
+        if clipped is not poly:
+            poly = clipped
+            if not poly:
+                break
+            reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
+    return np.array(poly, float).reshape(-1, 2)
+
+
+@settings(max_examples=200, deadline=None)
+@given(P=layouts, data=st.data())
+def test_a_robots_cell_in_plain_floats_is_numpys_to_the_bit(P, data):
+    # ties in distance (layouts on a lattice) and twins included: the order and every vertex
+    i = data.draw(st.integers(0, len(P) - 1))
+    others = np.delete(P, i, axis=0)
+    before = data.draw(st.integers(0, len(others)))
+    assert V.voronoi_cell(P[i], others, before).tobytes() == _cell_by_numpy(P[i], others, before).tobytes()
