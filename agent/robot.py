@@ -56,8 +56,11 @@ EXIT_WATCHDOG = session.EXIT_WATCHDOG
 PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadline)
 # A relayed robot whose tick's message (netmodel.relay) has not come by its deadline waits for
 # it this many slots at most: on a loaded machine the message comes a few ms late, and taking it
-# then costs its poses those ms, while ticking without it would cost them a period
-DELIVERY_WAIT_SLOTS = 0.5
+# then costs its poses those ms, while ticking without it would cost them a period. 100 robots
+# at range 0.2 (`python benchmarks/scale.py --sizes 100 --ranges 0.2 --extra "" --no-floor`),
+# six runs of each alternating: p99 of the measured delay 20-176 ms (median 53) with a slot's
+# wait, 55-115 ms (median 82) with half a slot's
+DELIVERY_WAIT_SLOTS = 1.0
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # Robots are the load of a run; the router, the relays and the supervisor carry it. When the
 # robots ask more than the machine has, a robot lowers its own priority by this much so that
