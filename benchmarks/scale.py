@@ -72,12 +72,13 @@ SCENARIO = ['control.law="voronoi"', "control.gain=4.0", 'environment.density="u
 # ---- /proc sampling ---------------------------------------------------------------------------
 
 class ProcSampler(threading.Thread):
-    """Samples CPU and RSS of the processes listed in the run's ``pids.json`` once a second."""
+    """Samples CPU and RSS of the processes listed in the run's ``pids.json`` once a second, and
+    the CPU of each one's main thread."""
 
     def __init__(self, run_dir: Path):
         super().__init__(daemon=True)
         self.run_dir, self.done = run_dir, threading.Event()
-        self.samples: list[tuple[float, dict[str, tuple[float, float]]]] = []
+        self.samples: list[tuple[float, dict[str, tuple[float, float, float]]]] = []  # cpu, rss, main
 
     def _processes(self) -> dict[str, int]:
         try:
@@ -89,22 +90,23 @@ class ProcSampler(threading.Thread):
         while not self.done.wait(1.0):
             now, row = time.monotonic(), {}
             for name, pid in self._processes().items():
-                cpu, rss = timing.cpu_s(pid), timing.rss_mb(pid)
-                if cpu is not None and rss is not None:
-                    row[name] = (cpu, rss)
+                cpu, rss, main = timing.cpu_s(pid), timing.rss_mb(pid), timing.cpu_s(pid, main_thread=True)
+                if cpu is not None and rss is not None and main is not None:
+                    row[name] = (cpu, rss, main)
             self.samples.append((now, row))
 
-    def cpu_share(self, name_prefix: str, since: float) -> list[float]:
-        """Each matching process's CPU (fraction of a core) between ``since`` and the last
-        sample at which it was alive."""
+    def cpu_share(self, name_prefix: str, since: float, main_thread: bool = False) -> list[float]:
+        """Each matching process's CPU (fraction of a core; of its main thread alone with
+        ``main_thread``) between ``since`` and the last sample at which it was alive."""
         later = [(t, row) for t, row in self.samples if t >= since]
         if len(later) < 2:
             return []
-        (t0, first), shares = later[0], []
-        for name, (cpu0, _) in first.items():
+        (t0, first), shares, k = later[0], [], 2 if main_thread else 0
+        for name, sample in first.items():
             if not name.startswith(name_prefix):
                 continue
-            alive = [(t, row[name][0]) for t, row in later if name in row]
+            cpu0 = sample[k]
+            alive = [(t, row[name][k]) for t, row in later if name in row]
             if len(alive) >= 2 and alive[-1][0] > t0:
                 shares.append((alive[-1][1] - cpu0) / (alive[-1][0] - t0))
         return shares
@@ -112,7 +114,7 @@ class ProcSampler(threading.Thread):
     def rss(self, name_prefix: str) -> list[float]:
         peak: dict[str, float] = {}
         for _, row in self.samples:
-            for name, (_, rss) in row.items():
+            for name, (_, rss, _) in row.items():
                 if name.startswith(name_prefix):
                     peak[name] = max(peak.get(name, 0.0), rss)
         return list(peak.values())
@@ -145,6 +147,7 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float, transpo
     t0 = started + (summary.get("startup_s") or 0.0)
     steady = t0 + duration / 2
     robots = sampler.cpu_share("robot ", steady)
+    mains = sampler.cpu_share("robot ", steady, main_thread=True)  # the rest is zenoh's thread
     fidelity = summary.get("fidelity") or {}
     fig = fidelity.get("figures", {})
     chosen = "?"
@@ -163,6 +166,7 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float, transpo
         "received_per_robot_s": summary.get("received", 0) / n / max(1e-9, summary.get("t_end", 0)
                                                                      + summary.get("startup_s", 0)),
         "robot_cpu": statistics.fmean(robots) if robots else math.nan,
+        "robot_main_cpu": statistics.fmean(mains) if mains else math.nan,
         "robot_rss_mb": statistics.fmean(sampler.rss("robot ")) if sampler.rss("robot ") else math.nan,
         "supervisor_cpu": sum(sampler.cpu_share("supervisor", steady)) or math.nan,
         "router_cpu": sum(sampler.cpu_share("router", steady)) or math.nan,
@@ -383,15 +387,16 @@ def row_per_host(sizes=(10, 100, 200), rng: float = 0.2, bare: int = 100, durati
                  out: Path | None = None) -> dict:
     """per-host: robot processes on this host at ``rng`` with no flag (relayed from 30), by size,
     beside ``bare`` :func:`tick_peer` clients (a robot's floor: one message in, one out, one
-    wake-up a tick) in the same run: per-robot CPU, each run's intrinsic delay against the
-    smallest run's, and each fidelity verdict."""
+    wake-up a tick) in the same run: per-robot CPU (and its main thread's: the rest is zenoh's),
+    each run's intrinsic delay against the smallest run's, and each fidelity verdict."""
     out = out or Path(tempfile.mkdtemp(prefix="bench-scale-"))
     floor = tick_floor_cell(out, bare, 8.0)
     cells = [(n, rng, "auto") for n in sizes]
     rows, _ = measure(out, cells, cells, duration, 8.0, floor=False)
     base = rows[0]
     figure = "; ".join(
-        f"{r['n']}: robot {_f(100 * r['robot_cpu'], '.2f')} % (relay {_f(100 * r['relay_cpu'], '.0f')} %, "
+        f"{r['n']}: robot {_f(100 * r['robot_cpu'], '.2f')} % (its main thread {_f(100 * r['robot_main_cpu'], '.2f')} %; "
+        f"relay {_f(100 * r['relay_cpu'], '.0f')} %, "
         f"supervisor {_f(100 * r['supervisor_cpu'], '.0f')} %, router {_f(100 * r['router_cpu'], '.0f')} %), "
         f"intrinsic delay {_f(r['intrinsic_mean_ms'], '.1f')} ms, {r['fidelity']}"
         + ("" if r["completed"] else f" (did not complete: {r['failed']})") for r in rows)

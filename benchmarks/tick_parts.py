@@ -1,6 +1,6 @@
 """The parts of a relayed robot's tick, each timed alone in this process, hot and cold.
 
-    python benchmarks/tick_parts.py [--neighbours 10] [--calls 300]
+    python benchmarks/tick_parts.py [--neighbours 10] [--calls 300] [--instructions]
 
 A robot of a 100-robot swarm (Voronoi, uniform density, range 0.2, relayed) is built as its
 process builds it (``agent.logic.RobotLogic``), started, and given ``--neighbours`` neighbours.
@@ -8,7 +8,8 @@ Then, as CPU time of this thread (``time.thread_time``):
 
 * receive: parse one of the relay's messages of that many poses (``wire.parse_deliveries``) and
   take it in (``RobotLogic.take_decided``), as ``Robot._receive_relayed`` does once a tick;
-* law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals);
+* law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals), each from the
+  same position;
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
 * put: a zenoh put of a pose-sized payload through a router of this process's, in a burst (one
   after another) and alone (2 ms apart, as a robot's are).
@@ -18,13 +19,23 @@ as a robot's first call after its sleep finds its caches emptied by a hundred ot
 The machine's speed varies 2-3x between sessions: compare rows through the stated reference
 printed above them (``timing.reference_us``).
 
+``--instructions`` counts instead the machine instructions of one call of each part (receive,
+law, encode), under ``valgrind --tool=cachegrind``: the count of 3000 calls less that of 1000,
+over 2000, with ``PYTHONHASHSEED=0``. It does not follow the machine's speed or load: two runs
+on one machine differed by up to 5 % (encode: 20 %), against 2-3x for times, so a change of the
+code shows on any machine. About a minute.
+
 Figures of docs/benchmarks.md's note under the Scale table.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -91,14 +102,11 @@ def puts(calls: int) -> tuple[float, float]:
     return burst, statistics.median(alone)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--neighbours", type=int, default=10, help="poses in the relay's message")
-    parser.add_argument("--calls", type=int, default=300, help="timed calls of each part")
-    args = parser.parse_args()
+def parts(k: int) -> dict:
+    """The parts of a tick of a robot with ``k`` neighbours, by name."""
     from swarm_emulator.netmodel import wire
 
-    logic, payload, now = robot(args.neighbours)
+    logic, payload, now = robot(k)
 
     def receive():
         msg, _ = wire.parse_deliveries(payload, 100)
@@ -111,10 +119,47 @@ def main() -> None:
         wire.encode_truth(1, 5, now, logic.pos, logic.u, logic.mode, 123, logic.used(), {}, logic.residual,
                           logic.report, logic.heading)
 
+    start = logic.pos
+
+    def law():
+        logic.pos = start  # the tick moves the robot: each call from the same position
+        logic.tick(now, 0.1)
+
+    return {"receive": receive, "law": law, "encode": encode}
+
+
+def instructions(part: str, k: int, calls: int) -> int:
+    """The instructions valgrind counts in a process that runs ``part`` ``calls`` times."""
+    argv = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
+            sys.executable, __file__, "--part", part, "--neighbours", str(k), "--calls", str(calls)]
+    err = subprocess.run(argv, capture_output=True, text=True, check=True,
+                         env=os.environ | {"PYTHONHASHSEED": "0"}).stderr
+    return int(re.search(r"I\s+refs:\s+([\d,]+)", err).group(1).replace(",", ""))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--neighbours", type=int, default=10, help="poses in the relay's message")
+    parser.add_argument("--calls", type=int, default=300, help="timed calls of each part")
+    parser.add_argument("--instructions", action="store_true",
+                        help="count each part's instructions per call under valgrind instead of timing it")
+    parser.add_argument("--part", help=argparse.SUPPRESS)  # under valgrind: run one part --calls times
+    args = parser.parse_args()
+    if args.part:
+        f = parts(args.neighbours)[args.part]
+        for _ in range(args.calls):
+            f()
+        return
+    if args.instructions:
+        print(f"| part | instructions a call |\n|---|---|")
+        for name in ("receive", "law", "encode"):
+            per_call = (instructions(name, args.neighbours, 3000) - instructions(name, args.neighbours, 1000)) / 2000
+            print(f"| {name} | {per_call:,.0f} |", flush=True)
+        return
     evict = np.ones(4_000_000)  # 32 MB
     with timing.report(reference=True):
         print(f"| part | hot (us) | cold (us) |\n|---|---|---|")
-        for name, f in (("receive", receive), ("law", lambda: logic.tick(now, 0.1)), ("encode", encode)):
+        for name, f in parts(args.neighbours).items():
             print(f"| {name} | {1e6 * timed(f, args.calls):.0f} | {1e6 * timed(f, args.calls, evict):.0f} |")
         burst, alone = puts(args.calls)
         print(f"| put, in a burst / alone | {1e6 * burst:.1f} | {1e6 * alone:.1f} (alone) |")

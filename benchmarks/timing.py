@@ -55,10 +55,12 @@ def repeat(f, reps: int, warmup: int = 3) -> tuple[Stats, Stats]:
     return Stats.of(wall), Stats.of(cpu)
 
 
-def cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of ``pid`` so far (``/proc/PID/stat``), None once it is gone."""
+def cpu_s(pid: int, main_thread: bool = False) -> float | None:
+    """User + system CPU seconds of ``pid`` so far (``/proc/PID/stat``; of its main thread alone
+    with ``main_thread``: the rest are zenoh's and numpy's), None once it is gone."""
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+        stat = f"/proc/{pid}/task/{pid}/stat" if main_thread else f"/proc/{pid}/stat"
+        fields = Path(stat).read_text().rpartition(")")[2].split()
     except OSError:
         return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
