@@ -72,8 +72,8 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
     (see the rule above: with ``before`` = 0, ``p`` takes the part below the line)."""
     px, py = float(p[0]), float(p[1])
     # in plain floats, as numpy computes them: x - px, then ax * ax + ay * ay
-    near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in
-                  enumerate((x - px, y - py) for x, y in np.asarray(others, float).reshape(-1, 2).tolist()))
+    a = [(x - px, y - py) for x, y in np.asarray(others, float).reshape(-1, 2).tolist()]
+    near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in enumerate(a))
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
     for dj, j, ax, ay in near:  # nearest first; ties by index, as a stable argsort

@@ -311,7 +311,8 @@ class Receiver:
                 total += ns
                 squares += ns * ns
                 ms = x * 1e3  # delay_bin's first range, inline: the usual delay
-                key = _FINE_KEYS[int(ms // _FINE_MS)] if 0.0 <= ms < _FINE_END_MS else f"{HIST_PREFIX}{delay_bin(x)}"
+                key = _FINE_KEYS[int(ms // _FINE_MS)] if 0.0 <= ms < _FINE_END_MS \
+                    else f"{HIST_PREFIX}{delay_bin(x)}"
                 hist[key] = hist.get(key, 0) + 1
             self._delay_sum_ns, self._delay_sumsq_ns = total, squares
             self._delay_n += len(xs)
@@ -552,8 +553,9 @@ def _bin_of(name: str) -> int:
     tail = name[len(HIST_PREFIX):]
     if len(_BIN_OF_NAME) >= 16384:
         _BIN_OF_NAME.clear()
-    # isascii: "dh²" is digits to isdigit() and not to int(), and a robot's counters are its own
-    b = _BIN_OF_NAME[name] = int(tail) if name.startswith(HIST_PREFIX) and tail.isascii() and tail.isdigit() else -1
+    # isascii: "dh²" is digits to isdigit() and not to int(), and the names come from robots
+    digits = name.startswith(HIST_PREFIX) and tail.isascii() and tail.isdigit()
+    b = _BIN_OF_NAME[name] = int(tail) if digits else -1
     return b
 
 
