@@ -18,10 +18,10 @@ def test_the_default_swarm_fits_and_a_large_one_does_not(monkeypatch):
     monkeypatch.setattr(capacity, "reference_step_us", lambda budget_s=0.04: capacity.REFERENCE_STEP_US)
     small = capacity.estimate(scenario(), relay=False)
     assert small.fits and 0 < small.cores_needed and small.speed == 1.0
-    # 200 relayed robots on the full topology take in 199 poses a tick each: several cores on
-    # any machine of this kind
+    # 200 relayed robots on the full topology take in 199 poses a tick each: more than the
+    # robots' share of two cores on any machine of this kind
     large = capacity.estimate(scenario("swarm.n_robots=200"), relay=True)
-    assert not large.fits and large.cores_needed > 2
+    assert not large.fits and large.cores_needed > capacity.ROBOT_SHARE * 2
     assert capacity.warning(scenario(), relay=False) is None
     line = capacity.warning(scenario("swarm.n_robots=200"), relay=True)
     assert line.startswith("200 robots at 10 Hz ask about ") and "expect a degraded run" in line

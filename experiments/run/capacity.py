@@ -4,13 +4,15 @@ A robot process costs, per control tick, a fixed part (its loop, its own pose an
 waking up: more for a direct robot, which polls every ``network.poll_ms``), a part per pose it
 takes in (a direct robot receives each pose as a message; a relayed one gets only the poses
 its relay's model delivers to it, in one message a tick) and its law's step. The fixed and
-per-pose parts are those measured on an idle machine of this project's kind (docs/benchmarks.md,
-"Scale", its Intel Xeon rows; ``python benchmarks/run.py ROW`` measures a row again):
+per-pose parts are those measured on machines of this project's kind (docs/benchmarks.md,
+"Scale"; ``python benchmarks/run.py ROW`` measures a row again):
 
-* direct: 2.4 ms + 20 us per pose received (row ``scale-direct``: 10 robots on the full
-  topology 2.9 % of a core at 10 Hz; 50: 3.5 %);
-* relayed: 0.95 ms + 1 us per pose delivered (rows ``scale-30``: 30 robots 1.1 %;
-  ``scale-100-range``: 100 at range 0.3 1.0 %; ``scale-100``: 100 on the full topology 1.2 %);
+* direct: 2.4 ms + 20 us per pose received (row ``scale-direct``, on the Intel Xeon: 10 robots
+  on the full topology 2.9 % of a core at 10 Hz; 50: 3.5 %);
+* relayed: 0.32 ms + 1 us per pose delivered (row ``per-host`` and ``python benchmarks/scale.py
+  --sizes 10,125,150 --ranges 0.2 --extra "" --no-floor`` on the AMD EPYC at speed 1.85: 100
+  robots at range 0.2 0.65 %, 125 0.7 % of a core, less their law's step; the rows of the
+  Intel Xeon, 0.95 ms, were a robot that took two messages a tick in numpy);
 
 scaled by this machine's speed against that one's on a stated reference (one robot's Voronoi
 step, :data:`REFERENCE_STEP_US` there, timed here in ~40 ms; machines of this kind differ 2-3x
@@ -44,10 +46,10 @@ from swarm_emulator.agent.density import Grid, Uniform, density_from_config
 # and its voronoi.py)
 REFERENCE_STEP_US = 60.0 * 0.57 * 0.68
 DIRECT_TICK_S, DIRECT_POSE_S = 2.4e-3, 20e-6
-RELAYED_TICK_S, RELAYED_POSE_S = 0.95e-3, 1.0e-6
-# of the cores: 100 relayed robots at range 0.3 were estimated at 1.1 cores and ran ok; 200 at
-# range 0.2 at 2.2 and were degraded (docs/benchmarks.md, rows scale-100-range and scale-200;
-# the supervisor, relay and router took ~0.45 of a core besides)
+RELAYED_TICK_S, RELAYED_POSE_S = 0.32e-3, 1.0e-6
+# of the cores: relayed robots at range 0.2 on the AMD EPYC at speed 1.85 are estimated at 0.83
+# cores (125 robots, ran ok), 1.01 (150, at the edge: ok and degraded) and 1.38 (200, degraded);
+# the supervisor, relay and router took ~0.4 of a core besides (docs/benchmarks.md, per-host)
 ROBOT_SHARE = 0.6
 
 
