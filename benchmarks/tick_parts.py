@@ -11,6 +11,9 @@ Then, as CPU time of this thread (``time.thread_time``):
 * law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals), each from the
   same position;
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
+* relay, a slot: the relay of that swarm (``netmodel.relay.Relay``, its zenoh publishers
+  stubbed) takes in the poses of one phase slot's 25 robots and puts each of those robots its
+  message (``Relay.take_in``, ``Relay.put_due``): a quarter of its work a tick;
 * put: a zenoh put of a pose-sized payload through a router of this process's, in a burst (one
   after another) and alone (2 ms apart, as a robot's are).
 
@@ -125,7 +128,44 @@ def parts(k: int) -> dict:
         logic.pos = start  # the tick moves the robot: each call from the same position
         logic.tick(now, 0.1)
 
-    return {"receive": receive, "law": law, "encode": encode}
+    return {"receive": receive, "law": law, "encode": encode, "relay, a slot": relay_slot()}
+
+
+def relay_slot():
+    """One phase slot's work of the relay of a 100-robot swarm (range 0.2, 4 slots, ideal link):
+    take in the poses of the slot's 25 robots and put each of them its message."""
+    import threading
+
+    from swarm_emulator.experiments import config as C
+    from swarm_emulator.netmodel import session, wire
+    from swarm_emulator.netmodel.relay import Decider, Relay
+
+    class Publisher:  # zenoh's put is timed apart ("put" below)
+        def __init__(self, key, **qos):
+            pass
+
+        def put(self, payload):
+            pass
+
+    class Session:
+        declare_publisher = Publisher
+
+    n, now = 100, time.time()
+    cfg = C.load(None, SETS)
+    keys = session.Keys("bench")
+    relay = Relay(Decider(range(n), n, 0, cfg.network, slots=4), keys, Session(), 0, 0.1, threading.Event())
+    xy = np.random.default_rng(1).random((n, 2)).tolist()
+    relay.decider.hear(np.arange(n), np.zeros(n, np.int64), np.full(n, now), np.array(xy), np.full(n, now))
+    relay.put_due(0, now + 1.0)
+    # the same poses each call: the relay's models take them as they come (not its robots)
+    inbox = [(now, wire.encode_pose(i, 1, now, xy[i]), keys.pose(i)) for i in range(0, n, 4)]
+
+    def work():
+        relay.inbox.extend(inbox)
+        relay.take_in()
+        relay.put_due(0, now + 1.0)
+
+    return work
 
 
 def instructions(part: str, k: int, calls: int) -> int:
@@ -152,7 +192,7 @@ def main() -> None:
         return
     if args.instructions:
         print(f"| part | instructions a call |\n|---|---|")
-        for name in ("receive", "law", "encode"):
+        for name in ("receive", "law", "encode", "relay, a slot"):
             per_call = (instructions(name, args.neighbours, 3000) - instructions(name, args.neighbours, 1000)) / 2000
             print(f"| {name} | {per_call:,.0f} |", flush=True)
         return

@@ -211,10 +211,9 @@ class Decider:
         self.counts[rows, 4] -= taken
         self.counts[rows, 5] += taken
         out = []
-        for j, row in enumerate(rows.tolist()):
-            m = admits[j]
-            out.append((int(self.ids[row]), wire.PoseBatch(ids[m], seqs[m], t[m], p[m]), available[m],
-                        tuple(self.counts[row].tolist()), msg[m], head[m]))
+        for r, c, m in zip(self.ids[rows].tolist(), self.counts[rows].tolist(), admits):
+            k = m.nonzero()[0]  # each column by index: one scan of the mask, not one a column
+            out.append((r, wire.PoseBatch(ids[k], seqs[k], t[k], p[k]), available[k], tuple(c), msg[k], head[k]))
         return out
 
     def _released(self, r: int, by: float) -> tuple[int, wire.PoseBatch, np.ndarray, tuple, np.ndarray, np.ndarray]:
@@ -350,7 +349,11 @@ class Relay:
             if (pub := self.pubs.get(r)) is None:
                 pub = self.pubs[r] = self.z.declare_publisher(self.keys.relayed(r), **session.DELIVERY_QOS)
             available = np.maximum(available, held_over)
-            for a in range(0, max(1, len(poses.ids)), wire.MAX_BATCH):
+            if len(poses.ids) <= wire.MAX_BATCH:  # the usual case: one message
+                pub.put(wire.encode_deliveries(tick, poses.ids, poses.seqs, poses.t, poses.p, available,
+                                               counts, messages, headings))
+                continue
+            for a in range(0, len(poses.ids), wire.MAX_BATCH):
                 part = slice(a, a + wire.MAX_BATCH)
                 pub.put(wire.encode_deliveries(tick, poses.ids[part], poses.seqs[part], poses.t[part],
                                                poses.p[part], available[part], counts, messages[part],

@@ -197,8 +197,17 @@ def _unpack(payload: Any, limit: int) -> dict | Refusal:
 
 def _header(m: dict, n_robots: int, key_id: int | None | bool) -> Pose | Refusal:
     """The (id, seq, t, p, heading) fields shared by pose and truth, validated, or why not."""
-    rid, seq, t, p, h = m.get("id"), m.get("seq"), _finite(m.get("t")), _pair(m.get("p")), _heading(m)
-    if not (_is_int(rid) and _is_int(seq) and seq >= 0) or t is None or p is None or h is Refusal.MALFORMED:
+    rid, seq, t, p = m.get("id"), m.get("seq"), m.get("t"), m.get("p")
+    # the usual message, as our encoders make it: ints, floats and a list of two floats (a relay
+    # and a supervisor check thousands a second); anything else by the general checks
+    if type(t) is float and type(p) is list and len(p) == 2 and type(p[0]) is float \
+            and type(p[1]) is float and math.isfinite(t) and math.isfinite(p[0]) and math.isfinite(p[1]):
+        p = (p[0], p[1])
+    else:
+        t, p = _finite(t), _pair(p)
+    h = _heading(m) if "h" in m else None
+    if not (type(rid) is int and type(seq) is int and seq >= 0) or t is None or p is None \
+            or h is Refusal.MALFORMED:
         return Refusal.MALFORMED
     if not 0 <= rid < n_robots:
         return Refusal.FOREIGN_ID
@@ -505,10 +514,14 @@ def encode_deliveries(tick: float, ids: np.ndarray, seqs: np.ndarray, t: np.ndar
             "p": np.asarray(p, "<f8"), "avail": np.asarray(available, "<f8")}
     m = {"v": SCHEMA, "n": len(ids), "tick": float(tick), "c": [int(c) for c in counts],
          **{k: v.tobytes() for k, v in cols.items()}}
-    if messages is not None and any(x is not None for x in messages):
-        m["m"] = list(messages)
-    if headings is not None and len(headings) and not np.isnan(headings).all():
-        m["h"] = np.asarray(headings, "<f8").tobytes()
+    if messages is not None:
+        listed = messages.tolist() if isinstance(messages, np.ndarray) else list(messages)
+        if any(x is not None for x in listed):
+            m["m"] = listed
+    if headings is not None and len(headings):
+        h = np.asarray(headings, "<f8")
+        if any(x == x for x in h.tolist()):  # some heading is not NaN
+            m["h"] = h.tobytes()
     return msgpack.packb(m)
 
 
