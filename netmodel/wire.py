@@ -375,7 +375,7 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
     if not all(0 <= j < n_robots for j in neighbors):
         return Refusal.FOREIGN_ID
     return Truth(*(getattr(h, f) for f in ("id", "seq", "t", "p")), u, mode, pid,
-                 tuple(neighbors), dict(counters), residual, {k: float(v) for k, v in report.items()},
+                 tuple(neighbors), counters, residual, {k: float(v) for k, v in report.items()},
                  heading=h.heading)
 
 
