@@ -23,8 +23,9 @@ At ``control.rate_hz`` of wall-clock time, on the wall clock's grid in one of
    drives it to, inside Q;
 4. publishes its pose to the other robots on its cell's key, and its true state to the
    supervisor on a key that bypasses the network model (with its counters once every
-   ``COUNTERS_EVERY_S`` and in its last report: they are most of a report's encoding cost; a
-   robot that is killed takes its last second of counts with it).
+   ``COUNTERS_EVERY_S`` and in its last report, most often only those that changed: they are
+   most of a report's encoding cost; a robot that is killed takes its last second of counts
+   with it).
 
 What the robot decides (steps 2 and 3, its mode, its watchdog) is
 :class:`agent.logic.RobotLogic`, which the simulator drives too; this module is its zenoh
@@ -62,6 +63,11 @@ PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadl
 # wait, 55-115 ms (median 82) with half a slot's
 DELIVERY_WAIT_SLOTS = 1.0
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
+# Of those, all of them ride in the first, the last and every COUNTERS_FULL_EVERY-th; the others
+# carry only those that changed since the previous (at 200 robots a robot's delay histogram
+# held hundreds of bins, and all of them were most of the supervisor's CPU: unpacking and
+# merging). A full one now and then heals what a report the supervisor's ring dropped lost.
+COUNTERS_FULL_EVERY = 10
 # Robots are the load of a run; the router, the relays and the supervisor carry it. When the
 # robots ask more than the machine has, a robot lowers its own priority by this much so that
 # those few keep theirs: heartbeats and poses still flow and the robots' ticks come late,
@@ -142,6 +148,8 @@ class Robot:
         self.pose_pubs: dict[tuple[int, int], zenoh.Publisher] = {}
         self._ring = max(256, 8 * logic.n)  # a few periods of every robot's poses
         self._counters_due = -math.inf
+        self._counters_sent: dict[str, int | float] = {}  # the counters of the previous report
+        self._counters_reports = 0
         # With a relay, zenoh's thread only stamps and queues what arrives (a message and a few
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
         # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
@@ -323,12 +331,17 @@ class Robot:
             if (pub := self.pose_pubs.get(cell)) is None:
                 pub = self.pose_pubs[cell] = self.z.declare_publisher(self.keys.pose(self.id, cell))
             pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading))
-        counters = {}
+        counters, full = {}, True
         # a new kind of law error goes out at once: the supervisor records it as an event
         if final or sent_at >= self._counters_due or logic.new_law_errors:
             logic.new_law_errors.clear()
             self._counters_due = sent_at + COUNTERS_EVERY_S
-            counters = logic.counters()
+            counters, sent = logic.counters(), self._counters_sent
+            self._counters_sent = counters
+            full = final or self._counters_reports % COUNTERS_FULL_EVERY == 0
+            self._counters_reports += 1
+            if not full:
+                counters = {k: v for k, v in counters.items() if sent.get(k) != v}
         self.truth_pub.put(wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u,
-                                             logic.mode, os.getpid(), logic.used(),
-                                             counters, logic.residual, logic.report, logic.heading))
+                                             logic.mode, os.getpid(), logic.used(), counters,
+                                             logic.residual, logic.report, logic.heading, full))

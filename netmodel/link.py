@@ -471,6 +471,27 @@ class Merged:
                 self._floaty.add(k)
         self.parts[part] = counters  # a part replaced keeps its place: the floats' order
 
+    def update(self, part: object, changed: dict[str, int | float]) -> None:
+        """Replace those of a part's counters that ``changed`` holds (its others are as they
+        were): costs the changed ones, where :meth:`__setitem__` costs them all. The part's
+        counters are updated in place (a part not held yet gets ``changed`` itself)."""
+        old = self.parts.get(part)
+        if old is None:
+            self[part] = changed
+            return
+        ints, holders = self._ints, self._holders
+        for k, v in changed.items():
+            if k in old:
+                if type(old[k]) is int:
+                    ints[k] -= old[k]
+            else:
+                holders[k] = holders.get(k, 0) + 1
+            if type(v) is int:
+                ints[k] = ints.get(k, 0) + v
+            elif k not in ("delay_min", "delay_max"):
+                self._floaty.add(k)
+            old[k] = v
+
     def totals(self) -> dict[str, int | float]:
         out: dict[str, int | float] = {k: v for k, v in self._ints.items()
                                        if self._holders[k] and k not in self._floaty

@@ -142,6 +142,9 @@ class Truth(Pose):
     counters: dict[str, int | float]
     residual: float = math.nan
     report: dict[str, float] = field(default_factory=dict)  # the law's figures, by name
+    # False: ``counters`` holds only those that changed since the robot's previous counters
+    # (agent.robot sends most of them so, link.Merged.update takes them)
+    counters_full: bool = True
 
 
 def _is_int(v: Any) -> bool:
@@ -338,9 +341,11 @@ def _number(v: Any) -> int | float:
 def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
                  u: Sequence[float], mode: str, pid: int, neighbors: Iterable[int],
                  counters: Mapping[str, int | float], residual: float = math.nan,
-                 report: Mapping[str, float] | None = None, heading: float | None = None) -> bytes:
+                 report: Mapping[str, float] | None = None, heading: float | None = None,
+                 counters_full: bool = True) -> bytes:
     """A robot's telemetry for the supervisor (numpy scalars are converted); ``report``: its
-    law's figures (finite floats by name); ``heading``: a unicycle's."""
+    law's figures (finite floats by name); ``heading``: a unicycle's; ``counters_full``: False
+    when ``counters`` are only those that changed since the previous ones sent."""
     m = _pose_map(robot_id, seq, sent_at, pos, heading)
     m.update(u=[float(u[0]), float(u[1])], mode=str(mode), pid=int(pid),
              neighbors=[int(j) for j in neighbors],
@@ -348,6 +353,8 @@ def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
              residual=float(residual) if math.isfinite(residual) else None)
     if report:
         m["r"] = {str(k): float(v) for k, v in report.items()}
+    if not counters_full:
+        m["cf"] = False
     return msgpack.packb(m)
 
 
@@ -360,8 +367,9 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
     u, mode, pid = _pair(m.get("u")), m.get("mode"), m.get("pid")
     neighbors, counters, report = m.get("neighbors"), m.get("counters"), m.get("r", {})
     residual = math.nan if m.get("residual") is None else _finite(m["residual"])
+    full = m.get("cf", True)
     malformed = (
-        residual is None or residual < 0
+        residual is None or residual < 0 or type(full) is not bool
         or not isinstance(report, dict) or not all(
             isinstance(k, str) and REPORT_NAME.fullmatch(k) and _finite(v) is not None for k, v in report.items())
         or u is None or not isinstance(mode, str) or mode not in MODES
@@ -376,7 +384,7 @@ def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) 
         return Refusal.FOREIGN_ID
     return Truth(*(getattr(h, f) for f in ("id", "seq", "t", "p")), u, mode, pid,
                  tuple(neighbors), counters, residual, {k: float(v) for k, v in report.items()},
-                 heading=h.heading)
+                 full, heading=h.heading)
 
 
 def decode_truth(payload: Any, n_robots: int) -> Truth | None:

@@ -454,7 +454,10 @@ class Supervisor:
             if old is None or m.seq > old.seq:
                 self.truth[m.id] = m
                 if m.counters:  # robots send their counters only now and then (agent.robot)
-                    self.counters[m.id] = m.counters
+                    if m.counters_full:
+                        self.counters[m.id] = m.counters
+                    else:  # those that changed since its previous counters
+                        self.counters.update(m.id, m.counters)
                     self._law_errors(m.id, m.counters, now)
                 self.last_truth = self.heard[m.id] = now
             if m.mode in REPORTED_FAILURES:

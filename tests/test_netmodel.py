@@ -548,3 +548,22 @@ def test_counters_kept_merged_are_merge_counters_of_the_latest_to_the_bit(update
     for part, counters in updates:
         merged[part] = latest[part] = counters
         assert merged.totals() == merge_counters(latest.values())
+
+
+@settings(max_examples=200, deadline=None)
+@given(updates=st.lists(st.tuples(st.integers(0, 5), st.booleans(), st.one_of(robot_counters, st.dictionaries(
+    st.sampled_from(["refused_pose_malformed", "sent", "dh3"]), counter_values))), max_size=30))
+def test_counters_updated_by_those_that_changed_are_merge_counters_of_the_latest_to_the_bit(updates):
+    # a robot's counters, all of them or those that changed (agent.robot), kept merged
+    from swarm_emulator.netmodel.link import Merged
+
+    merged, latest = Merged(), {}
+    for part, full, counters in updates:
+        if full:
+            merged[part] = dict(counters)
+            latest[part] = counters
+        else:
+            merged.update(part, dict(counters))
+            latest[part] = {**latest.get(part, {}), **counters}
+        assert merged.totals() == merge_counters(latest.values())
+        assert merged.parts == latest

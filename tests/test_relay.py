@@ -233,3 +233,38 @@ def test_a_relayed_robot_waits_at_its_deadline_for_its_tick_s_message_and_no_lon
     started = time.monotonic()
     robot._await_delivery(30.0)  # it is in: no wait at all
     assert time.monotonic() - started < 1.0
+
+
+def test_a_robots_counters_reports_merged_as_the_supervisor_merges_them_are_its_counters():
+    # most reports carry only the counters that changed; every COUNTERS_FULL_EVERY-th and the
+    # last carry them all; merged as the supervisor merges them, they are the robot's after each
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.agent.robot import COUNTERS_FULL_EVERY, Robot
+    from swarm_emulator.netmodel.link import Merged
+
+    class Publisher:
+        def __init__(self, key=None):
+            self.sent = []
+
+        def put(self, payload):
+            self.sent.append(payload)
+
+    class Session:
+        declare_publisher = Publisher
+
+    robot = Robot(RobotLogic(C.load(None, ["swarm.n_robots=3"]), 0, time.time()), session.Keys("t"), Session(),
+                  threading.Event(), relay=True)
+    robot.truth_pub = Publisher()
+    merged, fulls, sizes, rng = Merged(), [], [], np.random.default_rng(1)
+    reports = 2 * COUNTERS_FULL_EVERY + 3
+    for i in range(reports):
+        robot.logic.receiver._count_delays(rng.random(3) * 0.05)  # three new delays: a few bins
+        robot._counters_due = -math.inf  # a report with counters each time
+        robot._publish(final=i == reports - 1)
+        t = wire.parse_truth(robot.truth_pub.sent[-1], 3)
+        (merged.__setitem__ if t.counters_full else merged.update)(0, t.counters)
+        assert merged.parts[0] == robot.logic.counters()
+        fulls.append(t.counters_full)
+        sizes.append(len(t.counters))
+    assert fulls == [i % COUNTERS_FULL_EVERY == 0 or i == reports - 1 for i in range(reports)]
+    assert max(s for s, full in zip(sizes, fulls) if not full) < sizes[-1] / 2

@@ -335,6 +335,14 @@ def test_truth_round_trip():
     assert t == Truth(2, 5, 3.25, (0.1, 0.2), (-0.5, 0.25), "run", 4242, (0, 1, 9),
                       {"sent": 12, "delivered": 10, "delay_sum": 0.5})
     assert type(t.counters["sent"]) is int
+    part = decode_truth(encode_truth(**truth_args(counters={"sent": 13}, counters_full=False)), N)
+    assert part.counters == {"sent": 13} and part.counters_full is False and t.counters_full is True
+
+
+def test_truth_whose_counters_full_flag_is_not_a_bool_is_malformed():
+    m = msgpack.unpackb(encode_truth(**truth_args(counters_full=False)))
+    for flag in (0, "no", None):
+        assert parse_truth(msgpack.packb({**m, "cf": flag}), N) is M
 
 
 @pytest.mark.parametrize("kw, reason", [
