@@ -434,7 +434,7 @@ def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int 
         for k, v in c.items():
             if k not in ("delay_min", "delay_max"):
                 out[k] = out.get(k, 0) + v
-        if c.get("delay_n", 0) > 0:
+        if c.get("delay_n", 0) > 0 and "delay_min" in c and "delay_max" in c:  # else not a robot's
             lows.append(c["delay_min"])
             highs.append(c["delay_max"])
     out["delay_min"] = min(lows, default=0.0)
@@ -474,10 +474,11 @@ class Merged:
     def update(self, part: object, changed: dict[str, int | float]) -> None:
         """Replace those of a part's counters that ``changed`` holds (its others are as they
         were): costs the changed ones, where :meth:`__setitem__` costs them all. The part's
-        counters are updated in place (a part not held yet gets ``changed`` itself)."""
+        counters are updated in place. A part not held yet is left out until its counters come
+        whole: a robot whose first report was lost (the supervisor keeps a ring of reports)
+        would otherwise be held with only some of them."""
         old = self.parts.get(part)
         if old is None:
-            self[part] = changed
             return
         ints, holders = self._ints, self._holders
         for k, v in changed.items():
@@ -503,7 +504,8 @@ class Merged:
                     if k in c:
                         total = total + c[k]
                 out[k] = total
-        busy = [c for c in self.parts.values() if c.get("delay_n", 0) > 0]
+        busy = [c for c in self.parts.values()
+                if c.get("delay_n", 0) > 0 and "delay_min" in c and "delay_max" in c]
         out["delay_min"] = min((c["delay_min"] for c in busy), default=0.0)
         out["delay_max"] = max((c["delay_max"] for c in busy), default=0.0)
         return out
@@ -611,5 +613,5 @@ def delay_mean_std(c: Mapping[str, int | float]) -> tuple[float, float]:
     n = c.get("delay_n", 0)
     if n == 0:
         return math.nan, math.nan
-    mean = c["delay_sum"] / n
-    return mean, math.sqrt(max(0.0, c["delay_sumsq"] / n - mean * mean))
+    mean = c.get("delay_sum", 0.0) / n  # (absent: counters no robot sends, test_netmodel)
+    return mean, math.sqrt(max(0.0, c.get("delay_sumsq", 0.0) / n - mean * mean))

@@ -550,6 +550,18 @@ def test_counters_kept_merged_are_merge_counters_of_the_latest_to_the_bit(update
         assert merged.totals() == merge_counters(latest.values())
 
 
+def test_counters_with_delays_but_not_their_extremes_are_merged_without_them():
+    # what no robot sends, but one with stolen credentials may: the run goes on
+    from swarm_emulator.netmodel.link import Merged
+
+    odd, robot = {"delay_n": 3, "sent": 1}, {"delay_n": 1, "delay_min": 0.002, "delay_max": 0.003, "sent": 2}
+    merged = Merged()
+    merged[0], merged[1] = odd, robot
+    for totals in (merged.totals(), merge_counters([odd, robot])):
+        assert totals == {"delay_n": 4, "sent": 3, "delay_min": 0.002, "delay_max": 0.003}
+        assert delay_mean_std(totals) == (0.0, 0.0)
+
+
 @settings(max_examples=200, deadline=None)
 @given(updates=st.lists(st.tuples(st.integers(0, 5), st.booleans(), st.one_of(robot_counters, st.dictionaries(
     st.sampled_from(["refused_pose_malformed", "sent", "dh3"]), counter_values))), max_size=30))
@@ -562,8 +574,9 @@ def test_counters_updated_by_those_that_changed_are_merge_counters_of_the_latest
         if full:
             merged[part] = dict(counters)
             latest[part] = counters
-        else:
+        else:  # a part not held yet waits for its counters whole
             merged.update(part, dict(counters))
-            latest[part] = {**latest.get(part, {}), **counters}
+            if part in latest:
+                latest[part] = {**latest[part], **counters}
         assert merged.totals() == merge_counters(latest.values())
         assert merged.parts == latest
