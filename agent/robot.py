@@ -324,13 +324,14 @@ class Robot:
 
     def _publish(self, final: bool = False) -> None:
         """The pose on its cell's key, and the truth; the counters ride along once every
-        COUNTERS_EVERY_S and in the last report (encoding them is most of a report's cost)."""
-        logic, sent_at = self.logic, time.time()
+        COUNTERS_EVERY_S and in the last report (encoding them is most of a report's cost), in
+        most reports only those that changed (COUNTERS_FULL_EVERY)."""
+        logic, sent_at, pub = self.logic, time.time(), None
         if (pose := logic.pose(sent_at)) is not None:
             cell = self.cells.cell(pose.p)
             if (pub := self.pose_pubs.get(cell)) is None:
                 pub = self.pose_pubs[cell] = self.z.declare_publisher(self.keys.pose(self.id, cell))
-            pub.put(wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading))
+            encoded = wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading)
         counters, full = {}, True
         # a new kind of law error goes out at once: the supervisor records it as an event
         if final or sent_at >= self._counters_due or logic.new_law_errors:
@@ -342,6 +343,12 @@ class Robot:
             self._counters_reports += 1
             if not full:
                 counters = {k: v for k, v in counters.items() if sent.get(k) != v}
-        self.truth_pub.put(wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u,
-                                             logic.mode, os.getpid(), logic.used(), counters,
-                                             logic.residual, logic.report, logic.heading, full))
+        truth = wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u, logic.mode, os.getpid(),
+                                  logic.used(), counters, logic.residual, logic.report, logic.heading, full)
+        # both put one right after the other, which measured cheaper than a put after each
+        # encoding (200 robots, three runs each, alternating: a tick's publishing 143 against
+        # 179 us of CPU, medians; the robot's process 5 % less), zenoh's thread, we think,
+        # sending both at one wake-up more often
+        if pub is not None:
+            pub.put(encoded)
+        self.truth_pub.put(truth)
