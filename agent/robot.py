@@ -310,6 +310,10 @@ class Robot:
         ahead = 0.5 / (self.logic.cfg.control.rate_hz * PHASE_SLOTS)  # clocks a few ms apart
         while self.batches:
             arrived, payload = self.batches.popleft()
+            # the usual message in Python scalars; any other as parse_deliveries says
+            few = wire.parse_few_deliveries(payload, self.logic.n)
+            if few is not None and few.tick <= now + ahead and self.logic.take_few_decided(few, arrived, now):
+                continue
             got = wire.parse_deliveries(payload, self.logic.n, self.logic.message_bytes)
             if isinstance(got, wire.Refusal):
                 self.logic.refuse("pose", got)

@@ -6,8 +6,10 @@ A robot of a 100-robot swarm (Voronoi, uniform density, range 0.2, relayed) is b
 process builds it (``agent.logic.RobotLogic``), started, and given ``--neighbours`` neighbours.
 Then, as CPU time of this thread (``time.thread_time``):
 
-* receive: parse one of the relay's messages of that many poses (``wire.parse_deliveries``) and
-  take it in (``RobotLogic.take_decided``), as ``Robot._receive_relayed`` does once a tick;
+* receive: parse one of the relay's messages of that many poses and take it in, as
+  ``Robot._receive_relayed`` does once a tick with the usual one (``wire.parse_few_deliveries``,
+  ``RobotLogic.take_few_decided``; any other goes through ``wire.parse_deliveries`` and
+  ``RobotLogic.take_decided``, which docs/benchmarks.md's older figures time);
 * law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals), each from the
   same position;
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
@@ -112,9 +114,10 @@ def parts(k: int) -> dict:
     logic, payload, now = robot(k)
 
     def receive():
-        msg, _ = wire.parse_deliveries(payload, 100)
+        few = wire.parse_few_deliveries(payload, 100)
         logic._nb_seq[:] = -1  # so that its poses are news again
-        logic.take_decided(msg, now, now)
+        if not logic.take_few_decided(few, now, now):
+            raise AssertionError("the usual message was not taken in scalars")
 
     def encode():
         pose = logic.pose(now)

@@ -278,8 +278,13 @@ class Receiver:
         tick the message was put for. A message that arrived by then is on time, so each pose
         counts from its availability; one that came after it reached the control loop only at
         the next tick, so its poses count to their arrival at least."""
-        seen = available if arrived <= tick else np.maximum(available, arrived)
-        self._count_delays(seen - sent_at)
+        if type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
+            if arrived > tick:
+                available = [a if a > arrived else arrived for a in available]
+            self._count_few_delays([a - x for a, x in zip(available, sent_at)])
+        else:
+            seen = available if arrived <= tick else np.maximum(available, arrived)
+            self._count_delays(seen - sent_at)
         self._delivered += len(sent_at)
         (self._received, self._dropped_loss, self._dropped_range, self._reordered,
          self._decided_queued, self._decided_delivered) = counts
@@ -305,19 +310,7 @@ class Receiver:
         if not len(d):
             return
         if len(d) <= FEW and finite(d):  # a relayed robot's message: in scalars (wire.FEW)
-            hist, xs, total, squares = self._hist, d.tolist(), self._delay_sum_ns, self._delay_sumsq_ns
-            for x in xs:
-                ns = round(x * 1e9)
-                total += ns
-                squares += ns * ns
-                ms = x * 1e3  # delay_bin's first range, inline: the usual delay
-                key = _FINE_KEYS[int(ms // _FINE_MS)] if 0.0 <= ms < _FINE_END_MS \
-                    else f"{HIST_PREFIX}{delay_bin(x)}"
-                hist[key] = hist.get(key, 0) + 1
-            self._delay_sum_ns, self._delay_sumsq_ns = total, squares
-            self._delay_n += len(xs)
-            self._delay_min = min(self._delay_min, *xs)
-            self._delay_max = max(self._delay_max, *xs)
+            self._count_few_delays(d.tolist())
             return
         ns = np.round(d * 1e9).astype(np.int64)
         self._delay_n += len(ns)
@@ -331,6 +324,22 @@ class Receiver:
         for b, c in zip(bins.tolist(), counts.tolist()):
             key = f"{HIST_PREFIX}{b}"
             self._hist[key] = self._hist.get(key, 0) + c
+
+    def _count_few_delays(self, xs: list[float]) -> None:
+        """:meth:`_count_delays` of a few finite delays, in Python scalars."""
+        hist, total, squares = self._hist, self._delay_sum_ns, self._delay_sumsq_ns
+        for x in xs:
+            ns = round(x * 1e9)
+            total += ns
+            squares += ns * ns
+            ms = x * 1e3  # delay_bin's first range, inline: the usual delay
+            key = _FINE_KEYS[int(ms // _FINE_MS)] if 0.0 <= ms < _FINE_END_MS \
+                else f"{HIST_PREFIX}{delay_bin(x)}"
+            hist[key] = hist.get(key, 0) + 1
+        self._delay_sum_ns, self._delay_sumsq_ns = total, squares
+        self._delay_n += len(xs)
+        self._delay_min = min(self._delay_min, *xs)
+        self._delay_max = max(self._delay_max, *xs)
 
     def _rank(self, due: list[Delivered], own_pos: Point | None, now: float) -> list[Delivered]:
         """knn: learn the released positions, then keep the messages whose sender is among the

@@ -69,10 +69,11 @@ import enum
 import math
 import numbers
 import re
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 import types
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -541,8 +542,8 @@ def deliveries_bytes(n_robots: int, message_bytes: int) -> int:
 
 def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
                      ) -> tuple[Deliveries, dict[Refusal, int]] | Refusal:
-    """The entries of a :class:`Deliveries` message that pass a pose's checks (and a finite
-    ``available``; a message of at most ``message_bytes``) and the count of those refused, by
+    """The entries of a :class:`Deliveries` message that pass a pose's checks (and an
+    ``available`` within MAX_CLOCK_GAP_S of its sending; a message of at most ``message_bytes``) and the count of those refused, by
     reason; or the refusal of the whole message (its shape, a non-finite ``tick``, counts that
     are not six non-negative ints, messages that are not one per pose)."""
     got = _batch_columns(payload, deliveries_bytes(n_robots, message_bytes))
@@ -569,9 +570,10 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
         available = available[keep]
         messages = None if messages is None else messages[keep]
         headings = None if headings is None else headings[keep]
-    drop = np.zeros(len(available), dtype=bool)
-    if not finite(available):
-        drop = ~np.isfinite(available)
+    # not finite, or available further from its sending than a clock gap: junk, whose delay
+    # would not even round to nanoseconds (1e300 s)
+    with np.errstate(invalid="ignore"):
+        drop = ~(np.abs(available - batch.t) <= MAX_CLOCK_GAP_S)
     if headings is not None:  # NaN (none) or in [-pi, pi]
         with np.errstate(invalid="ignore"):
             drop |= ~(np.isnan(headings) | (np.abs(headings) <= math.pi))
@@ -588,6 +590,58 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
         messages = None if messages is None else messages[ok]
         headings = None if headings is None else headings[ok]
     return Deliveries(float(tick), batch, available, tuple(counts), messages, headings), refused
+
+
+class FewDeliveries(NamedTuple):
+    """A :class:`Deliveries` message of the usual kind in Python scalars (tuples, as
+    :func:`parse_few_deliveries` gives it): a few poses (``FEW``), each passing a pose's
+    checks, none with a message or a heading."""
+
+    tick: float
+    counts: list[int]
+    ids: tuple[int, ...]
+    seqs: tuple[int, ...]
+    t: tuple[float, ...]
+    xy: tuple[float, ...]  # x0, y0, x1, y1, ...
+    available: tuple[float, ...]
+
+
+_FEW_COLUMNS: dict[int, tuple[struct.Struct, struct.Struct, struct.Struct, struct.Struct]] = {}
+
+
+def parse_few_deliveries(payload: Any, n_robots: int) -> FewDeliveries | None:
+    """A relayed robot's usual message (:class:`FewDeliveries`) at a third of
+    :func:`parse_deliveries`' cost (``benchmarks/tick_parts.py``, receive), or None for any
+    other: more poses, a message or heading with one, anything :func:`parse_deliveries`
+    refuses (which says why). It takes exactly the messages of that kind that
+    :func:`parse_deliveries` takes whole, with the same values (tested)."""
+    m = _unpack(payload, DELIVERIES_MAX_BYTES)
+    if type(m) is not dict or "m" in m or "h" in m:
+        return None
+    n, tick, counts = m.get("n"), _finite(m.get("tick")), m.get("c")
+    if type(n) is not int or not 0 < n <= FEW or tick is None or type(counts) is not list \
+            or len(counts) != 6 or not all(type(c) is int and c >= 0 for c in counts):
+        return None
+    if (columns := _FEW_COLUMNS.get(n)) is None:
+        columns = _FEW_COLUMNS[n] = tuple(struct.Struct(f"<{k * n}{code}") for k, code in
+                                          ((1, "i"), (1, "q"), (1, "d"), (2, "d")))
+    ints, longs, floats, pairs = columns
+    raw = m.get("id"), m.get("seq"), m.get("t"), m.get("p"), m.get("avail")
+    if not all(type(r) is bytes for r in raw):
+        return None
+    try:
+        ids, seqs, t, xy, available = (ints.unpack(raw[0]), longs.unpack(raw[1]), floats.unpack(raw[2]),
+                                       pairs.unpack(raw[3]), floats.unpack(raw[4]))
+    except struct.error:  # a column of the wrong length
+        return None
+    if not (all(map(math.isfinite, t)) and all(map(math.isfinite, xy)) and all(map(math.isfinite, available))
+            and min(seqs) >= 0 and min(ids) >= 0 and max(ids) < n_robots
+            and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN):
+        return None
+    for x, a in zip(t, available):
+        if not abs(a - x) <= MAX_CLOCK_GAP_S:  # as parse_deliveries drops such an entry
+            return None
+    return FewDeliveries(tick, counts, ids, seqs, t, xy, available)
 
 
 def encode_relay_report(counters: Mapping[str, int]) -> bytes:

@@ -268,3 +268,61 @@ def test_a_robots_counters_reports_merged_as_the_supervisor_merges_them_are_its_
         sizes.append(len(t.counters))
     assert fulls == [i % COUNTERS_FULL_EVERY == 0 or i == reports - 1 for i in range(reports)]
     assert max(s for s, full in zip(sizes, fulls) if not full) < sizes[-1] / 2
+
+
+def _robot_of(n: int):
+    from swarm_emulator.agent.logic import RobotLogic
+    from swarm_emulator.agent.robot import Robot
+
+    return Robot(RobotLogic(C.load(None, [f"swarm.n_robots={n}"]), 0, 0.0), session.Keys("t"), None,
+                 threading.Event(), relay=True)
+
+
+_entry = st.tuples(st.integers(-1, 6), st.integers(-1, 4),
+                   st.sampled_from([-0.01, -0.3, -100.0, math.nan]),  # sent, from the tick
+                   st.sampled_from([0.5, 0.25, 1.5, math.nan]),  # x
+                   st.sampled_from([0.001, 0.02, 1e300, math.nan]))  # available, from the sending
+
+
+@settings(max_examples=300, deadline=None)
+@given(first=st.lists(_entry, min_size=1, max_size=8), then=st.lists(_entry, min_size=1, max_size=20),
+       late=st.sampled_from([-0.005, 0.0, 0.01]), ahead=st.sampled_from([0.0, 0.0, 1.0]),
+       headings=st.booleans())
+def test_a_relayed_robot_takes_its_usual_message_in_scalars_as_it_takes_any(first, then, late, ahead, headings):
+    # wire.parse_few_deliveries and RobotLogic.take_few_decided, or their fall-back to
+    # parse_deliveries and take_decided: the same tables and the same counters
+    from unittest import mock
+
+    now = 1000.0
+
+    def message(entries, tick):
+        ids, seqs, sent, x, avail = (list(c) for c in zip(*entries))
+        t = [tick + d for d in sent]
+        return wire.encode_deliveries(tick, ids, seqs, t, [[v, 0.5] for v in x], [a + d for a, d in zip(t, avail)],
+                                      (len(ids), 0, 0, 0, 0, len(ids)),
+                                      headings=[0.5] * len(ids) if headings else None)
+
+    robots = _robot_of(6), _robot_of(6)
+    for robot, usual in zip(robots, (True, False)):
+        with mock.patch.object(wire, "parse_few_deliveries", wire.parse_few_deliveries if usual else lambda *a: None):
+            for entries, tick in ((first, now - 0.1), (then, now + ahead)):
+                robot.batches.append((tick + late, message(entries, tick)))
+                robot._receive_relayed(now)
+    a, b = (r.logic for r in robots)
+    for name in ("_nb_seq", "_nb_heard", "_nb_sent", "_nb_pos", "_nb_heading"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert a.counters() == b.counters() and len(robots[0].batches) == len(robots[1].batches)
+
+
+def test_a_relayed_robot_s_usual_message_is_taken_in_scalars():
+    # the case the test above compares is the usual one: ten news from a relay
+    now = 1000.0
+    ids = list(range(1, 11))
+    payload = wire.encode_deliveries(now, ids, [3] * 10, [now - 0.02] * 10, [[0.1 * i, 0.5] for i in range(10)],
+                                     [now - 0.01] * 10, (10, 0, 0, 0, 0, 10))
+    few = wire.parse_few_deliveries(payload, 11)
+    assert few is not None and few.ids == tuple(ids) and few.xy[:4] == (0.0, 0.5, 0.1, 0.5)
+    robot = _robot_of(11)
+    assert robot.logic.take_few_decided(few, now, now)
+    assert robot.logic.used() == ids and robot.logic.counters()["delay_n"] == 10
+    assert not robot.logic.take_few_decided(few, now, now)  # no news the second time: not in scalars

@@ -15,6 +15,7 @@ from swarm_emulator.agent.dynamics import integrate
 from swarm_emulator.netmodel.wire import (
     COMMANDS,
     MAX_BYTES,
+    MAX_CLOCK_GAP_S,
     MODES,
     Q_MARGIN,
     SCHEMA,
@@ -30,6 +31,7 @@ from swarm_emulator.netmodel.wire import (
     encode_pose,
     encode_truth,
     parse_command,
+    parse_few_deliveries,
     parse_pose,
     parse_truth,
 )
@@ -395,12 +397,13 @@ COUNTS = (3, 2, 1, 0, 4, 7)
 
 
 def deliveries(poses, available=None) -> bytes:
-    """``poses`` as a relay's message, each available at 1.0 unless ``available`` says."""
+    """``poses`` as a relay's message, each available at its sending (1.0 for a sending time
+    that is not finite) unless ``available`` says."""
     ids, seqs, t = (np.array([getattr(q, f) for q in poses], dtype) for f, dtype in
                     (("id", np.int64), ("seq", np.int64), ("t", float)))
     p = np.array([q.p for q in poses], float).reshape(-1, 2)
-    return encode_deliveries(7.5, ids, seqs, t, p, np.ones(len(poses)) if available is None else available,
-                             COUNTS)
+    return encode_deliveries(7.5, ids, seqs, t, p, np.where(np.isfinite(t), t, 1.0) if available is None
+                             else available, COUNTS)
 
 
 def test_a_relays_message_carries_headings_and_drops_bad_ones():
@@ -453,7 +456,12 @@ def test_a_relays_message_of_the_wrong_shape_is_refused_whole():
                                  st.one_of(st.integers(-2, 3), st.binary(max_size=40)),
                                  max_size=9).map(msgpack.packb)))
 def test_parse_deliveries_never_raises(payload):
-    got = parsed(payload)
+    got, few = parsed(payload), parse_few_deliveries(payload, N)
+    if few is not None:  # the usual message in scalars: one parse_deliveries takes whole, the same
+        msg, refused = parse_deliveries(payload, N)
+        assert not refused and (few.tick, few.counts) == (msg.tick, list(msg.counts))
+        assert (few.ids, few.seqs, few.t, few.xy, few.available) == tuple(tuple(a.ravel().tolist()) for a in (
+            msg.poses.ids, msg.poses.seqs, msg.poses.t, msg.poses.p, msg.available))
     if isinstance(got, Refusal):
         return
     batch, refused = got  # what is kept is trustworthy, what is refused is counted by reason
@@ -484,18 +492,20 @@ def test_a_relays_message_keeps_exactly_the_entries_parse_pose_accepts(entries):
 
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(st.integers(-1, N), st.integers(-1, 9), st.floats(-1, 1), st.floats(-0.1, 1.1),
-                          st.one_of(st.floats(0, 2), st.just(math.inf), st.just(math.nan))), max_size=6))
-def test_a_relays_deliveries_keep_the_entries_a_pose_would_pass_with_a_finite_availability(entries):
+                          st.one_of(st.floats(0, 2), st.just(math.inf), st.just(math.nan), st.just(1e300))),
+                max_size=6))
+def test_a_relays_deliveries_keep_the_entries_a_pose_would_pass_available_near_their_sending(entries):
     poses = [Pose(*e[:3], (e[3], 0.5)) for e in entries]
     msg, refused = parse_deliveries(deliveries(poses, np.array([e[4] for e in entries], float)), N)
     alone = [parse_pose(encode_pose(q.id, q.seq, q.t, q.p), N) for q in poses]
-    kept = [e for e, q in zip(entries, alone) if not isinstance(q, Refusal) and math.isfinite(e[4])]
+    near = [abs(e[4] - e[2]) <= MAX_CLOCK_GAP_S for e in entries]  # finite, and within a clock gap
+    kept = [e for e, q, ok in zip(entries, alone, near) if not isinstance(q, Refusal) and ok]
     assert (msg.tick, msg.counts) == (7.5, COUNTS)
     assert msg.poses.ids.tolist() == [e[0] for e in kept] and msg.available.tolist() == [e[4] for e in kept]
-    # each refused as a pose would be, and a pose that passes with no finite availability malformed
+    # each refused as a pose would be, and a pose that passes available far from it malformed
     reasons = {}
-    for e, q in zip(entries, alone):
-        reason = q if isinstance(q, Refusal) else None if math.isfinite(e[4]) else Refusal.MALFORMED
+    for q, ok in zip(alone, near):
+        reason = q if isinstance(q, Refusal) else None if ok else Refusal.MALFORMED
         if reason is not None:
             reasons[reason] = reasons.get(reason, 0) + 1
     assert refused == reasons
