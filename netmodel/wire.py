@@ -88,6 +88,11 @@ MAX_BATCH = 4096  # poses in one relayed message
 # few neighbours' poses, and parsing and taking ten took half as long so (benchmarks/tick_parts.py,
 # "receive", at this change and before it: docs/benchmarks.md)
 FEW = 16
+# Up to this many poses, a relay's message to a robot is parsed and taken in Python scalars
+# (parse_few_deliveries): against parse_deliveries' numpy columns, parsing and taking 10 took
+# 25 against 58 us, 25 (a robot's neighbours at 200 robots, range 0.2) 43 against 103 and 60
+# 90 against 116 (the same sitting)
+FEW_DELIVERED = 64
 DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 52 + 64  # header, 4 + 8 + 8 + 16 + 8 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
 COMMANDS = ("start", "stop", "crash", "freeze", "silent", "resume")
@@ -594,8 +599,8 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
 
 class FewDeliveries(NamedTuple):
     """A :class:`Deliveries` message of the usual kind in Python scalars (tuples, as
-    :func:`parse_few_deliveries` gives it): a few poses (``FEW``), each passing a pose's
-    checks, none with a message or a heading."""
+    :func:`parse_few_deliveries` gives it): a few poses (up to ``FEW_DELIVERED``), each
+    passing a pose's checks, none with a message or a heading."""
 
     tick: float
     counts: list[int]
@@ -619,7 +624,7 @@ def parse_few_deliveries(payload: Any, n_robots: int) -> FewDeliveries | None:
     if type(m) is not dict or "m" in m or "h" in m:
         return None
     n, tick, counts = m.get("n"), _finite(m.get("tick")), m.get("c")
-    if type(n) is not int or not 0 < n <= FEW or tick is None or type(counts) is not list \
+    if type(n) is not int or not 0 < n <= FEW_DELIVERED or tick is None or type(counts) is not list \
             or len(counts) != 6 or not all(type(c) is int and c >= 0 for c in counts):
         return None
     if (columns := _FEW_COLUMNS.get(n)) is None:
