@@ -194,23 +194,31 @@ class RobotLogic:
 
     def take_few_decided(self, msg: wire.FewDeliveries, arrived: float, now: float) -> bool:
         """:meth:`take_decided` of the usual message in Python scalars
-        (``wire.parse_few_deliveries``), when its every pose is news from a sender of its own
-        and within the clock gap and the robot is a point: True. Otherwise it takes nothing and
-        returns False, and the caller takes the message as :meth:`take_decided` does. Either
-        way the tables and the counters end the same (tested)."""
+        (``wire.parse_few_deliveries``), when each of its poses is within the clock gap and the
+        robot is a point: True. Otherwise it takes nothing and returns False, and the caller
+        takes the message as :meth:`take_decided` does. Either way the tables and the counters
+        end the same (tested)."""
         ids, seqs, sent, table = msg.ids, msg.seqs, msg.t, self._nb_seq
-        if self._nb_centre is not None or len(set(ids)) != len(ids):
+        if self._nb_centre is not None or not all(abs(now - t) <= MAX_CLOCK_GAP_S for t in sent):
             return False
-        for i, s, t in zip(ids, seqs, sent):
-            if not s > table[i] or abs(now - t) > MAX_CLOCK_GAP_S:
-                return False
         self.receiver.take_decided(sent, msg.available, arrived, msg.tick, msg.counts)
-        heard, sent_at, heading, points, xy = self._nb_heard, self._nb_sent, self._nb_heading, self._nb_xy, iter(msg.xy)
-        for i, s, t, x, y in zip(ids, seqs, sent, xy, xy):  # x and y: the pairs of msg.xy
-            table[i], heard[i], sent_at[i], heading[i], points[i] = s, now, t, math.nan, complex(x, y)
-        if self.talks:
-            self._nb_msg[list(ids)] = None
-        self._heard_floor = min(self._heard_floor, now)
+        picks = range(len(ids))
+        if len(set(ids)) != len(ids):  # a relay that fell behind: a sender's newest (the later of equals)
+            newest: dict[int, int] = {}
+            for k, (i, s) in enumerate(zip(ids, seqs)):
+                if i not in newest or s >= seqs[newest[i]]:
+                    newest[i] = k
+            picks = newest.values()
+        heard, sent_at, heading, points, xy = self._nb_heard, self._nb_sent, self._nb_heading, self._nb_xy, msg.xy
+        taken = [k for k in picks if seqs[k] > table[ids[k]]]  # news only
+        for k in taken:
+            i = ids[k]
+            table[i], heard[i], sent_at[i], heading[i] = seqs[k], now, sent[k], math.nan
+            points[i] = complex(xy[2 * k], xy[2 * k + 1])
+        if taken:
+            if self.talks:
+                self._nb_msg[[ids[k] for k in taken]] = None
+            self._heard_floor = min(self._heard_floor, now)
         return True
 
     def _take_poses(self, ids: np.ndarray, seqs: np.ndarray, sent: np.ndarray, xy: np.ndarray,

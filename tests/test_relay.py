@@ -325,4 +325,12 @@ def test_a_relayed_robot_s_usual_message_is_taken_in_scalars():
     robot = _robot_of(11)
     assert robot.logic.take_few_decided(few, now, now)
     assert robot.logic.used() == ids and robot.logic.counters()["delay_n"] == 10
-    assert not robot.logic.take_few_decided(few, now, now)  # no news the second time: not in scalars
+    heard = robot.logic._nb_heard.copy()
+    assert robot.logic.take_few_decided(few, now + 0.1, now + 0.1)  # no news the second time
+    assert np.array_equal(robot.logic._nb_heard, heard) and robot.logic.counters()["delay_n"] == 20
+    # a relay that fell behind puts a sender twice: its newest, the later of equals, as numpy's path
+    twice = wire.encode_deliveries(now, [1, 2, 1, 1], [5, 4, 6, 6], [now - 0.02] * 4,
+                                   [[0.3, 0.5], [0.5, 0.5], [0.25, 0.5], [0.75, 0.5]], [now - 0.01] * 4,
+                                   (4, 0, 0, 0, 0, 4))
+    assert robot.logic.take_few_decided(wire.parse_few_deliveries(twice, 11), now, now)
+    assert robot.logic._nb_seq[1:3].tolist() == [6, 4] and robot.logic._nb_pos[1].tolist() == [0.75, 0.5]
