@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import os
+import queue
 import signal
 import sys
 import threading
@@ -153,24 +154,27 @@ class Robot:
         # With a relay, zenoh's thread only stamps and queues what arrives (a message and a few
         # commands a period) and the loop sleeps until its tick: on this kind of VM every
         # wake-up costs 30-220 us of CPU (docs/middleware.md), and polling made 200 a second.
+        # The relay's messages as they come, (arrival, payload): a SimpleQueue, whose put in
+        # zenoh's thread and wait at the deadline run in C (an Event's set and wait were
+        # Python-level lock juggling on both sides); and those taken from it, not yet taken in.
+        self.inbox: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 64 periods' messages
-        self.delivered = threading.Event()  # set when a message comes (see _await_delivery)
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
         self._awake = time.monotonic()  # when the loop last woke (for _stalled)
         self._stall: str | None = None
 
     def _stamped(self, sample: zenoh.Sample) -> None:
-        self.batches.append((time.time(), sample.payload.to_bytes()))
-        self.delivered.set()
+        self.inbox.put((time.time(), sample.payload.to_bytes()))
 
     def _await_delivery(self, wait: float) -> None:
         """At a relayed robot's deadline: if nothing came since the last tick (which took every
         message in), wait up to ``wait`` seconds for its tick's message."""
-        if not self.batches:
-            self.delivered.clear()
-            if not self.batches:  # not appended between the test and the clear
-                self.delivered.wait(wait)
+        if not self.batches and self.inbox.empty():
+            try:
+                self.batches.append(self.inbox.get(timeout=wait))
+            except queue.Empty:
+                pass
 
     def _ordered(self, sample: zenoh.Sample) -> None:
         msg = wire.parse_command(sample.payload.to_bytes())  # pure: safe in zenoh's thread
@@ -290,7 +294,7 @@ class Robot:
 
     def _receive(self, now: float) -> None:
         """Offer what zenoh delivered to the network model; take what it releases by ``now``."""
-        if self.relay and self.batches:
+        if self.relay:
             self._receive_relayed(now)
         for sub in self.pose_subs.values():
             while (sample := sub.try_recv()) is not None:
@@ -308,6 +312,8 @@ class Robot:
         order they came; one put for a later tick (which a tick run late finds waiting) waits
         for it, as its poses may not be due yet."""
         ahead = 0.5 / (self.logic.cfg.control.rate_hz * PHASE_SLOTS)  # clocks a few ms apart
+        while not self.inbox.empty():  # (the loop is its only reader)
+            self.batches.append(self.inbox.get_nowait())
         while self.batches:
             arrived, payload = self.batches.popleft()
             # the usual message in Python scalars; any other as parse_deliveries says
