@@ -548,9 +548,10 @@ def deliveries_bytes(n_robots: int, message_bytes: int) -> int:
 def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
                      ) -> tuple[Deliveries, dict[Refusal, int]] | Refusal:
     """The entries of a :class:`Deliveries` message that pass a pose's checks (and an
-    ``available`` within MAX_CLOCK_GAP_S of its sending; a message of at most ``message_bytes``) and the count of those refused, by
-    reason; or the refusal of the whole message (its shape, a non-finite ``tick``, counts that
-    are not six non-negative ints, messages that are not one per pose)."""
+    ``available`` within MAX_CLOCK_GAP_S of its sending; a message of at most
+    ``message_bytes``) and the count of those refused, by reason; or the refusal of the whole
+    message (its shape, a non-finite ``tick``, counts that are not six non-negative ints,
+    messages that are not one per pose)."""
     got = _batch_columns(payload, deliveries_bytes(n_robots, message_bytes))
     if isinstance(got, Refusal):
         return got
