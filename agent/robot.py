@@ -159,6 +159,10 @@ class Robot:
         # Python-level lock juggling on both sides); and those taken from it, not yet taken in.
         self.inbox: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
         self.batches: deque[tuple[float, bytes]] = deque(maxlen=64)  # 64 periods' messages
+        # whether its relay's messages can be of the usual kind (wire.parse_few_deliveries):
+        # a unicycle's carry headings and a talking law's its messages, so theirs never are,
+        # and trying would unpack each of them twice
+        self._scalars = not (logic.unicycle or logic.talks)
         self.orders: deque[dict | wire.Refusal] = deque(maxlen=64)
         self.relayed: zenoh.Subscriber | None = None
         self._awake = time.monotonic()  # when the loop last woke (for _stalled)
@@ -317,7 +321,7 @@ class Robot:
         while self.batches:
             arrived, payload = self.batches.popleft()
             # the usual message in Python scalars; any other as parse_deliveries says
-            few = wire.parse_few_deliveries(payload, self.logic.n)
+            few = wire.parse_few_deliveries(payload, self.logic.n) if self._scalars else None
             if few is not None and few.tick <= now + ahead and self.logic.take_few_decided(few, arrived, now):
                 continue
             got = wire.parse_deliveries(payload, self.logic.n, self.logic.message_bytes)

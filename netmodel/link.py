@@ -327,6 +327,8 @@ class Receiver:
 
     def _count_few_delays(self, xs: list[float]) -> None:
         """:meth:`_count_delays` of a few finite delays, in Python scalars."""
+        if not xs:
+            return
         hist, total, squares = self._hist, self._delay_sum_ns, self._delay_sumsq_ns
         for x in xs:
             ns = round(x * 1e9)

@@ -600,8 +600,8 @@ def parse_deliveries(payload: Any, n_robots: int, message_bytes: int = 0
 
 class FewDeliveries(NamedTuple):
     """A :class:`Deliveries` message of the usual kind in Python scalars (tuples, as
-    :func:`parse_few_deliveries` gives it): a few poses (up to ``FEW_DELIVERED``), each
-    passing a pose's checks, none with a message or a heading."""
+    :func:`parse_few_deliveries` gives it): a few poses (up to ``FEW_DELIVERED``; none, for
+    a robot with no neighbour), each passing a pose's checks, none with a message or a heading."""
 
     tick: float
     counts: list[int]
@@ -625,7 +625,7 @@ def parse_few_deliveries(payload: Any, n_robots: int) -> FewDeliveries | None:
     if type(m) is not dict or "m" in m or "h" in m:
         return None
     n, tick, counts = m.get("n"), _finite(m.get("tick")), m.get("c")
-    if type(n) is not int or not 0 < n <= FEW_DELIVERED or tick is None or type(counts) is not list \
+    if type(n) is not int or not 0 <= n <= FEW_DELIVERED or tick is None or type(counts) is not list \
             or len(counts) != 6 or not all(type(c) is int and c >= 0 for c in counts):
         return None
     if (columns := _FEW_COLUMNS.get(n)) is None:
@@ -640,7 +640,7 @@ def parse_few_deliveries(payload: Any, n_robots: int) -> FewDeliveries | None:
                                        pairs.unpack(raw[3]), floats.unpack(raw[4]))
     except struct.error:  # a column of the wrong length
         return None
-    if not (all(map(math.isfinite, t)) and all(map(math.isfinite, xy)) and all(map(math.isfinite, available))
+    if n and not (all(map(math.isfinite, t)) and all(map(math.isfinite, xy)) and all(map(math.isfinite, available))
             and min(seqs) >= 0 and min(ids) >= 0 and max(ids) < n_robots
             and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN):
         return None

@@ -285,7 +285,7 @@ _entry = st.tuples(st.integers(-1, 6), st.integers(-1, 4),
 
 
 @settings(max_examples=300, deadline=None)
-@given(first=st.lists(_entry, min_size=1, max_size=8), then=st.lists(_entry, min_size=1, max_size=20),
+@given(first=st.lists(_entry, min_size=1, max_size=8), then=st.lists(_entry, max_size=20),  # none: no neighbour
        late=st.sampled_from([-0.005, 0.0, 0.01]), ahead=st.sampled_from([0.0, 0.0, 1.0]),
        headings=st.booleans())
 def test_a_relayed_robot_takes_its_usual_message_in_scalars_as_it_takes_any(first, then, late, ahead, headings):
@@ -296,7 +296,7 @@ def test_a_relayed_robot_takes_its_usual_message_in_scalars_as_it_takes_any(firs
     now = 1000.0
 
     def message(entries, tick):
-        ids, seqs, sent, x, avail = (list(c) for c in zip(*entries))
+        ids, seqs, sent, x, avail = ([e[c] for e in entries] for c in range(5))
         t = [tick + d for d in sent]
         return wire.encode_deliveries(tick, ids, seqs, t, [[v, 0.5] for v in x], [a + d for a, d in zip(t, avail)],
                                       (len(ids), 0, 0, 0, 0, len(ids)),
@@ -334,3 +334,7 @@ def test_a_relayed_robot_s_usual_message_is_taken_in_scalars():
                                    (4, 0, 0, 0, 0, 4))
     assert robot.logic.take_few_decided(wire.parse_few_deliveries(twice, 11), now, now)
     assert robot.logic._nb_seq[1:3].tolist() == [6, 4] and robot.logic._nb_pos[1].tolist() == [0.75, 0.5]
+    # no neighbour: a message of no pose, which carries the relay's counts
+    none = wire.parse_few_deliveries(wire.encode_deliveries(now, [], [], [], np.zeros((0, 2)), [], (14, 0, 0, 0, 0, 14)), 11)
+    assert none is not None and none.ids == () and robot.logic.take_few_decided(none, now, now)
+    assert robot.logic.counters()["delay_n"] == 24 and robot.logic.counters()["received"] == 14
