@@ -359,10 +359,10 @@ class Robot:
                 counters = {k: v for k, v in counters.items() if sent.get(k) != v}
         truth = wire.encode_truth(self.id, logic.seq, sent_at, logic.pos, logic.u, logic.mode, os.getpid(),
                                   logic.used(), counters, logic.residual, logic.report, logic.heading, full)
-        # both put one right after the other, which measured cheaper than a put after each
-        # encoding (200 robots, three runs each, alternating: a tick's publishing 143 against
-        # 179 us of CPU, medians; the robot's process 5 % less), zenoh's thread, we think,
-        # sending both at one wake-up more often
+        # both put one right after the other: at 200 robots a tick's publishing took a fifth less
+        # CPU so than with a put after each encoding (a probe of each phase's thread CPU, not
+        # kept: docs/benchmarks.md says how to re-measure), zenoh's thread, we think, sending
+        # both at one wake-up more often
         if pub is not None:
             pub.put(encoded)
         self.truth_pub.put(truth)

@@ -25,7 +25,7 @@ The machine's speed varies 2-3x between sessions: compare rows through the state
 printed above them (``timing.reference_us``).
 
 ``--instructions`` counts instead the machine instructions of one call of each part (receive,
-law, encode), under ``valgrind --tool=cachegrind``: the count of 3000 calls less that of 1000,
+law, encode, the relay's slot), under ``valgrind --tool=cachegrind``: the count of 3000 calls less that of 1000,
 over 2000, with ``PYTHONHASHSEED=0``. It does not follow the machine's speed or load: two runs
 on one machine differed by up to 5 % (encode: 20 %), against 2-3x for times, so a change of the
 code shows on any machine. About a minute.
