@@ -315,9 +315,11 @@ class Receiver:
         ns = np.round(d * 1e9).astype(np.int64)
         self._delay_n += len(ns)
         self._delay_sum_ns += int(ns.sum())
-        # squares in int64 while they fit (delays under 3 s), else in Python's exact ints
-        self._delay_sumsq_ns += int((ns * ns).sum()) if np.abs(ns).max() < 3_000_000_000 \
-            else sum(int(x) * int(x) for x in ns)
+        # squares in int64 while their sum fits (20 delays of 2.9 s do not: it wrapped), else in
+        # Python's exact ints
+        big = int(np.abs(ns).max())
+        self._delay_sumsq_ns += int((ns * ns).sum()) if big * big * len(ns) < 2 ** 63 \
+            else sum(x * x for x in ns.tolist())
         self._delay_min = min(self._delay_min, float(d.min()))
         self._delay_max = max(self._delay_max, float(d.max()))
         bins, counts = np.unique(delay_bins(d), return_counts=True)

@@ -530,6 +530,16 @@ def test_a_batch_of_delays_is_counted_as_each_delay_alone(delays):
     assert batch.counters() == alone.counters()
 
 
+def test_the_squares_of_a_batch_of_long_delays_do_not_wrap():
+    # each square fits in int64 (2.9 s is 2.9e9 ns), twenty of them do not
+    batch, alone = Receiver(0, 3, 0, NetworkConfig()), Receiver(0, 3, 0, NetworkConfig())
+    batch._count_delays(np.full(20, 2.9))
+    for _ in range(20):
+        alone._count_delay(2.9)
+    assert batch.counters() == alone.counters()
+    assert batch.counters()["delay_sumsq"] == pytest.approx(20 * 2.9 ** 2)
+
+
 counter_values = st.one_of(st.integers(0, 10**12), st.floats(0, 1e6))
 # a receiver's counters: its delays' count, sums and extremes together, and any others
 robot_counters = st.builds(
