@@ -202,30 +202,23 @@ class RobotLogic:
         if self._nb_centre is not None or not all(abs(now - t) <= MAX_CLOCK_GAP_S for t in sent):
             return False
         self.receiver.take_decided(sent, msg.available, arrived, msg.tick, msg.counts)
-        if not ids:
-            return True
-        ia, sa = np.array(ids, np.intp), np.array(seqs, np.int64)
-        ta, pa = np.array(sent), np.array(msg.xy).view(np.complex128)
+        picks = range(len(ids))
         if len(set(ids)) != len(ids):  # a relay that fell behind: a sender's newest (the later of equals)
             newest: dict[int, int] = {}
             for k, (i, s) in enumerate(zip(ids, seqs)):
                 if i not in newest or s >= seqs[newest[i]]:
                     newest[i] = k
-            picks = np.array(list(newest.values()), np.intp)
-            ia, sa, ta, pa = ia[picks], sa[picks], ta[picks], pa[picks]
-        # into the table in one numpy assignment per column (the ids are distinct now), not one
-        # per pose and column: receive of 25 poses 452,000 -> 369,000 instructions
-        # (benchmarks/tick_parts.py --instructions --neighbours 25)
-        news = sa > table[ia]  # news only
-        if not news.all():
-            ia, sa, ta, pa = ia[news], sa[news], ta[news], pa[news]
-            if not len(ia):
-                return True
-        table[ia], self._nb_heard[ia], self._nb_sent[ia], self._nb_heading[ia], self._nb_xy[ia] = \
-            sa, now, ta, math.nan, pa
-        if self.talks:
-            self._nb_msg[ia] = None
-        self._heard_floor = min(self._heard_floor, now)
+            picks = newest.values()
+        heard, sent_at, heading, points, xy = self._nb_heard, self._nb_sent, self._nb_heading, self._nb_xy, msg.xy
+        taken = [k for k in picks if seqs[k] > table[ids[k]]]  # news only
+        for k in taken:
+            i = ids[k]
+            table[i], heard[i], sent_at[i], heading[i] = seqs[k], now, sent[k], math.nan
+            points[i] = complex(xy[2 * k], xy[2 * k + 1])
+        if taken:
+            if self.talks:
+                self._nb_msg[[ids[k] for k in taken]] = None
+            self._heard_floor = min(self._heard_floor, now)
         return True
 
     def _take_poses(self, ids: np.ndarray, seqs: np.ndarray, sent: np.ndarray, xy: np.ndarray,
