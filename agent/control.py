@@ -26,7 +26,7 @@ from swarm_emulator.agent.dynamics import initial_headings
 from swarm_emulator.agent.mixing import live_tiles, mixing_cost, mixing_moments, own_moments_minus_one
 from swarm_emulator.agent.potential import potential, potential_cost, potential_velocity
 from swarm_emulator.agent.settings import LawName, StepName
-from swarm_emulator.agent.voronoi import cell_integrals, voronoi_cell, voronoi_cost, voronoi_integrals
+from swarm_emulator.agent.voronoi import cell_mass_first, cell_vertices, voronoi_cost, voronoi_integrals
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,10 +92,10 @@ def tune_allocator() -> None:
 # ---- one robot's control, and everyone's ----------------------------------------------------
 
 
-def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray) -> Control:
+def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray | tuple[float, float]) -> Control:
     # in plain floats with numpy's arithmetic (a robot's every tick), the residual as
     # np.linalg.norm takes it: the square root of the dot product
-    (px, py), (fx, fy) = p.tolist(), first.tolist()
+    (px, py), (fx, fy) = p.tolist(), first.tolist() if type(first) is np.ndarray else first
     cx, cy = (fx / mass, fy / mass) if mass > 0 else (px, py)
     if law.step == "lloyd":
         u = np.array([law.gain * (cx - px), law.gain * (cy - py)])
@@ -143,9 +143,8 @@ def robot_control(own: np.ndarray, neighbours: np.ndarray, law: Law, grid: Grid,
     if law.kind == "potential":
         return _potential_control(law, own, neighbours)
     if law.voronoi:
-        mass, first, _ = cell_integrals(voronoi_cell(own, neighbours, before), own, grid.density,
-                                        cost=False)
-        return _finish(law, own, mass, first)
+        mass, fx, fy = cell_mass_first(cell_vertices(own, neighbours, before), grid.density)
+        return _finish(law, own, mass, (fx, fy))
     P = np.vstack([own, neighbours])
     if law.alpha == -1.0:
         return _finish(law, own, *own_moments_minus_one(P, grid, law.prior_w))

@@ -2,7 +2,7 @@
 
 Each cell is Q clipped by bisector half-planes; for uniform phi its mass, centroid and second
 moment are closed-form polygon moments, otherwise a Gauss rule on the polygon. A robot clips its
-one cell in plain floats (``voronoi_cell``); H_V, the drawing and the full-knowledge reference
+one cell in plain floats (``cell_vertices``); H_V, the drawing and the full-knowledge reference
 take every cell at once in numpy (``tessellate``, ``cells_integrals``), the same cells to
 rounding.
 
@@ -60,7 +60,16 @@ def clip_halfplane(poly: list[tuple[float, float]], ax: float, ay: float, b: flo
 
 
 def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarray:
-    """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2).
+    """The Voronoi cell of ``p`` among ``others``, clipped to Q, as polygon vertices (k, 2)
+    (:func:`cell_vertices`' list as an array)."""
+    return np.array(cell_vertices(p, others, before), float).reshape(-1, 2)
+
+
+def cell_vertices(p: np.ndarray, others: np.ndarray, before: int = 0) -> list[tuple[float, float]]:
+    """The vertices of the Voronoi cell of ``p`` among ``others``, clipped to Q, as a list of
+    (x, y), which a robot's tick integrates as they are (:func:`cell_integrals`): an array
+    made of them and unmade again were numpy calls, and each costs several microseconds on a
+    tick that finds its caches cold (docs/benchmarks.md).
 
     Neighbours are clipped nearest first, and the loop stops at the first one farther than
     twice the cell's farthest vertex from ``p`` (the radius of security of Cortes, Martinez and
@@ -72,7 +81,9 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
     (see the rule above: with ``before`` = 0, ``p`` takes the part below the line)."""
     px, py = float(p[0]), float(p[1])
     # in plain floats, as numpy computes them: x - px, then ax * ax + ay * ay
-    a = [(x - px, y - py) for x, y in np.asarray(others, float).reshape(-1, 2).tolist()]
+    xy = others if type(others) is np.ndarray and others.dtype == np.float64 and others.ndim == 2 \
+        else np.asarray(others, float).reshape(-1, 2)
+    a = [(x - px, y - py) for x, y in xy.tolist()]
     near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in enumerate(a))
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
@@ -89,7 +100,7 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
             if not poly:
                 break
             reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
-    return np.array(poly, float).reshape(-1, 2)
+    return poly
 
 
 @dataclass(frozen=True, slots=True)
@@ -277,12 +288,14 @@ def _clip_padded(X: np.ndarray, Y: np.ndarray, cnt: np.ndarray, ax: np.ndarray, 
     return X2[:, :width2], Y2[:, :width2], new_cnt
 
 
-def polygon_moments(poly: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Area, first moment (int q dq) and (int x^2, int y^2) of a polygon, in closed form."""
+def polygon_moments(poly: np.ndarray | list) -> tuple[float, np.ndarray, np.ndarray]:
+    """Area, first moment (int q dq) and (int x^2, int y^2) of a polygon ((k, 2) vertices, or
+    a list of (x, y) as :func:`cell_vertices` gives them), in closed form."""
     if len(poly) < 3:
         return 0.0, np.zeros(2), np.zeros(2)
     if len(poly) < 8:  # a cell's handful of vertices: in floats, as numpy sums fewer than 8
-        return _small_moments(poly.tolist())
+        return _small_moments(poly if type(poly) is list else poly.tolist())
+    poly = np.asarray(poly, float)
     x, y = poly[:, 0], poly[:, 1]
     x1, y1 = np.roll(x, -1), np.roll(y, -1)
     cross = x * y1 - x1 * y
@@ -309,17 +322,34 @@ def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarr
     return a / 2, np.array([fx / 6, fy / 6]), np.array([sx / 12, sy / 12])
 
 
+def cell_mass_first(poly: np.ndarray | list, density: Density) -> tuple[float, float, float]:
+    """A cell's mass and first moment (x, y) in floats, as :func:`cell_integrals` gives them:
+    a robot's step. The usual cell (uniform phi, 3 to 7 vertices) is summed in floats to the
+    end, its second moment not at all."""
+    if not (density.uniform and 3 <= len(poly) < 8):
+        mass, (fx, fy), _ = cell_integrals(poly, None, density, cost=False)
+        return mass, fx, fy
+    a = fx = fy = 0.0
+    for (x, y), (x1, y1) in zip(poly, poly[1:] + poly[:1]):  # as _small_moments
+        c = x * y1 - x1 * y
+        a += c
+        fx += (x + x1) * c
+        fy += (y + y1) * c
+    return a / 2, fx / 6, fy / 6
+
+
 def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density, cost: bool = True
                    ) -> tuple[float, np.ndarray, float]:
-    """Mass int phi, first moment int q phi and cost int |q - p|^2 / 2 phi over a cell; the
-    cost is NaN, and not integrated, with ``cost = False`` (a robot's step does not use it)."""
+    """Mass int phi, first moment int q phi and cost int |q - p|^2 / 2 phi over a cell ((k, 2)
+    vertices or a list of (x, y)); the cost is NaN, and not integrated, with ``cost = False``
+    (a robot's step does not use it)."""
     if len(poly) < 3:
         return 0.0, np.zeros(2), 0.0 if cost else math.nan
     if density.uniform:
         area, first, second = polygon_moments(poly)
         return area, first, float(0.5 * (second.sum() - 2 * p @ first + area * (p @ p))) if cost \
             else math.nan
-    pts, w = polygon_rule(poly, density.polygon_order)
+    pts, w = polygon_rule(np.asarray(poly, float), density.polygon_order)
     w = w * density(pts)
     if not cost:
         return float(w.sum()), w @ pts, math.nan

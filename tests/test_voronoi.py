@@ -106,6 +106,17 @@ def test_integrals_at_once_are_the_integrals_one_at_a_time(density, P):
         assert np.allclose(first[i], f, atol=1e-13)
 
 
+@pytest.mark.parametrize("density", [Uniform(), PAPER], ids=["uniform", "gaussians"])
+@settings(max_examples=30, deadline=None)
+@given(P=layouts)
+def test_a_robots_cell_in_floats_integrates_to_the_bit_as_its_array(density, P):
+    # a robot's step: the vertices as a list, the moments in floats (cell_mass_first)
+    for i in range(len(P)):
+        others = np.delete(P, i, axis=0)
+        mass, first, _ = V.cell_integrals(V.voronoi_cell(P[i], others, i), P[i], density, cost=False)
+        assert V.cell_mass_first(V.cell_vertices(P[i], others, i), density) == (mass, *first.tolist())
+
+
 @settings(max_examples=12, deadline=None)
 @given(P=layouts)
 def test_each_robots_step_is_its_full_knowledge_control(P):
