@@ -92,7 +92,8 @@ def tune_allocator() -> None:
 # ---- one robot's control, and everyone's ----------------------------------------------------
 
 
-def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray | tuple[float, float]) -> Control:
+def _finish(law: Law, p: np.ndarray, mass: float, first: np.ndarray | tuple[float, float]
+            ) -> Control:
     # in plain floats with numpy's arithmetic (a robot's every tick), the residual as
     # np.linalg.norm takes it: the square root of the dot product
     (px, py), (fx, fy) = p.tolist(), first.tolist() if type(first) is np.ndarray else first
