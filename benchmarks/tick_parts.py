@@ -11,7 +11,9 @@ Then, as CPU time of this thread (``time.thread_time``):
   ``RobotLogic.take_few_decided``; any other goes through ``wire.parse_deliveries`` and
   ``RobotLogic.take_decided``, which docs/benchmarks.md's older figures time);
 * law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals), each from the
-  same position;
+  same position; and three of its pieces alone: the view of what the robot knows
+  (``RobotLogic._view``), the cell (``voronoi.cell_vertices``) and the control from the cell's
+  moments (``control._finish``);
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
 * relay, a slot: the relay of that swarm (``netmodel.relay.Relay``, its zenoh publishers
   stubbed) takes in the poses of one phase slot's 25 robots and puts each of those robots its
@@ -131,7 +133,18 @@ def parts(k: int) -> dict:
         logic.pos = start  # the tick moves the robot: each call from the same position
         logic.tick(now, 0.1)
 
-    return {"receive": receive, "law": law, "encode": encode, "relay, a slot": relay_slot()}
+    # three pieces of the law's tick, each alone: what the robot knows (laws.View), its cell,
+    # and the control from the cell's moments
+    from swarm_emulator.agent import control, voronoi
+    known = logic._known()
+    view = logic._view(now, 0.1, known)
+    mass, fx, fy = voronoi.cell_mass_first(voronoi.cell_vertices(view.position, view.neighbour_positions),
+                                           logic.grid.density)
+    law_of = control.law_from_config(logic.cfg.control)
+    return {"receive": receive, "law": law, "law: its view": lambda: logic._view(now, 0.1, known),
+            "law: the cell": lambda: voronoi.cell_vertices(view.position, view.neighbour_positions),
+            "law: the control from the cell": lambda: control._finish(law_of, view.position, mass, (fx, fy)),
+            "encode": encode, "relay, a slot": relay_slot()}
 
 
 def relay_slot():
