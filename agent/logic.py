@@ -57,6 +57,9 @@ class RobotLogic:
         self._knn = cfg.network.k if cfg.network.topology == "knn" else None  # see _known
         self.grid = grid or Grid(cfg.environment.resolution, density_from_config(cfg.environment))
         self.receiver = Receiver(robot_id, n, cfg.swarm.seed, cfg.network)
+        # delays are measured from the start on (obey): before it the robots stand still while
+        # the others start, and what the network did then cannot touch the run
+        self.receiver.measured = False
         self.pos = control.initial_positions(n, cfg.swarm.seed, cfg.swarm.initial, cfg.swarm.radius,
                                              dynamics.look_ahead(cfg))[robot_id].copy()
         # a unicycle's heading (agent.dynamics), NaN for a point; a law that commands
@@ -129,6 +132,7 @@ class RobotLogic:
             return cmd
         if cmd == "start" and self.t0 is None:
             self.t0 = float(command.get("t0", command["t"]))  # the supervisor's, if it says
+            self.receiver.measured = True
         if (cmd == "start" and self.mode == "idle") or \
                 (cmd == "resume" and self.mode in ("frozen", "silent")):
             self.mode = "run"  # a resume undoes a failure; only the start starts a robot

@@ -122,8 +122,9 @@ class Receiver:
         # No loss, one fixed delay and a topology that needs no ranking: every admitted message
         # is released at sent_at + latency, so a driver may hold them itself (handed_over).
         self.deterministic = self._lossless and self.fixed_delay is not None and not self._knn
-        # A relay that runs this model for a robot (netmodel.relay) clears this: the robot
-        # measures its delays itself, to the availability the relay tells it.
+        # Whether delays are measured. A relay that runs this model for a robot
+        # (netmodel.relay) clears it: the robot measures its delays itself, to the availability
+        # the relay tells it; a robot clears it until its start (agent.logic).
         self.measured = True
         self._links: dict[int, _Link] = {}
         self._heap: list[tuple[float, int, Delivered]] = []
@@ -278,7 +279,9 @@ class Receiver:
         tick the message was put for. A message that arrived by then is on time, so each pose
         counts from its availability; one that came after it reached the control loop only at
         the next tick, so its poses count to their arrival at least."""
-        if type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
+        if not self.measured:
+            pass
+        elif type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
             if arrived > tick:
                 available = [a if a > arrived else arrived for a in available]
             self._count_few_delays([a - x for a, x in zip(available, sent_at)])

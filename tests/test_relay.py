@@ -274,8 +274,9 @@ def _robot_of(n: int):
     from swarm_emulator.agent.logic import RobotLogic
     from swarm_emulator.agent.robot import Robot
 
-    return Robot(RobotLogic(C.load(None, [f"swarm.n_robots={n}"]), 0, 0.0), session.Keys("t"), None,
-                 threading.Event(), relay=True)
+    logic = RobotLogic(C.load(None, [f"swarm.n_robots={n}"]), 0, 0.0)
+    logic.obey({"cmd": "start", "t": 0.0}, 0.0)  # its delays are measured from the start on
+    return Robot(logic, session.Keys("t"), None, threading.Event(), relay=True)
 
 
 _entry = st.tuples(st.integers(-1, 6), st.integers(-1, 4),
@@ -312,6 +313,32 @@ def test_a_relayed_robot_takes_its_usual_message_in_scalars_as_it_takes_any(firs
     for name in ("_nb_seq", "_nb_heard", "_nb_sent", "_nb_pos", "_nb_heading"):
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
     assert a.counters() == b.counters() and len(robots[0].batches) == len(robots[1].batches)
+
+
+def test_a_robot_measures_its_delays_from_the_start_on():
+    # before the start the robots stand still while the others start: what the network did
+    # then cannot touch the run, and the fidelity verdict does not count it
+    from swarm_emulator.agent.logic import RobotLogic
+
+    now = time.time()
+    logic = RobotLogic(C.load(None, ["swarm.n_robots=11"]), 0, now)
+
+    def take(seq: int, numpy_way: bool) -> None:
+        payload = wire.encode_deliveries(now, np.arange(1, 4), np.full(3, seq), np.full(3, now - 0.01),
+                                         np.full((3, 2), 0.5), np.full(3, now), (3, 0, 0, 0, 0, 0))
+        if numpy_way:
+            logic.take_decided(wire.parse_deliveries(payload, 11)[0], now, now)
+        else:
+            assert logic.take_few_decided(wire.parse_few_deliveries(payload, 11), now, now)
+
+    take(0, False)
+    take(1, True)
+    assert logic.used() == [1, 2, 3] and logic.counters()["delivered"] == 6 and logic.counters()["delay_n"] == 0
+    logic.obey({"cmd": "start", "t": now}, now)
+    take(2, False)
+    take(3, True)
+    c = logic.counters()
+    assert c["delivered"] == 12 and c["delay_n"] == 6 and c["delay_min"] == c["delay_max"] == pytest.approx(0.01)
 
 
 def test_a_relayed_robot_s_usual_message_is_taken_in_scalars():

@@ -23,7 +23,7 @@ of the previous tick, and a command sent at that instant is obeyed at that tick.
 are detected at once (a process's liveliness token goes within milliseconds), freeze and silent
 from the robot's report at that tick. Before t = 0 the robots publish while idle, for as long as
 the network needs to fill their neighbour tables (as robot processes do while the supervisor
-waits for all of them).
+waits for all of them); their delays are measured from the start on, as a robot process's.
 
 Delivery is vectorised (``bulk``, the default): the topology is decided for every pair of robots
 at once (``netmodel.topology.admit_matrix``), out-of-range poses are counted without a call per
