@@ -29,6 +29,10 @@ REFERENCE_TRIANGLE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 # still resolves would leave slivers that belong to no one: two robots 1e-13 apart, each near
 # a third robot, split along one line but bound their cells by two different bisectors.
 COINCIDENT = 1e-300
+# A polygon of fewer vertices than this has its moments summed in Python floats: numpy sums
+# fewer than 8 numbers one after another from 0 (in eight interleaved sums from 8 on), so the
+# two agree to the bit
+SMALL = 8
 
 
 # Ties: robots closer than COINCIDENT (squared distance) have no usable bisector. They split the
@@ -67,7 +71,7 @@ def voronoi_cell(p: np.ndarray, others: np.ndarray, before: int = 0) -> np.ndarr
 
 def cell_vertices(p: np.ndarray, others: np.ndarray, before: int = 0) -> list[tuple[float, float]]:
     """The vertices of the Voronoi cell of ``p`` among ``others``, clipped to Q, as a list of
-    (x, y), which a robot's tick integrates as they are (:func:`cell_integrals`): an array
+    (x, y), which a robot's tick integrates as they are (:func:`cell_mass_first`): an array
     made of them and unmade again were numpy calls, and each costs several microseconds on a
     tick that finds its caches cold (docs/benchmarks.md).
 
@@ -81,10 +85,8 @@ def cell_vertices(p: np.ndarray, others: np.ndarray, before: int = 0) -> list[tu
     (see the rule above: with ``before`` = 0, ``p`` takes the part below the line)."""
     px, py = float(p[0]), float(p[1])
     # in plain floats, as numpy computes them: x - px, then ax * ax + ay * ay
-    xy = others if type(others) is np.ndarray and others.dtype == np.float64 and others.ndim == 2 \
-        else np.asarray(others, float).reshape(-1, 2)
-    a = [(x - px, y - py) for x, y in xy.tolist()]
-    near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in enumerate(a))
+    near = sorted((ax * ax + ay * ay, j, ax, ay) for j, (ax, ay) in
+                  enumerate((x - px, y - py) for x, y in np.asarray(others, float).reshape(-1, 2).tolist()))
     poly = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
     reach2 = max((x - px) ** 2 + (y - py) ** 2 for x, y in poly)
     for dj, j, ax, ay in near:  # nearest first; ties by index, as a stable argsort
@@ -293,7 +295,7 @@ def polygon_moments(poly: np.ndarray | list) -> tuple[float, np.ndarray, np.ndar
     a list of (x, y) as :func:`cell_vertices` gives them), in closed form."""
     if len(poly) < 3:
         return 0.0, np.zeros(2), np.zeros(2)
-    if len(poly) < 8:  # a cell's handful of vertices: in floats, as numpy sums fewer than 8
+    if len(poly) < SMALL:  # a cell's handful of vertices: in floats (_small_moments)
         return _small_moments(poly if type(poly) is list else poly.tolist())
     poly = np.asarray(poly, float)
     x, y = poly[:, 0], poly[:, 1]
@@ -306,11 +308,18 @@ def polygon_moments(poly: np.ndarray | list) -> tuple[float, np.ndarray, np.ndar
     return float(area), first, second
 
 
-def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarray]:
-    """:func:`polygon_moments` of fewer than 8 vertices in plain floats: numpy adds fewer than 8
-    numbers one after another from 0, so these are its results to the bit (tested), without
-    numpy's per-call cost, which was much of a robot's Voronoi tick ("law" of
+def _small_moments(poly: list[list[float]] | list[tuple[float, float]]) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`polygon_moments` of fewer than ``SMALL`` vertices in plain floats: numpy adds
+    fewer than 8 numbers one after another from 0, so these are its results to the bit
+    (tested), without numpy's per-call cost, which was much of a robot's Voronoi tick ("law" of
     benchmarks/tick_parts.py: docs/benchmarks.md)."""
+    a, fx, fy, sx, sy = _small_sums(poly)
+    return a, np.array([fx, fy]), np.array([sx, sy])
+
+
+def _small_sums(poly: list[list[float]] | list[tuple[float, float]]
+                ) -> tuple[float, float, float, float, float]:
+    """A small polygon's area, first moment (x, y) and second moments (x^2, y^2), in floats."""
     a = fx = fy = sx = sy = 0.0
     for (x, y), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
         c = x * y1 - x1 * y
@@ -319,23 +328,17 @@ def _small_moments(poly: list[list[float]]) -> tuple[float, np.ndarray, np.ndarr
         fy += (y + y1) * c
         sx += (x * x + x * x1 + x1 * x1) * c
         sy += (y * y + y * y1 + y1 * y1) * c
-    return a / 2, np.array([fx / 6, fy / 6]), np.array([sx / 12, sy / 12])
+    return a / 2, fx / 6, fy / 6, sx / 12, sy / 12
 
 
 def cell_mass_first(poly: np.ndarray | list, density: Density) -> tuple[float, float, float]:
     """A cell's mass and first moment (x, y) in floats, as :func:`cell_integrals` gives them:
-    a robot's step. The usual cell (uniform phi, 3 to 7 vertices) is summed in floats to the
-    end, its second moment not at all."""
-    if not (density.uniform and 3 <= len(poly) < 8):
-        mass, (fx, fy), _ = cell_integrals(poly, None, density, cost=False)
-        return mass, fx, fy
-    a = fx = fy = 0.0
-    for (x, y), (x1, y1) in zip(poly, poly[1:] + poly[:1]):  # as _small_moments
-        c = x * y1 - x1 * y
-        a += c
-        fx += (x + x1) * c
-        fy += (y + y1) * c
-    return a / 2, fx / 6, fy / 6
+    a robot's step, where the usual cell (uniform phi, 3 to ``SMALL`` - 1 vertices) is summed
+    in floats to the end, with no array made."""
+    if density.uniform and 3 <= len(poly) < SMALL:
+        return _small_sums(poly if type(poly) is list else poly.tolist())[:3]
+    mass, (fx, fy), _ = cell_integrals(poly, None, density, cost=False)
+    return mass, fx, fy
 
 
 def cell_integrals(poly: np.ndarray, p: np.ndarray, density: Density, cost: bool = True
