@@ -308,7 +308,8 @@ def polygon_moments(poly: np.ndarray | list) -> tuple[float, np.ndarray, np.ndar
     return float(area), first, second
 
 
-def _small_moments(poly: list[list[float]] | list[tuple[float, float]]) -> tuple[float, np.ndarray, np.ndarray]:
+def _small_moments(poly: list[list[float]] | list[tuple[float, float]]
+                   ) -> tuple[float, np.ndarray, np.ndarray]:
     """:func:`polygon_moments` of fewer than ``SMALL`` vertices in plain floats: numpy adds
     fewer than 8 numbers one after another from 0, so these are its results to the bit
     (tested), without numpy's per-call cost, which was much of a robot's Voronoi tick ("law" of

@@ -279,15 +279,14 @@ class Receiver:
         tick the message was put for. A message that arrived by then is on time, so each pose
         counts from its availability; one that came after it reached the control loop only at
         the next tick, so its poses count to their arrival at least."""
-        if not self.measured:
-            pass
-        elif type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
-            if arrived > tick:
-                available = [a if a > arrived else arrived for a in available]
-            self._count_few_delays([a - x for a, x in zip(available, sent_at)])
-        else:
-            seen = available if arrived <= tick else np.maximum(available, arrived)
-            self._count_delays(seen - sent_at)
+        if self.measured:
+            if type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
+                if arrived > tick:
+                    available = [a if a > arrived else arrived for a in available]
+                self._count_few_delays([a - x for a, x in zip(available, sent_at)])
+            else:
+                seen = available if arrived <= tick else np.maximum(available, arrived)
+                self._count_delays(seen - sent_at)
         self._delivered += len(sent_at)
         (self._received, self._dropped_loss, self._dropped_range, self._reordered,
          self._decided_queued, self._decided_delivered) = counts
@@ -442,6 +441,12 @@ class Receiver:
         }
 
 
+def _has_extremes(c: Mapping[str, int | float]) -> bool:
+    """Whether counters ``c`` hold measured delays and their extremes (a robot's always do; what
+    another sends may not)."""
+    return c.get("delay_n", 0) > 0 and "delay_min" in c and "delay_max" in c
+
+
 def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int | float]:
     """Combine several receivers' counters: sums, except min/max over non-empty parts."""
     out: dict[str, int | float] = {}
@@ -450,7 +455,7 @@ def merge_counters(parts: Iterable[Mapping[str, int | float]]) -> dict[str, int 
         for k, v in c.items():
             if k not in ("delay_min", "delay_max"):
                 out[k] = out.get(k, 0) + v
-        if c.get("delay_n", 0) > 0 and "delay_min" in c and "delay_max" in c:  # else not a robot's
+        if _has_extremes(c):
             lows.append(c["delay_min"])
             highs.append(c["delay_max"])
     out["delay_min"] = min(lows, default=0.0)
@@ -520,8 +525,7 @@ class Merged:
                     if k in c:
                         total = total + c[k]
                 out[k] = total
-        busy = [c for c in self.parts.values()
-                if c.get("delay_n", 0) > 0 and "delay_min" in c and "delay_max" in c]
+        busy = [c for c in self.parts.values() if _has_extremes(c)]
         out["delay_min"] = min((c["delay_min"] for c in busy), default=0.0)
         out["delay_max"] = max((c["delay_max"] for c in busy), default=0.0)
         return out
