@@ -640,11 +640,10 @@ def parse_few_deliveries(payload: Any, n_robots: int) -> FewDeliveries | None:
                                        pairs.unpack(raw[3]), floats.unpack(raw[4]))
     except struct.error:  # a column of the wrong length
         return None
-    if n and not (all(map(math.isfinite, t)) and all(map(math.isfinite, xy)) and all(map(math.isfinite, available))
-            and min(seqs) >= 0 and min(ids) >= 0 and max(ids) < n_robots
-            and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN):
+    if n and not (all(map(math.isfinite, xy)) and min(seqs) >= 0 and min(ids) >= 0 and max(ids) < n_robots
+                  and min(xy) >= -Q_MARGIN and max(xy) <= 1.0 + Q_MARGIN):
         return None
-    for x, a in zip(t, available):
+    for x, a in zip(t, available):  # (false for a sending or availability that is not finite)
         if not abs(a - x) <= MAX_CLOCK_GAP_S:  # as parse_deliveries drops such an entry
             return None
     return FewDeliveries(tick, counts, ids, seqs, t, xy, available)
