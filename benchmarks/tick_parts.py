@@ -8,8 +8,8 @@ Then, as CPU time of this thread (``time.thread_time``):
 
 * receive: parse one of the relay's messages of that many poses and take it in, as
   ``Robot._receive_relayed`` does once a tick with the usual one (``wire.parse_few_deliveries``,
-  ``RobotLogic.take_few_decided``; any other goes through ``wire.parse_deliveries`` and
-  ``RobotLogic.take_decided``, which docs/benchmarks.md's older figures time);
+  ``RobotLogic.take_few_decided``); and the numpy way, as any other goes
+  (``wire.parse_deliveries``, ``RobotLogic.take_decided``);
 * law: one control tick (``RobotLogic.tick``: the Voronoi cell and its integrals), each from the
   same position; and three of its pieces alone: the view of what the robot knows
   (``RobotLogic._view``), the cell (``voronoi.cell_vertices``) and the control from the cell's
@@ -121,6 +121,11 @@ def parts(k: int) -> dict:
         if not logic.take_few_decided(few, now, now):
             raise AssertionError("the usual message was not taken in scalars")
 
+    def receive_numpy():  # any message but the usual one (Robot._receive_relayed)
+        got, _ = wire.parse_deliveries(payload, 100)
+        logic._nb_seq[:] = -1
+        logic.take_decided(got, now, now)
+
     def encode():
         pose = logic.pose(now)
         wire.encode_pose(pose.id, pose.seq, pose.t, pose.p, pose.message, pose.heading)
@@ -141,7 +146,7 @@ def parts(k: int) -> dict:
     mass, fx, fy = voronoi.cell_mass_first(voronoi.cell_vertices(view.position, view.neighbour_positions),
                                            logic.grid.density)
     law_of = control.law_from_config(logic.cfg.control)
-    return {"receive": receive, "law": law, "law: its view": lambda: logic._view(now, 0.1, known),
+    return {"receive": receive, "receive, the numpy way": receive_numpy, "law": law, "law: its view": lambda: logic._view(now, 0.1, known),
             "law: the cell": lambda: voronoi.cell_vertices(view.position, view.neighbour_positions),
             "law: the control from the cell": lambda: control._finish(law_of, view.position, mass, (fx, fy)),
             "encode": encode, "relay, a slot": relay_slot()}

@@ -91,7 +91,8 @@ FEW = 16
 # Up to this many poses, a relay's message to a robot is parsed and taken in Python scalars
 # (parse_few_deliveries): against parse_deliveries' numpy columns, parsing and taking 10 took
 # 25 against 58 us, 25 (a robot's neighbours at 200 robots, range 0.2) 43 against 103 and 60
-# 90 against 116 (the same sitting)
+# 90 against 116 (the same sitting; benchmarks/tick_parts.py --neighbours N, "receive" against
+# "receive, the numpy way", hot)
 FEW_DELIVERED = 64
 DELIVERIES_MAX_BYTES = 64 + MAX_BATCH * 52 + 64  # header, 4 + 8 + 8 + 16 + 8 + 8 bytes an entry, slack
 MODES = ("run", "frozen", "silent", "stopped", "idle")
