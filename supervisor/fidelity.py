@@ -13,8 +13,8 @@ The figures:
   mean (``netmodel.delay``), mean and p99. An idle machine's 10-robot run measures 3-6 ms: the
   polling granularity of ``network.poll_ms`` and the phase slots. Robots measure delays from
   their start on: before it they stand still while the last of them start, and what the
-  network did then cannot touch the run (at 200 robots on two cores a few percent of all
-  poses, with a p99 near 190 ms, came in that time);
+  network did then cannot touch the run (docs/benchmarks.md, "Scale", says how much of a
+  200-robot run came in that time);
 * late ticks: control ticks that started after their deadline, as a fraction of all ticks;
 * missed ticks: ticks skipped by a schedule that fell behind (a late robot skips to its grid);
 * heartbeat slip: the longest gap between the supervisor's heartbeats beyond their period
