@@ -1,6 +1,6 @@
 """The parts of a relayed robot's tick, each timed alone in this process, hot and cold.
 
-    python benchmarks/tick_parts.py [--neighbours 10] [--calls 300] [--instructions]
+    python benchmarks/tick_parts.py [--neighbours 10] [--calls 300] [--instructions | --bytecodes]
 
 A robot of a 100-robot swarm (Voronoi, uniform density, range 0.2, relayed) is built as its
 process builds it (``agent.logic.RobotLogic``), started, and given ``--neighbours`` neighbours.
@@ -32,18 +32,28 @@ over 2000, with ``PYTHONHASHSEED=0``. It does not follow the machine's speed or 
 on one machine differed by up to 5 % (encode: 20 %), against 2-3x for times, so a change of the
 code shows on any machine. About a minute.
 
+``--bytecodes`` counts the Python bytecodes one call of each part executes (``sys.settrace``'s
+opcode events; exact and the same on every machine) and names the three functions that execute
+most of them. Python's own work is most of a robot's CPU in a run (docs/benchmarks.md profiles
+a 200-robot run's robots with perf), so these counts say which part a change of the code makes
+cheaper; a numpy call is one bytecode
+here however much it costs, so the way with fewer bytecodes is not always the faster (receive,
+the numpy way).
+
 Figures of docs/benchmarks.md's note under the Scale table.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import re
 import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -198,12 +208,33 @@ def instructions(part: str, k: int, calls: int) -> int:
     return int(re.search(r"I\s+refs:\s+([\d,]+)", err).group(1).replace(",", ""))
 
 
+def bytecodes(f) -> collections.Counter:
+    """The bytecodes one call of ``f`` executes (``sys.settrace``'s opcode events), by function."""
+    counts: collections.Counter = collections.Counter()
+
+    def trace(frame, event, arg):
+        frame.f_trace_opcodes = True
+        if event == "opcode":
+            code = frame.f_code
+            counts[f"{code.co_name} ({Path(code.co_filename).name}:{code.co_firstlineno})"] += 1
+        return trace
+
+    sys.settrace(trace)
+    try:
+        f()
+    finally:
+        sys.settrace(None)
+    return counts
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--neighbours", type=int, default=10, help="poses in the relay's message")
     parser.add_argument("--calls", type=int, default=300, help="timed calls of each part")
     parser.add_argument("--instructions", action="store_true",
                         help="count each part's instructions per call under valgrind instead of timing it")
+    parser.add_argument("--bytecodes", action="store_true",
+                        help="count the Python bytecodes of a call of each part (and where they are) instead")
     parser.add_argument("--part", help=argparse.SUPPRESS)  # under valgrind: run one part --calls times
     args = parser.parse_args()
     if args.part:
@@ -216,6 +247,15 @@ def main() -> None:
         for name in ("receive", "law", "encode", "relay, a slot"):
             per_call = (instructions(name, args.neighbours, 3000) - instructions(name, args.neighbours, 1000)) / 2000
             print(f"| {name} | {per_call:,.0f} |", flush=True)
+        return
+    if args.bytecodes:
+        print("| part | bytecodes a call | most of them in |\n|---|---|---|")
+        for name, f in parts(args.neighbours).items():
+            for _ in range(10):  # past first calls' one-off work
+                f()
+            got = bytecodes(f)
+            where = ", ".join(f"{fn} {c:,}" for fn, c in got.most_common(3))
+            print(f"| {name} | {sum(got.values()):,} | {where} |", flush=True)
         return
     evict = np.ones(4_000_000)  # 32 MB
     with timing.report(reference=True):
