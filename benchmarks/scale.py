@@ -15,6 +15,8 @@ long over. Per cell it prints
 * the measured pose delay (mean, p50, p99) on the ideal link: transport, router, polling, load,
 * CPU of a robot process (mean, in % of one core), its RSS, the supervisor's and the router's CPU,
 * the start-up time (``swarm run`` to t0) and whether the run completed with every robot alive;
+* how busy the host's cores were (``/proc/stat``, every process) from launch to t0 and in the
+  run's second half;
 * the run's own verdict on itself (``supervisor.fidelity``): the intrinsic delay (measured
   beyond the configured, here none) and ``ok`` or ``degraded``.
 
@@ -79,6 +81,7 @@ class ProcSampler(threading.Thread):
         super().__init__(daemon=True)
         self.run_dir, self.done = run_dir, threading.Event()
         self.samples: list[tuple[float, dict[str, tuple[float, float, float]]]] = []  # cpu, rss, main
+        self.host: list[tuple[float, tuple[int, int]]] = [(time.monotonic(), timing.host_jiffies())]
 
     def _processes(self) -> dict[str, int]:
         try:
@@ -94,6 +97,16 @@ class ProcSampler(threading.Thread):
                 if cpu is not None and rss is not None and main is not None:
                     row[name] = (cpu, rss, main)
             self.samples.append((now, row))
+            self.host.append((now, timing.host_jiffies()))
+
+    def host_busy(self, since: float, until: float = math.inf) -> float:
+        """The busy share of the host's cores between the samples nearest ``since`` and
+        ``until`` (every process, not only the run's)."""
+        inside = [j for t, j in self.host if since <= t <= until]
+        if len(inside) < 2:
+            return math.nan
+        (b0, t0), (b1, t1) = inside[0], inside[-1]
+        return (b1 - b0) / (t1 - t0) if t1 > t0 else math.nan
 
     def cpu_share(self, name_prefix: str, since: float, main_thread: bool = False) -> list[float]:
         """Each matching process's CPU (fraction of a core; of its main thread alone with
@@ -172,6 +185,7 @@ def emulator_cell(out: Path, n: int, rng: float | None, duration: float, transpo
         "router_cpu": sum(sampler.cpu_share("router", steady)) or math.nan,
         "relay_cpu": sum(sampler.cpu_share("relay", steady)) or math.nan,
         "startup_s": summary.get("startup_s"),
+        "host_busy_startup": sampler.host_busy(-math.inf, t0), "host_busy": sampler.host_busy(steady),
         "failed": summary.get("failed") or ("" if rc == 0 else _last_line(out / f"{run_dir.name}.log")),
     }
     return row
@@ -289,8 +303,9 @@ def _div(a, b):
 
 HEAD = ("| transport | robots | topology | completed | late ticks | delay mean / p50 / p99 ms | floor mean / p99 ms "
         "| delay / floor | received per robot /s | robot CPU % (RSS MB) | bare client CPU % | robot / bare client CPU "
-        "| supervisor CPU % | router (relay) CPU % | start-up s | intrinsic delay mean / p99 ms | fidelity |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        "| supervisor CPU % | router (relay) CPU % | start-up s | host busy % start-up / steady "
+        "| intrinsic delay mean / p99 ms | fidelity |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def measure(out: Path, cells: list[tuple], extra: list[tuple], duration: float, floor_duration: float,
@@ -309,7 +324,7 @@ def measure(out: Path, cells: list[tuple], extra: list[tuple], duration: float, 
         if (rng, transport) in collapsed and n > collapsed[rng, transport] and (n, rng, transport) not in extra:
             if show:
                 print(f"| {transport} | {n} | {'full' if rng is None else f'range {rng:g}'} | not run: "
-                      f"{collapsed[rng, transport]} robots already failed |" + " - |" * 13, flush=True)
+                      f"{collapsed[rng, transport]} robots already failed |" + " - |" * 14, flush=True)
             continue
         r = emulator_cell(out, n, rng, duration, transport)
         rows.append(r)
@@ -328,7 +343,8 @@ def measure(out: Path, cells: list[tuple], extra: list[tuple], duration: float, 
                   f"({_f(r['robot_rss_mb'], '.0f')}) | {_f(fl and 100 * fl['cpu'], '.1f')} | {_f(r['cpu_ratio'], '.2f')} "
                   f"| {_f(100 * r['supervisor_cpu'], '.0f')} | "
                   f"{_f(100 * r['router_cpu'], '.0f')}{' (' + _f(100 * r['relay_cpu'], '.0f') + ')' if 'relay' in r['transport'] else ''} "
-                  f"| {_f(r['startup_s'], '.1f')} | {_f(r['intrinsic_mean_ms'], '.1f')} / {_f(r['intrinsic_p99_ms'], '.1f')} "
+                  f"| {_f(r['startup_s'], '.1f')} | {_f(100 * r['host_busy_startup'], '.0f')} / {_f(100 * r['host_busy'], '.0f')} "
+                  f"| {_f(r['intrinsic_mean_ms'], '.1f')} / {_f(r['intrinsic_p99_ms'], '.1f')} "
                   f"| {r['fidelity']} |", flush=True)
     if show:
         for n, fl in floors.items():
@@ -379,7 +395,7 @@ def row(n: int, rng: float | None = None, base: int | None = None, duration: flo
         f"; bare clients {100 * fl['cpu']:.1f} %, floor delay {fl['mean_ms']:.1f} ms" if fl else "")
     return {"figure": figure, "ratio": "; ".join(ratio),
             "values": {k: r[k] for k in ("robot_cpu", "delay_mean_ms", "delay_p99_ms", "late", "startup_s",
-                                         "cpu_ratio", "delay_ratio") if isinstance(r.get(k), (int, float))}
+                                         "cpu_ratio", "delay_ratio", "host_busy") if isinstance(r.get(k), (int, float))}
             | {"estimate_cores": est}}
 
 
@@ -398,6 +414,7 @@ def row_per_host(sizes=(10, 100, 200), rng: float = 0.2, bare: int = 100, durati
         f"{r['n']}: robot {_f(100 * r['robot_cpu'], '.2f')} % (its main thread {_f(100 * r['robot_main_cpu'], '.2f')} %; "
         f"relay {_f(100 * r['relay_cpu'], '.0f')} %, "
         f"supervisor {_f(100 * r['supervisor_cpu'], '.0f')} %, router {_f(100 * r['router_cpu'], '.0f')} %), "
+        f"host busy {_f(100 * r['host_busy'], '.0f')} % (start-up {_f(100 * r['host_busy_startup'], '.0f')} %), "
         f"intrinsic delay {_f(r['intrinsic_mean_ms'], '.1f')} ms, {r['fidelity']}"
         + ("" if r["completed"] else f" (did not complete: {r['failed']})") for r in rows)
     figure += f"; {bare} bare clients {_f(100 * floor['cpu'], '.2f')} % each"

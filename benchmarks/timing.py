@@ -66,6 +66,13 @@ def cpu_s(pid: int, main_thread: bool = False) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+def host_jiffies() -> tuple[int, int]:
+    """(busy, total) clock ticks of every core so far (``/proc/stat``'s cpu line; idle and
+    iowait are not busy)."""
+    ticks = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return sum(ticks) - ticks[3] - ticks[4], sum(ticks)
+
+
 def rss_mb(pid: int) -> float | None:
     """Resident memory of ``pid`` in MiB (``VmRSS``), None once it is gone (or a zombie)."""
     try:
