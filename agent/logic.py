@@ -178,7 +178,7 @@ class RobotLogic:
             b, available = wire.PoseBatch(b.ids[keep], b.seqs[keep], b.t[keep], b.p[keep]), available[keep]
             messages = None if messages is None else messages[keep]
             headings = None if headings is None else headings[keep]
-        self.receiver.take_decided(b.t, available, arrived, msg.tick, msg.counts)
+        self.receiver.take_decided(b.t, available, arrived, msg.tick, msg.counts, now)
         if not len(b.ids):
             return
         if len(set(b.ids.tolist())) == len(b.ids):  # the usual case: each sender once
@@ -205,7 +205,7 @@ class RobotLogic:
         ids, seqs, sent, table = msg.ids, msg.seqs, msg.t, self._nb_seq
         if self._nb_centre is not None or not all(abs(now - t) <= MAX_CLOCK_GAP_S for t in sent):
             return False
-        self.receiver.take_decided(sent, msg.available, arrived, msg.tick, msg.counts)
+        self.receiver.take_decided(sent, msg.available, arrived, msg.tick, msg.counts, now)
         picks = range(len(ids))
         if len(set(ids)) != len(ids):  # a relay that fell behind: a sender's newest (the later of equals)
             newest: dict[int, int] = {}

@@ -11,7 +11,8 @@ relays put to the robots (``swarm/<run>/relayed/*``, as a client of the run's ro
 prints, from the messages themselves (``wire.Deliveries``):
 
 * messages, and the share that arrived after the tick they were put for (``tick``): a robot
-  counts each pose of such a message to its arrival (``Receiver.take_decided``);
+  counts each pose of such a message from its availability plus the time from that tick until
+  it took the message in (``Receiver.take_decided``);
 * the median and 5th percentile of tick minus arrival (how much margin the messages had);
 * the poses held over (availability clamped to just after the previous tick: they reached
   the relay after the last message for the tick they could have made) and the availability

@@ -11,7 +11,11 @@ The figures:
 
 * intrinsic delay: the measured delay of the poses taken in minus the configured delay model's
   mean (``netmodel.delay``), mean and p99. An idle machine's 10-robot run measures 3-6 ms: the
-  polling granularity of ``network.poll_ms`` and the phase slots. Robots measure delays from
+  polling granularity of ``network.poll_ms`` and the phase slots. A relayed pose counts from
+  its availability at the relay, plus, when its message reached the robot after the tick it
+  was put for, the time from that tick until the robot took it in: a pose reaches the control
+  loop only at a tick, so that is how much later than its network delivered it the robot
+  used it (``netmodel.link.Receiver.take_decided``). Robots measure delays from
   their start on: before it they stand still while the last of them start, and what the
   network did then cannot touch the run (docs/benchmarks.md, "Scale", says how much of a
   200-robot run came in that time);

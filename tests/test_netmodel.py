@@ -479,9 +479,11 @@ def test_a_relayed_batch_is_decided_as_its_poses_one_by_one(name, seed, arrive):
     assert got_one and balanced(one.counters())
 
 
-def test_a_robot_measures_what_its_relay_decided_from_availability_or_from_a_late_arrival():
+def test_a_robot_measures_what_its_relay_decided_from_availability_and_a_late_message_s_lateness():
     # a message on time for its tick (at 10.1) counts each pose from its availability; one
-    # that came after its tick reached the control loop at the next, so counts to its arrival
+    # that came after its tick reached the control loop when it was taken in, so its poses
+    # count from their availability plus the time from the tick to then (not to its arrival:
+    # a pose the relay held for the tick waited for the robot's sampling)
     rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
     # received, lost, out of range, reordered, queued and delivered at the relay
     rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, (5, 1, 1, 0, 1, 2))
@@ -491,9 +493,11 @@ def test_a_robot_measures_what_its_relay_decided_from_availability_or_from_a_lat
     assert c["undelivered"] == 0 and balanced(c)
     rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (7, 1, 1, 0, 1, 4))
     c = rx.counters()
-    assert c["delay_max"] == pytest.approx(0.11)
+    assert c["delay_max"] == pytest.approx(0.05 + 0.03)  # taken as it came, 30 ms after its tick
     # the relay delivered four, the robot took three in: one was lost on the way
     assert c["undelivered"] == 1 and c["received"] == c["delivered"] + c["undelivered"] + 1 + 1 + 1
+    rx.take_decided(np.array([10.03]), np.array([10.06]), 10.14, 10.1, (8, 1, 1, 0, 1, 5), taken=10.2)
+    assert rx.counters()["delay_max"] == pytest.approx(0.03 + 0.1)  # the robot ticked without it
     assert "undelivered" not in Receiver(0, 3, seed=0, net=net()).counters()  # a robot of its own
 
 
