@@ -64,8 +64,8 @@ PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadl
 # wait, 55-115 ms (median 82) with half a slot's (counted to the late messages' arrival, as up to
 # commit ed8ba07); at 200 robots (the same command with --sizes 200, this constant edited to 2.0,
 # two runs of each alternating) two slots' wait made most messages late (after their tick, as
-# `benchmarks/probe_relay.py` counts them): 70-76 % against 12-18 %
-# (a robot's later tick delays its pose, and the relay's next messages with it)
+# `benchmarks/probe_relay.py` counts them): 70-76 % against 12-18 % (a robot's later tick delays
+# its pose, and the relay's next messages with it)
 DELIVERY_WAIT_SLOTS = 1.0
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # Of those, all of them ride in the first, the last and every COUNTERS_FULL_EVERY-th; the others

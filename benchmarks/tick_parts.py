@@ -36,9 +36,8 @@ code shows on any machine. About a minute.
 opcode events; exact and the same on every machine) and names the three functions that execute
 most of them. Python's own work is most of a robot's CPU in a run (docs/benchmarks.md profiles
 a 200-robot run's robots with perf), so these counts say which part a change of the code makes
-cheaper; a numpy call is one bytecode
-here however much it costs, so the way with fewer bytecodes is not always the faster (receive,
-the numpy way).
+cheaper; a numpy call is one bytecode here however much it costs, so the way with fewer
+bytecodes is not always the faster (receive, the numpy way).
 
 Figures of docs/benchmarks.md's note under the Scale table.
 """

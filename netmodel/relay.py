@@ -20,9 +20,10 @@ ticked and published, the relay takes in what arrived and puts each robot of T's
 message: what its model releases by T (a pose due between the message and the tick included:
 it would have been in the robot's own queue at T). The robot waits at T for that message (at
 most ``agent.robot.DELIVERY_WAIT_SLOTS`` of a slot), so on a loaded machine a message that
-comes late costs its poses the time from T until it came, not a period (``Receiver.take_decided``
-adds to each pose's delay the time from T until the robot took the message in). One message a tick, not two: each wakes the robot's process, and a
-wake-up costs tens of microseconds of CPU on this kind of machine (docs/middleware.md). A pose
+comes late costs its poses the time from T until it came, not a period
+(``Receiver.take_decided`` adds to each pose's delay the time from T until the robot took the
+message in). One message a tick, not two: each wakes the robot's process, and a wake-up costs
+tens of microseconds of CPU on this kind of machine (docs/middleware.md). A pose
 that reached the relay after the message for T but was available before T is used a tick later
 than a robot of its own would have used it, so its availability counts as just after T.
 
