@@ -77,14 +77,20 @@ COUNTERS_FULL_EVERY = 10
 # robots ask more than the machine has, a robot lowers its own priority by this much so that
 # those few keep theirs: heartbeats and poses still flow and the robots' ticks come late,
 # instead of the router falling behind and every robot's watchdog firing at once. An idle
-# machine runs everyone as before (niceness only shares out what is contended).
+# machine runs everyone as before (niceness only shares out what is contended). Only its main
+# thread, the robot's Python: on Linux a thread's niceness is its own, and zenoh's threads,
+# made while the session opens, keep the one they started with, so they carry the relay's
+# message into the robot and its pose out at once. 200 robots at range 0.2 (`swarm run` of
+# `python benchmarks/scale.py --sizes 200 --ranges 0.2 --extra "" --no-floor`'s cell), eight
+# pairs alternating: intrinsic delay median 26 ms (ok in 2 of 8) with zenoh's threads at the
+# usual priority, 43 ms (ok in 1) with the whole process lowered before its session opened
 NICENESS = 5
 _niced = False  # this process has lowered its priority (lower_priority)
 
 
 def lower_priority() -> None:
-    """Lower this process's priority by NICENESS, once (a forked robot does it first thing,
-    before its start-up competes with the fork server's next forks; main does it again)."""
+    """Lower the calling thread's priority by NICENESS, once (main does it once its session
+    is open: zenoh's threads keep theirs)."""
     global _niced
     if not _niced:
         os.nice(NICENESS)
@@ -104,10 +110,10 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
         return 2
     stop = session.stop_on_signals()
     control.tune_allocator()
-    lower_priority()
     z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}", auth)
     if z is None:
         return 1
+    lower_priority()  # after zenoh's threads started: they keep the usual priority
     with z:
         return Robot(RobotLogic(cfg, robot_id, time.time(), law=law), session.Keys(run), z, stop, relay).loop(ready)
 

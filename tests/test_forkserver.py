@@ -10,6 +10,7 @@ import threading
 import psutil
 import pytest
 
+from swarm_emulator.agent import robot
 from swarm_emulator.experiments import config as C
 from swarm_emulator.experiments.run import children, forkserver
 from swarm_emulator.experiments.pytest_plugin import SwarmError
@@ -25,6 +26,12 @@ def recorded(run_dir):
     (with its start time, so a recycled pid is not mistaken for it)."""
     pids = json.loads((run_dir / "pids.json").read_text())
     return pids, {name: psutil.Process(pid) for name, pid in pids.items() if name != "runner"}
+
+
+def _nice(pid, tid) -> int:
+    """The niceness of thread ``tid`` of process ``pid`` (/proc's stat, field 19)."""
+    with open(f"/proc/{pid}/task/{tid}/stat") as f:
+        return int(f.read().rpartition(")")[2].split()[16])
 
 
 def assert_all_gone(procs, timeout=20):
@@ -63,6 +70,10 @@ def test_a_run_forks_its_robots_as_processes_of_their_own(swarm, handles):
         assert os.getsid(pid) == pid and os.getpgid(pid) == pid  # its own session and group
         assert handles[i].pid == pid
         assert (out / "logs" / f"robot-{i}.log").exists()
+        # its Python yields to the router, relays and supervisor; zenoh's threads do not
+        own = os.getpriority(os.PRIO_PROCESS, 0)
+        assert _nice(pid, pid) == own + robot.NICENESS
+        assert own in {_nice(pid, t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid}
     assert os.getsid(server) == server  # the server too: Ctrl-C reaches only the runner
     s = run.result(timeout=120).summary
     # the runner saw robot 1's SIGKILL as what the crash injection explains, and no other exit

@@ -220,9 +220,6 @@ def _child(parser, argv: list[str], log: str, parent: int, ready_w: int, close: 
     null = os.open(os.devnull, os.O_RDONLY)
     os.dup2(null, 0)
     os.close(null)
-    from swarm_emulator.agent import robot  # imported already: serve() did, before the forks
-
-    robot.lower_priority()  # before its start-up competes with the server's next forks
 
     def ready() -> None:
         try:
@@ -231,7 +228,7 @@ def _child(parser, argv: list[str], log: str, parent: int, ready_w: int, close: 
         except OSError:
             pass
 
-    from swarm_emulator.experiments.run import processes  # imported already, as robot above
+    from swarm_emulator.experiments.run import processes  # imported already: serve() did, before the forks
 
     args = parser.parse_args(argv)
     if getattr(args, "id", None) is not None:
