@@ -85,7 +85,7 @@ COUNTERS_FULL_EVERY = 10
 # pairs alternating: intrinsic delay median 26 ms (ok in 2 of 8) with zenoh's threads at the
 # usual priority, 43 ms (ok in 1) with the whole process lowered before its session opened
 NICENESS = 5
-_niced = False  # this process has lowered its priority (lower_priority)
+_niced = False  # main has lowered its thread's priority (lower_priority)
 
 
 def lower_priority() -> None:

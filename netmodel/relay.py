@@ -23,9 +23,9 @@ most ``agent.robot.DELIVERY_WAIT_SLOTS`` of a slot), so on a loaded machine a me
 comes late costs its poses the time from T until it came, not a period
 (``Receiver.take_decided`` adds to each pose's delay the time from T until the robot took the
 message in). One message a tick, not two: each wakes the robot's process, and a wake-up costs
-tens of microseconds of CPU on this kind of machine (docs/middleware.md). A pose
-that reached the relay after the message for T but was available before T is used a tick later
-than a robot of its own would have used it, so its availability counts as just after T.
+tens of microseconds of CPU on this kind of machine (docs/middleware.md). A pose that reached
+the relay after the message for T but was available before T is used a tick later than a robot
+of its own would have used it, so its availability counts as just after T.
 
 Whose positions. A receiver's range is decided at its latest pose, which is where the robot
 is between ticks: as a robot's own model decides. A receiver is served from its first pose on

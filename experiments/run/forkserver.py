@@ -228,7 +228,7 @@ def _child(parser, argv: list[str], log: str, parent: int, ready_w: int, close: 
         except OSError:
             pass
 
-    from swarm_emulator.experiments.run import processes  # imported already: serve() did, before the forks
+    from swarm_emulator.experiments.run import processes  # imported already: serve() did
 
     args = parser.parse_args(argv)
     if getattr(args, "id", None) is not None:
