@@ -105,8 +105,8 @@ class ProcSampler(threading.Thread):
         inside = [j for t, j in self.host if since <= t <= until]
         if len(inside) < 2:
             return math.nan
-        (b0, t0), (b1, t1) = inside[0], inside[-1]
-        return (b1 - b0) / (t1 - t0) if t1 > t0 else math.nan
+        (busy0, all0), (busy1, all1) = inside[0], inside[-1]
+        return (busy1 - busy0) / (all1 - all0) if all1 > all0 else math.nan
 
     def cpu_share(self, name_prefix: str, since: float, main_thread: bool = False) -> list[float]:
         """Each matching process's CPU (fraction of a core; of its main thread alone with

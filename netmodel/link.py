@@ -288,10 +288,11 @@ class Receiver:
             # the time from the tick to the control loop, for a message that came after it
             late = 0.0 if arrived <= tick else (arrived if taken is None else taken) - tick
             if type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
-                self._count_few_delays([a - x + late for a, x in zip(available, sent_at)] if late
-                                       else [a - x for a, x in zip(available, sent_at)])
+                d = [a - x for a, x in zip(available, sent_at)]
+                self._count_few_delays([v + late for v in d] if late else d)
             else:
-                self._count_delays(available - sent_at + late if late else available - sent_at)
+                d = available - sent_at
+                self._count_delays(d + late if late else d)
         self._delivered += len(sent_at)
         (self._received, self._dropped_loss, self._dropped_range, self._reordered,
          self._decided_queued, self._decided_delivered) = counts
