@@ -62,10 +62,7 @@ PHASE_SLOTS = 4  # robots tick in this many phase slots of a period (first_deadl
 # at range 0.2 (`python benchmarks/scale.py --sizes 100 --ranges 0.2 --extra "" --no-floor`),
 # six runs of each alternating: p99 of the measured delay 20-176 ms (median 53) with a slot's
 # wait, 55-115 ms (median 82) with half a slot's (counted to the late messages' arrival, as up to
-# commit ed8ba07); at 200 robots (the same command with --sizes 200, this constant edited to 2.0,
-# two runs of each alternating) two slots' wait made most messages late (after their tick, as
-# `benchmarks/probe_relay.py` counts them): 70-76 % against 12-18 % (a robot's later tick delays
-# its pose, and the relay's next messages with it)
+# commit ed8ba07)
 DELIVERY_WAIT_SLOTS = 1.0
 COUNTERS_EVERY_S = 1.0  # how often a robot's counters ride in its truth report
 # Of those, all of them ride in the first, the last and every COUNTERS_FULL_EVERY-th; the others
@@ -83,7 +80,7 @@ COUNTERS_FULL_EVERY = 10
 # message into the robot and its pose out at once. 200 robots at range 0.2 (`swarm run` of
 # `python benchmarks/scale.py --sizes 200 --ranges 0.2 --extra "" --no-floor`'s cell), eight
 # pairs alternating: intrinsic delay median 26 ms (ok in 2 of 8) with zenoh's threads at the
-# usual priority, 43 ms (ok in 1) with the whole process lowered before its session opened
+# usual priority, 43 ms (ok in 1) with main's lower_priority() moved before its open_client
 NICENESS = 5
 _niced = False  # main has lowered its thread's priority (lower_priority)
 
