@@ -15,6 +15,9 @@ Then, as CPU time of this thread (``time.thread_time``):
   (``RobotLogic._view``), the cell (``voronoi.cell_vertices``) and the control from the cell's
   moments (``control._finish``);
 * encode: the pose and the truth report a tick puts (``wire.encode_pose``, ``encode_truth``);
+* report (once a second): the counters a truth report carries once a second, those that
+  changed in the last second (``Robot._publish``), of a robot that has measured 10 s of delays
+  spread over 0-20 ms (a counter per 0.1 ms bin filled: ``netmodel.link.delay_bin``);
 * relay, a slot: the relay of that swarm (``netmodel.relay.Relay``, its zenoh publishers
   stubbed) takes in the poses of one phase slot's 25 robots and puts each of those robots its
   message (``Relay.take_in``, ``Relay.put_due``): a quarter of its work a tick;
@@ -141,6 +144,20 @@ def parts(k: int) -> dict:
         wire.encode_truth(1, 5, now, logic.pos, logic.u, logic.mode, 123, logic.used(), {}, logic.residual,
                           logic.report, logic.heading)
 
+    # a report's counters, as a robot puts them once a second (Robot._publish): after 10 s of
+    # ticks whose delays spread over 0-20 ms, those that changed in the last second
+    reporter, _, _ = robot(k)
+    delays = np.random.default_rng(2).uniform(0.0, 0.02, (110, k))
+    for tick, d in enumerate(delays.tolist()):
+        if tick == 100:
+            before = reporter.counters()
+        reporter.receiver._count_few_delays(d)
+
+    def report():
+        counters = reporter.counters()
+        wire.encode_truth(1, 5, now, reporter.pos, reporter.u, reporter.mode, 123, [], {k: v for k, v in counters.items() if before.get(k) != v},
+                          reporter.residual, reporter.report, reporter.heading, False)
+
     start = logic.pos
 
     def law():
@@ -158,7 +175,7 @@ def parts(k: int) -> dict:
     return {"receive": receive, "receive, the numpy way": receive_numpy, "law": law, "law: its view": lambda: logic._view(now, 0.1, known),
             "law: the cell": lambda: voronoi.cell_vertices(view.position, view.neighbour_positions),
             "law: the control from the cell": lambda: control._finish(law_of, view.position, mass, (fx, fy)),
-            "encode": encode, "relay, a slot": relay_slot()}
+            "encode": encode, "report (once a second)": report, "relay, a slot": relay_slot()}
 
 
 def relay_slot():

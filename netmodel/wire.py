@@ -340,9 +340,12 @@ def decode_message(raw: bytes) -> Any:
 
 
 def _number(v: Any) -> int | float:
-    if type(v) is int or type(v) is float:  # the usual counter: spared numbers' ABC checks (~1 us)
-        return v
-    return int(v) if isinstance(v, numbers.Integral) else float(v)
+    """A counter that msgpack cannot pack by itself (a numpy scalar) as a Python number."""
+    if isinstance(v, numbers.Integral):
+        return int(v)
+    if isinstance(v, numbers.Real):
+        return float(v)
+    raise TypeError(f"a counter must be a number, not a {type(v).__name__}")
 
 
 def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
@@ -350,19 +353,22 @@ def encode_truth(robot_id: int, seq: int, sent_at: float, pos: Sequence[float],
                  counters: Mapping[str, int | float], residual: float = math.nan,
                  report: Mapping[str, float] | None = None, heading: float | None = None,
                  counters_full: bool = True) -> bytes:
-    """A robot's telemetry for the supervisor (numpy scalars are converted); ``report``: its
-    law's figures (finite floats by name); ``heading``: a unicycle's; ``counters_full``: False
-    when ``counters`` are only those that changed since the previous ones sent."""
+    """A robot's telemetry for the supervisor (numpy scalars are converted); ``counters``: its
+    counters by name (str); ``report``: its law's figures (finite floats by name);
+    ``heading``: a unicycle's; ``counters_full``: False when ``counters`` are only those that
+    changed since the previous ones sent."""
     m = _pose_map(robot_id, seq, sent_at, pos, heading)
+    # the counters as they are, and msgpack asks _number only for what it cannot pack itself:
+    # a robot's hold one counter per delay bin it ever filled, hundreds of them, which a
+    # conversion of each in Python made most of a report's cost
     m.update(u=[float(u[0]), float(u[1])], mode=str(mode), pid=int(pid),
-             neighbors=[int(j) for j in neighbors],
-             counters={str(k): _number(v) for k, v in counters.items()},
+             neighbors=[int(j) for j in neighbors], counters=dict(counters),
              residual=float(residual) if math.isfinite(residual) else None)
     if report:
         m["r"] = {str(k): float(v) for k, v in report.items()}
     if not counters_full:
         m["cf"] = False
-    return msgpack.packb(m)
+    return msgpack.packb(m, default=_number)
 
 
 def parse_truth(payload: Any, n_robots: int, key_id: int | None | bool = False) -> Truth | Refusal:

@@ -341,6 +341,14 @@ def test_truth_round_trip():
     assert part.counters == {"sent": 13} and part.counters_full is False and t.counters_full is True
 
 
+def test_truth_counters_of_any_numpy_number_arrive_as_python_numbers():
+    counters = {"a": np.uint16(7), "b": np.float32(0.5), "c": np.int8(-3)}
+    t = decode_truth(encode_truth(**truth_args(counters=counters)), N)
+    assert t.counters == {"a": 7, "b": 0.5, "c": -3} and type(t.counters["b"]) is float
+    with pytest.raises(TypeError, match="a counter must be a number, not a complex"):
+        encode_truth(**truth_args(counters={"a": 1j}))
+
+
 def test_truth_whose_counters_full_flag_is_not_a_bool_is_malformed():
     m = msgpack.unpackb(encode_truth(**truth_args(counters_full=False)))
     for flag in (0, "no", None):
