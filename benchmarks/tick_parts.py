@@ -155,7 +155,8 @@ def parts(k: int) -> dict:
 
     def report():
         counters = reporter.counters()
-        wire.encode_truth(1, 5, now, reporter.pos, reporter.u, reporter.mode, 123, [], {k: v for k, v in counters.items() if before.get(k) != v},
+        changed = {k: v for k, v in counters.items() if before.get(k) != v}
+        wire.encode_truth(1, 5, now, reporter.pos, reporter.u, reporter.mode, 123, [], changed,
                           reporter.residual, reporter.report, reporter.heading, False)
 
     start = logic.pos
