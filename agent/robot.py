@@ -80,18 +80,8 @@ COUNTERS_FULL_EVERY = 10
 # message into the robot and its pose out at once. 200 robots at range 0.2 (`swarm run` of
 # `python benchmarks/scale.py --sizes 200 --ranges 0.2 --extra "" --no-floor`'s cell), eight
 # pairs alternating: intrinsic delay median 26 ms (ok in 2 of 8) with zenoh's threads at the
-# usual priority, 43 ms (ok in 1) with main's lower_priority() moved before its open_client
+# usual priority, 43 ms (ok in 1) with main's os.nice moved before its open_client
 NICENESS = 5
-_niced = False  # main has lowered its thread's priority (lower_priority)
-
-
-def lower_priority() -> None:
-    """Lower the calling thread's priority by NICENESS, once (main does it once its session
-    is open: zenoh's threads keep theirs)."""
-    global _niced
-    if not _niced:
-        os.nice(NICENESS)
-        _niced = True
 
 
 def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=None,
@@ -110,7 +100,7 @@ def main(cfg: RobotScenario, robot_id: int, run: str, connect: list[str], auth=N
     z = session.open_client(connect, cfg.run.connect_timeout_s, f"robot {robot_id}", auth)
     if z is None:
         return 1
-    lower_priority()  # after zenoh's threads started: they keep the usual priority
+    os.nice(NICENESS)  # this thread only, after zenoh's threads started: they keep theirs
     with z:
         return Robot(RobotLogic(cfg, robot_id, time.time(), law=law), session.Keys(run), z, stop, relay).loop(ready)
 
