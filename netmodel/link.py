@@ -268,7 +268,7 @@ class Receiver:
                 len(self._heap) + self._batched, self._delivered)
 
     def take_decided(self, sent_at: np.ndarray, available: np.ndarray, arrived: float,
-                     tick: float, counts: tuple[int, ...], taken: float | None = None) -> None:
+                     tick: float, counts: tuple[int, ...], taken: float) -> None:
         """The robot's end of a relay that runs this robot's network model for it: count the
         poses of one of its messages delivered, and their delays, and take its
         :meth:`link_counts` as this receiver's (the newest message's are the newest; a stray
@@ -276,17 +276,16 @@ class Receiver:
         take in (a message lost on the way, entries the robot refused) is ``undelivered``.
 
         ``available``: when the relay's model made each pose available; ``tick``: the robot's
-        tick the message was put for; ``taken``: when the robot took it in (None: when it
-        arrived). The robot uses a pose at its ticks only, so a pose of a message that arrived
-        by its tick served that tick as well as one that arrived at its availability: each
-        counts from its availability. A message that came after its tick reached the control
+        tick the message was put for; ``taken``: when the robot took it in. The robot uses a
+        pose at its ticks only, so a pose of a message that arrived by its tick served that tick
+        as well as one that arrived at its availability: each counts from its availability. A message that came after its tick reached the control
         loop that much later: the robot waited for it, or ticked without it and took it in at
         a later tick, so each of its poses counts from its availability plus the time from the
         tick to when it was taken in. (Not to its arrival: a pose the relay held for the tick
         waited for the robot's sampling, as it would have in the robot's own queue.)"""
         if self.measured:
             # the time from the tick to the control loop, for a message that came after it
-            late = 0.0 if arrived <= tick else (arrived if taken is None else taken) - tick
+            late = 0.0 if arrived <= tick else taken - tick
             if type(sent_at) is tuple:  # a few, in Python scalars (wire.FewDeliveries)
                 d = [a - x for a, x in zip(available, sent_at)]
                 self._count_few_delays([v + late for v in d] if late else d)

@@ -486,12 +486,13 @@ def test_a_robot_measures_what_its_relay_decided_from_availability_and_a_late_me
     # a pose the relay held for the tick waited for the robot's sampling)
     rx = Receiver(0, 3, seed=0, net=net(latency_ms=50))
     # received, lost, out of range, reordered, queued and delivered at the relay
-    rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, (5, 1, 1, 0, 1, 2))
+    rx.take_decided(np.array([10.0, 10.01]), np.array([10.05, 10.06]), 10.09, 10.1, (5, 1, 1, 0, 1, 2),
+                    taken=10.1)
     c = rx.counters()
     assert (c["delay_min"], c["delay_max"]) == (pytest.approx(0.05), pytest.approx(0.05))
     assert (c["received"], c["dropped_loss"], c["dropped_range"], c["queued"], c["delivered"]) == (5, 1, 1, 1, 2)
     assert c["undelivered"] == 0 and balanced(c)
-    rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (7, 1, 1, 0, 1, 4))
+    rx.take_decided(np.array([10.02]), np.array([10.07]), 10.13, 10.1, (7, 1, 1, 0, 1, 4), taken=10.13)
     c = rx.counters()
     assert c["delay_max"] == pytest.approx(0.05 + 0.03)  # taken as it came, 30 ms after its tick
     # the relay delivered four, the robot took three in: one was lost on the way
