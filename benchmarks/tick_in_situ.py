@@ -16,8 +16,8 @@ adds up the CPU time of the calling thread (``time.thread_time_ns``) each takes:
 * the loop's own: the rest of ``Robot.loop``'s CPU, its waking and sleeping and bookkeeping.
 
 Ticks of each robot's first ``--skip`` seconds (its start, and the swarm's: the others still
-starting) are left out. Each wrapper costs a call or two (about a microsecond, within "the
-loop's own"). The figures are a tick's mean over every robot, in microseconds, beside the
+starting) are left out. What the wrappers themselves cost falls in "the loop's own", but for
+one clock reading inside each part's span. The figures are a tick's mean over every robot, in microseconds, beside the
 machine's reference step (``timing.reference_us``): compare them with ``tick_parts.py``'s hot
 and cold times of the same parts to see what running among the other processes adds.
 """
@@ -52,14 +52,14 @@ if os.environ.get("SWARM_TICK_PROBE"):
     def _timed(part, f):
         @functools.wraps(f)
         def timed(*args, **kw):
-            t = _clock()
             on = _since[0] is not None and time.monotonic() >= _since[0]
             if on and "loop0" not in _totals:
-                _totals["loop0"] = t  # the thread's CPU at the end of the skipped start
+                _totals["loop0"] = _clock()  # the thread's CPU at the end of the skipped start
+            t = _clock()
             try:
                 return f(*args, **kw)
             finally:
-                if on:
+                if on:  # the wrapper's own work outside the part's span: the loop's own
                     _totals[part] = _totals.get(part, 0) + _clock() - t
                     if part == "publish" and not kw.get("final"):
                         _totals["ticks"] = _totals.get("ticks", 0) + 1
